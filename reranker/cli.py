@@ -1,0 +1,48 @@
+"""The project's single command-line entry point: ``reranker <subcommand> ...``.
+
+Each concern registers its own subcommands through a ``register(subparsers)``
+function in its own module; this file only lists those modules, imported lazily
+so that ``reranker --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Modules that define ``register(subparsers: argparse._SubParsersAction) -> None``.
+# Each subcommand sets ``func`` (a callable taking the parsed namespace, returning an exit code).
+SUBCOMMAND_MODULES = (
+    "reranker.commands.demo",
+    "reranker.commands.bench",
+    "reranker.feasibility.cli",
+    "reranker.scorer.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="reranker", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name != name:  # a real missing dependency inside an existing module
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""Project exceptions raised at public boundaries.
+
+Hot loops (IK, feasibility, execution) return status enums and reports; the
+public API validates its input and raises one of these with a message that
+names what was wrong and what is valid.
+"""
+
+
+class RerankerError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class InvalidTrajectoryError(RerankerError, ValueError):
+    """A planned end-effector trajectory has the wrong shape, dtype or values."""
+
+
+class InvalidInputError(RerankerError, ValueError):
+    """An input other than a trajectory (image, text, configuration...) is invalid."""
+
+
+class UnknownNameError(RerankerError, KeyError):
+    """A name (robot, object, task family, encoder...) is not registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable.
+        return str(self.args[0]) if self.args else ""
+
+
+class AssetNotFoundError(RerankerError, FileNotFoundError):
+    """A file that an installed package should provide could not be found."""
+
+
+class CheckpointError(RerankerError, ValueError):
+    """A checkpoint file is missing, corrupt, or does not match its config."""

@@ -1,0 +1,132 @@
+"""The planned end-effector trajectory: one array type used everywhere.
+
+A trajectory is a float array of shape ``(T, 8)``; row ``t`` is waypoint ``t``:
+
+====== =========================== ==========================================
+column meaning                     convention
+====== =========================== ==========================================
+0:3    ``p_base_ee`` (x, y, z) [m]  hand frame origin in the robot *base* frame
+3:7    ``quat_base_ee``             unit quaternion (qx, qy, qz, qw), scalar last,
+                                    as Pinocchio's ``SE3ToXYZQUAT`` writes it;
+                                    rotation of the hand frame in the base frame
+7      gripper command in [0, 1]    0 = fully open, 1 = fully closed (RT-1's
+                                    "closedness")
+====== =========================== ==========================================
+
+The hand frame is the robot's end-effector frame (``panda_hand_tcp`` for the Panda:
+the point between the fingertips, z pointing out of the hand). Waypoints are
+geometric: they carry no timing; the executor time-parameterises them with Ruckig.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reranker.errors import InvalidTrajectoryError
+
+J = 8  # dimensions per waypoint
+POS = slice(0, 3)
+QUAT = slice(3, 7)
+GRIPPER = 7
+UNIT_QUAT_TOL = 1e-3  # |‖q‖ - 1| above this is rejected, below it is renormalised
+MAX_WAYPOINTS = 4096
+
+
+def validate_trajectory(x: np.ndarray, *, name: str = "trajectory") -> np.ndarray:
+    """Check a ``(T, 8)`` trajectory and return it as float64 with renormalised quaternions.
+
+    Raises:
+        InvalidTrajectoryError: wrong type, shape or dtype, non-finite values, a quaternion
+            that is not unit within ``UNIT_QUAT_TOL``, or a gripper command outside [0, 1].
+    """
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise InvalidTrajectoryError(f"{name} must be a numeric array of shape (T, {J}): {e}") from e
+    if arr.ndim != 2 or arr.shape[1] != J:
+        raise InvalidTrajectoryError(
+            f"{name} must have shape (T, {J}) = (x, y, z, qx, qy, qz, qw, gripper) per row; got {arr.shape}"
+        )
+    T = arr.shape[0]
+    if T < 2 or T > MAX_WAYPOINTS:
+        raise InvalidTrajectoryError(f"{name} must have 2 <= T <= {MAX_WAYPOINTS} waypoints; got T={T}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        t, j = np.argwhere(bad)[0]
+        raise InvalidTrajectoryError(f"{name} has non-finite value {arr[t, j]} at waypoint {t}, column {j}")
+    norms = np.linalg.norm(arr[:, QUAT], axis=1)
+    off = np.abs(norms - 1.0) > UNIT_QUAT_TOL
+    if off.any():
+        t = int(np.argmax(off))
+        raise InvalidTrajectoryError(
+            f"{name} quaternion at waypoint {t} has norm {norms[t]:.6f}; columns 3:7 must be a unit "
+            f"quaternion (qx, qy, qz, qw) within {UNIT_QUAT_TOL}"
+        )
+    g = arr[:, GRIPPER]
+    out_of_range = (g < 0.0) | (g > 1.0)
+    if out_of_range.any():
+        t = int(np.argmax(out_of_range))
+        raise InvalidTrajectoryError(
+            f"{name} gripper command at waypoint {t} is {g[t]}; it must lie in [0, 1] (0 open, 1 closed)"
+        )
+    arr = arr.copy()
+    arr[:, QUAT] /= norms[:, None]
+    return arr
+
+
+@dataclass(frozen=True)
+class EETrajectory:
+    """A validated planned end-effector trajectory, ``data`` of shape ``(T, 8)`` (see module doc)."""
+
+    data: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "data", validate_trajectory(self.data))
+        self.data.setflags(write=False)
+
+    @classmethod
+    def from_parts(cls, p_base_ee: np.ndarray, quat_base_ee: np.ndarray, gripper: np.ndarray) -> EETrajectory:
+        """Build from positions ``(T, 3)`` [m], quaternions ``(T, 4)`` (qx, qy, qz, qw) and gripper ``(T,)``."""
+        p = np.asarray(p_base_ee, dtype=np.float64)
+        q = np.asarray(quat_base_ee, dtype=np.float64)
+        g = np.asarray(gripper, dtype=np.float64).reshape(-1, 1)
+        if p.ndim != 2 or p.shape[1] != 3 or q.shape != (p.shape[0], 4) or g.shape[0] != p.shape[0]:
+            raise InvalidTrajectoryError(
+                f"parts must be positions (T, 3), quaternions (T, 4), gripper (T,); got "
+                f"{p.shape}, {q.shape}, {g.shape[:1]}"
+            )
+        return cls(np.concatenate([p, q, g], axis=1))
+
+    def __len__(self) -> int:
+        return self.data.shape[0]
+
+    @property
+    def positions(self) -> np.ndarray:  # (T, 3) [m]
+        return self.data[:, POS]
+
+    @property
+    def quaternions(self) -> np.ndarray:  # (T, 4) (qx, qy, qz, qw)
+        return self.data[:, QUAT]
+
+    @property
+    def gripper(self) -> np.ndarray:  # (T,) in [0, 1]
+        return self.data[:, GRIPPER]
+
+
+def as_batch(candidates, *, name: str = "candidates") -> list[np.ndarray]:
+    """Validate a non-empty sequence of trajectories (arrays or ``EETrajectory``) or a ``(N, T, 8)`` array."""
+    if isinstance(candidates, np.ndarray) and candidates.ndim == 3:
+        candidates = list(candidates)
+    if isinstance(candidates, (EETrajectory, np.ndarray)) or candidates is None:
+        raise InvalidTrajectoryError(
+            f"{name} must be a sequence of (T, {J}) trajectories or an (N, T, {J}) array; got "
+            f"{type(candidates).__name__}"
+            + (f" of shape {candidates.shape}" if isinstance(candidates, np.ndarray) else "")
+        )
+    out = [c.data if isinstance(c, EETrajectory) else validate_trajectory(c, name=f"{name}[{i}]")
+           for i, c in enumerate(candidates)]
+    if not out:
+        raise InvalidTrajectoryError(f"{name} is empty; pass at least one (T, {J}) trajectory")
+    return out
