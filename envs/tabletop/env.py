@@ -1,0 +1,342 @@
+"""``TabletopPanda``: a Gymnasium environment of a Franka Panda on a table with 3-6 objects.
+
+Observation (``Dict``), the keys LeRobot's ``preprocess_observation`` understands:
+- ``pixels``: egocentric RGB from the ``head`` camera, uint8 (H, W, 3), default 224 x 224;
+- ``agent_pos``: float32 (8,): the 7 arm joint positions [rad] and the gripper opening in
+  [0, 1] (0 open, 1 closed, as in the trajectory type);
+- ``environment_state``: float32 (MAX_OBJECTS * 8,): per object slot (x, y, z [m],
+  qw, qx, qy, qz, present), slots in scene order, absent slots zero.
+
+Action: float32 (8,) in a ``Box``: 7 joint position targets [rad] within the Panda's limits and a
+gripper command in [0, 1]. The default control rate is 50 Hz (``control_dt`` = 0.02 s, 10 physics
+substeps of 2 ms): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
+(joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
+Within a control step the joint target moves linearly from the previous target to the new
+one (first-order hold) and the velocity reference is their difference over ``control_dt``, so
+the servos track a smooth joint trajectory with a small error.
+
+The instruction is ``env.task`` / ``env.task_description`` (read by LeRobot) and ``info["task"]``.
+``info`` carries ``is_success`` every step, ``task_family``, and, once the episode ends
+(terminated or truncated) without success, ``failure_reason``. ``outcome()`` evaluates the
+success predicate at any time (the executor calls it after a trajectory has run).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on the CPU; set before importing mujoco
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from envs.tabletop import tasks as T
+from envs.tabletop.catalogue import CATALOGUE, Category, ObjectSpec, body_name
+from envs.tabletop.scene import (
+    ALL_CONAFFINITY,
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    FINGER_OPEN,
+    PARK_X,
+    TABLE_HEIGHT,
+    WORLD_CONTYPE,
+    build_spec,
+)
+from reranker.errors import InvalidInputError, UnknownNameError
+
+MAX_OBJECTS = 6
+MIN_OBJECTS = 3
+SLOT = 8  # floats per object slot in environment_state
+HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)  # [rad] the start pose: hand 0.49 m above the table
+WORKSPACE_X = (0.36, 0.68)  # [m] object centres are drawn here (all reachable, top-down)
+WORKSPACE_Y = (-0.28, 0.28)  # [m]
+CLEARANCE = 0.03  # [m] minimum gap between object footprints
+MAX_EPISODE_STEPS = 600  # 12 s at 50 Hz: the scripted expert's longest plan takes about 8 s
+STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within the room, unit quaternions)
+SETTLE_STEPS = 50  # physics steps after placing objects, so they rest before the first frame
+
+
+@dataclass(frozen=True)
+class Outcome:
+    success: bool
+    failure_reason: T.FailureReason
+    family: str
+
+
+class TabletopEnv(gym.Env):
+    """Tabletop manipulation with language instructions; see the module docstring."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, *, task_family: str | None = None, n_objects: tuple[int, int] = (MIN_OBJECTS, MAX_OBJECTS),
+                 control_dt: float = 0.02, image_size: tuple[int, int] = (224, 224),
+                 render_size: tuple[int, int] = (360, 480), render_mode: str = "rgb_array",
+                 template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
+                 objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS):
+        if task_family is not None and task_family not in T.FAMILIES:
+            raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(T.FAMILIES)} or None (any)")
+        lo, hi = n_objects
+        if not (2 <= lo <= hi <= MAX_OBJECTS):
+            raise InvalidInputError(f"n_objects must satisfy 2 <= lo <= hi <= {MAX_OBJECTS}; got {n_objects}")
+        if render_mode != "rgb_array":
+            raise InvalidInputError(f"render_mode must be 'rgb_array'; got {render_mode!r}")
+        self.task_family = task_family
+        self.n_objects = (int(lo), int(hi))
+        self.template_groups = tuple(template_groups)
+        self.terminate_on_success = terminate_on_success
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_mode = render_mode
+        self.image_size = tuple(image_size)
+        self.render_size = tuple(render_size)
+        self._catalogue = CATALOGUE if objects is None else tuple(o for o in CATALOGUE if o.name in objects)
+
+        spec = build_spec(image_size=self.image_size)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.physics_dt = self.model.opt.timestep
+        self.n_substeps = int(round(control_dt / self.physics_dt))
+        if self.n_substeps < 1 or abs(self.n_substeps * self.physics_dt - control_dt) > 1e-9:
+            raise InvalidInputError(f"control_dt must be a multiple of the physics step {self.physics_dt} s; "
+                                    f"got {control_dt}")
+        self.control_dt = self.n_substeps * self.physics_dt
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
+
+        m = self.model
+        self._qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
+        self._dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINTS])
+        self._finger_qadr = np.array([m.joint(n).qposadr[0] for n in FINGER_JOINTS])
+        self._pos_act = np.array([m.actuator("act_" + n).id for n in ARM_JOINTS])
+        self._vel_act = np.array([m.actuator("vel_" + n).id for n in ARM_JOINTS])
+        self._grip_act = m.actuator("act_gripper").id
+        self.joint_lower = m.jnt_range[[m.joint(n).id for n in ARM_JOINTS], 0].copy()
+        self.joint_upper = m.jnt_range[[m.joint(n).id for n in ARM_JOINTS], 1].copy()
+        self._obj_joint = {o.name: self.data.joint(body_name(o) + "_free") for o in CATALOGUE}
+        self._obj_body = {o.name: m.body(body_name(o)).id for o in CATALOGUE}
+        self._obj_geoms = {o.name: np.flatnonzero(m.geom_bodyid == self._obj_body[o.name]) for o in CATALOGUE}
+        geom_body = m.geom_bodyid
+        robot_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith("panda")}
+        self._robot_geom = np.isin(geom_body, list(robot_bodies))
+        self._table_geom = m.geom("table").id
+        self._pad_geoms = {m.geom("panda_leftfinger_pad").id, m.geom("panda_rightfinger_pad").id}
+        self._finger_bodies = {m.body("panda_leftfinger").id, m.body("panda_rightfinger").id}
+
+        self.action_space = spaces.Box(
+            low=np.append(self.joint_lower, 0.0).astype(np.float32),
+            high=np.append(self.joint_upper, 1.0).astype(np.float32), dtype=np.float32)
+        h, w = self.image_size
+        self.observation_space = spaces.Dict({
+            "pixels": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
+            "agent_pos": spaces.Box(
+                low=np.append(self.joint_lower, 0.0).astype(np.float32),
+                high=np.append(self.joint_upper, 1.0).astype(np.float32), dtype=np.float32),
+            "environment_state": spaces.Box(-STATE_BOUND, STATE_BOUND, shape=(MAX_OBJECTS * SLOT,), dtype=np.float32),
+        })
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self.objects: list[T.SceneObject] = []
+        self.current_task: T.Task | None = None
+        self.task = ""
+        self.task_description = ""
+        self.seed_used: int | None = None
+
+    # ------------------------------------------------------------------ scene sampling
+    def _sample_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
+        n = int(rng.integers(self.n_objects[0], self.n_objects[1] + 1))
+        receptacles = [o for o in self._catalogue if o.category is Category.RECEPTACLE]
+        items = [o for o in self._catalogue if o.category is not Category.RECEPTACLE]
+        n_rec = int(rng.integers(1, min(2, len(receptacles)) + 1)) if receptacles else 0
+        chosen: list[ObjectSpec] = [receptacles[k] for k in rng.permutation(len(receptacles))[:n_rec]]
+        chosen += [items[k] for k in rng.permutation(len(items))[: n - n_rec]]
+        chosen = [chosen[k] for k in rng.permutation(len(chosen))]
+        placed: list[T.SceneObject] = []
+        for spec in chosen:
+            for _ in range(200):
+                xy = np.array([rng.uniform(*WORKSPACE_X), rng.uniform(*WORKSPACE_Y)])
+                if all(np.linalg.norm(xy - p.init_pos[:2]) > spec.footprint_radius + p.spec.footprint_radius
+                       + CLEARANCE for p in placed):
+                    break
+            else:
+                continue  # no room: the scene simply has one object fewer
+            yaw = float(rng.uniform(-np.pi, np.pi)) if spec.category is Category.BLOCK else 0.0
+            placed.append(T.SceneObject(spec, np.array([xy[0], xy[1], spec.half_height]), yaw))
+        return placed
+
+    def _place(self) -> None:
+        d = self.data
+        mujoco.mj_resetData(self.model, d)
+        d.qpos[self._qadr] = HOME_Q
+        d.qpos[self._finger_qadr] = FINGER_OPEN
+        active = {o.spec.name for o in self.objects}
+        m = self.model
+        for k, spec in enumerate(CATALOGUE):
+            # Parked objects float out of view with gravity compensated and collisions off, so they cost
+            # the solver nothing; active ones get their gravity and collisions back.
+            parked = spec.name not in active
+            b = self._obj_body[spec.name]
+            m.body_gravcomp[b] = 1.0 if parked else 0.0
+            geoms = self._obj_geoms[spec.name]
+            m.geom_contype[geoms] = 0 if parked else WORLD_CONTYPE
+            m.geom_conaffinity[geoms] = 0 if parked else ALL_CONAFFINITY
+            if parked:
+                self._obj_joint[spec.name].qpos = [PARK_X + 0.3 * k, 0.0, spec.half_height - TABLE_HEIGHT, 1, 0, 0, 0]
+        for o in self.objects:
+            c, s = np.cos(o.init_yaw / 2), np.sin(o.init_yaw / 2)
+            self._obj_joint[o.spec.name].qpos = [*o.init_pos, c, 0, 0, s]
+        self._set_ctrl(np.asarray(HOME_Q), np.zeros(7), 0.0)
+        self._q_cmd = np.asarray(HOME_Q, dtype=float).copy()
+        mujoco.mj_forward(self.model, d)
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(self.model, d)
+        for o in self.objects:  # the resting pose after settling is the reference for "moved"
+            o.init_pos = d.xpos[self._obj_body[o.spec.name]].copy()
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.seed_used = seed
+        rng = self.np_random
+        for _ in range(100):
+            self.objects = self._sample_scene(rng)
+            family = self.task_family or str(rng.choice(T.FAMILIES))
+            task = T.make_task(family, self.objects, rng, self.template_groups)
+            if task is not None:
+                break
+        else:
+            raise InvalidInputError(f"could not sample a '{self.task_family}' task with objects {self._catalogue}")
+        self.current_task = task
+        self.task = self.task_description = task.instruction
+        self._place()
+        self.tracker = T.EpisodeTracker()
+        self._steps = 0
+        return self._obs(), self._info(is_success=False)
+
+    def step(self, action):
+        self.apply_action(action)
+        truncated = self._steps >= self.max_episode_steps
+        success, reason = self._evaluate(timed_out=truncated)
+        terminated = bool(success and self.terminate_on_success)
+        info = self._info(is_success=success)
+        if (terminated or truncated) and not success:
+            info["failure_reason"] = reason.value
+        return self._obs(), float(success), terminated, truncated, info
+
+    def apply_action(self, action) -> None:
+        """Advance the physics by one control step under ``action``, without rendering an observation.
+
+        ``step`` is this plus the observation and ``info``; the executor calls this directly when it
+        needs no frame, since rendering costs more than the physics.
+        """
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (8,) or not np.isfinite(action).all():
+            raise InvalidInputError(f"action must be 8 finite floats (7 joint targets [rad], gripper in [0, 1]); "
+                                    f"got shape {action.shape}")
+        q_target = np.clip(action[:7], self.joint_lower, self.joint_upper)
+        gripper = float(np.clip(action[7], 0.0, 1.0))
+        q_prev = self._q_cmd
+        qd_ref = (q_target - q_prev) / self.control_dt
+        for k in range(self.n_substeps):
+            alpha = (k + 1) / self.n_substeps
+            self._set_ctrl(q_prev + alpha * (q_target - q_prev), qd_ref, gripper)
+            mujoco.mj_step(self.model, self.data)
+        self._q_cmd = q_target
+        self._steps += 1
+        self._track(gripper)
+        if not np.isfinite(self.data.qpos).all():
+            raise RuntimeError("MuJoCo state became non-finite; the simulation is unstable")
+        if self.data.warning.number.any():
+            bad = [mujoco.mjtWarning(i).name for i in np.flatnonzero(self.data.warning.number)]
+            raise RuntimeError(f"MuJoCo raised warnings {bad} in step {self._steps}")
+
+    def render(self):
+        return self._render("overview", self.render_size)
+
+    def close(self):
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+
+    # ------------------------------------------------------------------ helpers
+    def _set_ctrl(self, q_ref: np.ndarray, qd_ref: np.ndarray, gripper: float) -> None:
+        ctrl = self.data.ctrl
+        ctrl[self._pos_act] = q_ref
+        ctrl[self._vel_act] = qd_ref
+        ctrl[self._grip_act] = FINGER_OPEN * (1.0 - gripper)
+
+    def _render(self, camera: str, size: tuple[int, int]) -> np.ndarray:
+        r = self._renderers.get(size)
+        if r is None:
+            r = self._renderers[size] = mujoco.Renderer(self.model, size[0], size[1])
+        r.update_scene(self.data, camera=camera)
+        return r.render()
+
+    def egocentric_image(self) -> np.ndarray:
+        """The head camera's RGB image, uint8 (H, W, 3)."""
+        return self._render("head", self.image_size)
+
+    def _contacts(self):
+        d = self.data
+        n = d.ncon
+        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
+        return g1, g2
+
+    def _target_contacts(self) -> tuple[bool, bool]:
+        """(touches both fingers, touches any finger) for the task's target object."""
+        g1, g2 = self._contacts()
+        tb = self._obj_body[self.objects[self.current_task.target].spec.name]
+        b1, b2 = self.model.geom_bodyid[g1], self.model.geom_bodyid[g2]
+        other = np.concatenate([b2[b1 == tb], b1[b2 == tb]])
+        fingers = self._finger_bodies & set(other.tolist())
+        return len(fingers) == 2, len(fingers) > 0
+
+    def _track(self, gripper_cmd: float) -> None:
+        g1, g2 = self._contacts()
+        rt = (self._robot_geom[g1] & (g2 == self._table_geom)) | (self._robot_geom[g2] & (g1 == self._table_geom))
+        both, _ = self._target_contacts()
+        X = self.objects[self.current_task.target]
+        z = self.data.xpos[self._obj_body[X.spec.name], 2]
+        held = both and z > X.init_pos[2] + 0.01
+        self.tracker.update(robot_table_contact=bool(rt.any()), target_held=held, gripper_cmd=gripper_cmd,
+                            target_rise=float(z - X.init_pos[2]))
+
+    def _scene_state(self) -> T.SceneState:
+        ids = [self._obj_body[o.spec.name] for o in self.objects]
+        pos = self.data.xpos[ids].copy()
+        vel = np.zeros((len(ids), 6))
+        for k, b in enumerate(ids):
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, b, vel[k], 0)
+        both, anyf = self._target_contacts()
+        X = self.objects[self.current_task.target]
+        held = both and pos[self.current_task.target, 2] > X.init_pos[2] + 0.01
+        return T.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, anyf)
+
+    def _evaluate(self, timed_out: bool = False) -> tuple[bool, T.FailureReason]:
+        return T.evaluate(self.current_task, self.objects, self._scene_state(), self.tracker, timed_out=timed_out)
+
+    def outcome(self, timed_out: bool = False) -> Outcome:
+        """Evaluate the task's success predicate now (call it after a trajectory has finished)."""
+        ok, reason = self._evaluate(timed_out)
+        return Outcome(ok, reason, self.current_task.family)
+
+    def gripper_opening(self) -> float:
+        """Gripper state in [0, 1]: 0 fully open, 1 fully closed."""
+        return float(1.0 - self.data.qpos[self._finger_qadr].mean() / FINGER_OPEN)
+
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self._qadr].copy()
+
+    def _obs(self) -> dict:
+        agent = np.append(self.joint_positions(), np.clip(self.gripper_opening(), 0, 1)).astype(np.float32)
+        env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
+        for k, o in enumerate(self.objects):
+            b = self._obj_body[o.spec.name]
+            env_state[k * SLOT: (k + 1) * SLOT] = [*self.data.xpos[b], *self.data.xquat[b], 1.0]
+        return {"pixels": self.egocentric_image(), "agent_pos": agent, "environment_state": env_state}
+
+    def _info(self, *, is_success: bool) -> dict:
+        t = self.current_task
+        return {"is_success": bool(is_success), "task": t.instruction, "task_family": t.family,
+                "template_id": t.template_id, "objects": [o.spec.name for o in self.objects],
+                "target": self.objects[t.target].spec.name,
+                "reference": None if t.reference is None else self.objects[t.reference].spec.name}

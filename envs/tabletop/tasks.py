@@ -1,0 +1,276 @@
+"""Task families: instruction generators (templates + referring expressions) and success predicates.
+
+Four families, each a small factory registered by name in ``FAMILIES``:
+
+- ``pick_place``: pick X and place it in/on receptacle Y. Success: X rests inside Y's inner
+  footprint, below Y's rim plus X's height, not touching the fingers.
+- ``move_near``: move X near Y. Success: X moved at least ``MOVED`` and ends within
+  ``NEAR_DISTANCE`` = 0.12 m of Y (centre to centre, in the table plane), released.
+- ``pick_up``: pick X up. Success: X is at least ``LIFT_HEIGHT`` = 0.08 m above its start and
+  held between both fingers.
+- ``push``: push X left/right/forward/back. Success: X's displacement along the direction is at
+  least ``PUSH_DISTANCE`` = 0.06 m, its sideways drift at most half of that, and X never left the table.
+
+For every family, moving any object other than X (and, for ``pick_place``, moving Y more than
+``RECEPTACLE_MOVED``) fails with ``WRONG_OBJECT_MOVED``, and any contact of the robot with the
+table fails with ``COLLISION``.
+
+Directions are in the robot base frame: "left" is +y, "right" is -y, "forward" (away from the
+robot) is +x, "back" (towards the robot) is -x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from envs.tabletop.catalogue import Category, ObjectSpec, Shape
+from reranker.errors import UnknownNameError
+
+MOVED = 0.03  # [m] displacement above which an object counts as moved
+RECEPTACLE_MOVED = 0.05  # [m]
+NEAR_DISTANCE = 0.12  # [m]
+LIFT_HEIGHT = 0.08  # [m]
+PUSH_DISTANCE = 0.06  # [m]
+ON_TABLE_RISE = 0.02  # [m] max rise of a pushed object's centre
+AT_REST_SPEED = 0.05  # [m/s]
+
+DIRECTIONS = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "back": (-1.0, 0.0)}
+DIRECTION_WORDS = {"left": "to the left", "right": "to the right", "forward": "forward", "back": "back towards you"}
+
+
+class FailureReason(str, Enum):
+    NONE = "none"
+    COLLISION = "collision"
+    WRONG_OBJECT_MOVED = "wrong_object_moved"
+    OBJECT_DROPPED = "object_dropped"
+    NO_GRASP = "no_grasp"
+    TARGET_MISSED = "target_missed"
+    TIMEOUT = "timeout"
+
+
+@dataclass(frozen=True)
+class Template:
+    """An instruction template; ``group`` lets a split hold some templates out ("A" seen, "B" held out)."""
+
+    template_id: str
+    text: str
+    group: str
+
+
+TEMPLATES: dict[str, tuple[Template, ...]] = {
+    "pick_place": (
+        Template("pick_place/0", "put the {obj} {prep} the {dest}", "A"),
+        Template("pick_place/1", "place the {obj} {prep} the {dest}", "A"),
+        Template("pick_place/2", "pick up the {obj} and put it {prep} the {dest}", "A"),
+        Template("pick_place/3", "move the {obj} {prep} the {dest}", "A"),
+        Template("pick_place/4", "drop the {obj} {prep} the {dest}", "B"),
+        Template("pick_place/5", "take the {obj} and set it {prep} the {dest}", "B"),
+    ),
+    "move_near": (
+        Template("move_near/0", "move the {obj} near the {ref}", "A"),
+        Template("move_near/1", "put the {obj} next to the {ref}", "A"),
+        Template("move_near/2", "bring the {obj} close to the {ref}", "A"),
+        Template("move_near/3", "place the {obj} beside the {ref}", "B"),
+        Template("move_near/4", "set the {obj} down by the {ref}", "B"),
+    ),
+    "pick_up": (
+        Template("pick_up/0", "pick up the {obj}", "A"),
+        Template("pick_up/1", "lift the {obj}", "A"),
+        Template("pick_up/2", "grab the {obj} and hold it up", "A"),
+        Template("pick_up/3", "raise the {obj} off the table", "B"),
+        Template("pick_up/4", "pick the {obj} up and keep holding it", "B"),
+    ),
+    "push": (
+        Template("push/0", "push the {obj} {dir}", "A"),
+        Template("push/1", "slide the {obj} {dir}", "A"),
+        Template("push/2", "nudge the {obj} {dir}", "A"),
+        Template("push/3", "shove the {obj} {dir}", "B"),
+        Template("push/4", "without lifting it, push the {obj} {dir}", "B"),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Task:
+    """One episode's task. ``target`` and ``reference`` index into the scene's object list."""
+
+    family: str
+    target: int
+    reference: int | None
+    direction: str | None
+    instruction: str
+    template_id: str
+    template_group: str
+
+
+@dataclass
+class SceneObject:
+    spec: ObjectSpec
+    init_pos: np.ndarray  # (3,) [m] in the base frame
+    init_yaw: float  # [rad]
+
+
+@dataclass
+class EpisodeTracker:
+    """Events accumulated while the episode runs, used by the success predicates."""
+
+    robot_table_contact: bool = False
+    target_ever_held: bool = False
+    target_dropped: bool = False  # held, then lost while the gripper command stayed closed
+    target_max_rise: float = 0.0  # [m]
+    _held_prev: bool = False
+    extras: dict = field(default_factory=dict)
+
+    def update(self, *, robot_table_contact: bool, target_held: bool, gripper_cmd: float, target_rise: float):
+        self.robot_table_contact |= robot_table_contact
+        self.target_ever_held |= target_held
+        if self._held_prev and not target_held and gripper_cmd > 0.5:
+            self.target_dropped = True
+        self._held_prev = target_held
+        self.target_max_rise = max(self.target_max_rise, target_rise)
+
+
+@dataclass(frozen=True)
+class SceneState:
+    """What the predicates read from the simulator at one instant."""
+
+    positions: np.ndarray  # (K, 3) [m] object centres
+    speeds: np.ndarray  # (K,) [m/s]
+    target_held: bool  # the target touches both fingers and is off the table
+    target_touch_fingers: bool
+
+
+def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -> str:
+    """A referring expression that singles out object ``i`` among ``objects``.
+
+    The bare noun when it is unique in the scene ("the bowl"); otherwise one of the expressions
+    that are unambiguous here: the full name ("the coke can"), size + noun ("the large block"),
+    a relation to the nearest distinct landmark ("the can next to the bowl"), or a side
+    ("the block on the left").
+    """
+    me = objects[i]
+    same = [k for k, o in enumerate(objects) if o.spec.noun == me.spec.noun]
+    if len(same) == 1:
+        return me.spec.noun if rng.random() < 0.7 else me.spec.name
+    options = [me.spec.name]
+    if sum(objects[k].spec.size_word == me.spec.size_word for k in same) == 1:
+        options.append(f"{me.spec.size_word} {me.spec.noun}")
+    landmarks = [k for k, o in enumerate(objects) if o.spec.noun != me.spec.noun
+                 and sum(p.spec.noun == o.spec.noun for p in objects) == 1]
+    if landmarks:
+        d = {k: np.linalg.norm(objects[k].init_pos[:2] - me.init_pos[:2]) for k in landmarks}
+        lm = min(d, key=d.get)
+        closest_same = min(same, key=lambda k: np.linalg.norm(objects[k].init_pos[:2] - objects[lm].init_pos[:2]))
+        others = [np.linalg.norm(objects[k].init_pos[:2] - objects[lm].init_pos[:2]) for k in same if k != i]
+        if closest_same == i and min(others) - d[lm] > 0.06:
+            options.append(f"{me.spec.noun} next to the {objects[lm].spec.noun}")
+    ys = sorted((objects[k].init_pos[1], k) for k in same)
+    if ys[-1][1] == i and ys[-1][0] - ys[-2][0] > 0.08:
+        options.append(f"{me.spec.noun} on the left")
+    if ys[0][1] == i and ys[1][0] - ys[0][0] > 0.08:
+        options.append(f"{me.spec.noun} on the right")
+    return options[int(rng.integers(len(options)))]
+
+
+def _prep(dest: ObjectSpec) -> str:
+    return "on" if dest.shape is Shape.PLATE else "in"
+
+
+def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
+              template_groups: tuple[str, ...] = ("A", "B")) -> Task | None:
+    """Draw a task of ``family`` for this scene, or ``None`` if the scene cannot host one."""
+    if family not in TEMPLATES:
+        raise UnknownNameError(f"unknown task family '{family}'; valid: {sorted(TEMPLATES)}")
+    graspable = [k for k, o in enumerate(objects) if o.spec.graspable]
+    receptacles = [k for k, o in enumerate(objects) if o.spec.category is Category.RECEPTACLE]
+    pushable = [k for k, o in enumerate(objects) if o.spec.category in (Category.BLOCK, Category.CAN)]
+    reference = direction = None
+    if family == "pick_place":
+        if not graspable or not receptacles:
+            return None
+        target, reference = int(rng.choice(graspable)), int(rng.choice(receptacles))
+    elif family == "move_near":
+        pairs = [(a, b) for a in graspable for b in range(len(objects)) if a != b
+                 and np.linalg.norm(objects[a].init_pos[:2] - objects[b].init_pos[:2]) > NEAR_DISTANCE + 0.08]
+        if not pairs:
+            return None
+        target, reference = pairs[int(rng.integers(len(pairs)))]
+    elif family == "pick_up":
+        if not graspable:
+            return None
+        target = int(rng.choice(graspable))
+    else:  # push
+        if not pushable:
+            return None
+        target = int(rng.choice(pushable))
+        direction = str(rng.choice(sorted(DIRECTIONS)))
+    templates = [t for t in TEMPLATES[family] if t.group in template_groups]
+    if not templates:
+        raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B'")
+    tpl = templates[int(rng.integers(len(templates)))]
+    words = {"obj": _noun_phrase(objects, target, rng)}
+    if reference is not None:
+        key = "dest" if family == "pick_place" else "ref"
+        words[key] = _noun_phrase(objects, reference, rng)
+        words["prep"] = _prep(objects[reference].spec)
+    if direction is not None:
+        words["dir"] = DIRECTION_WORDS[direction]
+    return Task(family, target, reference, direction, tpl.text.format(**words), tpl.template_id, tpl.group)
+
+
+def evaluate(task: Task, objects: list[SceneObject], state: SceneState, tracker: EpisodeTracker,
+             *, timed_out: bool = False) -> tuple[bool, FailureReason]:
+    """Success predicate of ``task`` on ``state``; on failure, the most specific reason."""
+    disp = state.positions - np.stack([o.init_pos for o in objects])  # (K, 3)
+    moved = np.linalg.norm(disp, axis=1) > MOVED
+    X = task.target
+    others = [k for k in range(len(objects)) if k != X and k != task.reference]
+    if tracker.robot_table_contact:
+        return False, FailureReason.COLLISION
+    if any(moved[k] for k in others) or (
+        task.reference is not None and np.linalg.norm(disp[task.reference]) > RECEPTACLE_MOVED
+    ):
+        return False, FailureReason.WRONG_OBJECT_MOVED
+    ok = _achieved(task, objects, state, tracker, disp, moved)
+    if ok:
+        return True, FailureReason.NONE
+    if task.family != "push":
+        if tracker.target_dropped:
+            return False, FailureReason.OBJECT_DROPPED
+        if not tracker.target_ever_held:
+            return False, FailureReason.NO_GRASP
+    return False, FailureReason.TIMEOUT if timed_out and not moved[X] else FailureReason.TARGET_MISSED
+
+
+def _achieved(task, objects, state, tracker, disp, moved) -> bool:
+    X = task.target
+    pX = state.positions[X]
+    if task.family == "pick_up":
+        return bool(disp[X, 2] >= LIFT_HEIGHT and state.target_held)
+    if task.family == "push":
+        u = np.array(DIRECTIONS[task.direction])
+        along = float(disp[X, :2] @ u)
+        side = abs(float(disp[X, 0] * u[1] - disp[X, 1] * u[0]))
+        return along >= PUSH_DISTANCE and side <= 0.5 * along and tracker.target_max_rise <= ON_TABLE_RISE \
+            and not tracker.target_ever_held
+    released = not state.target_touch_fingers and state.speeds[X] < AT_REST_SPEED
+    if task.family == "move_near":
+        d = float(np.linalg.norm(pX[:2] - state.positions[task.reference][:2]))
+        return bool(moved[X] and d <= NEAR_DISTANCE and released and pX[2] < objects[X].init_pos[2] + 0.05)
+    # pick_place
+    Y = objects[task.reference].spec
+    pY = state.positions[task.reference]
+    inside = np.linalg.norm(pX[:2] - pY[:2]) <= Y.inner_radius
+    if Y.shape is Shape.TRAY:  # axis-aligned in the receptacle's frame: approximate with its yaw at start
+        c, s = np.cos(-objects[task.reference].init_yaw), np.sin(-objects[task.reference].init_yaw)
+        dx, dy = pX[0] - pY[0], pX[1] - pY[1]
+        lx, ly = c * dx - s * dy, s * dx + c * dy
+        inside = abs(lx) <= Y.size[0] - 0.008 and abs(ly) <= Y.size[1] - 0.008
+    low_enough = pX[2] <= pY[2] + Y.half_height + 2 * objects[X].spec.half_height + 0.01
+    return bool(inside and low_enough and released)
+
+
+FAMILIES = tuple(TEMPLATES)

@@ -1,0 +1,184 @@
+"""A scripted expert with privileged simulator state: a full planned trajectory for every task family.
+
+The plan is a list of keyframes (TCP position [m] in the base frame, yaw [rad] of a top-down
+grasp, gripper command) joined by straight Cartesian segments, sampled densely enough
+(``spacing``) that the joint-space path between waypoints stays on the line. Gripper changes
+happen at rest, over ``GRIPPER_WAYPOINTS`` waypoints (the executor gives them time).
+
+Phases: approach above the object, descend, close, lift, transport, descend, release,
+retreat (``pick_place``, ``move_near``); approach, descend, close, lift and hold (``pick_up``);
+close, approach behind the object, descend to table level, push through, retreat (``push``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.tabletop import tasks as T
+from envs.tabletop.catalogue import Category, Shape
+from envs.tabletop.env import TabletopEnv, WORKSPACE_X, WORKSPACE_Y
+from reranker.trajectory import EETrajectory
+
+APPROACH_HEIGHT = 0.12  # [m] above the grasp point
+CARRY_HEIGHT = 0.20  # [m] TCP height while transporting
+MIN_GRASP_Z = 0.018  # [m] lowest TCP height: the fingertip pads end 9.5 mm below the TCP
+RELEASE_CLEARANCE = 0.015  # [m] drop height above the resting height
+PUSH_Z = 0.022  # [m] TCP height while pushing
+PUSH_BACKOFF = 0.045  # [m] gap between the closed fingers and the object before pushing
+PUSH_TRAVEL = 0.11  # [m] object displacement the push aims at
+NEAR_GAP = 0.035  # [m] footprint gap the expert aims at for move_near (the predicate allows 0.06)
+GRIPPER_WAYPOINTS = 4  # waypoints over which the gripper opens or closes, at rest
+SPACING = 0.03  # [m] maximum Cartesian distance between consecutive waypoints
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    p: np.ndarray  # (3,) [m]
+    yaw: float  # [rad] rotation about the base z axis of the top-down hand frame
+    gripper: float  # 0 open, 1 closed
+
+
+def topdown_quat(yaw: float) -> np.ndarray:
+    """Quaternion (qx, qy, qz, qw) of R = Rz(yaw) Rx(pi): the hand's z axis points down."""
+    # Rz(yaw) = (0, 0, sin(yaw/2), cos(yaw/2)); Rx(pi) = (1, 0, 0, 0); product (x, y, z, w):
+    c, s = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([c, s, 0.0, 0.0])
+
+
+def yaw_of_topdown(R_base_ee: np.ndarray) -> float:
+    """Inverse of ``topdown_quat`` for a rotation matrix whose z axis points (roughly) down."""
+    return float(np.arctan2(R_base_ee[1, 0], R_base_ee[0, 0]))
+
+
+def _wrap_near(angle: float, ref: float, period: float) -> float:
+    """The angle ``angle + k * period`` closest to ``ref``."""
+    return float(angle + period * np.round((ref - angle) / period))
+
+
+def densify(keyframes: list[Keyframe], spacing: float = SPACING) -> np.ndarray:
+    """Sample the keyframe polyline into a (T, 8) trajectory; gripper changes get dwell waypoints."""
+    rows = [_row(keyframes[0])]
+    for a, b in zip(keyframes[:-1], keyframes[1:], strict=True):
+        if abs(b.gripper - a.gripper) > 1e-9:
+            for k in range(1, GRIPPER_WAYPOINTS + 1):
+                g = a.gripper + (b.gripper - a.gripper) * k / GRIPPER_WAYPOINTS
+                rows.append(_row(Keyframe(a.p, a.yaw, g)))
+            a = Keyframe(a.p, a.yaw, b.gripper)
+        dist = max(np.linalg.norm(b.p - a.p), 0.05 * abs(b.yaw - a.yaw))
+        n = max(1, int(np.ceil(dist / spacing)))
+        for k in range(1, n + 1):
+            s = k / n
+            rows.append(_row(Keyframe(a.p + s * (b.p - a.p), a.yaw + s * (b.yaw - a.yaw), b.gripper)))
+    return np.stack(rows)
+
+
+def _row(k: Keyframe) -> np.ndarray:
+    return np.concatenate([k.p, topdown_quat(k.yaw), [k.gripper]])
+
+
+class ScriptedExpert:
+    """Plans a trajectory that accomplishes ``env``'s current task, from privileged state."""
+
+    def __init__(self, spacing: float = SPACING):
+        self.spacing = spacing
+
+    def plan(self, env: TabletopEnv) -> EETrajectory:
+        env = env.unwrapped
+        task = env.current_task
+        start = env.data.body("panda_hand_tcp")
+        p0 = start.xpos.copy()
+        yaw0 = yaw_of_topdown(start.xmat.reshape(3, 3))
+        g0 = float(np.clip(round(env.gripper_opening()), 0, 1))
+        X = env.objects[task.target]
+        pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
+        yaw_grasp = self._grasp_yaw(env, X, yaw0)
+        frames = [Keyframe(p0, yaw0, g0)]
+        if task.family == "push":
+            frames += self._push(env, task, X, pX, yaw0)
+        else:
+            frames += self._pick(pX, X, yaw_grasp)
+            if task.family == "pick_up":
+                lift = pX + [0, 0, T.LIFT_HEIGHT + 0.07]
+                frames += [Keyframe(lift, yaw_grasp, 1.0)]
+            else:
+                goal = self._place_point(env, task, X, pX)
+                frames += [
+                    Keyframe(np.array([*goal[:2], CARRY_HEIGHT]), yaw_grasp, 1.0),
+                    Keyframe(goal, yaw_grasp, 1.0),
+                    Keyframe(goal, yaw_grasp, 0.0),
+                    Keyframe(goal + [0, 0, APPROACH_HEIGHT], yaw_grasp, 0.0),
+                ]
+        return EETrajectory(densify(frames, self.spacing))
+
+    # ------------------------------------------------------------------ pieces
+    @staticmethod
+    def _grasp_yaw(env, X, yaw0: float) -> float:
+        if X.spec.shape is Shape.BOX:
+            quat = env.data.xquat[env._obj_body[X.spec.name]]  # (w, x, y, z)
+            yaw_obj = 2 * np.arctan2(quat[3], quat[0])
+            return _wrap_near(yaw_obj, yaw0, np.pi / 2)
+        return yaw0
+
+    @staticmethod
+    def _grasp_z(X, pX) -> float:
+        return max(MIN_GRASP_Z, pX[2])
+
+    def _pick(self, pX, X, yaw) -> list[Keyframe]:
+        grasp = np.array([pX[0], pX[1], self._grasp_z(X, pX)])
+        above = grasp + [0, 0, APPROACH_HEIGHT]
+        return [
+            Keyframe(above, yaw, 0.0),
+            Keyframe(grasp, yaw, 0.0),
+            Keyframe(grasp, yaw, 1.0),
+            Keyframe(np.array([grasp[0], grasp[1], CARRY_HEIGHT]), yaw, 1.0),
+        ]
+
+    def _place_point(self, env, task, X, pX) -> np.ndarray:
+        Y = env.objects[task.reference]
+        pY = env.data.xpos[env._obj_body[Y.spec.name]].copy()
+        grasp_offset = self._grasp_z(X, pX) - pX[2]  # the TCP sits this far above X's centre
+        if task.family == "pick_place":
+            floor_top = pY[2] - Y.spec.half_height + (0.008 if Y.spec.shape is not Shape.PLATE else 2 * Y.spec.half_height)
+            z = floor_top + X.spec.half_height + RELEASE_CLEARANCE + grasp_offset
+            return np.array([pY[0], pY[1], z])
+        # move_near: the free spot around Y, closest to X's start, at a footprint gap of NEAR_GAP.
+        r = X.spec.footprint_radius + Y.spec.footprint_radius + NEAR_GAP
+        others = [o for k, o in enumerate(env.objects) if k not in (task.target, task.reference)]
+        best, best_d = None, np.inf
+        for a in np.linspace(-np.pi, np.pi, 24, endpoint=False):
+            q = pY[:2] + r * np.array([np.cos(a), np.sin(a)])
+            if not (WORKSPACE_X[0] - 0.04 <= q[0] <= WORKSPACE_X[1] + 0.04 and
+                    WORKSPACE_Y[0] - 0.04 <= q[1] <= WORKSPACE_Y[1] + 0.04):
+                continue
+            if any(np.linalg.norm(q - o.init_pos[:2]) < X.spec.footprint_radius + o.spec.footprint_radius + 0.02
+                   for o in others):
+                continue
+            dist = np.linalg.norm(q - pX[:2])
+            if dist < best_d:
+                best, best_d = q, dist
+        if best is None:
+            best = pY[:2] + r * (pX[:2] - pY[:2]) / max(np.linalg.norm(pX[:2] - pY[:2]), 1e-9)
+        z = X.spec.half_height + RELEASE_CLEARANCE + grasp_offset
+        return np.array([best[0], best[1], max(z, MIN_GRASP_Z + RELEASE_CLEARANCE)])
+
+    @staticmethod
+    def _push(env, task, X, pX, yaw0) -> list[Keyframe]:
+        u = np.array([*T.DIRECTIONS[task.direction], 0.0])
+        # Fingers close along the hand's y axis; a hand y axis perpendicular to u makes the closed
+        # fingers a paddle as wide as the pads, facing the push direction.
+        yaw = _wrap_near(float(np.arctan2(u[1], u[0])), yaw0, np.pi)
+        r = X.spec.footprint_radius if X.spec.category is not Category.BLOCK else X.spec.size[0]
+        start = pX - u * (r + PUSH_BACKOFF)
+        start[2] = PUSH_Z
+        end = pX + u * (PUSH_TRAVEL - r - 0.01)
+        end[2] = PUSH_Z
+        above = start + [0, 0, APPROACH_HEIGHT]
+        return [
+            Keyframe(above, yaw, 0.0),
+            Keyframe(above, yaw, 1.0),
+            Keyframe(start, yaw, 1.0),
+            Keyframe(end, yaw, 1.0),
+            Keyframe(end + [0, 0, APPROACH_HEIGHT], yaw, 1.0),
+        ]

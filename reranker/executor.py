@@ -1,0 +1,182 @@
+"""Execute a planned end-effector trajectory: Pinocchio IK, Ruckig timing, joint targets to the env.
+
+``plan`` turns a (T, 8) trajectory into a timed joint trajectory sampled at the control period:
+
+1. IK along the waypoints, warm-started from the start configuration (``reranker.ik``);
+2. the waypoints are cut into *runs* of constant gripper command; each run's joint path is
+   time-parameterised by Ruckig from rest to rest within the robot's velocity, acceleration and
+   jerk limits (``reranker.timing``, state-to-state calls only);
+3. between runs the gripper moves at rest: the arm holds while the command ramps linearly, for
+   ``gripper_time`` seconds per full stroke (the Panda hand closes 8 cm in about 0.5 s at its
+   0.2 m/s... per finger 0.04 m at 0.1 m/s: ``GRIPPER_TIME`` = 0.5 s).
+
+``execute`` feeds the samples to a ``TabletopEnv`` one control step at a time, lets the scene
+settle, and returns an ``ExecutionReport`` with the joint trajectory, its duration [s], the maximum
+tracking error, the IK residuals, whether every sample respects the limits, and the task outcome.
+A trajectory whose IK or timing fails is never sent to the environment.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from reranker.ik import IKConfig, solve_path_ik
+from reranker.robots import Robot, load_robot
+from reranker.timing import time_parameterize
+from reranker.trajectory import GRIPPER, validate_trajectory
+
+GRIPPER_TIME = 0.5  # [s] for a full open-close stroke
+SETTLE_TIME = 0.5  # [s] held after the last sample, so released objects come to rest
+GRIPPER_EVENT = 1e-3  # a gripper change larger than this between waypoints starts a gripper interval
+
+
+class ExecStatus(str, Enum):
+    EXECUTED = "executed"
+    IK_FAILED = "ik_failed"
+    TIMING_FAILED = "timing_failed"
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    control_dt: float = 0.02  # [s] must equal the env's control period
+    gripper_time: float = GRIPPER_TIME
+    settle_time: float = SETTLE_TIME
+    max_duration: float = 30.0  # [s] a plan longer than this is refused
+    ik: IKConfig = field(default_factory=IKConfig)
+
+    def __post_init__(self):
+        for name in ("control_dt", "gripper_time", "max_duration"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ExecutorConfig.{name} must be > 0; got {getattr(self, name)}")
+        if self.settle_time < 0:
+            raise ValueError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
+
+
+@dataclass
+class JointPlan:
+    """A timed joint trajectory sampled every ``dt``: ``q`` (K, 7) [rad], ``gripper`` (K,) in [0, 1]."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    gripper: np.ndarray
+    duration: float
+    limits_ok: bool
+
+
+@dataclass
+class ExecutionReport:
+    status: ExecStatus
+    ik_pos_residual: np.ndarray  # (T,) [m]
+    ik_rot_residual: np.ndarray  # (T,) [rad]
+    plan: JointPlan | None = None
+    duration: float = 0.0  # [s] of the timed trajectory, settle time excluded
+    max_tracking_error: float = float("nan")  # [rad] max over samples and joints of |q_cmd - q|
+    max_tracking_error_ee: float = float("nan")  # [m] TCP position error at the same samples
+    limits_ok: bool = False
+    success: bool = False
+    failure_reason: str = ""
+    message: str = ""
+    timings: dict = field(default_factory=dict)  # [s] per stage
+    frames: list = field(default_factory=list)
+
+
+class Executor:
+    """Plans and executes (T, 8) end-effector trajectories on a robot (the Panda by default)."""
+
+    def __init__(self, robot: Robot | str = "panda", config: ExecutorConfig = ExecutorConfig()):
+        self.robot = load_robot(robot)
+        self.config = config
+
+    def plan(self, trajectory: np.ndarray, q_start: np.ndarray) -> tuple[JointPlan | None, ExecutionReport]:
+        """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails."""
+        x = validate_trajectory(trajectory)
+        cfg = self.config
+        t0 = time.perf_counter()
+        ik = solve_path_ik(self.robot, x, q_start, config=cfg.ik)
+        t1 = time.perf_counter()
+        report = ExecutionReport(ExecStatus.EXECUTED, ik.pos_err, ik.rot_err)
+        report.timings["ik"] = t1 - t0
+        if not ik.success:
+            report.status = ExecStatus.IK_FAILED
+            report.message = ik.message
+            return None, report
+        g = x[:, GRIPPER]
+        dt = cfg.control_dt
+        qs, qds, gs = [ik.q[:1]], [np.zeros((1, ik.q.shape[1]))], [g[:1]]
+        limits_ok = True
+        i = 0
+        T = len(x)
+        while i < T - 1:
+            if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold
+                seg = time_parameterize(ik.q[i: i + 2], self.robot, dt=dt)
+                if not seg.ok:
+                    report.status, report.message = ExecStatus.TIMING_FAILED, seg.message
+                    return None, report
+                n_hold = int(np.ceil(abs(g[i + 1] - g[i]) * cfg.gripper_time / dt))
+                q_seg = np.concatenate([seg.q[1:], np.repeat(seg.q[-1:], n_hold, axis=0)])
+                qd_seg = np.concatenate([seg.qd[1:], np.zeros((n_hold, seg.q.shape[1]))])
+                ramp = np.linspace(g[i], g[i + 1], len(q_seg) + 1)[1:]
+                qs.append(q_seg), qds.append(qd_seg), gs.append(ramp)
+                limits_ok &= seg.limits_ok
+                i += 1
+                continue
+            j = i + 1
+            while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:
+                j += 1
+            seg = time_parameterize(ik.q[i: j + 1], self.robot, dt=dt)
+            if not seg.ok:
+                report.status, report.message = ExecStatus.TIMING_FAILED, seg.message
+                return None, report
+            qs.append(seg.q[1:]), qds.append(seg.qd[1:]), gs.append(np.full(len(seg.q) - 1, g[j]))
+            limits_ok &= seg.limits_ok
+            i = j
+        q = np.concatenate(qs)
+        plan = JointPlan(np.arange(len(q)) * dt, q, np.concatenate(qds), np.concatenate(gs), (len(q) - 1) * dt,
+                         bool(limits_ok))
+        report.timings["timing"] = time.perf_counter() - t1
+        if plan.duration > cfg.max_duration:
+            report.status = ExecStatus.TIMING_FAILED
+            report.message = f"timed trajectory lasts {plan.duration:.2f} s > max_duration {cfg.max_duration} s"
+            return None, report
+        report.plan, report.duration, report.limits_ok = plan, plan.duration, plan.limits_ok
+        return plan, report
+
+    def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0) -> ExecutionReport:
+        """Plan ``trajectory`` from the env's current joint positions and run it.
+
+        ``record_every`` > 0 renders ``env.render()`` every that many control steps into
+        ``report.frames`` (for videos); 0 renders nothing, which is several times faster.
+        """
+        env = env.unwrapped
+        if abs(env.control_dt - self.config.control_dt) > 1e-12:
+            raise ValueError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
+        plan, report = self.plan(trajectory, env.joint_positions())
+        if plan is None:
+            out = env.outcome()
+            report.success, report.failure_reason = False, "infeasible"
+            del out
+            return report
+        t0 = time.perf_counter()
+        err_q = err_p = 0.0
+        n_settle = int(round(self.config.settle_time / self.config.control_dt))
+        steps = len(plan.q) - 1
+        for k in range(1, len(plan.q) + n_settle):
+            kk = min(k, steps)
+            env.apply_action(np.append(plan.q[kk], plan.gripper[kk]))
+            if k <= steps:
+                q_meas = env.joint_positions()
+                err_q = max(err_q, float(np.abs(q_meas - plan.q[kk]).max()))
+                p_meas = env.data.body("panda_hand_tcp").xpos
+                err_p = max(err_p, float(np.linalg.norm(p_meas - self.robot.fk(plan.q[kk]).translation)))
+            if record_every and k % record_every == 0:
+                report.frames.append(env.render())
+        report.timings["execution"] = time.perf_counter() - t0
+        out = env.outcome()
+        report.max_tracking_error, report.max_tracking_error_ee = err_q, err_p
+        report.success, report.failure_reason = out.success, out.failure_reason.value
+        return report

@@ -1,0 +1,152 @@
+"""The tabletop environment: Gymnasium contract, determinism, kinematic parity, tasks."""
+
+import envs  # noqa: F401  (registers the ids and sets MUJOCO_GL before mujoco is imported)
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from envs.tabletop import tasks as T
+from envs.tabletop.catalogue import CATALOGUE, get_object
+from envs.tabletop.env import HOME_Q, MAX_OBJECTS, SLOT, TabletopEnv
+from envs.tabletop.scene import ARM_JOINTS, EE_BODY, PANDA_URDF
+from reranker.assets import robot_file
+from reranker.errors import InvalidInputError, UnknownNameError
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("TabletopPanda-v0")
+    yield e
+    e.close()
+
+
+def test_registered_ids_build_and_pass_check_env():
+    for family, env_id in envs.FAMILY_IDS.items():
+        e = gym.make(env_id)
+        assert e.spec.max_episode_steps == 600
+        assert e.unwrapped.task_family == family
+        if family is None:
+            check_env(e.unwrapped)
+        e.close()
+
+
+def test_observation_and_action_spaces(env):
+    obs, info = env.reset(seed=3)
+    assert obs["pixels"].shape == (224, 224, 3) and obs["pixels"].dtype == np.uint8
+    assert obs["agent_pos"].shape == (8,) and obs["agent_pos"].dtype == np.float32
+    assert obs["environment_state"].shape == (MAX_OBJECTS * SLOT,)
+    np.testing.assert_allclose(obs["agent_pos"][:7], HOME_Q, atol=1e-3)
+    assert obs["agent_pos"][7] == pytest.approx(0.0, abs=0.02)  # gripper open
+    n = len(info["objects"])
+    assert 3 <= n <= 6
+    present = obs["environment_state"].reshape(MAX_OBJECTS, SLOT)[:, 7]
+    np.testing.assert_array_equal(present, [1.0] * n + [0.0] * (MAX_OBJECTS - n))
+    assert env.unwrapped.task == env.unwrapped.task_description == info["task"]
+    assert env.action_space.shape == (8,)
+    assert env.metadata["render_fps"] == 50
+    frame = env.render()
+    assert frame.shape == (360, 480, 3) and frame.std() > 10  # not blank
+    assert obs["pixels"].std() > 10
+
+
+def test_same_seed_same_episode(env):
+    a, ia = env.reset(seed=11)
+    objs_a = [(o.spec.name, o.init_pos.copy()) for o in env.unwrapped.objects]
+    b, ib = env.reset(seed=11)
+    objs_b = [(o.spec.name, o.init_pos.copy()) for o in env.unwrapped.objects]
+    assert ia["task"] == ib["task"] and ia["objects"] == ib["objects"]
+    for (na, pa), (nb, pb) in zip(objs_a, objs_b, strict=True):
+        assert na == nb
+        np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_array_equal(a["pixels"], b["pixels"])
+    c, ic = env.reset(seed=12)
+    assert (ic["task"], ic["objects"]) != (ia["task"], ia["objects"])
+
+
+def test_objects_do_not_overlap_and_rest_on_the_table(env):
+    for seed in range(20):
+        env.reset(seed=seed)
+        objs = env.unwrapped.objects
+        for i, a in enumerate(objs):
+            assert a.init_pos[2] == pytest.approx(a.spec.half_height, abs=0.004)
+            for b in objs[i + 1:]:
+                gap = np.linalg.norm(a.init_pos[:2] - b.init_pos[:2]) - a.spec.footprint_radius - b.spec.footprint_radius
+                assert gap > 0.02
+
+
+def test_pinocchio_and_mujoco_hand_frames_agree():
+    """Pinocchio's panda_hand_tcp pose equals MuJoCo's within 1e-6 m / 1e-6 rad on 100 configurations."""
+    full = pin.buildModelFromUrdf(str(robot_file(PANDA_URDF)))
+    fingers = [full.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
+    model = pin.buildReducedModel(full, fingers, pin.neutral(full))
+    data = model.createData()
+    fid = model.getFrameId(EE_BODY)
+    e = TabletopEnv()
+    m, d = e.model, e.data
+    qadr = [m.joint(n).qposadr[0] for n in ARM_JOINTS]
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        q = rng.uniform(model.lowerPositionLimit, model.upperPositionLimit)
+        d.qpos[qadr] = q
+        mujoco.mj_kinematics(m, d)
+        pin.framesForwardKinematics(model, data, q)
+        oMf = data.oMf[fid]
+        b = d.body(EE_BODY)
+        assert np.linalg.norm(oMf.translation - b.xpos) < 1e-6
+        R_err = oMf.rotation.T @ b.xmat.reshape(3, 3)
+        assert np.linalg.norm(pin.log3(R_err)) < 1e-6
+    e.close()
+
+
+def test_at_least_twenty_templates_in_two_groups():
+    all_t = [t for ts in T.TEMPLATES.values() for t in ts]
+    assert len(all_t) >= 20
+    assert len({t.template_id for t in all_t}) == len(all_t)
+    for fam, ts in T.TEMPLATES.items():
+        assert {t.group for t in ts} == {"A", "B"}, fam
+
+
+def test_held_out_template_group_is_respected():
+    e = TabletopEnv(template_groups=("B",))
+    for seed in range(10):
+        _, info = e.reset(seed=seed)
+        assert e.current_task.template_group == "B"
+    e.close()
+
+
+def test_referring_expressions_disambiguate():
+    rng = np.random.default_rng(0)
+    objs = [T.SceneObject(get_object("coke can"), np.array([0.5, 0.2, 0.055]), 0.0),
+            T.SceneObject(get_object("pepsi can"), np.array([0.5, -0.2, 0.055]), 0.0),
+            T.SceneObject(get_object("white bowl"), np.array([0.6, 0.25, 0.025]), 0.0)]
+    seen = {T._noun_phrase(objs, 0, rng) for _ in range(100)}
+    assert "can" not in seen
+    assert seen <= {"coke can", "can next to the bowl", "can on the left"}
+    assert len(seen) >= 2
+    bowl = {T._noun_phrase(objs, 2, rng) for _ in range(50)}
+    assert bowl == {"bowl", "white bowl"}
+
+
+def test_bad_configuration_is_rejected():
+    with pytest.raises(UnknownNameError, match="unknown task_family 'stack'"):
+        TabletopEnv(task_family="stack")
+    with pytest.raises(InvalidInputError, match="n_objects"):
+        TabletopEnv(n_objects=(4, 9))
+    with pytest.raises(UnknownNameError, match="unknown object"):
+        get_object("banana")
+    e = TabletopEnv()
+    e.reset(seed=0)
+    with pytest.raises(InvalidInputError, match="8 finite floats"):
+        e.step(np.zeros(7))
+    with pytest.raises(InvalidInputError, match="8 finite floats"):
+        e.step(np.full(8, np.nan))
+    e.close()
+
+
+def test_catalogue_has_every_kind_of_object():
+    cats = {o.category.value for o in CATALOGUE}
+    assert cats == {"block", "can", "bottle", "fruit", "receptacle"}
+    assert {"7up can", "white bowl", "blue plate", "brown tray", "apple"} <= {o.name for o in CATALOGUE}
