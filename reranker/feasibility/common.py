@@ -1,0 +1,54 @@
+"""Rules shared by the batched checker and the reference: both must decide the same way."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from reranker.feasibility.collision import CollisionModel
+from reranker.feasibility.config import FeasibilityConfig
+from reranker.feasibility.report import Reason
+from reranker.robots import Robot
+from reranker.timing import JointLimits, TimingResult, duration_bounds, time_parameterize
+
+
+def interior_points(cm: CollisionModel, path: np.ndarray, s: int, config: FeasibilityConfig) -> np.ndarray:
+    """Configurations inside segment ``path[s] -> path[s+1]`` so that no robot point moves more
+    than ``swept_resolution_m`` between consecutive checked configurations: ``(n, nq)``, n may be 0.
+
+    ``n + 1 = ceil(max_g mu_g / swept_resolution_m)`` with ``mu_g`` the motion bound of geometry g.
+    """
+    mu = cm.motion_bounds((path[s + 1] - path[s])[None])[:, 0]  # (G,)
+    pieces = int(np.ceil(mu.max() / config.swept_resolution_m))
+    if pieces <= 1:
+        return np.zeros((0, path.shape[1]))
+    w = np.arange(1, pieces)[:, None] / pieces
+    return path[s] + w * (path[s + 1] - path[s])
+
+
+def joint_limit_distance(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """``min_j min(q_j - lower_j, upper_j - q_j)`` per configuration ``q (..., nq)`` [rad]."""
+    return np.minimum(q - robot.q_lower, robot.q_upper - q).min(axis=-1)
+
+
+def timing_reasons(robot: Robot, path: np.ndarray, config: FeasibilityConfig, exact: bool,
+                   bounds: tuple[float, float] | None = None):
+    """Timing verdict of ``path (T+1, nq)``: (reasons {Reason: waypoint}, duration or None, bounds).
+
+    The bounds decide when they can (lower > max: too fast; upper <= max: fine); Ruckig runs otherwise,
+    or always when ``exact``.
+    """
+    lim = JointLimits.of(robot)
+    lo, hi = (float(x) for x in (duration_bounds(path, lim) if bounds is None else bounds))
+    cap = config.max_duration_s
+    last = path.shape[0] - 2  # the last waypoint of the trajectory
+    if not exact and (cap is None or hi <= cap):
+        return {}, None, (lo, hi)
+    if not exact and lo > cap:
+        return {Reason.TOO_FAST: last}, None, (lo, hi)
+    timed = time_parameterize(path, lim, dt=config.timing_dt_s, max_duration=cap)
+    reasons = {}
+    if timed.result == TimingResult.RUCKIG_ERROR or not timed.limits_ok:
+        reasons[Reason.TIMING_FAILED] = last
+    elif timed.result == TimingResult.EXCEEDS_MAX_DURATION:
+        reasons[Reason.TOO_FAST] = last
+    return reasons, timed.duration, (lo, hi)

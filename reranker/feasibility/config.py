@@ -1,0 +1,47 @@
+"""Thresholds of the feasibility filter (one typed config, validated)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from reranker.errors import InvalidInputError
+from reranker.ik import IKConfig
+
+
+@dataclass(frozen=True)
+class FeasibilityConfig:
+    """What counts as feasible.
+
+    The reported collision margin saturates at ``collision_horizon_m``: coal only runs where a
+    capsule bound is below it.
+    """
+
+    # --- IK
+    ik: IKConfig = field(default_factory=IKConfig)
+    # --- joint limits
+    joint_limit_margin_rad: float = 0.02  # closer than this to a limit fails [rad]
+    # --- collisions
+    collision_margin_m: float = 0.002  # exact distance below this is a collision [m]
+    collision_horizon_m: float = 0.02  # distances are exact below this, reported as this above [m]
+    swept_resolution_m: float = 0.01  # no robot point moves more than this between checked configurations [m]
+    # --- singularity
+    min_manipulability: float = 0.01  # Yoshikawa sqrt(det(J J^T)) of the ee frame
+    # --- timing
+    max_duration_s: float | None = None  # the timed path must not last longer [s]; None = no cap
+    exact_timing: bool = False  # run Ruckig on every candidate (else only where the bounds cannot decide)
+    timing_dt_s: float = 0.02  # sample period of the exact timing [s]
+
+    def __post_init__(self) -> None:
+        for key in ("joint_limit_margin_rad", "collision_margin_m", "min_manipulability"):
+            if getattr(self, key) < 0:
+                raise InvalidInputError(f"FeasibilityConfig.{key} must be >= 0; got {getattr(self, key)}")
+        for key in ("swept_resolution_m", "timing_dt_s"):
+            if not getattr(self, key) > 0:
+                raise InvalidInputError(f"FeasibilityConfig.{key} must be positive; got {getattr(self, key)}")
+        if self.collision_horizon_m <= self.collision_margin_m:
+            raise InvalidInputError(
+                f"FeasibilityConfig.collision_horizon_m ({self.collision_horizon_m}) must exceed "
+                f"collision_margin_m ({self.collision_margin_m})"
+            )
+        if self.max_duration_s is not None and not self.max_duration_s > 0:
+            raise InvalidInputError(f"FeasibilityConfig.max_duration_s must be positive or None; got {self.max_duration_s}")

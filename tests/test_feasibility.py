@@ -1,0 +1,195 @@
+"""The feasibility filter: planted failures get the right reason; batched == reference; bad input."""
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from reranker.errors import InvalidInputError, InvalidTrajectoryError, UnknownNameError
+from reranker.feasibility import (
+    FeasibilityChecker,
+    FeasibilityConfig,
+    Reason,
+    StaticScene,
+    TableConfig,
+    check_one_reference,
+)
+from reranker.robots import load_robot
+
+T = 8  # waypoints per planted candidate
+# a configuration in self-collision (hand folded into the upper arm), found by random search
+Q_SELF = np.array([-1.816, 0.526, -0.803, -2.906, -0.25, 1.565, -2.071])
+Q_SELF_FREE = np.array([-1.816, 0.526, -0.803, -2.2, -0.25, 1.565, -2.071])  # same, elbow open
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_robot("panda")
+
+
+@pytest.fixture(scope="module")
+def checker(panda):
+    return FeasibilityChecker(panda)
+
+
+def along(robot, q_a, q_b, T=T):
+    """``(T, 8)`` FK of the joint-linear path q_a (excluded) -> q_b."""
+    X = np.zeros((T, 8))
+    for t in range(T):
+        X[t, :7] = robot.fk_xyzquat(q_a + (q_b - q_a) * (t + 1) / T)
+    return X
+
+
+def cartesian_line(robot, q_a, p_end, T=T):
+    """``(T, 8)``: the TCP moves straight from FK(q_a) to ``p_end`` [m], orientation kept."""
+    X = np.tile(np.r_[robot.fk_xyzquat(q_a), 0.0], (T, 1))
+    X[:, :3] += np.linspace(0, 1, T + 1)[1:, None] * (np.asarray(p_end) - X[0, :3])
+    return X
+
+
+def test_feasible_candidate_and_margins(checker, panda):
+    rep = checker.check([along(panda, panda.q_start, panda.q_start + 0.15)], panda.q_start)[0]
+    assert rep.feasible and rep.reasons == () and rep.first_failing_waypoint is None
+    assert rep.q_path.shape == (T, 7)
+    assert rep.margins.collision_distance == pytest.approx(FeasibilityConfig().collision_horizon_m)
+    assert 0.05 < rep.margins.manipulability < 0.2 and rep.margins.joint_limit_distance > 0.3
+    lo, hi = rep.duration_bounds_s
+    assert 0 < lo <= hi < 2.0
+
+
+def test_out_of_reach(checker, panda):
+    X = along(panda, panda.q_start, panda.q_start + 0.1)
+    X[4, :3] = [1.4, 0.0, 0.4]
+    rep = checker.check([X], panda.q_start)[0]
+    assert Reason.IK_FAILED in rep.reasons and rep.reason_waypoints[Reason.IK_FAILED] == 4
+    assert rep.first_failing_waypoint == 4
+
+
+def test_path_through_the_table(checker, panda):
+    X = cartesian_line(panda, panda.q_start, [0.45, 0.0, -0.08], T=10)  # TCP 8 cm below the table top
+    rep = checker.check([X], panda.q_start)[0]
+    assert Reason.SCENE_COLLISION in rep.reasons and Reason.SELF_COLLISION not in rep.reasons
+    assert rep.margins.collision_distance < 0
+    # the fingertips (1.1 cm below the TCP) touch the top once the TCP is below ~ +1.3 cm; a contact
+    # inside a segment is reported at the segment's end waypoint
+    hit = rep.reason_waypoints[Reason.SCENE_COLLISION]
+    assert X[hit - 1, 2] > 0.013 and X[hit, 2] < 0.013
+    assert checker.check([X[:3]], panda.q_start)[0].feasible  # the first waypoints are high above it
+
+
+def test_no_table_no_collision(panda):
+    X = cartesian_line(panda, panda.q_start, [0.45, 0.0, -0.08], T=10)
+    rep = FeasibilityChecker(panda, StaticScene.empty()).check([X], panda.q_start)[0]
+    assert Reason.SCENE_COLLISION not in rep.reasons
+
+
+def test_extra_obstacle(panda):
+    shelf = StaticScene.table().with_obstacle("post", coal.Box(0.05, 0.05, 1.0), pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.5])))
+    X = cartesian_line(panda, panda.q_start, [0.6, 0.0, 0.45])
+    rep = FeasibilityChecker(panda, shelf).check([X], panda.q_start)[0]
+    assert Reason.SCENE_COLLISION in rep.reasons
+
+
+def test_self_collision(checker, panda):
+    rep = checker.check([along(panda, Q_SELF_FREE, Q_SELF)], Q_SELF_FREE)[0]
+    assert Reason.SELF_COLLISION in rep.reasons
+    assert rep.reason_waypoints[Reason.SELF_COLLISION] > 0  # the start of the motion is free
+
+
+def test_joint_limit(checker, panda):
+    q_b = panda.q_start.copy()
+    q_b[6] = panda.q_upper[6] - 0.005  # rotate the flange towards joint 7's upper limit
+    X = along(panda, panda.q_start, q_b)
+    # IK spreads the rotation over the redundant joints: joint 7 ends ~0.34 rad from its limit
+    assert checker.check([X], panda.q_start)[0].feasible
+    wide = FeasibilityChecker(panda, config=FeasibilityConfig(joint_limit_margin_rad=0.4))
+    rep = wide.check([X], panda.q_start)[0]
+    assert rep.reasons == (Reason.JOINT_LIMIT,) and rep.margins.joint_limit_distance < 0.4
+    # starting 10 mrad from the limit: the default 20 mrad margin fails at waypoint 0
+    q0 = panda.q_start.copy()
+    q0[6] = panda.q_upper[6] - 0.01
+    rep = checker.check([along(panda, q0, q0 + np.r_[0.05, 0, 0, 0, 0, 0, 0.005])], q0)[0]
+    assert Reason.JOINT_LIMIT in rep.reasons and rep.reason_waypoints[Reason.JOINT_LIMIT] == 0
+
+
+def test_near_singular(checker, panda):
+    q_b = np.array([0.0, 0.0, 0.0, -0.3, 0.0, 1.6, 0.785])  # the arm stretched up (elbow almost straight)
+    rep = checker.check([along(panda, panda.q_start, q_b, T=12)], panda.q_start)[0]
+    assert Reason.NEAR_SINGULAR in rep.reasons and rep.margins.manipulability < 0.01
+
+
+def test_too_fast(panda):
+    X = along(panda, panda.q_start, panda.q_start + 0.4)
+    lo, hi = FeasibilityChecker(panda).check([X], panda.q_start)[0].duration_bounds_s
+    for cap, too_fast in [(0.5 * lo, True), (2 * hi, False), (0.5 * (lo + hi), None)]:
+        rep = FeasibilityChecker(panda, config=FeasibilityConfig(max_duration_s=cap)).check([X], panda.q_start)[0]
+        if too_fast is None:  # the bounds cannot decide: Ruckig ran
+            assert rep.duration_s is not None and (Reason.TOO_FAST in rep.reasons) == (rep.duration_s > cap)
+        else:
+            assert (Reason.TOO_FAST in rep.reasons) == too_fast
+
+
+def test_branch_flip_bound(panda):
+    from reranker.ik import IKConfig
+    cfg = FeasibilityConfig(ik=IKConfig(max_joint_jump_rad=0.01))
+    rep = FeasibilityChecker(panda, config=cfg).check([along(panda, panda.q_start, panda.q_start + 0.3)], panda.q_start)[0]
+    assert Reason.IK_JUMP in rep.reasons
+
+
+def test_batched_equals_reference(checker, panda):
+    far = along(panda, panda.q_start, panda.q_start + 0.1)
+    far[4, :3] = [1.4, 0.0, 0.4]
+    groups = [
+        (panda.q_start, [
+            along(panda, panda.q_start, panda.q_start + 0.15),
+            along(panda, panda.q_start, panda.q_start - np.array([0.3, 0.1, 0.2, 0.2, 0.1, 0.2, 0.3])),
+            cartesian_line(panda, panda.q_start, [0.45, 0.0, -0.08]),
+            along(panda, panda.q_start, np.array([0.0, 0.0, 0.0, -0.3, 0.0, 1.6, 0.785]), T=12),
+            far,
+        ]),
+        (Q_SELF_FREE, [along(panda, Q_SELF_FREE, Q_SELF), along(panda, Q_SELF_FREE, Q_SELF_FREE + 0.05)]),
+    ]
+    for q0, batch in groups:
+        fast = checker.check(batch, q0)
+        for X, rep in zip(batch, fast, strict=True):
+            ref = check_one_reference(panda, checker.collision, X, q0, checker.config)
+            if Reason.IK_FAILED in ref.reasons:  # past an IK failure the joint paths are arbitrary
+                assert rep.reason_waypoints[Reason.IK_FAILED] == ref.reason_waypoints[Reason.IK_FAILED]
+                continue
+            assert rep.reasons == ref.reasons and rep.reason_waypoints == ref.reason_waypoints
+            assert rep.first_failing_waypoint == ref.first_failing_waypoint
+            if Reason.NEAR_SINGULAR in ref.reasons:  # ill-conditioned IK: the joint paths may differ
+                continue
+            np.testing.assert_allclose(rep.q_path, ref.q_path, atol=0.05)
+            assert rep.margins.collision_distance == pytest.approx(ref.margins.collision_distance, abs=2e-3)
+            assert rep.margins.manipulability == pytest.approx(ref.margins.manipulability, rel=0.05, abs=1e-4)
+            assert rep.margins.joint_limit_distance == pytest.approx(ref.margins.joint_limit_distance, abs=0.02)
+            assert rep.duration_bounds_s == pytest.approx(ref.duration_bounds_s, rel=0.05)
+
+
+def test_ur5_through_the_same_checker():
+    ur5 = load_robot("ur5")
+    chk = FeasibilityChecker("ur5", StaticScene.table(TableConfig(x_range=(-0.5, 1.0))))
+    ok = chk.check([along(ur5, ur5.q_start, ur5.q_start + 0.15)])[0]
+    assert ok.feasible, ok.reasons
+    p = ur5.fk(ur5.q_start).translation
+    down = cartesian_line(ur5, ur5.q_start, [p[0], p[1], -0.1], T=10)
+    assert Reason.SCENE_COLLISION in chk.check([down])[0].reasons
+
+
+def test_bad_input(checker, panda):
+    X = along(panda, panda.q_start, panda.q_start + 0.1)
+    with pytest.raises(InvalidTrajectoryError, match="empty"):
+        checker.check([], panda.q_start)
+    with pytest.raises(InvalidTrajectoryError, match=r"shape \(T, 8\)"):
+        checker.check([X[:, :7]], panda.q_start)
+    bad = X.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(InvalidTrajectoryError, match=r"candidates\[1\] has non-finite value nan at waypoint 3"):
+        checker.check([X, bad], panda.q_start)
+    with pytest.raises(InvalidInputError, match=r"q_start must have shape \(7,\)"):
+        checker.check([X], np.zeros(6))
+    with pytest.raises(UnknownNameError, match="valid names"):
+        FeasibilityChecker("kuka")
+    with pytest.raises(InvalidInputError, match="collision_horizon_m"):
+        FeasibilityConfig(collision_horizon_m=0.001)

@@ -1,0 +1,96 @@
+"""Batched kinematics against Pinocchio; IK round trips; the batched IK against the reference."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from reranker.errors import InvalidInputError, InvalidTrajectoryError
+from reranker.ik import IKConfig, IKStatus, solve_batch_ik, solve_path_ik, solve_path_ik_reference
+from reranker.kinematics import BatchKinematics, log6
+from reranker.robots import load_robot
+
+
+def joint_path_trajectory(robot, q_a, q_b, T):
+    """``(T, 8)``: FK of the joint-linear path from q_a (excluded) to q_b."""
+    X = np.zeros((T, 8))
+    for t in range(T):
+        X[t, :7] = robot.fk_xyzquat(q_a + (q_b - q_a) * (t + 1) / T)
+    return X
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_batch_kinematics_matches_pinocchio(name):
+    robot = load_robot(name)
+    kin = BatchKinematics(robot.model, robot.ee_frame_id)
+    Q = np.random.default_rng(1).uniform(robot.q_lower, robot.q_upper, (20, robot.nq))
+    R, p, J = kin.ee_pose_and_jacobian(Q)
+    for b, q in enumerate(Q):
+        oMf = robot.fk(q)
+        J_pin = pin.computeFrameJacobian(robot.model, robot.data, q, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        np.testing.assert_allclose(R[b], oMf.rotation, atol=1e-12)
+        np.testing.assert_allclose(p[b], oMf.translation, atol=1e-12)
+        np.testing.assert_allclose(J[b], J_pin, atol=1e-11)
+        np.testing.assert_allclose(log6(R[b:b + 1], p[b:b + 1])[0], pin.log6(oMf).vector, atol=1e-9)
+
+
+def test_log6_near_pi():
+    R = pin.exp3(np.array([0.0, np.pi - 1e-6, 0.0]))[None]
+    np.testing.assert_allclose(log6(R, np.array([[0.1, 0.2, 0.3]])), pin.log6(pin.SE3(R[0], np.array([0.1, 0.2, 0.3]))).vector[None], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_fk_round_trip_on_random_reachable_paths(name):
+    robot, rng, cfg = load_robot(name), np.random.default_rng(2), IKConfig()
+    for _ in range(3):
+        q_b = np.clip(robot.q_start + rng.uniform(-0.5, 0.5, robot.nq), robot.q_lower + 0.1, robot.q_upper - 0.1)
+        X = joint_path_trajectory(robot, robot.q_start, q_b, 12)
+        res = solve_path_ik(robot, X, robot.q_start)
+        assert res.converged and res.jump_ok
+        for t in range(len(X)):
+            oMf, oMdes = robot.fk(res.q[t]), pin.XYZQUATToSE3(X[t, :7])
+            assert np.linalg.norm(oMf.translation - oMdes.translation) <= cfg.pos_tol_m
+            assert np.linalg.norm(pin.log3(oMf.rotation.T @ oMdes.rotation)) <= cfg.rot_tol_rad
+            assert res.pos_err[t] == pytest.approx(np.linalg.norm(oMf.translation - oMdes.translation), abs=1e-12)
+        assert np.all(res.q >= robot.q_lower) and np.all(res.q <= robot.q_upper)
+
+
+def test_unreachable_waypoint_is_reported_where_it_is():
+    robot = load_robot("panda")
+    X = joint_path_trajectory(robot, robot.q_start, robot.q_start + 0.2, 8)
+    X[5, :3] = [1.5, 0.0, 0.5]  # 1.5 m away: beyond the Panda's 0.855 m reach
+    res = solve_path_ik(robot, X, robot.q_start)
+    assert res.status[5] == IKStatus.NOT_CONVERGED and res.first_failure == 5
+    assert res.pos_err[5] > 0.3
+    assert np.all(res.status[:5] == IKStatus.CONVERGED)
+
+
+def test_batch_equals_reference_and_single():
+    robot, rng = load_robot("panda"), np.random.default_rng(3)
+    X = np.stack([joint_path_trajectory(robot, robot.q_start, robot.q_start + rng.uniform(-0.4, 0.4, 7), 10)
+                  for _ in range(3)])
+    batch = solve_batch_ik(robot, X, robot.q_start)
+    for n in range(3):
+        ref = solve_path_ik_reference(robot, X[n], robot.q_start)
+        single = solve_path_ik(robot, X[n], robot.q_start)
+        assert ref.converged and batch[n].converged
+        np.testing.assert_allclose(batch[n].q, ref.q, atol=0.05)  # the same branch; null-space drift differs
+        np.testing.assert_allclose(batch[n].q, single.q, atol=1e-12)
+
+
+def test_branch_flip_bound():
+    robot = load_robot("panda")
+    X = joint_path_trajectory(robot, robot.q_start, robot.q_start + 0.3, 4)
+    res = solve_path_ik(robot, X, robot.q_start, config=IKConfig(max_joint_jump_rad=0.01))
+    assert not res.jump_ok and res.max_joint_jump > 0.01
+
+
+def test_bad_input():
+    robot = load_robot("panda")
+    X = joint_path_trajectory(robot, robot.q_start, robot.q_start + 0.1, 4)
+    with pytest.raises(InvalidInputError, match="q_start must have shape"):
+        solve_path_ik(robot, X, np.zeros(6))
+    X[2, 1] = np.nan
+    with pytest.raises(InvalidTrajectoryError, match="non-finite"):
+        solve_path_ik(robot, X, robot.q_start)
+    with pytest.raises(InvalidInputError, match="max_iters"):
+        IKConfig(max_iters=0)

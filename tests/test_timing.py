@@ -1,0 +1,72 @@
+"""Ruckig time parameterisation: limits hold on random inputs, bounds are bounds, closed form = Ruckig."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from ruckig import InputParameter, Ruckig, Trajectory
+
+from reranker.errors import InvalidInputError
+from reranker.robots import load_robot
+from reranker.timing import (
+    JointLimits,
+    TimingResult,
+    duration_bounds,
+    rest_to_rest_duration,
+    time_parameterize,
+)
+
+DT = 0.02  # [s] the env's 50 Hz control period
+
+
+@pytest.mark.parametrize("d", [1e-5, 1e-3, 0.02, 0.3, 3.0])
+def test_rest_to_rest_closed_form_equals_ruckig(d):
+    otg, inp, traj = Ruckig(1), InputParameter(1), Trajectory(1)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [2.175], [7.5], [3750.0]
+    inp.current_position, inp.target_position = [0.0], [d]
+    otg.calculate(inp, traj)
+    assert rest_to_rest_duration(np.array([d]), [2.175], [7.5], [3750.0])[0] == pytest.approx(traj.duration, rel=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), T=st.integers(2, 6), scale=st.floats(1e-3, 1.0))
+def test_random_paths_respect_every_limit(seed, T, scale):
+    robot = load_robot("panda")
+    rng = np.random.default_rng(seed)
+    q = robot.q_start + np.cumsum(rng.uniform(-scale, scale, (T, robot.nq)), axis=0)
+    timed = time_parameterize(q, robot, dt=DT)
+    lim = JointLimits.of(robot)
+    lo, hi = duration_bounds(q, lim)
+    assert timed.result == TimingResult.OK and timed.limits_ok
+    assert timed.duration > 0 and lo - 1e-9 <= timed.duration <= hi + 1e-9
+    for arr in (timed.q, timed.qd, timed.qdd):
+        assert np.all(np.isfinite(arr))
+    assert np.all(np.abs(timed.qd) <= lim.v_max * (1 + 1e-6) + 1e-9)
+    assert np.all(np.abs(timed.qdd) <= lim.a_max * (1 + 1e-6) + 1e-9)
+    jerk = np.abs(np.diff(timed.qdd, axis=0)) / np.diff(timed.t)[:, None]
+    assert np.all(jerk <= lim.j_max * (1 + 1e-6) + 1e-6)
+    np.testing.assert_allclose(timed.q[0], q[0], atol=1e-9)
+    np.testing.assert_allclose(timed.q[-1], q[-1], atol=1e-9)
+    np.testing.assert_allclose(timed.qd[[0, -1]], 0.0, atol=1e-9)
+    assert np.all(np.diff(timed.t) <= DT + 1e-12) and timed.t[-1] == pytest.approx(timed.duration)
+    assert timed.max_path_deviation <= 0.02 + 1e-9
+
+
+def test_smooth_path_blends_and_stays_close():
+    robot = load_robot("panda")
+    s = np.linspace(0, 1, 30)[:, None]
+    q = robot.q_start + s * np.array([0.5, -0.3, 0.2, 0.4, -0.2, 0.3, 0.5])  # (30, 7) a straight line
+    timed = time_parameterize(q, robot, dt=DT)
+    lo, hi = duration_bounds(q, JointLimits.of(robot))
+    assert timed.kappa > 0 and lo < timed.duration < 0.75 * hi  # does not stop at every waypoint
+    assert timed.max_path_deviation < 5e-3  # collinear waypoints: stays near the line [rad]
+
+
+def test_max_duration_and_bad_input():
+    robot = load_robot("panda")
+    q = np.stack([robot.q_start, robot.q_start + 1.0])
+    assert time_parameterize(q, robot, dt=DT, max_duration=0.1).result == TimingResult.EXCEEDS_MAX_DURATION
+    with pytest.raises(InvalidInputError, match="shape"):
+        time_parameterize(q[:, :6], robot, dt=DT)
+    with pytest.raises(InvalidInputError, match="dt must be positive"):
+        time_parameterize(q, robot, dt=0.0)
