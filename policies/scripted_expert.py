@@ -31,6 +31,9 @@ PUSH_TRAVEL = 0.11  # [m] object displacement the push aims at
 NEAR_GAP = 0.035  # [m] footprint gap the expert aims at for move_near (the predicate allows 0.06)
 GRIPPER_WAYPOINTS = 4  # waypoints over which the gripper opens or closes, at rest
 SPACING = 0.03  # [m] maximum Cartesian distance between consecutive waypoints
+TALL = 0.04  # [m] objects with a larger half-height reach the hand when it releases next to them
+YAW_SPACING = 0.15  # [rad] maximum hand rotation between consecutive waypoints
+FINGER_DEPTH = 0.03  # [m] the pads' centre sits at most this far below an object's top
 
 
 @dataclass(frozen=True)
@@ -66,8 +69,7 @@ def densify(keyframes: list[Keyframe], spacing: float = SPACING) -> np.ndarray:
                 g = a.gripper + (b.gripper - a.gripper) * k / GRIPPER_WAYPOINTS
                 rows.append(_row(Keyframe(a.p, a.yaw, g)))
             a = Keyframe(a.p, a.yaw, b.gripper)
-        dist = max(np.linalg.norm(b.p - a.p), 0.05 * abs(b.yaw - a.yaw))
-        n = max(1, int(np.ceil(dist / spacing)))
+        n = max(1, int(np.ceil(np.linalg.norm(b.p - a.p) / spacing)), int(np.ceil(abs(b.yaw - a.yaw) / YAW_SPACING)))
         for k in range(1, n + 1):
             s = k / n
             rows.append(_row(Keyframe(a.p + s * (b.p - a.p), a.yaw + s * (b.yaw - a.yaw), b.gripper)))
@@ -93,19 +95,20 @@ class ScriptedExpert:
         g0 = float(np.clip(round(env.gripper_opening()), 0, 1))
         X = env.objects[task.target]
         pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
-        yaw_grasp = self._grasp_yaw(env, X, yaw0)
+        yaw_grasp = self._grasp_yaw(env, task, X, pX, yaw0)
+        carry = self._carry_height(env, X, pX)
         frames = [Keyframe(p0, yaw0, g0)]
         if task.family == "push":
             frames += self._push(env, task, X, pX, yaw0)
         else:
-            frames += self._pick(pX, X, yaw_grasp)
+            frames += self._pick(pX, X, yaw_grasp, carry)
             if task.family == "pick_up":
                 lift = pX + [0, 0, T.LIFT_HEIGHT + 0.07]
                 frames += [Keyframe(lift, yaw_grasp, 1.0)]
             else:
                 goal = self._place_point(env, task, X, pX)
                 frames += [
-                    Keyframe(np.array([*goal[:2], CARRY_HEIGHT]), yaw_grasp, 1.0),
+                    Keyframe(np.array([*goal[:2], carry]), yaw_grasp, 1.0),
                     Keyframe(goal, yaw_grasp, 1.0),
                     Keyframe(goal, yaw_grasp, 0.0),
                     Keyframe(goal + [0, 0, APPROACH_HEIGHT], yaw_grasp, 0.0),
@@ -114,25 +117,47 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
-    def _grasp_yaw(env, X, yaw0: float) -> float:
+    def _grasp_yaw(env, task, X, pX, yaw0: float) -> float:
+        """Yaw of the grasp: square to a block's faces, and turning the hand (0.2 m wide along its
+        finger axis) away from neighbouring objects; ties go to the smallest wrist rotation."""
         if X.spec.shape is Shape.BOX:
             quat = env.data.xquat[env._obj_body[X.spec.name]]  # (w, x, y, z)
-            yaw_obj = 2 * np.arctan2(quat[3], quat[0])
-            return _wrap_near(yaw_obj, yaw0, np.pi / 2)
-        return yaw0
+            base = _wrap_near(2 * np.arctan2(quat[3], quat[0]), yaw0, np.pi / 2)
+            options = [base, base + np.pi / 2, base - np.pi / 2]
+        else:
+            options = [yaw0 + a for a in np.linspace(-np.pi / 2, np.pi / 2, 9)]
+        others = [o for k, o in enumerate(env.objects) if k != task.target]
+
+        def clearance(yaw: float) -> float:
+            axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the hand's y axis (Rz(yaw) Rx(pi) e_y = -this)
+            a, b = pX[:2] - T.HAND_HALF_WIDTH * axis, pX[:2] + T.HAND_HALF_WIDTH * axis
+            return min((T._segment_distance(o.init_pos[:2], a, b) - o.spec.footprint_radius for o in others),
+                       default=np.inf)
+
+        return max(options, key=lambda y: (min(clearance(y), 0.03), -abs(y - yaw0)))
+
+    @staticmethod
+    def _carry_height(env, X, pX) -> float:
+        """TCP height for transport: the carried object's bottom clears the tallest object by 5 cm."""
+        grasp_above_bottom = ScriptedExpert._grasp_z(X, pX) - (pX[2] - X.spec.half_height)
+        tallest = max(2 * o.spec.half_height for o in env.objects)
+        return max(CARRY_HEIGHT, grasp_above_bottom + tallest + 0.05)
 
     @staticmethod
     def _grasp_z(X, pX) -> float:
-        return max(MIN_GRASP_Z, pX[2])
+        """TCP height of a grasp: the object's centre, but no deeper than ``FINGER_DEPTH`` below its top
+        (the hand itself would hit a tall object) and no lower than ``MIN_GRASP_Z``."""
+        top = pX[2] + X.spec.half_height
+        return max(MIN_GRASP_Z, pX[2], top - FINGER_DEPTH)
 
-    def _pick(self, pX, X, yaw) -> list[Keyframe]:
+    def _pick(self, pX, X, yaw, carry: float) -> list[Keyframe]:
         grasp = np.array([pX[0], pX[1], self._grasp_z(X, pX)])
         above = grasp + [0, 0, APPROACH_HEIGHT]
         return [
             Keyframe(above, yaw, 0.0),
             Keyframe(grasp, yaw, 0.0),
             Keyframe(grasp, yaw, 1.0),
-            Keyframe(np.array([grasp[0], grasp[1], CARRY_HEIGHT]), yaw, 1.0),
+            Keyframe(np.array([grasp[0], grasp[1], carry]), yaw, 1.0),
         ]
 
     def _place_point(self, env, task, X, pX) -> np.ndarray:
@@ -152,7 +177,8 @@ class ScriptedExpert:
             if not (WORKSPACE_X[0] - 0.04 <= q[0] <= WORKSPACE_X[1] + 0.04 and
                     WORKSPACE_Y[0] - 0.04 <= q[1] <= WORKSPACE_Y[1] + 0.04):
                 continue
-            if any(np.linalg.norm(q - o.init_pos[:2]) < X.spec.footprint_radius + o.spec.footprint_radius + 0.02
+            if any(np.linalg.norm(q - o.init_pos[:2]) < o.spec.footprint_radius + (
+                    T.HAND_HALF_WIDTH if o.spec.half_height > TALL else X.spec.footprint_radius + 0.02)
                    for o in others):
                 continue
             dist = np.linalg.norm(q - pX[:2])

@@ -26,7 +26,7 @@ import numpy as np
 
 from reranker.ik import IKConfig, solve_path_ik
 from reranker.robots import Robot, load_robot
-from reranker.timing import time_parameterize
+from reranker.timing import TimingResult, time_parameterize
 from reranker.trajectory import GRIPPER, validate_trajectory
 
 GRIPPER_TIME = 0.5  # [s] for a full open-close stroke
@@ -101,9 +101,12 @@ class Executor:
         t1 = time.perf_counter()
         report = ExecutionReport(ExecStatus.EXECUTED, ik.pos_err, ik.rot_err)
         report.timings["ik"] = t1 - t0
-        if not ik.success:
+        if not (ik.converged and ik.jump_ok):
             report.status = ExecStatus.IK_FAILED
-            report.message = ik.message
+            t_bad = ik.first_failure
+            report.message = (f"IK did not converge at waypoint {t_bad} (error {ik.pos_err[t_bad]:.4f} m, "
+                              f"{ik.rot_err[t_bad]:.4f} rad)" if t_bad is not None else
+                              f"IK branch flip: joint jump {ik.max_joint_jump:.3f} rad at waypoint {ik.jump_index}")
             return None, report
         g = x[:, GRIPPER]
         dt = cfg.control_dt
@@ -114,8 +117,8 @@ class Executor:
         while i < T - 1:
             if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold
                 seg = time_parameterize(ik.q[i: i + 2], self.robot, dt=dt)
-                if not seg.ok:
-                    report.status, report.message = ExecStatus.TIMING_FAILED, seg.message
+                if seg.result != TimingResult.OK:
+                    report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                     return None, report
                 n_hold = int(np.ceil(abs(g[i + 1] - g[i]) * cfg.gripper_time / dt))
                 q_seg = np.concatenate([seg.q[1:], np.repeat(seg.q[-1:], n_hold, axis=0)])
@@ -129,8 +132,8 @@ class Executor:
             while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:
                 j += 1
             seg = time_parameterize(ik.q[i: j + 1], self.robot, dt=dt)
-            if not seg.ok:
-                report.status, report.message = ExecStatus.TIMING_FAILED, seg.message
+            if seg.result != TimingResult.OK:
+                report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                 return None, report
             qs.append(seg.q[1:]), qds.append(seg.qd[1:]), gs.append(np.full(len(seg.q) - 1, g[j]))
             limits_ok &= seg.limits_ok
@@ -171,8 +174,9 @@ class Executor:
             if k <= steps:
                 q_meas = env.joint_positions()
                 err_q = max(err_q, float(np.abs(q_meas - plan.q[kk]).max()))
-                p_meas = env.data.body("panda_hand_tcp").xpos
-                err_p = max(err_p, float(np.linalg.norm(p_meas - self.robot.fk(plan.q[kk]).translation)))
+                # Keep the SE3 objects alive: ``.translation`` is a view into them.
+                T_meas, T_cmd = self.robot.fk(q_meas), self.robot.fk(plan.q[kk])  # = MuJoCo's TCP to 1e-6 m
+                err_p = max(err_p, float(np.linalg.norm(T_meas.translation - T_cmd.translation)))
             if record_every and k % record_every == 0:
                 report.frames.append(env.render())
         report.timings["execution"] = time.perf_counter() - t0

@@ -316,6 +316,7 @@ class TabletopEnv(gym.Env):
 
     def outcome(self, timed_out: bool = False) -> Outcome:
         """Evaluate the task's success predicate now (call it after a trajectory has finished)."""
+        mujoco.mj_forward(self.model, self.data)  # after mj_step, xpos lags qpos by one integration
         ok, reason = self._evaluate(timed_out)
         return Outcome(ok, reason, self.current_task.family)
 

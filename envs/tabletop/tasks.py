@@ -4,8 +4,9 @@ Four families, each a small factory registered by name in ``FAMILIES``:
 
 - ``pick_place``: pick X and place it in/on receptacle Y. Success: X rests inside Y's inner
   footprint, below Y's rim plus X's height, not touching the fingers.
-- ``move_near``: move X near Y. Success: X moved at least ``MOVED`` and ends within
-  ``NEAR_DISTANCE`` = 0.12 m of Y (centre to centre, in the table plane), released.
+- ``move_near``: move X near Y. Success: X moved at least ``MOVED`` and ends with a gap of at most
+  ``NEAR_GAP`` = 0.06 m between the footprints of X and Y (discs seen from above), released, on the
+  table (not on top of Y).
 - ``pick_up``: pick X up. Success: X is at least ``LIFT_HEIGHT`` = 0.08 m above its start and
   held between both fingers.
 - ``push``: push X left/right/forward/back. Success: X's displacement along the direction is at
@@ -31,7 +32,7 @@ from reranker.errors import UnknownNameError
 
 MOVED = 0.03  # [m] displacement above which an object counts as moved
 RECEPTACLE_MOVED = 0.05  # [m]
-NEAR_DISTANCE = 0.12  # [m]
+NEAR_GAP = 0.06  # [m] max gap between footprints for "near"
 LIFT_HEIGHT = 0.08  # [m]
 PUSH_DISTANCE = 0.06  # [m]
 ON_TABLE_RISE = 0.02  # [m] max rise of a pushed object's centre
@@ -175,6 +176,39 @@ def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -
     return options[int(rng.integers(len(options)))]
 
 
+PUSH_REACH = 0.12  # [m] how far a pushed object's centre may travel when checking the bounds
+PUSH_BOUNDS_X = (0.34, 0.74)  # [m] the pushed object must stay in this region
+PUSH_BOUNDS_Y = (-0.34, 0.34)  # [m]
+
+
+def _inside_push_bounds(xy: np.ndarray) -> bool:
+    return PUSH_BOUNDS_X[0] <= xy[0] <= PUSH_BOUNDS_X[1] and PUSH_BOUNDS_Y[0] <= xy[1] <= PUSH_BOUNDS_Y[1]
+
+
+HAND_HALF_WIDTH = 0.11  # [m] the Panda hand spans about 0.2 m along its finger axis, plus margin
+
+
+def _segment_distance(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance [m] from point ``c`` to the segment ``a``-``b`` (2-D)."""
+    ab = b - a
+    s = np.clip((c - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(c - (a + s * ab)))
+
+
+def _push_corridor_clear(objects: list[SceneObject], k: int, u: np.ndarray) -> bool:
+    """No other object within the hand's sweep from behind object ``k`` to the end of the push."""
+    p = objects[k].init_pos[:2]
+    r = objects[k].spec.footprint_radius
+    a, b = p - u * (r + 0.06), p + u * (PUSH_REACH + r)
+    return all(_segment_distance(o.init_pos[:2], a, b) > HAND_HALF_WIDTH + o.spec.footprint_radius
+               for j, o in enumerate(objects) if j != k)
+
+
+def _gap(a: SceneObject, pa: np.ndarray, b: SceneObject, pb: np.ndarray) -> float:
+    """Gap [m] between the footprint discs of objects ``a`` at ``pa`` and ``b`` at ``pb``."""
+    return float(np.linalg.norm(pa[:2] - pb[:2]) - a.spec.footprint_radius - b.spec.footprint_radius)
+
+
 def _prep(dest: ObjectSpec) -> str:
     return "on" if dest.shape is Shape.PLATE else "in"
 
@@ -194,7 +228,7 @@ def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
         target, reference = int(rng.choice(graspable)), int(rng.choice(receptacles))
     elif family == "move_near":
         pairs = [(a, b) for a in graspable for b in range(len(objects)) if a != b
-                 and np.linalg.norm(objects[a].init_pos[:2] - objects[b].init_pos[:2]) > NEAR_DISTANCE + 0.08]
+                 and _gap(objects[a], objects[a].init_pos, objects[b], objects[b].init_pos) > NEAR_GAP + 0.08]
         if not pairs:
             return None
         target, reference = pairs[int(rng.integers(len(pairs)))]
@@ -203,10 +237,14 @@ def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
             return None
         target = int(rng.choice(graspable))
     else:  # push
-        if not pushable:
+        # Only directions that keep the pushed object inside the workspace (a push towards the robot from
+        # the front edge would drive the hand into the base).
+        options = [(k, d) for k in pushable for d in sorted(DIRECTIONS)
+                   if _inside_push_bounds(objects[k].init_pos[:2] + PUSH_REACH * np.array(DIRECTIONS[d]))
+                   and _push_corridor_clear(objects, k, np.array(DIRECTIONS[d]))]
+        if not options:
             return None
-        target = int(rng.choice(pushable))
-        direction = str(rng.choice(sorted(DIRECTIONS)))
+        target, direction = options[int(rng.integers(len(options)))]
     templates = [t for t in TEMPLATES[family] if t.group in template_groups]
     if not templates:
         raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B'")
@@ -258,8 +296,8 @@ def _achieved(task, objects, state, tracker, disp, moved) -> bool:
             and not tracker.target_ever_held
     released = not state.target_touch_fingers and state.speeds[X] < AT_REST_SPEED
     if task.family == "move_near":
-        d = float(np.linalg.norm(pX[:2] - state.positions[task.reference][:2]))
-        return bool(moved[X] and d <= NEAR_DISTANCE and released and pX[2] < objects[X].init_pos[2] + 0.05)
+        gap = _gap(objects[X], pX, objects[task.reference], state.positions[task.reference])
+        return bool(moved[X] and gap <= NEAR_GAP and released and pX[2] < objects[X].init_pos[2] + 0.02)
     # pick_place
     Y = objects[task.reference].spec
     pY = state.positions[task.reference]
