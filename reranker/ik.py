@@ -48,8 +48,8 @@ class IKConfig:
     max_step_rad: float = 0.5  # cap on |dq|_inf per iteration [rad]
     max_iters_first: int = 100  # iterations for the first waypoint (far from q_start)
     max_iters: int = 20  # iterations for every other waypoint
-    refine_fraction: float = 0.1  # iterate until errors are below this fraction of the tolerances
-    keyframe_stride: int = 4  # solve every stride-th waypoint sequentially, the rest in one batch
+    refine_fraction: float = 0.5  # iterate until errors are below this fraction of the tolerances
+    keyframe_stride: int = 8  # solve every stride-th waypoint sequentially, the rest in one batch
 
     def __post_init__(self) -> None:
         for key in ("pos_tol_m", "rot_tol_rad", "max_joint_jump_rad", "damping", "max_step_rad", "refine_fraction"):

@@ -67,14 +67,18 @@ def fit_capsule(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 def segment_distance(p1, q1, p2, q2) -> np.ndarray:
     """Distance between segments [p1, q1] and [p2, q2], arrays ``(3, ...)``; Ericson's closest points."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e = np.sum(d1 * d1, 0), np.sum(d2 * d2, 0)
-    b, c, f = np.sum(d1 * d2, 0), np.sum(d1 * r, 0), np.sum(d2 * r, 0)
+
+    def dot(x, y):
+        return np.einsum("i...,i...->...", x, y)
+
+    a, e, b, c, f = dot(d1, d1), dot(d2, d2), dot(d1, d2), dot(d1, r), dot(d2, r)
     denom = a * e - b * b
     s = np.where(denom > _EPS, np.clip((b * f - c * e) / np.maximum(denom, _EPS), 0.0, 1.0), 0.0)
     t = (b * s + f) / np.maximum(e, _EPS)
     s = np.where(t < 0.0, np.clip(-c / np.maximum(a, _EPS), 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / np.maximum(a, _EPS), 0.0, 1.0), s))
     t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(p1 + s * d1 - p2 - t * d2, axis=0)
+    gap = p1 + s * d1 - p2 - t * d2
+    return np.sqrt(dot(gap, gap))
 
 
 class CollisionModel:
@@ -189,12 +193,26 @@ class CollisionModel:
         ubs, inv_s = np.unique(bs, axis=0, return_inverse=True)
         body_self, body_scene = self._capsule_bounds(A, Bq, self.body_radii, ubp.reshape(-1, 2), ubs.reshape(-1, 2))
         lb_self, lb_scene = body_self[inv_p.ravel()], body_scene[inv_s.ravel()]  # (P, B), (S, B)
-        near = np.flatnonzero((lb_self < horizon).any(axis=0) | (lb_scene < horizon).any(axis=0))
-        if near.size:
-            A, Bq = self._ends(oR, op, self.joints, self.caps, near)
-            fine_self, fine_scene = self._capsule_bounds(A, Bq, self.radii, self.self_pairs, self.scene_pairs)
-            lb_self[:, near] = np.maximum(lb_self[:, near], fine_self)
-            lb_scene[:, near] = np.maximum(lb_scene[:, near], fine_scene)
+        # refine, per body pair, only the configurations where that body pair is near
+        for k in range(len(ubp) if bp.size else 0):
+            near = np.flatnonzero(body_self[k] < horizon)
+            pairs = np.flatnonzero(inv_p.ravel() == k)
+            if near.size:
+                g = np.unique(self.self_pairs[pairs])
+                A, Bq = self._ends(oR, op, [self.joints[i] for i in g], [self.caps[i] for i in g], near)
+                local = np.searchsorted(g, self.self_pairs[pairs])
+                fine = segment_distance(A[:, local[:, 0]], Bq[:, local[:, 0]], A[:, local[:, 1]], Bq[:, local[:, 1]])
+                fine -= (self.radii[self.self_pairs[pairs, 0]] + self.radii[self.self_pairs[pairs, 1]])[:, None]
+                lb_self[np.ix_(pairs, near)] = np.maximum(lb_self[np.ix_(pairs, near)], fine)
+        for k in range(len(ubs) if bs.size else 0):
+            near = np.flatnonzero(body_scene[k] < horizon)
+            pairs = np.flatnonzero(inv_s.ravel() == k)
+            if near.size:
+                g = self.scene_pairs[pairs, 0]
+                A, Bq = self._ends(oR, op, [self.joints[i] for i in g], [self.caps[i] for i in g], near)
+                _, fine = self._capsule_bounds(A, Bq, self.radii[g], np.zeros((0, 2), dtype=int),
+                                               np.column_stack([np.arange(len(g)), self.scene_pairs[pairs, 1]]))
+                lb_scene[np.ix_(pairs, near)] = np.maximum(lb_scene[np.ix_(pairs, near)], fine)
         return lb_self, lb_scene
 
     def exact_self(self, pair: int, place: list, b: int) -> float:
