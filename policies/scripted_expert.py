@@ -19,6 +19,8 @@ import numpy as np
 from envs.tabletop import tasks as T
 from envs.tabletop.catalogue import Category, Shape
 from envs.tabletop.env import TabletopEnv, WORKSPACE_X, WORKSPACE_Y
+from reranker.ik import IKConfig, solve_path_ik
+from reranker.robots import load_robot
 from reranker.trajectory import EETrajectory
 
 APPROACH_HEIGHT = 0.12  # [m] above the grasp point
@@ -83,11 +85,36 @@ def _row(k: Keyframe) -> np.ndarray:
 class ScriptedExpert:
     """Plans a trajectory that accomplishes ``env``'s current task, from privileged state."""
 
-    def __init__(self, spacing: float = SPACING):
+    def __init__(self, spacing: float = SPACING, robot: str = "panda"):
         self.spacing = spacing
+        self.robot = load_robot(robot)
+        self.ik_config = IKConfig(keyframe_stride=1)
+
+    def _yaw_options(self, env) -> list[float]:
+        task = env.current_task
+        X = env.objects[task.target]
+        pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
+        yaw0 = yaw_of_topdown(env.data.body("panda_hand_tcp").xmat.reshape(3, 3))
+        if task.family == "push":  # the paddle faces the push either way round
+            u = T.DIRECTIONS[task.direction]
+            y = _wrap_near(float(np.arctan2(u[1], u[0])), yaw0, np.pi)
+            return [y, y - np.pi, y + np.pi]
+        return self._grasp_yaws(env, task, X, pX, yaw0)
 
     def plan(self, env: TabletopEnv) -> EETrajectory:
+        """The plan for the current task; grasp yaws are tried best-first until the IK path is clean."""
         env = env.unwrapped
+        q_now = env.joint_positions()
+        first = None
+        for yaw in self._yaw_options(env):
+            traj = self._plan_with_yaw(env, yaw)
+            ik = solve_path_ik(self.robot, traj.data, q_now, config=self.ik_config)
+            if ik.converged and ik.jump_ok:
+                return traj
+            first = first or traj
+        return first
+
+    def _plan_with_yaw(self, env, yaw_grasp: float) -> EETrajectory:
         task = env.current_task
         start = env.data.body("panda_hand_tcp")
         p0 = start.xpos.copy()
@@ -95,11 +122,10 @@ class ScriptedExpert:
         g0 = float(np.clip(round(env.gripper_opening()), 0, 1))
         X = env.objects[task.target]
         pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
-        yaw_grasp = self._grasp_yaw(env, task, X, pX, yaw0)
         carry = self._carry_height(env, X, pX)
         frames = [Keyframe(p0, yaw0, g0)]
         if task.family == "push":
-            frames += self._push(env, task, X, pX, yaw0)
+            frames += self._push(env, task, X, pX, yaw_grasp)
         else:
             frames += self._pick(pX, X, yaw_grasp, carry)
             if task.family == "pick_up":
@@ -117,15 +143,15 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
-    def _grasp_yaw(env, task, X, pX, yaw0: float) -> float:
-        """Yaw of the grasp: square to a block's faces, and turning the hand (0.2 m wide along its
+    def _grasp_yaws(env, task, X, pX, yaw0: float) -> list[float]:
+        """Yaws of the grasp, best first: square to a block's faces, and turning the hand (0.2 m wide along its
         finger axis) away from neighbouring objects; ties go to the smallest wrist rotation."""
         if X.spec.shape is Shape.BOX:
             quat = env.data.xquat[env._obj_body[X.spec.name]]  # (w, x, y, z)
             base = _wrap_near(2 * np.arctan2(quat[3], quat[0]), yaw0, np.pi / 2)
             options = [base, base + np.pi / 2, base - np.pi / 2]
         else:
-            options = [yaw0 + a for a in np.linspace(-np.pi / 2, np.pi / 2, 9)]
+            options = [yaw0 + a for a in np.linspace(-np.pi / 3, np.pi / 3, 7)]  # keeps joint 7 off its limits
         others = [o for k, o in enumerate(env.objects) if k != task.target]
 
         def clearance(yaw: float) -> float:
@@ -134,7 +160,7 @@ class ScriptedExpert:
             return min((T._segment_distance(o.init_pos[:2], a, b) - o.spec.footprint_radius for o in others),
                        default=np.inf)
 
-        return max(options, key=lambda y: (min(clearance(y), 0.03), -abs(y - yaw0)))
+        return sorted(options, key=lambda y: (-min(clearance(y), 0.03), abs(y - yaw0)))
 
     @staticmethod
     def _carry_height(env, X, pX) -> float:
@@ -174,8 +200,7 @@ class ScriptedExpert:
         best, best_d = None, np.inf
         for a in np.linspace(-np.pi, np.pi, 24, endpoint=False):
             q = pY[:2] + r * np.array([np.cos(a), np.sin(a)])
-            if not (WORKSPACE_X[0] - 0.04 <= q[0] <= WORKSPACE_X[1] + 0.04 and
-                    WORKSPACE_Y[0] - 0.04 <= q[1] <= WORKSPACE_Y[1] + 0.04):
+            if not (WORKSPACE_X[0] <= q[0] <= WORKSPACE_X[1] and WORKSPACE_Y[0] <= q[1] <= WORKSPACE_Y[1]):
                 continue
             if any(np.linalg.norm(q - o.init_pos[:2]) < o.spec.footprint_radius + (
                     T.HAND_HALF_WIDTH if o.spec.half_height > TALL else X.spec.footprint_radius + 0.02)
@@ -190,11 +215,10 @@ class ScriptedExpert:
         return np.array([best[0], best[1], max(z, MIN_GRASP_Z + RELEASE_CLEARANCE)])
 
     @staticmethod
-    def _push(env, task, X, pX, yaw0) -> list[Keyframe]:
+    def _push(env, task, X, pX, yaw) -> list[Keyframe]:
+        # Fingers close along the hand's y axis; ``yaw`` (from ``_yaw_options``) puts that axis
+        # perpendicular to u, so the closed fingers are a paddle as wide as the pads.
         u = np.array([*T.DIRECTIONS[task.direction], 0.0])
-        # Fingers close along the hand's y axis; a hand y axis perpendicular to u makes the closed
-        # fingers a paddle as wide as the pads, facing the push direction.
-        yaw = _wrap_near(float(np.arctan2(u[1], u[0])), yaw0, np.pi)
         r = X.spec.footprint_radius if X.spec.category is not Category.BLOCK else X.spec.size[0]
         start = pX - u * (r + PUSH_BACKOFF)
         start[2] = PUSH_Z

@@ -46,7 +46,9 @@ class ExecutorConfig:
     gripper_time: float = GRIPPER_TIME
     settle_time: float = SETTLE_TIME
     max_duration: float = 30.0  # [s] a plan longer than this is refused
-    ik: IKConfig = field(default_factory=IKConfig)
+    # Solve every waypoint sequentially from the previous one (stride 1): the executor runs one path and
+    # wants the most continuous joint path; the batched checker may use larger strides for speed.
+    ik: IKConfig = field(default_factory=lambda: IKConfig(keyframe_stride=1))
 
     def __post_init__(self):
         for name in ("control_dt", "gripper_time", "max_duration"):
@@ -108,15 +110,17 @@ class Executor:
                               f"{ik.rot_err[t_bad]:.4f} rad)" if t_bad is not None else
                               f"IK branch flip: joint jump {ik.max_joint_jump:.3f} rad at waypoint {ik.jump_index}")
             return None, report
-        g = x[:, GRIPPER]
+        # The timed path starts at q_start (where the robot is), then crosses every IK solution.
+        q_path = np.vstack([self.robot.validate_q(q_start, name="q_start"), ik.q])  # (T + 1, nq)
+        g = np.concatenate([x[:1, GRIPPER], x[:, GRIPPER]])  # (T + 1,)
         dt = cfg.control_dt
-        qs, qds, gs = [ik.q[:1]], [np.zeros((1, ik.q.shape[1]))], [g[:1]]
+        qs, qds, gs = [q_path[:1]], [np.zeros((1, q_path.shape[1]))], [g[:1]]
         limits_ok = True
         i = 0
-        T = len(x)
+        T = len(q_path)
         while i < T - 1:
             if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold
-                seg = time_parameterize(ik.q[i: i + 2], self.robot, dt=dt)
+                seg = time_parameterize(q_path[i: i + 2], self.robot, dt=dt)
                 if seg.result != TimingResult.OK:
                     report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                     return None, report
@@ -131,7 +135,7 @@ class Executor:
             j = i + 1
             while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:
                 j += 1
-            seg = time_parameterize(ik.q[i: j + 1], self.robot, dt=dt)
+            seg = time_parameterize(q_path[i: j + 1], self.robot, dt=dt)
             if seg.result != TimingResult.OK:
                 report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                 return None, report

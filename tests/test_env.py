@@ -48,7 +48,7 @@ def test_observation_and_action_spaces(env):
     assert env.action_space.shape == (8,)
     assert env.metadata["render_fps"] == 50
     frame = env.render()
-    assert frame.shape == (360, 480, 3) and frame.std() > 10  # not blank
+    assert frame.shape == (240, 320, 3) and frame.std() > 10  # not blank
     assert obs["pixels"].std() > 10
 
 

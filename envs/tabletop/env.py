@@ -51,8 +51,8 @@ MAX_OBJECTS = 6
 MIN_OBJECTS = 3
 SLOT = 8  # floats per object slot in environment_state
 HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)  # [rad] the start pose: hand 0.49 m above the table
-WORKSPACE_X = (0.36, 0.68)  # [m] object centres are drawn here (all reachable, top-down)
-WORKSPACE_Y = (-0.28, 0.28)  # [m]
+WORKSPACE_X = (0.40, 0.68)  # [m] object centres are drawn here (all reachable, top-down)
+WORKSPACE_Y = (-0.26, 0.26)  # [m]
 CLEARANCE = 0.03  # [m] minimum gap between object footprints
 MAX_EPISODE_STEPS = 600  # 12 s at 50 Hz: the scripted expert's longest plan takes about 8 s
 STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within the room, unit quaternions)
@@ -73,7 +73,7 @@ class TabletopEnv(gym.Env):
 
     def __init__(self, *, task_family: str | None = None, n_objects: tuple[int, int] = (MIN_OBJECTS, MAX_OBJECTS),
                  control_dt: float = 0.02, image_size: tuple[int, int] = (224, 224),
-                 render_size: tuple[int, int] = (360, 480), render_mode: str = "rgb_array",
+                 render_size: tuple[int, int] = (240, 320), render_mode: str = "rgb_array",
                  template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
                  objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS):
         if task_family is not None and task_family not in T.FAMILIES:

@@ -177,8 +177,8 @@ def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -
 
 
 PUSH_REACH = 0.12  # [m] how far a pushed object's centre may travel when checking the bounds
-PUSH_BOUNDS_X = (0.34, 0.74)  # [m] the pushed object must stay in this region
-PUSH_BOUNDS_Y = (-0.34, 0.34)  # [m]
+PUSH_BOUNDS_X = (0.38, 0.72)  # [m] the pushed object must stay in this region
+PUSH_BOUNDS_Y = (-0.32, 0.32)  # [m]
 
 
 def _inside_push_bounds(xy: np.ndarray) -> bool:
