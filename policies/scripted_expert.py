@@ -18,7 +18,7 @@ import numpy as np
 
 from envs.tabletop import tasks as T
 from envs.tabletop.catalogue import Category, Shape
-from envs.tabletop.env import TabletopEnv, WORKSPACE_X, WORKSPACE_Y
+from envs.tabletop.env import WORKSPACE_X, WORKSPACE_Y, TabletopEnv
 from reranker.ik import IKConfig, solve_path_ik
 from reranker.robots import load_robot
 from reranker.trajectory import EETrajectory

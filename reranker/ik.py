@@ -160,14 +160,15 @@ def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
     keys = list(range(0, T, config.keyframe_stride))
     if keys[-1] != T - 1:
         keys.append(T - 1)
-    q_prev, q_prev2, t_prev = np.clip(q0, lo, hi), None, None
+    q_prev = np.clip(q0, lo, hi)
     for k, t in enumerate(keys):
+        # Warm start from the previous keyframe's solution. (A linear prediction from the last two
+        # keyframes saves iterations but carries the joints along the null space while the target
+        # stands still, e.g. while the gripper closes: joint 2 drifted 0.7 rad over a dwell.)
         guess = q_prev
-        if q_prev2 is not None:  # linear prediction from the last two keyframes
-            guess = np.clip(q_prev + (q_prev - q_prev2) * (t - t_prev) / (t_prev - keys[k - 2]), lo, hi)
         iters = config.max_iters_first if k == 0 else config.max_iters
         q[:, t], pos_err[:, t], rot_err[:, t] = _dls(kin, guess, R_des[:, t], p_des[:, t], iters, config, lo, hi)
-        q_prev2, q_prev, t_prev = (q_prev if k > 0 else None), q[:, t], t
+        q_prev = q[:, t]
     fill = np.setdiff1d(np.arange(T), keys)
     if fill.size:
         right = np.searchsorted(keys, fill)  # keyframe index after each filled waypoint

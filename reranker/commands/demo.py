@@ -21,10 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
     import gymnasium as gym
     import imageio.v2 as imageio
 
+    import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
     from envs.tabletop.tasks import FAMILIES
     from policies.scripted_expert import ScriptedExpert
     from reranker.executor import Executor

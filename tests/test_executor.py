@@ -1,0 +1,89 @@
+"""Executing planned end-effector trajectories: IK + Ruckig + MuJoCo, and the scripted expert."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
+from envs.tabletop.tasks import FAMILIES
+from policies.scripted_expert import ScriptedExpert, topdown_quat
+from reranker.errors import InvalidTrajectoryError
+from reranker.executor import ExecStatus, Executor
+
+
+@pytest.fixture(scope="module")
+def executor():
+    return Executor()
+
+
+@pytest.fixture(scope="module")
+def expert():
+    return ScriptedExpert()
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_scripted_expert_succeeds_without_warnings(family, executor, expert):
+    """4 consecutive seeds per family, at least 3 successes (the 100-episode rate is in BENCHMARKS.md)."""
+    env = gym.make("TabletopPanda-v0", task_family=family)
+    wins = 0
+    for seed in range(100, 104):
+        env.reset(seed=seed)
+        report = executor.execute(env, expert.plan(env).data)
+        assert report.status is ExecStatus.EXECUTED, report.message
+        d = env.unwrapped.data
+        assert np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+        assert not d.warning.number.any()
+        assert report.limits_ok
+        wins += report.success
+    assert wins >= 3
+    env.close()
+
+
+def test_plan_respects_joint_limits_and_starts_at_the_robot(executor, expert):
+    env = gym.make("TabletopPanda-v0", task_family="pick_place")
+    env.reset(seed=5)
+    q0 = env.unwrapped.joint_positions()
+    plan, report = executor.plan(expert.plan(env).data, q0)
+    np.testing.assert_allclose(plan.q[0], q0)
+    r = executor.robot
+    dt = executor.config.control_dt
+    qd_fd = np.diff(plan.q, axis=0) / dt
+    assert np.all(np.abs(qd_fd) <= r.v_max * 1.02 + 1e-6)
+    assert np.all((plan.q >= r.q_lower - 1e-9) & (plan.q <= r.q_upper + 1e-9))
+    assert plan.duration == pytest.approx((len(plan.q) - 1) * dt)
+    assert report.ik_pos_residual.max() < 1e-3 and report.ik_rot_residual.max() < 1e-2
+    # the gripper closes only while the arm is at rest
+    moving = np.abs(qd_fd).max(axis=1) > 0.05  # [rad/s]; IK re-solves of a repeated pose differ by micro-radians
+    closing = np.abs(np.diff(plan.gripper)) > 1e-9
+    assert not np.any(moving & closing)
+    env.close()
+
+
+def test_free_space_tracking_error_is_millimetric(executor):
+    env = gym.make("TabletopPanda-v0", task_family="pick_up")
+    env.reset(seed=0)
+    T_now = executor.robot.fk(env.unwrapped.joint_positions())
+    p0 = T_now.translation.copy()
+    p = p0 + np.linspace(0, 1, 20)[:, None] * np.array([0.15, 0.2, -0.1])
+    x = np.hstack([p, np.tile(topdown_quat(0.0), (20, 1)), np.zeros((20, 1))])
+    report = executor.execute(env, x)
+    assert report.status is ExecStatus.EXECUTED
+    assert report.max_tracking_error_ee < 0.01  # [m]
+    env.close()
+
+
+def test_bad_trajectories_never_reach_the_env(executor):
+    env = gym.make("TabletopPanda-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    with pytest.raises(InvalidTrajectoryError, match="non-finite"):
+        executor.execute(env, np.full((5, 8), np.nan))
+    with pytest.raises(InvalidTrajectoryError, match="shape"):
+        executor.execute(env, np.zeros((5, 7)))
+    far = np.tile(np.r_[2.0, 0.0, 0.3, topdown_quat(0.0), 0.0], (10, 1))  # 2 m away: out of reach
+    steps = u._steps
+    report = executor.execute(env, far)
+    assert report.status is ExecStatus.IK_FAILED and not report.success
+    assert "IK did not converge" in report.message
+    assert u._steps == steps  # nothing was executed
+    env.close()
