@@ -87,3 +87,20 @@ def test_bad_trajectories_never_reach_the_env(executor):
     assert "IK did not converge" in report.message
     assert u._steps == steps  # nothing was executed
     env.close()
+
+
+def test_restore_state_replays_an_execution_exactly(executor, expert):
+    """Executing from a restored state gives the same physics as executing right after reset."""
+    env = gym.make("TabletopPanda-v0", task_family="pick_place")
+    env.reset(seed=7)
+    u = env.unwrapped
+    saved = u.save_state()
+    x = expert.plan(env).data
+    first = executor.execute(env, x)
+    qpos_first = u.data.qpos.copy()
+    env.reset(seed=99)  # a different episode in between
+    u.restore_state(saved)
+    second = executor.execute(env, x)
+    assert first.success == second.success
+    np.testing.assert_allclose(u.data.qpos, qpos_first, atol=1e-9)
+    env.close()

@@ -23,6 +23,7 @@ success predicate at any time (the executor calls it after a trajectory has run)
 
 from __future__ import annotations
 
+import copy
 import os
 from dataclasses import dataclass
 
@@ -168,6 +169,20 @@ class TabletopEnv(gym.Env):
         mujoco.mj_resetData(self.model, d)
         d.qpos[self._qadr] = HOME_Q
         d.qpos[self._finger_qadr] = FINGER_OPEN
+        self._place_collisions(park=True)
+        for o in self.objects:
+            c, s = np.cos(o.init_yaw / 2), np.sin(o.init_yaw / 2)
+            self._obj_joint[o.spec.name].qpos = [*o.init_pos, c, 0, 0, s]
+        self._set_ctrl(np.asarray(HOME_Q), np.zeros(7), 0.0)
+        self._q_cmd = np.asarray(HOME_Q, dtype=float).copy()
+        mujoco.mj_forward(self.model, d)
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(self.model, d)
+        for o in self.objects:  # the resting pose after settling is the reference for "moved"
+            o.init_pos = d.xpos[self._obj_body[o.spec.name]].copy()
+
+    def _place_collisions(self, park: bool = False) -> None:
+        """Enable gravity and collisions of this episode's objects; park the others (if ``park``)."""
         active = {o.spec.name for o in self.objects}
         m = self.model
         for k, spec in enumerate(CATALOGUE):
@@ -179,18 +194,8 @@ class TabletopEnv(gym.Env):
             geoms = self._obj_geoms[spec.name]
             m.geom_contype[geoms] = 0 if parked else WORLD_CONTYPE
             m.geom_conaffinity[geoms] = 0 if parked else ALL_CONAFFINITY
-            if parked:
+            if parked and park:
                 self._obj_joint[spec.name].qpos = [PARK_X + 0.3 * k, 0.0, spec.half_height - TABLE_HEIGHT, 1, 0, 0, 0]
-        for o in self.objects:
-            c, s = np.cos(o.init_yaw / 2), np.sin(o.init_yaw / 2)
-            self._obj_joint[o.spec.name].qpos = [*o.init_pos, c, 0, 0, s]
-        self._set_ctrl(np.asarray(HOME_Q), np.zeros(7), 0.0)
-        self._q_cmd = np.asarray(HOME_Q, dtype=float).copy()
-        mujoco.mj_forward(self.model, d)
-        for _ in range(SETTLE_STEPS):
-            mujoco.mj_step(self.model, d)
-        for o in self.objects:  # the resting pose after settling is the reference for "moved"
-            o.init_pos = d.xpos[self._obj_body[o.spec.name]].copy()
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -319,6 +324,31 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)  # after mj_step, xpos lags qpos by one integration
         ok, reason = self._evaluate(timed_out)
         return Outcome(ok, reason, self.current_task.family)
+
+    def save_state(self) -> dict:
+        """Everything needed to replay from this instant: MuJoCo's full state, the command and the tracker.
+
+        ``restore_state`` of the result puts the episode back exactly (same physics, same task), so N
+        candidates can be executed from one initial state without re-sampling the scene.
+        """
+        full = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(self.model, full))
+        mujoco.mj_getState(self.model, self.data, state, full)
+        return {"mj": state, "q_cmd": self._q_cmd.copy(), "steps": self._steps,
+                "tracker": copy.deepcopy(self.tracker), "task": self.current_task,
+                "objects": copy.deepcopy(self.objects)}
+
+    def restore_state(self, saved: dict) -> None:
+        """Return to a state from ``save_state`` (of this env, in the same episode or another)."""
+        self.objects = copy.deepcopy(saved["objects"])
+        self.current_task = saved["task"]
+        self.task = self.task_description = self.current_task.instruction
+        self._place_collisions()
+        mujoco.mj_setState(self.model, self.data, saved["mj"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)
+        self._q_cmd = saved["q_cmd"].copy()
+        self._steps = saved["steps"]
+        self.tracker = copy.deepcopy(saved["tracker"])
 
     def gripper_opening(self) -> float:
         """Gripper state in [0, 1]: 0 fully open, 1 fully closed."""
