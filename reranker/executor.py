@@ -26,7 +26,7 @@ import numpy as np
 
 from reranker.ik import IKConfig, solve_path_ik
 from reranker.robots import Robot, load_robot
-from reranker.timing import TimingResult, time_parameterize
+from reranker.timing import JointLimits, TimingResult, time_parameterize
 from reranker.trajectory import GRIPPER, validate_trajectory
 
 GRIPPER_TIME = 0.5  # [s] for a full open-close stroke
@@ -46,6 +46,11 @@ class ExecutorConfig:
     gripper_time: float = GRIPPER_TIME
     settle_time: float = SETTLE_TIME
     max_duration: float = 30.0  # [s] a plan longer than this is refused
+    # Fractions of the robot's velocity / acceleration / jerk limits used for timing (MoveIt's
+    # "scaling factors"): full acceleration makes the PD servos dip ~1 cm at the end of fast descents.
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 0.5
+    jerk_scale: float = 0.5
     # Solve every waypoint sequentially from the previous one (stride 1): the executor runs one path and
     # wants the most continuous joint path; the batched checker may use larger strides for speed.
     ik: IKConfig = field(default_factory=lambda: IKConfig(keyframe_stride=1))
@@ -54,6 +59,9 @@ class ExecutorConfig:
         for name in ("control_dt", "gripper_time", "max_duration"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ExecutorConfig.{name} must be > 0; got {getattr(self, name)}")
+        for name in ("velocity_scale", "acceleration_scale", "jerk_scale"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"ExecutorConfig.{name} must be in (0, 1]; got {getattr(self, name)}")
         if self.settle_time < 0:
             raise ValueError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
 
@@ -93,6 +101,8 @@ class Executor:
     def __init__(self, robot: Robot | str = "panda", config: ExecutorConfig = ExecutorConfig()):
         self.robot = load_robot(robot)
         self.config = config
+        self.limits = JointLimits(self.robot.v_max * config.velocity_scale, self.robot.a_max * config.acceleration_scale,
+                                  self.robot.j_max * config.jerk_scale)
 
     def plan(self, trajectory: np.ndarray, q_start: np.ndarray) -> tuple[JointPlan | None, ExecutionReport]:
         """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails."""
@@ -120,7 +130,7 @@ class Executor:
         T = len(q_path)
         while i < T - 1:
             if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold
-                seg = time_parameterize(q_path[i: i + 2], self.robot, dt=dt)
+                seg = time_parameterize(q_path[i: i + 2], self.limits, dt=dt)
                 if seg.result != TimingResult.OK:
                     report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                     return None, report
@@ -135,7 +145,7 @@ class Executor:
             j = i + 1
             while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:
                 j += 1
-            seg = time_parameterize(q_path[i: j + 1], self.robot, dt=dt)
+            seg = time_parameterize(q_path[i: j + 1], self.limits, dt=dt)
             if seg.result != TimingResult.OK:
                 report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                 return None, report

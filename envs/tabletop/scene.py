@@ -58,7 +58,9 @@ ARMATURE = 0.1  # [kg m^2] reflected rotor inertia, MuJoCo Menagerie's Panda val
 JOINT_DAMPING = 1.0  # [N m s / rad]
 MAX_TORQUE_FACTOR = 1.0
 PAD_FRICTION = (1.5, 0.02, 0.002)  # sliding, torsional, rolling
-OBJECT_FRICTION = (1.0, 0.01, 0.001)
+# Sliding friction 0.7 (plastic or wood on wood). At 1.0 a 4.4 cm block pushed at its centre height
+# is exactly at the tipping limit (push height / half-width = 1 / mu).
+OBJECT_FRICTION = (0.7, 0.01, 0.001)
 PHYSICS_TIMESTEP = 0.002  # [s]
 WALL_LIFT = 0.002  # [m] receptacle walls stop this far above the table, so only their floor touches it
 
@@ -194,7 +196,7 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], pos=[0, 0, -TABLE_HEIGHT],
                 material="floor", contype=WORLD_CONTYPE, conaffinity=ALL_CONAFFINITY)
     wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(TABLE_HALF),
-                pos=[TABLE_CENTRE_X, 0, -TABLE_HALF[2]], rgba=[0.62, 0.50, 0.38, 1], friction=[1.0, 0.01, 0.001],
+                pos=[TABLE_CENTRE_X, 0, -TABLE_HALF[2]], rgba=[0.62, 0.50, 0.38, 1], friction=list(OBJECT_FRICTION),
                 contype=WORLD_CONTYPE, conaffinity=ALL_CONAFFINITY)
     for sx in (-1, 1):
         for sy in (-1, 1):
