@@ -217,9 +217,9 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     return spec
 
 
-HEAD_POS = (-0.22, 0.30, 1.05)  # [m] in the base frame
-HEAD_TARGET = (0.50, -0.04, 0.0)  # [m]
-HEAD_FOVY = 50.0  # [deg]
+HEAD_POS = (0.05, 0.55, 1.00)  # [m] in the base frame
+HEAD_TARGET = (0.55, -0.05, 0.0)  # [m]
+HEAD_FOVY = 55.0  # [deg]
 
 
 def _look_at_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
