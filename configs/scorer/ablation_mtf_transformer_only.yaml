@@ -1,0 +1,4 @@
+# Table 3 (iii) transformer only
+base: default.yaml
+model:
+  mtf: {use_s4: false, use_transformer: true}

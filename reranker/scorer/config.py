@@ -1,0 +1,299 @@
+"""Typed configs of the PMAP scorer (model, encoders, data, training) and their YAML loading.
+
+The defaults are the paper's settings (Table 1: M = 2, N = 4, d' = 512, Adam(0.9, 0.98), lr 1e-5,
+batch 64, 50 epochs). Every ablation of Tables 3-5 is a config value, not a code edit:
+
+=================================== ==========================================================
+paper                               config
+=================================== ==========================================================
+Table 3 (i)   S4 + transformer      ``model.mtf.use_s4: true,  model.mtf.use_transformer: true``
+Table 3 (ii)  S4 only               ``model.mtf.use_s4: true,  model.mtf.use_transformer: false``
+Table 3 (iii) transformer only      ``model.mtf.use_s4: false, model.mtf.use_transformer: true``
+Table 3 (iv)  fully connected       ``model.mtf.use_s4: false, model.mtf.use_transformer: false``
+Table 4 (ii)  no trj-img attention  ``model.tci.traj_image_cross_attention: false``
+Table 5 (i)   (txt,img),(trj,it)    ``model.tci.ordering: txt-img/trj-it``
+Table 5 (ii)  (trj,txt),(img,it)    ``model.tci.ordering: trj-txt/img-it``
+Table 5 (iii) (trj,img),(txt,it)    ``model.tci.ordering: trj-img/txt-it`` (default)
+=================================== ==========================================================
+
+A YAML file may name a ``base:`` file (relative to itself) whose values it overrides, so an ablation
+config is a few lines on top of ``configs/scorer/default.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from reranker.errors import InvalidInputError, UnknownNameError
+
+S4_INITS = ("s4d-lin", "s4d-inv")
+TCI_ORDERINGS = ("trj-img/txt-it", "txt-img/trj-it", "trj-txt/img-it")
+TEXT_ENCODERS = ("minilm", "stella", "sentence-transformers", "hash")
+IMAGE_ENCODERS = ("cnn", "dinov2")
+CONV_MODES = ("auto", "toeplitz", "fft")
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise InvalidInputError(msg)
+
+
+# --- model -----------------------------------------------------------------------------------------
+
+
+@dataclass
+class S4Config:
+    """The S4 module of MTF: ``n_blocks`` (N) S4D blocks over the J trajectory channels."""
+
+    n_blocks: int = 4  # N (Table 1)
+    d_state: int = 64  # H: real state size per channel (H/2 complex-conjugate modes)
+    init: str = "s4d-lin"  # S4D-Lin (A_n = -1/2 + i pi n) or S4D-Inv
+    dt_min: float = 1e-3  # log-uniform range of the learned step Delta
+    dt_max: float = 1e-1
+    d_channels: int | None = None  # None: the J trajectory channels themselves (the paper's Eq. 6)
+    conv_mode: str = "auto"  # toeplitz GEMM for T <= toeplitz_max_len, FFT beyond
+    toeplitz_max_len: int = 256
+
+    def __post_init__(self) -> None:
+        _check(self.n_blocks >= 1, f"s4.n_blocks must be >= 1; got {self.n_blocks}")
+        _check(self.d_state >= 2 and self.d_state % 2 == 0, f"s4.d_state must be even >= 2; got {self.d_state}")
+        _check(self.init in S4_INITS, f"s4.init must be one of {S4_INITS}; got {self.init!r}")
+        _check(0 < self.dt_min <= self.dt_max, f"s4 needs 0 < dt_min <= dt_max; got {self.dt_min}, {self.dt_max}")
+        _check(self.d_channels is None or self.d_channels >= 1, f"s4.d_channels must be >= 1; got {self.d_channels}")
+        _check(self.conv_mode in CONV_MODES, f"s4.conv_mode must be one of {CONV_MODES}; got {self.conv_mode!r}")
+
+
+@dataclass
+class MTFConfig:
+    """Multi-Level Trajectory Fusion: S4 over the whole trajectory, a transformer over sub-trajectories."""
+
+    use_s4: bool = True
+    use_transformer: bool = True
+    n_layers: int = 2  # M (Table 1)
+    segment_length: int = 16  # L: waypoints per sub-trajectory token
+    s4: S4Config = field(default_factory=S4Config)
+
+    def __post_init__(self) -> None:
+        _check(self.n_layers >= 1, f"mtf.n_layers must be >= 1; got {self.n_layers}")
+        _check(self.segment_length >= 1, f"mtf.segment_length must be >= 1; got {self.segment_length}")
+
+
+@dataclass
+class TCIConfig:
+    """Trimodal Cross-Integration: two transformer decoders and a linear classifier."""
+
+    traj_image_cross_attention: bool = True  # Table 4: Eq. 8 on/off
+    ordering: str = "trj-img/txt-it"  # Table 5: (queries, keys) of Eq. 8 / Eq. 9
+    decoder_self_attention: bool = True  # a decoder layer's self-attention over its queries
+
+    def __post_init__(self) -> None:
+        _check(self.ordering in TCI_ORDERINGS, f"tci.ordering must be one of {TCI_ORDERINGS}; got {self.ordering!r}")
+        _check(
+            self.traj_image_cross_attention or self.ordering == TCI_ORDERINGS[0],
+            "tci.traj_image_cross_attention: false (Table 4) is defined for the default ordering "
+            f"{TCI_ORDERINGS[0]!r} only; got ordering {self.ordering!r}",
+        )
+
+
+@dataclass
+class EncoderConfig:
+    """Which text and image encoders produce ``h_txt`` and ``h_img`` (see ``encoders.py``)."""
+
+    text: str = "minilm"  # minilm (offline default), stella, sentence-transformers, hash (tests)
+    text_path: str | None = None  # local directory or HF-cache repo id (stella, sentence-transformers)
+    max_text_tokens: int = 32
+    image: str = "cnn"  # cnn (trained with the scorer, offline default) or dinov2 (frozen)
+    image_path: str | None = None  # dinov2: local directory or HF-cache repo id
+    image_size: tuple[int, int] = (224, 224)  # (H, W) of the uint8 RGB HWC input image
+    cnn_channels: tuple[int, ...] = (32, 64, 128, 256)  # one stride-2 conv per entry
+    hash_dim: int = 64  # the "hash" test text encoder's width
+    cache_dir: str | None = None  # disk cache of frozen encoders' features; None: memory only
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(int(s) for s in self.image_size)  # type: ignore[assignment]
+        self.cnn_channels = tuple(int(c) for c in self.cnn_channels)
+        if self.text not in TEXT_ENCODERS:
+            raise UnknownNameError(f"encoders.text must be one of {TEXT_ENCODERS}; got {self.text!r}")
+        if self.image not in IMAGE_ENCODERS:
+            raise UnknownNameError(f"encoders.image must be one of {IMAGE_ENCODERS}; got {self.image!r}")
+        _check(
+            len(self.image_size) == 2 and min(self.image_size) >= 8,
+            f"encoders.image_size must be (H, W) >= 8; got {self.image_size}",
+        )
+        _check(self.max_text_tokens >= 2, f"encoders.max_text_tokens must be >= 2; got {self.max_text_tokens}")
+        stride = 2 ** len(self.cnn_channels)
+        _check(
+            self.image != "cnn" or all(s % stride == 0 for s in self.image_size),
+            f"encoders.image_size {self.image_size} must be divisible by 2**len(cnn_channels) = {stride}",
+        )
+        _check(
+            self.text not in ("stella", "sentence-transformers") or self.text_path is not None,
+            f"encoders.text={self.text!r} needs encoders.text_path (a local directory or a cached repo id)",
+        )
+        _check(
+            self.image != "dinov2" or self.image_path is not None,
+            "encoders.image='dinov2' needs encoders.image_path (a local directory or a cached repo id)",
+        )
+
+
+@dataclass
+class ModelConfig:
+    """The PMAP network: widths shared by MTF and TCI, plus the module configs."""
+
+    d_model: int = 512  # d' (Table 1)
+    n_heads: int = 8
+    d_ff: int = 1024  # feed-forward width of every transformer layer (not given in the paper)
+    dropout: float = 0.1
+    n_classes: int = 2  # p = softmax(W_o h_itl + b_o) over {hallucinated, aligned}
+    mtf: MTFConfig = field(default_factory=MTFConfig)
+    tci: TCIConfig = field(default_factory=TCIConfig)
+
+    def __post_init__(self) -> None:
+        _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
+        _check(self.d_ff >= 1, f"d_ff must be >= 1; got {self.d_ff}")
+        _check(0.0 <= self.dropout < 1.0, f"dropout must lie in [0, 1); got {self.dropout}")
+        _check(self.n_classes == 2, f"the scorer is a 2-way classifier; got n_classes={self.n_classes}")
+
+
+# --- data and training ---------------------------------------------------------------------------------
+
+
+@dataclass
+class DataConfig:
+    """Where the CLI gets its splits: ``synthetic`` or ``package.module:factory`` (see ``data.py``)."""
+
+    source: str = "synthetic"
+    options: dict[str, Any] = field(default_factory=dict)  # keyword arguments of the factory
+    train_split: str = "train"
+    val_split: str = "val"
+    test_split: str = "test"
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (Table 1) and the training loop's bookkeeping."""
+
+    lr: float = 1e-5
+    betas: tuple[float, float] = (0.9, 0.98)
+    weight_decay: float = 0.0
+    batch_size: int = 64
+    epochs: int = 50
+    grad_clip: float | None = 1.0
+    lr_schedule: str = "constant"  # the paper's; "cosine" decays to 0 over the run (after warmup_steps)
+    warmup_steps: int = 0
+    val_every_epochs: int = 1  # periodic validation; model selection keeps the best val accuracy
+    seed: int = 0
+    num_workers: int = 0
+    eval_batch_size: int = 256
+
+    def __post_init__(self) -> None:
+        self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
+        _check(self.lr > 0, f"train.lr must be > 0; got {self.lr}")
+        _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), f"train.betas invalid: {self.betas}")
+        _check(self.batch_size >= 1 and self.epochs >= 1, f"batch_size/epochs must be >= 1; got {self.batch_size}, {self.epochs}")
+        _check(self.lr_schedule in LR_SCHEDULES, f"train.lr_schedule must be one of {LR_SCHEDULES}; got {self.lr_schedule!r}")
+        _check(self.val_every_epochs >= 1, f"train.val_every_epochs must be >= 1; got {self.val_every_epochs}")
+
+
+@dataclass
+class ScorerConfig:
+    """Everything a checkpoint needs to be rebuilt: model, encoders; plus data and training settings."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def architecture_dict(self) -> dict[str, Any]:
+        """The part of the config that determines the weights (checked when a checkpoint loads)."""
+        d = to_dict(self)
+        enc = d["encoders"]
+        enc.pop("cache_dir")
+        return {"model": d["model"], "encoders": enc}
+
+
+# --- (de)serialisation ------------------------------------------------------------------------------
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A JSON-compatible dict (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
+    """Build dataclass ``cls`` from a nested dict; unknown keys raise with the valid names."""
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"config section '{where or cls.__name__}' must be a mapping; got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise InvalidInputError(
+            f"unknown key(s) {unknown} in config section '{where or cls.__name__}'; valid keys: {sorted(names)}"
+        )
+    kwargs = {}
+    for key, value in data.items():
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            kwargs[key] = from_dict(hint, value, where=f"{where}.{key}".lstrip("."))
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise InvalidInputError(f"config section '{where or cls.__name__}': {e}") from e
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    path = path.resolve()
+    if path in seen:
+        raise InvalidInputError(f"config 'base:' cycle: {' -> '.join(str(p) for p in (*seen, path))}")
+    if not path.is_file():
+        raise InvalidInputError(f"config file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise InvalidInputError(f"config file {path} is not valid YAML: {e}") from e
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"config file {path} must hold a mapping at top level")
+    base = data.pop("base", None)
+    if base is not None:
+        data = _deep_merge(_read_yaml(path.parent / base, (*seen, path)), data)
+    return data
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ScorerConfig:
+    """Read a YAML config (following ``base:``), apply nested ``overrides``, validate, return it."""
+    data = _read_yaml(Path(path))
+    if overrides:
+        data = _deep_merge(data, overrides)
+    return from_dict(ScorerConfig, data)
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``model.mtf.use_s4=false`` -> ``{"model": {"mtf": {"use_s4": False}}}`` (value parsed as YAML)."""
+    if "=" not in text:
+        raise InvalidInputError(f"override {text!r} must look like section.key=value")
+    key, value = text.split("=", 1)
+    out: dict[str, Any] = {}
+    node = out
+    parts = key.strip().split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = yaml.safe_load(value)
+    return out

@@ -1,0 +1,181 @@
+"""Evaluation of the scorer: metrics, prediction over a dataset, per-family error analysis, multi-seed runs.
+
+Metrics (``compute_metrics``) at the decision threshold 0.5 on p(aligned): accuracy, precision,
+recall, F1, ROC-AUC (the Mann-Whitney U statistic, ties counted 1/2), the expected calibration error
+(ECE: 15 equal-width bins of the predicted class's confidence, weighted ``|accuracy - confidence|``),
+and the confusion matrix TP / TN / FP / FN with positive = aligned (the paper's Sec. 6.4 counts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from reranker.scorer.data import PMAPDataset, collate
+from reranker.scorer.encoders import FeatureExtractor
+
+ECE_BINS = 15
+
+# The paper's Table 6 error categories, as ``metadata["failure_family"]`` values where a dataset has them.
+TABLE6_CATEGORIES = ("object_grounding", "action_comprehension", "referring_expression", "partial_visibility",
+                     "annotation")
+
+
+@dataclass
+class Metrics:
+    n: int
+    accuracy: float
+    precision: float
+    recall: float
+    f1: float
+    roc_auc: float
+    ece: float
+    tp: int
+    tn: int
+    fp: int
+    fn: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """P(score of a random positive > score of a random negative), ties 1/2 (NaN if one class is absent)."""
+    labels, scores = np.asarray(labels), np.asarray(scores, dtype=np.float64)
+    n_pos, n_neg = int((labels == 1).sum()), int((labels == 0).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores))
+    s = scores[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    return float((ranks[labels == 1].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+def expected_calibration_error(labels: np.ndarray, probs: np.ndarray, n_bins: int = ECE_BINS) -> float:
+    """``sum_b |B_b|/n * |acc(B_b) - conf(B_b)|`` over bins of the predicted class's confidence."""
+    labels, probs = np.asarray(labels), np.asarray(probs, dtype=np.float64)
+    pred = (probs >= 0.5).astype(int)
+    conf = np.where(pred == 1, probs, 1.0 - probs)  # in [0.5, 1]
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    ece = 0.0
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (conf > lo) & (conf <= hi)
+        if sel.any():
+            ece += sel.mean() * abs((pred[sel] == labels[sel]).mean() - conf[sel].mean())
+    return float(ece)
+
+
+def compute_metrics(labels: Sequence[int], probs: Sequence[float], threshold: float = 0.5) -> Metrics:
+    y = np.asarray(labels, dtype=int)
+    p = np.asarray(probs, dtype=np.float64)
+    pred = (p >= threshold).astype(int)
+    tp, tn = int(((pred == 1) & (y == 1)).sum()), int(((pred == 0) & (y == 0)).sum())
+    fp, fn = int(((pred == 1) & (y == 0)).sum()), int(((pred == 0) & (y == 1)).sum())
+    n = len(y)
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return Metrics(n, (tp + tn) / n if n else float("nan"), precision, recall, f1, roc_auc(y, p),
+                   expected_calibration_error(y, p), tp, tn, fp, fn)
+
+
+@torch.no_grad()
+def predict(model: torch.nn.Module, dataset: PMAPDataset, extractor: FeatureExtractor, *, image_size,
+            batch_size: int = 256, indices: Sequence[int] | None = None, device: torch.device | str = "cpu"):
+    """p(aligned), labels and metadata of ``dataset`` (or of ``indices`` of it), in order."""
+    was_training = model.training
+    model.eval()
+    idx = list(range(len(dataset))) if indices is None else list(indices)
+    probs, labels, metadata = [], [], []
+    for start in range(0, len(idx), batch_size):
+        batch = collate([dataset[i] for i in idx[start : start + batch_size]], image_size)
+        txt, txt_mask = extractor.text(batch.instructions)
+        img = extractor.image(batch.images)
+        logits = model(img.to(device), txt.to(device), txt_mask.to(device), batch.trajectories.to(device),
+                       batch.lengths.to(device))
+        probs.append(torch.softmax(logits.float(), -1)[:, 1].cpu())
+        labels.append(batch.labels)
+        metadata += batch.metadata
+    model.train(was_training)
+    if not idx:
+        return np.zeros(0), np.zeros(0, dtype=int), []
+    return torch.cat(probs).numpy(), torch.cat(labels).numpy(), metadata
+
+
+def per_family_accuracy(labels: Sequence[int], probs: Sequence[float], metadata: Sequence[dict[str, str]],
+                        key: str = "failure_family") -> dict[str, dict[str, float]]:
+    """Accuracy (and count) per value of ``metadata[key]`` (e.g. ``failure_family`` or ``task_family``)."""
+    groups: dict[str, list[int]] = defaultdict(list)
+    for i, m in enumerate(metadata):
+        groups[str(m.get(key, "unknown"))].append(i)
+    y, pred = np.asarray(labels), (np.asarray(probs) >= 0.5).astype(int)
+    return {g: {"n": len(ix), "accuracy": float((pred[ix] == y[ix]).mean())} for g, ix in sorted(groups.items())}
+
+
+def error_breakdown(labels, probs, metadata, key: str = "failure_family") -> dict[str, int]:
+    """Number of wrong predictions per ``metadata[key]`` value (the paper's Table 6 layout)."""
+    y, pred = np.asarray(labels), (np.asarray(probs) >= 0.5).astype(int)
+    out: dict[str, int] = defaultdict(int)
+    for i in np.flatnonzero(pred != y):
+        out[str(metadata[i].get(key, "unknown"))] += 1
+    return dict(sorted(out.items()))
+
+
+def evaluate_checkpoint(checkpoint: str | Path, dataset: PMAPDataset, *, family_key: str | None = "failure_family",
+                        cache_dir: str | Path | None = None, batch_size: int = 256) -> dict[str, Any]:
+    """Metrics (and the per-family accuracy when the data carries ``family_key``) of a checkpoint."""
+    from reranker.scorer.model import PMAPScorer
+
+    scorer = PMAPScorer.from_checkpoint(checkpoint, cache_dir=cache_dir)
+    probs, labels, metadata = predict(scorer.model, dataset, scorer.extractor, image_size=scorer.image_size,
+                                      batch_size=batch_size, device=scorer.device)
+    out: dict[str, Any] = {"metrics": compute_metrics(labels, probs).as_dict()}
+    if family_key and any(family_key in m for m in metadata):
+        out["per_family"] = per_family_accuracy(labels, probs, metadata, family_key)
+        out["errors_per_family"] = error_breakdown(labels, probs, metadata, family_key)
+    return out
+
+
+def summarize_seeds(results: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Mean and sample standard deviation (ddof = 1) of every metric over seeds."""
+    keys = [k for k in results[0] if isinstance(results[0][k], (int, float))]
+    out = {}
+    for k in keys:
+        v = np.array([r[k] for r in results], dtype=np.float64)
+        out[k] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0}
+    return out
+
+
+def multiseed(cfg, train_ds: PMAPDataset, val_ds: PMAPDataset, test_ds: PMAPDataset, out_dir: str | Path,
+              seeds: Sequence[int] = (0, 1, 2, 3, 4), *, progress: bool = True, log=print) -> dict[str, Any]:
+    """Train once per seed (model selection on val), evaluate each best model on test; mean +- std (Table 2)."""
+    from reranker.scorer.train import train
+
+    out_dir = Path(out_dir)
+    runs = []
+    for seed in seeds:
+        run_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=int(seed)))
+        result = train(run_cfg, train_ds, val_ds, out_dir / f"seed{seed}", progress=progress, log=log)
+        ev = evaluate_checkpoint(result.best_dir, test_ds)
+        runs.append({"seed": int(seed), **ev["metrics"]})
+        log(f"seed {seed}: test accuracy {ev['metrics']['accuracy'] * 100:.1f}%")
+    summary = {"runs": runs, "summary": summarize_seeds([{k: v for k, v in r.items() if k != "seed"} for r in runs])}
+    (out_dir / "multiseed.json").write_text(json.dumps(summary, indent=2) + "\n")
+    acc = summary["summary"]["accuracy"]
+    log(f"accuracy over {len(runs)} seeds: {acc['mean'] * 100:.1f} +- {acc['std'] * 100:.2f} %")
+    return summary

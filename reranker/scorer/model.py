@@ -1,0 +1,194 @@
+"""The PMAP network (MTF + TCI) and the scorer that turns one decision's inputs into p(aligned).
+
+``PMAPModel`` is a pure ``nn.Module`` on tensors:
+
+- ``encode_context(image, txt_tokens, txt_mask)`` -> ``TCIContext``: the image and text side (the trained
+  CNN if configured, the projections to d', and the keys/values/queries over them), computed **once**
+  per decision;
+- ``score_candidates(ctx, x_trj, lengths)`` -> logits (N, 2): the per-candidate trajectory branch
+  (MTF, then TCI against the shared context, broadcast from batch 1 to N);
+- ``forward(image, txt_tokens, txt_mask, x_trj, lengths)``: training, one context per sample;
+- ``score(...)``: one image + one instruction with N candidates -> p(aligned) (N,).
+
+``image`` is either raw uint8 (B, H, W, 3) (with the trained CNN encoder) or a frozen encoder's
+features (B, P, D). ``PMAPScorer`` adds the encoders, the feature cache and input validation on
+numpy inputs, and loads from a checkpoint.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from reranker.errors import InvalidInputError
+from reranker.scorer.config import ScorerConfig
+from reranker.scorer.data import pad_trajectories, validate_image
+from reranker.scorer.encoders import (
+    ConvImageEncoder,
+    FeatureCache,
+    FeatureExtractor,
+    build_frozen_image_encoder,
+    build_text_encoder,
+)
+from reranker.scorer.mtf import MTF
+from reranker.scorer.tci import TCI, TCIContext
+from reranker.trajectory import J, as_batch
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Widths and token counts of the encoders' features (part of a checkpoint's identity)."""
+
+    text_dim: int
+    image_dim: int
+    n_image_tokens: int
+    text_encoder: str  # encoder names (with weight fingerprints)
+    image_encoder: str
+
+
+STD_FLOOR = 0.1
+
+
+def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
+    """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
+    H, W = enc.image_size
+    rows = max(1, round((n_tokens * H / W) ** 0.5))
+    cols = n_tokens // rows
+    if rows * cols != n_tokens:
+        rows, cols = 1, n_tokens
+    r, c = torch.meshgrid(torch.arange(rows, dtype=torch.float32), torch.arange(cols, dtype=torch.float32), indexing="ij")
+    from reranker.scorer.layers import sinusoidal_positions
+
+    half = d // 2
+    pr = sinusoidal_positions(rows, half)[r.long().flatten()]  # (P, d/2)
+    pc = sinusoidal_positions(cols, d - half)[c.long().flatten()]  # (P, d/2)
+    return torch.cat([pr, pc], 1)  # (P, d)
+
+
+def init_weights(module: nn.Module, generator: torch.Generator) -> None:
+    """LeCun-normal linear/conv weights (std = fan_in^-1/2, truncated at 2 std), zero biases, explicit generator."""
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d)):
+            std = m.weight[0].numel() ** -0.5
+            nn.init.trunc_normal_(m.weight, std=std, a=-2 * std, b=2 * std, generator=generator)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
+class PMAPModel(nn.Module):
+    def __init__(self, cfg: ScorerConfig, spec: FeatureSpec, seed: int = 0) -> None:
+        super().__init__()
+        self.cfg, self.spec = cfg, spec
+        g = torch.Generator().manual_seed(seed)
+        d = cfg.model.d_model
+        self.image_encoder = ConvImageEncoder(cfg.encoders) if cfg.encoders.image == "cnn" else None
+        self.img_proj = nn.Linear(spec.image_dim, d)
+        self.img_pos = nn.Parameter(torch.zeros(spec.n_image_tokens, d))  # learned positions of image tokens
+        self.img_norm = nn.LayerNorm(d)
+        self.txt_proj = nn.Linear(spec.text_dim, d)
+        self.txt_norm = nn.LayerNorm(d)
+        self.register_buffer("traj_mean", torch.zeros(J))  # (J,) input normalisation, set from training data
+        self.register_buffer("traj_std", torch.ones(J))  # (J,)
+        self.mtf = MTF(cfg.model, J, g)
+        self.tci = TCI(cfg.model)
+        init_weights(self, g)
+        with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
+            self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
+
+    def set_trajectory_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Per-dimension ``(x - mean) / std`` applied to every trajectory (std floored at ``STD_FLOOR``)."""
+        self.traj_mean.copy_(mean)
+        self.traj_std.copy_(std.clamp(min=STD_FLOOR))
+
+    # -- the shared (image, text) side --
+    def encode_context(self, image: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor) -> TCIContext:
+        """``image`` uint8 (B, H, W, 3) or features (B, P, D); text (B, S, D_txt), (B, S) -> context."""
+        feats = self.image_encoder(image) if self.image_encoder is not None else image  # (B, P, D_img)
+        return self.context_from_features(feats, txt_tokens, txt_mask)
+
+    def context_from_features(self, feats: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor) -> TCIContext:
+        """The context from image-encoder features (B, P, D_img) (after the CNN, or a frozen encoder's)."""
+        if feats.shape[1:] != (self.spec.n_image_tokens, self.spec.image_dim):
+            raise InvalidInputError(
+                f"image features must be (B, {self.spec.n_image_tokens}, {self.spec.image_dim}); got {tuple(feats.shape)}"
+            )
+        h_img = self.img_norm(self.img_proj(feats) + self.img_pos)  # (B, P, d')
+        h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
+        return self.tci.prepare(h_img, h_txt, txt_mask)
+
+    # -- the per-candidate side --
+    def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """``x_trj`` (N, T_max, J), ``lengths`` (N,) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
+        x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
+        h_trj, seg_mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
+        return self.tci(ctx, h_trj, seg_mask)  # (N, 2)
+
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
+        return self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
+
+    def score(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
+        """One decision: image (1, ...) and text (1, S, D) shared by N candidates -> p(aligned) (N,)."""
+        if image.shape[0] != 1 or txt_tokens.shape[0] != 1:
+            raise InvalidInputError("score() takes one image and one instruction (batch 1) with N candidates")
+        logits = self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
+        return torch.softmax(logits, -1)[:, 1]  # (N,)
+
+
+def feature_spec(cfg: ScorerConfig, extractor: FeatureExtractor) -> FeatureSpec:
+    if extractor.image_encoder is None:
+        cnn = ConvImageEncoder(cfg.encoders)
+        image_dim, n_tok, image_name = cnn.dim, cnn.num_tokens, cnn.name
+    else:
+        enc = extractor.image_encoder
+        image_dim, n_tok, image_name = enc.dim, enc.num_tokens, enc.name
+    return FeatureSpec(extractor.text_encoder.dim, image_dim, n_tok, extractor.text_encoder.name, image_name)
+
+
+def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None) -> FeatureExtractor:
+    """The encoders of ``cfg`` with a feature cache (``cache_dir`` or ``cfg.encoders.cache_dir``)."""
+    cache = FeatureCache(cache_dir if cache_dir is not None else cfg.encoders.cache_dir)
+    return FeatureExtractor(build_text_encoder(cfg.encoders), build_frozen_image_encoder(cfg.encoders), cache)
+
+
+class PMAPScorer:
+    """Scores N candidate trajectories for one (image, instruction): the public inference API."""
+
+    def __init__(self, model: PMAPModel, extractor: FeatureExtractor, device: str | torch.device = "cpu") -> None:
+        self.model = model.to(device).eval()
+        self.extractor = extractor
+        self.device = torch.device(device)
+        self.image_size = model.cfg.encoders.image_size
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None) -> PMAPScorer:
+        from reranker.scorer.checkpoint import load_model
+
+        cfg, model_state = load_model(path)
+        extractor = build_extractor(cfg, cache_dir)
+        model = model_state(feature_spec(cfg, extractor))
+        return cls(model, extractor, device)
+
+    def context(self, image: np.ndarray, instruction: str) -> TCIContext:
+        """The shared side of one decision, reusable across calls of ``score_with_context``."""
+        img = torch.from_numpy(validate_image(image, self.image_size))[None]  # (1, H, W, 3)
+        txt, txt_mask = self.extractor.text([instruction])  # (1, S, D), (1, S)
+        with torch.inference_mode():
+            return self.model.encode_context(
+                self.extractor.image(img).to(self.device), txt.to(self.device), txt_mask.to(self.device)
+            )
+
+    def score_with_context(self, ctx: TCIContext, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        x, lengths = pad_trajectories(as_batch(candidates))  # (N, T_max, 8), (N,)
+        with torch.inference_mode():
+            logits = self.model.score_candidates(ctx, x.to(self.device), lengths.to(self.device))
+        return torch.softmax(logits.float(), -1)[:, 1].cpu().numpy()  # (N,)
+
+    def score(self, image: np.ndarray, instruction: str, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+        """p(aligned) for each candidate: ``image`` uint8 (H, W, 3), ``candidates`` N trajectories (T_i, 8)."""
+        return self.score_with_context(self.context(image, instruction), candidates)

@@ -1,0 +1,157 @@
+"""Training of the PMAP scorer on any ``PMAPDataset``, single- or multi-process through ``accelerate``.
+
+Run as a library (``train(cfg, train_ds, val_ds, out_dir)``), through ``reranker scorer-train``, or under
+``accelerate launch [--cpu] --num_processes K -m reranker.cli scorer-train ...``: the same code runs on
+one or more GPUs or CPU processes; ``cfg.train.batch_size`` is the *global* batch, split over processes.
+
+Per epoch: a permutation of the training set from ``Generator(seed, epoch)`` (so a resumed run sees the
+same order), sharded over processes; cross-entropy on the 2-way logits (Eq. 10); Adam with the paper's
+betas. Every ``val_every_epochs`` epochs the validation split is scored (sharded, then gathered) and the
+model with the best validation accuracy is kept in ``out_dir/best``; ``out_dir/last`` (weights,
+optimiser, RNG, epoch) is written after every epoch and is what ``resume=True`` continues from.
+Randomness: model init and data order use explicit generators; dropout draws from torch's global RNG
+inside ``torch.random.fork_rng``, seeded per run and process, so the caller's RNG state is untouched.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from reranker.errors import InvalidInputError
+from reranker.scorer.checkpoint import load_model, load_train_state, save_checkpoint
+from reranker.scorer.config import ScorerConfig
+from reranker.scorer.data import PMAPDataset, collate
+from reranker.scorer.encoders import FeatureExtractor
+from reranker.scorer.evaluate import compute_metrics, predict
+from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+
+@dataclass
+class TrainResult:
+    best_dir: Path
+    last_dir: Path
+    best_val_accuracy: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def lr_factor(t, step: int, total_steps: int) -> float:
+    """Multiplier of ``t.lr`` at ``step``: constant (the paper), or linear warmup then cosine decay."""
+    if t.warmup_steps and step < t.warmup_steps:
+        return (step + 1) / t.warmup_steps
+    if t.lr_schedule == "constant":
+        return 1.0
+    progress = (step - t.warmup_steps) / max(1, total_steps - t.warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-dimension mean and std (J,) over the waypoints of up to ``max_samples`` training samples."""
+    from reranker.scorer.data import as_sample
+
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(ds), generator=g)[:max_samples].tolist()
+    x = torch.cat([torch.as_tensor(np.asarray(as_sample(ds[i]).trajectory, dtype=np.float32)) for i in idx])  # (sum T, J)
+    return x.mean(0), x.std(0)
+
+
+def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
+    from accelerate.utils import gather_object
+
+    rank, world = accelerator.process_index, accelerator.num_processes
+    idx = list(range(rank, len(val_ds), world))
+    probs, labels, _ = predict(accelerator.unwrap_model(model), val_ds, extractor, image_size=cfg.encoders.image_size,
+                               batch_size=cfg.train.eval_batch_size, indices=idx, device=accelerator.device)
+    rows = gather_object([(i, float(p), int(y)) for i, p, y in zip(idx, probs, labels, strict=True)])
+    rows = sorted(set(rows))
+    return compute_metrics([r[2] for r in rows], [r[1] for r in rows]).as_dict()
+
+
+def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir: str | Path, *,
+          resume: bool = False, extractor: FeatureExtractor | None = None, progress: bool = True,
+          log=print) -> TrainResult:
+    """Train, validate, checkpoint; see the module docstring. Returns where the best and last models are."""
+    from accelerate import Accelerator
+
+    if len(train_ds) == 0 or len(val_ds) == 0:
+        raise InvalidInputError(f"training needs non-empty splits; got train={len(train_ds)}, val={len(val_ds)}")
+    accelerator = Accelerator()
+    rank, world, is_main = accelerator.process_index, accelerator.num_processes, accelerator.is_main_process
+    t = cfg.train
+    if t.batch_size % world:
+        raise InvalidInputError(f"train.batch_size {t.batch_size} must be divisible by the {world} processes")
+    out_dir = Path(out_dir)
+    best_dir, last_dir = out_dir / "best", out_dir / "last"
+    extractor = extractor or build_extractor(cfg)
+    spec = feature_spec(cfg, extractor)
+    log_ = log if is_main else (lambda *a, **k: None)
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(t.seed * 1000 + rank)
+        model = PMAPModel(cfg, spec, seed=t.seed)
+        model.set_trajectory_normalization(*trajectory_statistics(train_ds, seed=t.seed))
+        optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+        start_epoch, step, best, history = 0, 0, -1.0, []
+        if resume and (last_dir / "model.safetensors").is_file():
+            _, build = load_model(last_dir, expected=cfg)
+            model = build(spec)
+            optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+            state, rng = load_train_state(last_dir, optimizer)
+            start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
+            torch.set_rng_state(rng)
+            log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
+        n_local = len(train_ds) // world
+        total_steps = t.epochs * -(-n_local // (t.batch_size // world))
+        model, optimizer = accelerator.prepare(model, optimizer)
+        for epoch in range(start_epoch, t.epochs):
+            model.train()
+            perm = torch.randperm(len(train_ds), generator=torch.Generator().manual_seed(t.seed * 100003 + epoch))
+            shard = perm[rank::world][:n_local].tolist()  # equal shard sizes keep DDP in step
+            local_bs = t.batch_size // world
+            losses, t0 = [], time.perf_counter()
+            bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}", disable=not (progress and is_main),
+                       leave=False)
+            for start in bar:
+                batch = collate([train_ds[i] for i in shard[start : start + local_bs]], cfg.encoders.image_size)
+                txt, txt_mask = extractor.text(batch.instructions)
+                img = extractor.image(batch.images)
+                dev = accelerator.device
+                logits = model(img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev))
+                loss = F.cross_entropy(logits, batch.labels.to(dev))
+                accelerator.backward(loss)
+                if t.grad_clip:
+                    accelerator.clip_grad_norm_(model.parameters(), t.grad_clip)
+                for group in optimizer.param_groups:
+                    group["lr"] = t.lr * lr_factor(t, step, total_steps)
+                optimizer.step()
+                optimizer.zero_grad(set_to_none=True)
+                step += 1
+                losses.append(loss.item())
+                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+            row: dict[str, Any] = {"epoch": epoch + 1, "step": step, "train_loss": float(np.mean(losses)),
+                                   "epoch_time_s": time.perf_counter() - t0}
+            if (epoch + 1) % t.val_every_epochs == 0 or epoch + 1 == t.epochs:
+                val = _validate(model, val_ds, extractor, cfg, accelerator)
+                row.update({f"val_{k}": v for k, v in val.items() if k in ("accuracy", "roc_auc", "ece")})
+                if is_main and val["accuracy"] > best:
+                    best = val["accuracy"]
+                    save_checkpoint(best_dir, accelerator.unwrap_model(model), cfg)
+            history.append(row)
+            log_(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}))
+            if is_main:
+                save_checkpoint(last_dir, accelerator.unwrap_model(model), cfg, optimizer=optimizer,
+                                train_state={"epoch": epoch + 1, "step": step, "best_val_accuracy": best,
+                                             "history": history})
+            accelerator.wait_for_everyone()
+    if is_main:
+        (out_dir / "history.json").write_text(json.dumps(history, indent=2) + "\n")
+    return TrainResult(best_dir, last_dir, best, history)

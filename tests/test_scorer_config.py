@@ -1,0 +1,54 @@
+"""Configs: the default YAML is the paper's Table 1; ablations are config values; bad configs are refused."""
+
+from __future__ import annotations
+
+import pytest
+
+from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.scorer.config import ScorerConfig, load_config, parse_override, to_dict
+
+from .test_scorer_helpers import CONFIGS
+
+
+def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
+    cfg = load_config(CONFIGS / "default.yaml")
+    default = to_dict(ScorerConfig())
+    assert {k: v for k, v in to_dict(cfg).items() if k != "data"} == {k: v for k, v in default.items() if k != "data"}
+    assert (cfg.model.mtf.n_layers, cfg.model.mtf.s4.n_blocks, cfg.model.d_model) == (2, 4, 512)  # M, N, d'
+    t = cfg.train
+    assert (t.lr, t.betas, t.batch_size, t.epochs) == (1e-5, (0.9, 0.98), 64, 50)
+
+
+@pytest.mark.parametrize("name,check", [
+    ("ablation_mtf_s4_only", lambda c: c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
+    ("ablation_mtf_transformer_only", lambda c: not c.model.mtf.use_s4 and c.model.mtf.use_transformer),
+    ("ablation_mtf_fc", lambda c: not c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
+    ("ablation_tci_no_traj_image", lambda c: not c.model.tci.traj_image_cross_attention),
+    ("ablation_order_txt_img", lambda c: c.model.tci.ordering == "txt-img/trj-it"),
+    ("ablation_order_trj_txt", lambda c: c.model.tci.ordering == "trj-txt/img-it"),
+])
+def test_ablation_configs(name, check) -> None:
+    cfg = load_config(CONFIGS / f"{name}.yaml")
+    assert check(cfg)
+    assert cfg.model.d_model == 512 and cfg.train.lr == 1e-5  # everything else from the base
+
+
+def test_unknown_keys_and_bad_values_are_refused(tmp_path) -> None:
+    (tmp_path / "a.yaml").write_text("model: {d_modle: 3}\n")
+    with pytest.raises(InvalidInputError, match=r"d_modle.*valid keys"):
+        load_config(tmp_path / "a.yaml")
+    (tmp_path / "b.yaml").write_text("model: {d_model: 30, n_heads: 8}\n")
+    with pytest.raises(InvalidInputError, match="divisible"):
+        load_config(tmp_path / "b.yaml")
+    (tmp_path / "c.yaml").write_text("encoders: {text: bert}\n")
+    with pytest.raises(UnknownNameError, match="minilm"):
+        load_config(tmp_path / "c.yaml")
+    (tmp_path / "d.yaml").write_text("base: d.yaml\n")
+    with pytest.raises(InvalidInputError, match="cycle"):
+        load_config(tmp_path / "d.yaml")
+
+
+def test_overrides() -> None:
+    assert parse_override("model.mtf.use_s4=false") == {"model": {"mtf": {"use_s4": False}}}
+    cfg = load_config(CONFIGS / "default.yaml", {"train": {"epochs": 3}})
+    assert cfg.train.epochs == 3

@@ -1,0 +1,51 @@
+"""Metrics against hand-computed values and naive references; per-family accuracy; seed summaries."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from reranker.scorer.evaluate import (
+    compute_metrics,
+    error_breakdown,
+    expected_calibration_error,
+    per_family_accuracy,
+    roc_auc,
+    summarize_seeds,
+)
+
+
+def test_confusion_matrix_and_rates() -> None:
+    m = compute_metrics([1, 1, 0, 0, 1], [0.9, 0.2, 0.7, 0.1, 0.6])
+    assert (m.tp, m.tn, m.fp, m.fn) == (2, 1, 1, 1)
+    assert m.accuracy == pytest.approx(3 / 5) and m.precision == pytest.approx(2 / 3) and m.recall == pytest.approx(2 / 3)
+
+
+def test_roc_auc_matches_pairwise_definition() -> None:
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 2, 60)
+    s = np.round(rng.uniform(size=60), 1)  # many ties
+    pos, neg = s[y == 1], s[y == 0]
+    ref = np.mean([1.0 if a > b else 0.5 if a == b else 0.0 for a, b in itertools.product(pos, neg)])
+    assert roc_auc(y, s) == pytest.approx(ref)
+    assert np.isnan(roc_auc([1, 1], [0.2, 0.3]))
+
+
+def test_ece() -> None:
+    assert expected_calibration_error([1, 0], [1.0, 0.0]) == pytest.approx(0.0)
+    # all predicted aligned with confidence 0.8, half right: |0.5 - 0.8| = 0.3
+    assert expected_calibration_error([1, 0, 1, 0], [0.8] * 4) == pytest.approx(0.3)
+
+
+def test_per_family() -> None:
+    meta = [{"failure_family": f} for f in ("none", "object_grounding", "object_grounding", "none")]
+    out = per_family_accuracy([1, 0, 0, 1], [0.9, 0.8, 0.1, 0.7], meta)
+    assert out == {"none": {"n": 2, "accuracy": 1.0}, "object_grounding": {"n": 2, "accuracy": 0.5}}
+    assert error_breakdown([1, 0, 0, 1], [0.9, 0.8, 0.1, 0.7], meta) == {"object_grounding": 1}
+
+
+def test_seed_summary() -> None:
+    s = summarize_seeds([{"accuracy": 0.8}, {"accuracy": 0.82}, {"accuracy": 0.78}])
+    assert s["accuracy"]["mean"] == pytest.approx(0.8) and s["accuracy"]["std"] == pytest.approx(0.02)
