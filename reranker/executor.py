@@ -104,24 +104,41 @@ class Executor:
         self.limits = JointLimits(self.robot.v_max * config.velocity_scale, self.robot.a_max * config.acceleration_scale,
                                   self.robot.j_max * config.jerk_scale)
 
-    def plan(self, trajectory: np.ndarray, q_start: np.ndarray) -> tuple[JointPlan | None, ExecutionReport]:
-        """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails."""
+    def plan(self, trajectory: np.ndarray, q_start: np.ndarray, *,
+             q_path: np.ndarray | None = None) -> tuple[JointPlan | None, ExecutionReport]:
+        """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails.
+
+        ``q_path`` (T, nq): a joint path already solved and verified for this trajectory (the
+        feasibility checker's ``FeasibilityReport.q_path``); it is timed as is, so the robot executes
+        exactly the path that was checked.
+        """
         x = validate_trajectory(trajectory)
         cfg = self.config
+        q0 = self.robot.validate_q(q_start, name="q_start")
         t0 = time.perf_counter()
-        ik = solve_path_ik(self.robot, x, q_start, config=cfg.ik)
+        if q_path is None:
+            ik = solve_path_ik(self.robot, x, q0, config=cfg.ik)
+            report = ExecutionReport(ExecStatus.EXECUTED, ik.pos_err, ik.rot_err)
+            if not (ik.converged and ik.jump_ok):
+                report.status = ExecStatus.IK_FAILED
+                t_bad = ik.first_failure
+                report.message = (f"IK did not converge at waypoint {t_bad} (error {ik.pos_err[t_bad]:.4f} m, "
+                                  f"{ik.rot_err[t_bad]:.4f} rad)" if t_bad is not None else
+                                  f"IK branch flip: joint jump {ik.max_joint_jump:.3f} rad at waypoint {ik.jump_index}")
+                report.timings["ik"] = time.perf_counter() - t0
+                return None, report
+            q_ik = ik.q
+        else:
+            q_ik = np.asarray(q_path, dtype=np.float64)
+            if q_ik.shape != (len(x), self.robot.nq) or not np.isfinite(q_ik).all():
+                raise ValueError(f"q_path must be finite with shape (T, nq) = {(len(x), self.robot.nq)}; "
+                                 f"got {q_ik.shape}")
+            unknown = np.full(len(x), np.nan)  # residuals are the checker's (FeasibilityReport.ik_pos_err)
+            report = ExecutionReport(ExecStatus.EXECUTED, unknown, unknown.copy())
         t1 = time.perf_counter()
-        report = ExecutionReport(ExecStatus.EXECUTED, ik.pos_err, ik.rot_err)
         report.timings["ik"] = t1 - t0
-        if not (ik.converged and ik.jump_ok):
-            report.status = ExecStatus.IK_FAILED
-            t_bad = ik.first_failure
-            report.message = (f"IK did not converge at waypoint {t_bad} (error {ik.pos_err[t_bad]:.4f} m, "
-                              f"{ik.rot_err[t_bad]:.4f} rad)" if t_bad is not None else
-                              f"IK branch flip: joint jump {ik.max_joint_jump:.3f} rad at waypoint {ik.jump_index}")
-            return None, report
         # The timed path starts at q_start (where the robot is), then crosses every IK solution.
-        q_path = np.vstack([self.robot.validate_q(q_start, name="q_start"), ik.q])  # (T + 1, nq)
+        q_path = np.vstack([q0, q_ik])  # (T + 1, nq)
         g = np.concatenate([x[:1, GRIPPER], x[:, GRIPPER]])  # (T + 1,)
         dt = cfg.control_dt
         qs, qds, gs = [q_path[:1]], [np.zeros((1, q_path.shape[1]))], [g[:1]]
@@ -163,20 +180,19 @@ class Executor:
         report.plan, report.duration, report.limits_ok = plan, plan.duration, plan.limits_ok
         return plan, report
 
-    def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0) -> ExecutionReport:
+    def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0,
+                q_path: np.ndarray | None = None) -> ExecutionReport:
         """Plan ``trajectory`` from the env's current joint positions and run it.
 
-        ``record_every`` > 0 renders ``env.render()`` every that many control steps into
+        ``q_path``: see ``plan``. ``record_every`` > 0 renders ``env.render()`` every that many control steps into
         ``report.frames`` (for videos); 0 renders nothing, which is several times faster.
         """
         env = env.unwrapped
         if abs(env.control_dt - self.config.control_dt) > 1e-12:
             raise ValueError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
-        plan, report = self.plan(trajectory, env.joint_positions())
-        if plan is None:
-            out = env.outcome()
+        plan, report = self.plan(trajectory, env.joint_positions(), q_path=q_path)
+        if plan is None:  # never sent to the robot
             report.success, report.failure_reason = False, "infeasible"
-            del out
             return report
         t0 = time.perf_counter()
         err_q = err_p = 0.0

@@ -1,0 +1,242 @@
+"""``reranker.select(image, text, candidates)``: pick the best of N candidate trajectories.
+
+The decision, for one image and one instruction:
+
+1. **feasibility** (``reranker.feasibility``): every candidate is checked from the start
+   configuration (IK, branch flips, joint limits, self and table collision, manipulability, speed);
+2. **alignment** (``reranker.scorer``): the PMAP scorer gives each candidate p(aligned), with the
+   image and text side computed once; probabilities are calibrated by temperature scaling
+   ``p_cal = sigmoid(logit(p) / T)`` (``T`` fitted on the validation split, stored with the model);
+3. **ranking**: each candidate's score is a sum of named terms,
+   ``total = log p_cal + feasibility`` with ``feasibility = 0`` (feasible) or ``-inf`` (not), so an
+   infeasible candidate can never win; ties (within ``tie_tolerance``) go to the larger collision margin,
+   then the lower index;
+4. **abstention**: when no candidate is feasible, or the best calibrated probability is below
+   ``threshold``, the result abstains with the reason and no trajectory;
+5. **timing**: only the winner is time-parameterised with Ruckig (``Executor.plan``). A winner whose
+   timing fails is dropped and the next one is tried, so nothing that failed a check is returned.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from reranker.errors import CheckpointError, InvalidInputError
+from reranker.trajectory import as_batch
+
+MAX_TEXT_CHARS = 1000
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "default"
+CALIBRATION_FILE = "calibration.json"
+
+
+class AbstainReason(str, Enum):
+    NO_FEASIBLE = "no_feasible_candidate"
+    BELOW_THRESHOLD = "no_candidate_above_threshold"
+    TIMING_FAILED = "timing_failed_for_every_candidate"
+
+
+@dataclass(frozen=True)
+class SelectConfig:
+    """Policy of the decision: thresholds, ties and which stages run."""
+
+    threshold: float = 0.5  # abstain when the best calibrated p(aligned) is below this
+    abstain: bool = True  # False: always return the best feasible candidate
+    feasibility: bool = True  # False: skip the filter (an ablation); infeasible winners then fail timing
+    temperature: float = 1.0  # calibration; overwritten by the checkpoint's calibration.json
+    tie_tolerance: float = 1e-6  # totals closer than this are ties
+
+    def __post_init__(self):
+        if not 0.0 <= self.threshold <= 1.0:
+            raise InvalidInputError(f"SelectConfig.threshold must be in [0, 1]; got {self.threshold}")
+        if not self.temperature > 0:
+            raise InvalidInputError(f"SelectConfig.temperature must be > 0; got {self.temperature}")
+        if self.tie_tolerance < 0:
+            raise InvalidInputError(f"SelectConfig.tie_tolerance must be >= 0; got {self.tie_tolerance}")
+
+
+@dataclass(frozen=True)
+class CandidateScore:
+    """Why a candidate ranks where it does: ``total == sum(terms.values())``."""
+
+    index: int
+    p_aligned: float  # calibrated scorer probability
+    p_raw: float  # before calibration
+    feasible: bool
+    reasons: tuple[str, ...]  # feasibility Reason names, empty when feasible
+    margins: dict[str, float]  # collision distance [m], joint-limit distance [rad], manipulability
+    terms: dict[str, float]
+    total: float
+
+
+@dataclass
+class SelectionResult:
+    index: int | None  # the chosen candidate, None when abstaining
+    trajectory: np.ndarray | None  # (T, 8)
+    abstained: bool
+    abstain_reason: AbstainReason | None
+    scores: list[CandidateScore]
+    plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
+    timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
+
+    @property
+    def n_infeasible(self) -> int:
+        return sum(not s.feasible for s in self.scores)
+
+
+def validate_image(image) -> np.ndarray:
+    """An RGB image, uint8 (H, W, 3); anything else is refused with what was wrong."""
+    if not isinstance(image, np.ndarray):
+        raise InvalidInputError(f"image must be a numpy uint8 array (H, W, 3); got {type(image).__name__}")
+    if image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 8:
+        raise InvalidInputError(f"image must have shape (H, W, 3) with H, W >= 8 (RGB, HWC); got {image.shape}")
+    if image.dtype != np.uint8:
+        raise InvalidInputError(f"image must be uint8 in [0, 255]; got dtype {image.dtype}")
+    return image
+
+
+def validate_text(text) -> str:
+    if not isinstance(text, str):
+        raise InvalidInputError(f"text must be a str; got {type(text).__name__}")
+    if not text.strip():
+        raise InvalidInputError("text is empty; pass the instruction, e.g. 'put the coke can in the bowl'")
+    if len(text) > MAX_TEXT_CHARS:
+        raise InvalidInputError(f"text has {len(text)} characters; at most {MAX_TEXT_CHARS} are accepted")
+    return text
+
+
+def calibrate(p: np.ndarray, temperature: float) -> np.ndarray:
+    """Temperature scaling of a 2-way softmax: ``sigmoid(logit(p) / T)``."""
+    p = np.clip(np.asarray(p, dtype=np.float64), 1e-12, 1 - 1e-12)
+    return 1.0 / (1.0 + np.exp(-np.log(p / (1 - p)) / temperature))
+
+
+class Reranker:
+    """Loads the scorer, its encoders and the robot once; ``select`` makes one decision."""
+
+    def __init__(self, scorer, *, robot="panda", scene=None, config: SelectConfig = SelectConfig()):
+        from reranker.executor import Executor
+        from reranker.feasibility import FeasibilityChecker
+
+        self.scorer = scorer
+        self.config = config
+        self.checker = FeasibilityChecker(robot, scene)
+        self.robot = self.checker.robot
+        self.executor = Executor(self.robot)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
+                        config: SelectConfig | None = None, device: str = "cpu") -> Reranker:
+        """A reranker on the scorer checkpoint at ``path`` (default: the model shipped with the project)."""
+        import json
+
+        from reranker.scorer.model import PMAPScorer
+
+        path = Path(path)
+        if not (path / "model.safetensors").is_file():
+            raise CheckpointError(
+                f"no scorer checkpoint at {path} (expected model.safetensors there); train one with "
+                "`reranker train --config configs/scorer/default.yaml` or pass from_pretrained(path)")
+        scorer = PMAPScorer.from_checkpoint(path, device=device)
+        cfg = config or SelectConfig()
+        cal = path / CALIBRATION_FILE
+        if config is None and cal.is_file():
+            cfg = SelectConfig(temperature=float(json.loads(cal.read_text())["temperature"]))
+        return cls(scorer, robot=robot, scene=scene, config=cfg)
+
+    def _resize(self, image: np.ndarray) -> np.ndarray:
+        """Resize to the scorer's input size (bilinear, antialiased), as a processor would."""
+        h, w = self.scorer.image_size
+        if image.shape[:2] == (h, w):
+            return image
+        import torch
+        import torch.nn.functional as F
+
+        x = torch.from_numpy(image).permute(2, 0, 1)[None].float()
+        y = F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+        return y[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+    def select(self, image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | None = None,
+               time_winner: bool = True) -> SelectionResult:
+        cfg = self.config
+        image, text = validate_image(image), validate_text(text)
+        cands = as_batch(candidates)
+        q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
+        timings = {}
+        t0 = time.perf_counter()
+        if cfg.feasibility:
+            reports = self.checker.check(cands, q0)
+        else:
+            reports = [None] * len(cands)
+        t1 = time.perf_counter()
+        p_raw = self.scorer.score(self._resize(image), text, cands)  # (N,)
+        t2 = time.perf_counter()
+        timings["feasibility"], timings["scoring"] = t1 - t0, t2 - t1
+        p_cal = calibrate(p_raw, cfg.temperature)
+        scores = []
+        for i, (p, pr, rep) in enumerate(zip(p_cal, p_raw, reports, strict=True)):
+            feasible = True if rep is None else bool(rep.feasible)
+            terms = {"log_p_aligned": float(np.log(p)), "feasibility": 0.0 if feasible else float("-inf")}
+            margins = {} if rep is None else {k: float(v) for k, v in _margins(rep).items()}
+            reasons = () if rep is None else tuple(r.name for r in rep.reasons)
+            scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
+                                         float(sum(terms.values()))))
+        order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
+        result = SelectionResult(None, None, True, None, scores, timings=timings)
+        feasible_order = [i for i in order if scores[i].feasible]
+        if not feasible_order:
+            result.abstain_reason = AbstainReason.NO_FEASIBLE
+            return result
+        if cfg.abstain and scores[feasible_order[0]].p_aligned < cfg.threshold:
+            result.abstain_reason = AbstainReason.BELOW_THRESHOLD
+            return result
+        t3 = time.perf_counter()
+        for i in feasible_order:
+            plan = None
+            if time_winner:
+                plan, _ = self.executor.plan(cands[i], q0, q_path=None if reports[i] is None else reports[i].q_path)
+                if plan is None:
+                    continue
+            result.index, result.trajectory, result.plan = i, cands[i], plan
+            result.abstained, result.abstain_reason = False, None
+            break
+        else:
+            result.abstain_reason = AbstainReason.TIMING_FAILED
+        timings["timing"] = time.perf_counter() - t3
+        return result
+
+
+def _margins(report) -> dict[str, float]:
+    m = report.margins
+    if isinstance(m, dict):
+        return m
+    import dataclasses
+
+    return dataclasses.asdict(m)
+
+
+def _rank_key(s: CandidateScore, tol: float):
+    """Best first: higher total (quantised by ``tol``), then larger collision margin, then lower index."""
+    total = s.total if np.isfinite(s.total) else -np.inf
+    q = np.floor(total / tol) if tol > 0 and np.isfinite(total) else total
+    margin = next((v for k, v in s.margins.items() if "collision" in k), 0.0)
+    return (-q, -margin, s.index)
+
+
+@functools.cache
+def _default_reranker(checkpoint: str, robot: str) -> Reranker:
+    return Reranker.from_pretrained(checkpoint, robot=robot)
+
+
+def select(image: np.ndarray, text: str, candidates, *, robot: str = "panda", q_start: np.ndarray | None = None,
+           checkpoint: str | Path = DEFAULT_CHECKPOINT, config: SelectConfig | None = None) -> SelectionResult:
+    """One decision with a cached ``Reranker`` for (checkpoint, robot); see the module docstring."""
+    rr = _default_reranker(str(checkpoint), robot)
+    if config is not None:
+        rr = Reranker(rr.scorer, robot=rr.robot, config=config)
+    return rr.select(image, text, candidates, q_start=q_start)

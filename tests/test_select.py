@@ -1,0 +1,103 @@
+"""``reranker.select``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention, bad input."""
+
+import envs  # noqa: F401
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from policies.scripted_expert import ScriptedExpert, topdown_quat
+from reranker.errors import CheckpointError, InvalidInputError, InvalidTrajectoryError
+from reranker.select import AbstainReason, Reranker, SelectConfig, calibrate
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from reranker.scorer.checkpoint import save_checkpoint
+    from reranker.scorer.config import load_config
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    d = tmp_path_factory.mktemp("scorer")
+    cfg = load_config("configs/scorer/tiny.yaml")
+    model = PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "cache")), seed=0)
+    return save_checkpoint(d / "ckpt", model, cfg)
+
+
+@pytest.fixture(scope="module")
+def decision():
+    env = gym.make("TabletopPanda-PickPlace-v0")
+    obs, info = env.reset(seed=3)
+    good = ScriptedExpert().plan(env).data
+    far = np.tile(np.r_[2.0, 0.0, 0.3, topdown_quat(0.0), 0.0], (good.shape[0], 1))  # out of reach
+    through_table = good.copy()
+    through_table[:, 2] -= 0.08  # the grasp goes 8 cm into the table
+    env.close()
+    return obs["pixels"], info["task"], [far, good, through_table, good.copy()]
+
+
+def test_select_picks_a_feasible_candidate_and_times_it(checkpoint, decision):
+    image, text, cands = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
+    res = rr.select(image, text, cands)
+    assert not res.abstained and res.index in (1, 3)
+    assert res.n_infeasible == 2
+    assert not res.scores[0].feasible and "IK_FAILED" in res.scores[0].reasons
+    assert not res.scores[2].feasible and "SCENE_COLLISION" in res.scores[2].reasons
+    np.testing.assert_array_equal(res.trajectory, cands[res.index])
+    assert res.plan is not None and res.plan.limits_ok and res.plan.duration > 1.0
+    # identical candidates 1 and 3 tie: the lower index wins
+    assert res.index == 1
+    for s in res.scores:
+        assert s.total == pytest.approx(sum(s.terms.values())) or (s.total == -np.inf and not s.feasible)
+        assert 0.0 < s.p_aligned < 1.0
+    assert set(res.timings) >= {"feasibility", "scoring", "timing"}
+
+
+def test_abstains_when_nothing_is_feasible(checkpoint, decision):
+    image, text, cands = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
+    res = rr.select(image, text, [cands[0], cands[2]])
+    assert res.abstained and res.abstain_reason is AbstainReason.NO_FEASIBLE
+    assert res.index is None and res.trajectory is None and res.plan is None
+
+
+def test_abstains_below_threshold_and_not_when_abstention_is_off(checkpoint, decision):
+    image, text, cands = decision
+    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0)).select(image, text, cands)
+    assert res.abstained and res.abstain_reason is AbstainReason.BELOW_THRESHOLD
+    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0, abstain=False)).select(
+        image, text, cands)
+    assert not res.abstained and res.scores[res.index].feasible
+
+
+def test_calibration_is_monotone_temperature_scaling():
+    p = np.array([0.1, 0.5, 0.9])
+    np.testing.assert_allclose(calibrate(p, 1.0), p)
+    hot = calibrate(p, 2.0)
+    assert hot[1] == pytest.approx(0.5) and 0.1 < hot[0] < 0.5 < hot[2] < 0.9
+
+
+def test_bad_inputs_get_clear_errors(checkpoint, decision):
+    image, text, cands = decision
+    rr = Reranker.from_pretrained(checkpoint)
+    with pytest.raises(InvalidInputError, match=r"shape \(H, W, 3\)"):
+        rr.select(image[..., 0], text, cands)
+    with pytest.raises(InvalidInputError, match="uint8"):
+        rr.select(image.astype(np.float32), text, cands)
+    with pytest.raises(InvalidInputError, match="text is empty"):
+        rr.select(image, "  ", cands)
+    with pytest.raises(InvalidInputError, match="at most 1000"):
+        rr.select(image, "x" * 1001, cands)
+    with pytest.raises(InvalidTrajectoryError, match="empty"):
+        rr.select(image, text, [])
+    with pytest.raises(InvalidTrajectoryError, match=r"candidates\[1\]"):
+        rr.select(image, text, [cands[1], cands[1][:, :7]])
+    bad = cands[1].copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(InvalidTrajectoryError, match="non-finite"):
+        rr.select(image, text, [bad])
+    with pytest.raises(InvalidInputError, match="q_start"):
+        rr.select(image, text, cands, q_start=np.zeros(6))
+    with pytest.raises(CheckpointError, match="no scorer checkpoint"):
+        Reranker.from_pretrained(checkpoint.parent / "missing")
+    with pytest.raises(InvalidInputError, match="threshold"):
+        SelectConfig(threshold=1.5)
