@@ -3,7 +3,13 @@
 Import is cheap: heavy submodules (torch, MuJoCo, Pinocchio) load on first use.
 """
 
-from reranker.trajectory import EETrajectory, validate_trajectory
+import os
+
+# Headless MuJoCo rendering on the CPU (Mesa's software EGL). MuJoCo reads this when it is first
+# imported, so every package of the project sets it before any of its modules imports mujoco.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from reranker.trajectory import EETrajectory, validate_trajectory  # noqa: E402
 
 __all__ = ["EETrajectory", "validate_trajectory"]
 __version__ = "0.1.0"

@@ -35,7 +35,9 @@ def _machine() -> str:
     except (OSError, StopIteration):
         name = platform.processor() or "unknown CPU"
     import os
-    return f"{name}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    load = os.getloadavg()[0]
+    return (f"{name}, {os.cpu_count()} cores, Python {platform.python_version()}; load average {load:.1f} "
+            f"during the run (above ~1 other jobs shared the cores and inflate times)")
 
 
 def expert_eval(args: argparse.Namespace) -> int:
