@@ -82,6 +82,7 @@ class SelectionResult:
     abstain_reason: AbstainReason | None
     scores: list[CandidateScore]
     plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
+    feasibility: list = field(default_factory=list)  # FeasibilityReport per candidate (None when skipped)
     timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
 
     @property
@@ -187,7 +188,7 @@ class Reranker:
             scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
                                          float(sum(terms.values()))))
         order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
-        result = SelectionResult(None, None, True, None, scores, timings=timings)
+        result = SelectionResult(None, None, True, None, scores, timings=timings, feasibility=list(reports))
         feasible_order = [i for i in order if scores[i].feasible]
         if not feasible_order:
             result.abstain_reason = AbstainReason.NO_FEASIBLE

@@ -1,7 +1,12 @@
-"""``reranker demo``: run seeded episodes with the scripted expert through IK + Ruckig in the env.
+"""``reranker demo``: the main job, the whole pipeline on a few seeded episodes.
 
-For each episode it saves the egocentric image (PNG) and an overview video (MP4), and prints the
-task family, instruction, success, failure reason and the time of each stage.
+For each episode: N candidates from the VLA-like sampler, the feasibility filter, the PMAP scorer,
+Ruckig timing of the winner and its execution. It saves the egocentric image with every candidate
+drawn on it (projected with the camera model, coloured by calibrated p(aligned), infeasible ones
+grey and crossed, the winner outlined), a video of the execution, and prints one line per episode:
+instruction, N, infeasible count, the chosen candidate's probability, the outcome and the stage times.
+
+``--expert`` runs the scripted expert alone instead (the foundation's demo).
 """
 
 from __future__ import annotations
@@ -17,10 +22,58 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")
     p.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
     p.add_argument("--video-fps", type=int, default=25, help="frames per second of the saved videos")
+    p.add_argument("--n", type=int, default=16, help="candidates per decision (default 16)")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="scorer checkpoint directory (default: the model shipped with the project)")
+    p.add_argument("--expert", action="store_true", help="run the scripted expert alone (no reranking)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.episodes < 1 or args.n < 1:
+        raise SystemExit(f"--episodes and --n must be >= 1; got {args.episodes}, {args.n}")
+    return run_expert(args) if args.expert else run_pipeline(args)
+
+
+def run_pipeline(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    import imageio.v2 as imageio
+
+    import envs  # noqa: F401
+    from policies.vla_sampler import VLALikeSampler
+    from reranker.pipeline import Pipeline
+    from reranker.select import DEFAULT_CHECKPOINT, Reranker
+    from reranker.viz import draw_candidates
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    reranker = Reranker.from_pretrained(args.checkpoint or DEFAULT_CHECKPOINT)
+    pipe = Pipeline(VLALikeSampler(), reranker)
+    env = gym.make("TabletopPanda-v0")
+    every = max(1, int(round(1.0 / env.unwrapped.control_dt / args.video_fps)))
+    wins = 0
+    for i in range(args.episodes):
+        seed = args.seed + i
+        d = pipe.run(env, seed, args.n, "reranker", record_every=every)
+        res, sel, report = d.result, d.selection, d.report
+        stem = args.out / f"episode_{i:02d}_seed{seed}"
+        sel_image = draw_candidates(d.image, env, [c.trajectory for c in d.candidates],
+                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index)
+        imageio.imwrite(stem.with_name(stem.name + "_candidates.png"), sel_image)
+        if report is not None and report.frames:
+            imageio.mimwrite(stem.with_suffix(".mp4"), report.frames, fps=args.video_fps, macro_block_size=8)
+        wins += res.success
+        t = res.timings
+        p = "abstained" if res.abstained else f"p={res.p_chosen:.2f}"
+        print(f"[{i}] seed={seed} \"{res.instruction}\"  N={res.n} infeasible={res.n_infeasible}  chosen="
+              f"{res.chosen} ({res.chosen_family}, {p})  success={res.success}"
+              + ("" if res.success else f" ({res.failure_reason})")
+              + "  times [s]: " + " ".join(f"{k}={v:.3f}" for k, v in t.items()), flush=True)
+    env.close()
+    print(f"{wins}/{args.episodes} episodes succeeded; images and videos in {args.out}/")
+    return 0
+
+
+def run_expert(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import imageio.v2 as imageio
 
@@ -29,8 +82,6 @@ def run(args: argparse.Namespace) -> int:
     from policies.scripted_expert import ScriptedExpert
     from reranker.executor import Executor
 
-    if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
     args.out.mkdir(parents=True, exist_ok=True)
     executor, expert = Executor(), ScriptedExpert()
     n_ok = 0

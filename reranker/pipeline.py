@@ -1,0 +1,138 @@
+"""One decision in the loop: sample N candidates, choose one by a strategy, execute only the winner.
+
+Strategies (the selection-strategy study of the ablation scripts):
+
+- ``first``: the first candidate (no reranking);
+- ``random``: a uniformly random candidate (the control: reranking must beat it);
+- ``feasibility``: a random candidate among the feasible ones;
+- ``scorer``: the highest scorer probability, no feasibility filter;
+- ``reranker``: feasibility filter + scorer (``reranker.select``), with abstention;
+- ``oracle``: executes every candidate from the same initial state and succeeds when any does
+  (the ceiling at this N).
+
+A strategy that picks a trajectory which fails IK or timing executes nothing and fails
+(``failure_reason = "infeasible"``); an abstention executes nothing and fails (``"abstained"``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from policies.candidates import Observation
+from reranker.errors import UnknownNameError
+
+STRATEGIES = ("first", "random", "feasibility", "scorer", "reranker", "oracle")
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    strategy: str
+    task_family: str
+    instruction: str
+    n: int
+    n_infeasible: int
+    chosen: int | None
+    chosen_family: str | None
+    p_chosen: float | None
+    abstained: bool
+    success: bool
+    failure_reason: str
+    timings: dict[str, float] = field(default_factory=dict)  # [s] sampling, feasibility, scoring, timing, execution
+
+
+@dataclass
+class Decision:
+    """Everything about one decision: the summary, the candidates, the image they were chosen on."""
+
+    result: EpisodeResult
+    candidates: list  # policies.candidates.Candidate
+    image: np.ndarray  # (H, W, 3) uint8 pre-manipulation egocentric image
+    selection: object | None = None  # reranker.select.SelectionResult
+    report: object | None = None  # reranker.executor.ExecutionReport of the executed candidate
+
+
+class Pipeline:
+    """Candidate source + reranker + executor on a ``TabletopEnv``."""
+
+    def __init__(self, source, reranker, executor=None):
+        from reranker.executor import Executor
+
+        self.source = source
+        self.reranker = reranker
+        self.executor = executor or Executor(reranker.robot)
+
+    def run(self, env, seed: int, n: int, strategy: str = "reranker", *, record_every: int = 0,
+            rng: np.random.Generator | None = None):
+        """Reset ``env`` to ``seed``, decide with ``strategy`` among ``n`` candidates, execute.
+
+        Returns a ``Decision``; the candidate generator is ``rng`` or ``default_rng([seed, n])``, so
+        every strategy sees the same candidates.
+        """
+        if strategy not in STRATEGIES:
+            raise UnknownNameError(f"unknown strategy '{strategy}'; valid: {list(STRATEGIES)}")
+        u = env.unwrapped
+        obs, info = env.reset(seed=seed)
+        rng = rng if rng is not None else np.random.default_rng([seed, n])
+        t0 = time.perf_counter()
+        cands = self.source.sample(Observation(obs["pixels"], obs["agent_pos"], info["task"], u), n, rng)
+        trajs = [c.trajectory for c in cands]
+        timings = {"sampling": time.perf_counter() - t0}
+        q0 = u.joint_positions()
+        sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False) \
+            if strategy in ("reranker", "scorer", "feasibility") else None
+        if sel is not None:
+            timings.update({k: sel.timings[k] for k in ("feasibility", "scoring") if k in sel.timings})
+        n_infeasible = sel.n_infeasible if sel is not None else 0
+        pick_rng = np.random.default_rng([seed, n, 1])
+        chosen, p_chosen, abstained = None, None, False
+        if strategy == "first":
+            chosen = 0
+        elif strategy == "random":
+            chosen = int(pick_rng.integers(n))
+        elif strategy == "feasibility":
+            ok = [s.index for s in sel.scores if s.feasible]
+            chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
+        elif strategy == "scorer":
+            chosen = int(np.argmax([s.p_raw for s in sel.scores]))
+        elif strategy == "reranker":
+            abstained, chosen = sel.abstained, sel.index
+        if sel is not None and chosen is not None:
+            p_chosen = sel.scores[chosen].p_aligned
+        if strategy == "oracle":
+            return Decision(self._oracle(env, seed, n, cands, info, timings), cands, obs["pixels"])
+        report = None
+        if chosen is None:
+            success, reason = False, "abstained"
+        else:
+            t1 = time.perf_counter()
+            q_path = None
+            if strategy in ("reranker", "feasibility") and sel.feasibility[chosen] is not None:
+                q_path = sel.feasibility[chosen].q_path  # execute exactly the joint path the checker verified
+            report = self.executor.execute(env, trajs[chosen], record_every=record_every, q_path=q_path)
+            timings["timing"] = report.timings.get("timing", 0.0) + report.timings.get("ik", 0.0)
+            timings["execution"] = time.perf_counter() - t1 - timings["timing"]
+            success, reason = report.success, report.failure_reason
+        res = EpisodeResult(seed, strategy, info["task_family"], info["task"], n, n_infeasible, chosen,
+                            None if chosen is None else cands[chosen].family, p_chosen, abstained,
+                            bool(success), reason or "none", timings)
+        return Decision(res, cands, obs["pixels"], sel, report)
+
+    def _oracle(self, env, seed, n, cands, info, timings):
+        u = env.unwrapped
+        saved = u.save_state()
+        t1 = time.perf_counter()
+        chosen, reason = None, "no_candidate_succeeds"
+        for i, c in enumerate(cands):
+            u.restore_state(saved)
+            r = self.executor.execute(env, c.trajectory)
+            if r.success:
+                chosen, reason = i, "none"
+                break
+        timings["execution"] = time.perf_counter() - t1
+        return EpisodeResult(seed, "oracle", info["task_family"], info["task"], n, 0, chosen,
+                             None if chosen is None else cands[chosen].family, None, False, chosen is not None,
+                             reason, timings)
