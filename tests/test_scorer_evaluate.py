@@ -49,3 +49,17 @@ def test_per_family() -> None:
 def test_seed_summary() -> None:
     s = summarize_seeds([{"accuracy": 0.8}, {"accuracy": 0.82}, {"accuracy": 0.78}])
     assert s["accuracy"]["mean"] == pytest.approx(0.8) and s["accuracy"]["std"] == pytest.approx(0.02)
+
+
+def test_multiseed_reports_mean_and_std(tmp_path) -> None:
+    from reranker.scorer.config import load_config
+    from reranker.scorer.data import SyntheticAlignmentDataset
+    from reranker.scorer.evaluate import multiseed
+
+    from .test_scorer_helpers import TINY
+
+    cfg = load_config(TINY, {"train": {"epochs": 1, "batch_size": 16}})
+    ds = [SyntheticAlignmentDataset(n, seed=s, image_size=(32, 32)) for n, s in ((32, 0), (16, 1), (16, 2))]
+    out = multiseed(cfg, *ds, tmp_path, seeds=(0, 1), progress=False, log=lambda *a: None)
+    assert [r["seed"] for r in out["runs"]] == [0, 1] and set(out["summary"]["accuracy"]) == {"mean", "std"}
+    assert (tmp_path / "multiseed.json").is_file()

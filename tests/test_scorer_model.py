@@ -147,3 +147,25 @@ def test_every_ordering_is_a_config_value() -> None:
         TCIConfig(ordering="img-first")
     with pytest.raises(InvalidInputError):
         MTFConfig(segment_length=0)
+
+
+def test_model_score_accepts_a_mask(data) -> None:
+    scorer = _scorer(_cfg())
+    b = collate([data[i] for i in range(3)], (32, 32))
+    txt, txt_mask = scorer.extractor.text([data[0].instruction])
+    with torch.no_grad():
+        p_len = scorer.model.score(b.images[:1], txt, txt_mask, b.trajectories, b.lengths)
+        p_mask = scorer.model.score(b.images[:1], txt, txt_mask, b.trajectories, b.mask)
+        torch.testing.assert_close(p_len, p_mask)
+        with pytest.raises(InvalidInputError, match="batch 1"):
+            scorer.model.score(b.images, txt.expand(3, -1, -1), txt_mask.expand(3, -1), b.trajectories, b.mask)
+        with pytest.raises(InvalidInputError, match=r"\(N, T_max, 8\)"):
+            scorer.model.score(b.images[:1], txt, txt_mask, b.trajectories[..., :7], b.lengths)
+
+
+def test_benchmark_runs_on_the_tiny_config() -> None:
+    from reranker.scorer.bench import NS, bench_config
+
+    rows = bench_config(load_config(TINY), repeats=1)
+    assert [r["N"] for r in rows] == list(NS) and all(r["ms"] > 0 and r["gflop"] > 0 for r in rows)
+    assert rows[-1]["gflop"] > rows[0]["gflop"] * 32  # FLOPs grow with N: nothing per-candidate is shared by mistake

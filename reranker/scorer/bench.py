@@ -31,6 +31,21 @@ MINILM_DIM = 384
 PAPER_MS_PER_SAMPLE = 0.34  # RTX 4090, excluding feature extraction
 
 
+NOTES = [
+    "## Notes", "",
+    "- The candidates' branch is batched: MTF and TCI run as GEMMs over the N x S trajectory tokens, against image and "
+    "text keys/values (and the text queries' self-attention) computed once per decision; at inference the S4 kernel "
+    "and its Toeplitz matrix are cached, so S4 costs one (N, 8 T) x (8 T, 8 T) GEMM per block.",
+    "- N = 1 is memory-bound (every weight of the per-candidate path is read for 4 tokens), so the cost per candidate "
+    "falls with N until the GEMMs run near the measured rate.",
+    "- The 0.34 ms goal (the paper's RTX 4090 figure) needs the GFLOP/s stated above: the default config (d' = 512) "
+    "cannot reach it on this 2-core CPU by arithmetic alone, whatever the implementation; the slim config comes "
+    "within about 2x of it on one core.",
+    "- Two-thread rows are only meaningful at load ~0; on a shared machine the one-thread rows are the reliable ones.",
+    "",
+]
+
+
 def _times_ms(fn, repeats: int, warmup: int = 5) -> tuple[float, float]:
     """(median, min) wall time [ms] over ``repeats`` calls after ``warmup``."""
     for _ in range(warmup):
@@ -98,6 +113,7 @@ def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = 
     root = Path(__file__).resolve().parents[2]
     configs = [config] if config else [str(root / "configs/scorer/default.yaml"), str(root / "configs/scorer/slim.yaml")]
     n_threads = torch.get_num_threads()
+    load = os.getloadavg()[0]
     lines = [
         "# PMAP scorer latency (CPU)", "",
         f"Command: `{' '.join(['python', *sys.argv])}`  ",
@@ -105,7 +121,9 @@ def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = 
         "`torch.inference_mode`  ",
         f"Trajectories T = {T}, J = 8; context: {TEXT_TOKENS} text tokens and 196 image tokens; feature extraction "
         "(MiniLM, CNN) excluded as in the paper (0.34 ms per sample on an RTX 4090). Times are medians (and minima) "
-        f"of {repeats} calls; the GEMM rate (1024^3 `torch.mm`) is measured in the same run with the same threads.", "",
+        f"of {repeats} calls; the GEMM rate (1024^3 `torch.mm`) is measured in the same run with the same threads.  ",
+        f"1-minute load average when the run started: {load:.2f} (the machine is shared: a load above 0 means other "
+        "processes competed for the cores, which hurts 2-thread OpenMP runs most).", "",
     ]
     try:
         for nt in threads:
@@ -116,6 +134,7 @@ def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = 
                 lines += _config_section(root, path, bench_config(load_config(path), repeats), rate)
     finally:
         torch.set_num_threads(n_threads)
+    lines += NOTES
     text = "\n".join(lines) + "\n"
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(text)
@@ -138,7 +157,9 @@ def _config_section(root: Path, path: str, rows: list[dict[str, float]], rate: f
                      f"{r['gflops']:.1f} | {100 * r['gflops'] / rate:.0f}% |")
     r64 = rows[-1]
     verdict = "meets" if r64["ms_per_cand"] < PAPER_MS_PER_SAMPLE else "misses"
+    need = r64["gflop"] / 64 / (PAPER_MS_PER_SAMPLE * 1e-3)  # GFLOP/s needed for the goal
     lines += ["", f"At N = 64: {r64['ms_per_cand']:.3f} ms per candidate, {verdict} the 0.34 ms goal "
               f"({r64['gflop'] / 64 * 1e3:.0f} MFLOP per candidate; at the measured GEMM rate the floor is "
-              f"{r64['gflop'] / 64 / rate * 1e3:.3f} ms).", ""]
+              f"{r64['gflop'] / 64 / rate * 1e3:.3f} ms; the goal needs {need:.0f} GFLOP/s, "
+              f"{need / rate:.1f}x the measured rate).", ""]
     return lines

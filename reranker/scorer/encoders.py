@@ -284,10 +284,11 @@ class FeatureCache:
     are never read. Writes are atomic (temp file + rename), so concurrent processes may share a root.
     """
 
-    def __init__(self, root: str | Path | None = None, memory_items: int = 65536) -> None:
+    def __init__(self, root: str | Path | None = None, memory_bytes: int = 2 << 30) -> None:
         self.root = Path(root) if root is not None else None
-        self.memory_items = memory_items
+        self.memory_bytes = memory_bytes  # LRU budget of the in-memory layer
         self._mem: OrderedDict[str, torch.Tensor] = OrderedDict()
+        self._mem_bytes = 0
         self.hits = self.misses = 0
 
     @staticmethod
@@ -339,10 +340,13 @@ class FeatureCache:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     _atomic_write(path, save({"features": f}, metadata={"encoder": encoder_name}))
         for k, f in zip(keys, out, strict=True):
+            if k not in self._mem:
+                self._mem_bytes += f.numel() * f.element_size()
             self._mem[k] = f
             self._mem.move_to_end(k)
-        while len(self._mem) > self.memory_items:
-            self._mem.popitem(last=False)
+        while self._mem_bytes > self.memory_bytes and len(self._mem) > 1:
+            _, old = self._mem.popitem(last=False)
+            self._mem_bytes -= old.numel() * old.element_size()
         return out  # type: ignore[return-value]
 
 

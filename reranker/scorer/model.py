@@ -54,6 +54,23 @@ class FeatureSpec:
 STD_FLOOR = 0.1
 
 
+def as_lengths(lengths_or_mask: torch.Tensor, x_trj: torch.Tensor) -> torch.Tensor:
+    """Lengths (N,) from lengths or from a (N, T_max) padding mask (True = real waypoint, left-aligned)."""
+    if x_trj.ndim != 3 or x_trj.shape[-1] != J:
+        raise InvalidInputError(f"trajectories must be (N, T_max, {J}); got {tuple(x_trj.shape)}")
+    if x_trj.shape[0] == 0:
+        raise InvalidInputError("empty batch: score at least one candidate")
+    if lengths_or_mask.dtype == torch.bool:
+        if lengths_or_mask.shape != x_trj.shape[:2]:
+            raise InvalidInputError(f"mask must be (N, T_max) = {tuple(x_trj.shape[:2])}; got {tuple(lengths_or_mask.shape)}")
+        lengths = lengths_or_mask.sum(1)
+    else:
+        lengths = lengths_or_mask.long()
+    if lengths.shape != x_trj.shape[:1] or int(lengths.min()) < 1 or int(lengths.max()) > x_trj.shape[1]:
+        raise InvalidInputError(f"lengths must be (N,) in [1, T_max={x_trj.shape[1]}]; got {lengths.tolist()}")
+    return lengths
+
+
 def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
     """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
     H, W = enc.image_size
@@ -123,7 +140,8 @@ class PMAPModel(nn.Module):
 
     # -- the per-candidate side --
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        """``x_trj`` (N, T_max, J), ``lengths`` (N,) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
+        """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
+        lengths = as_lengths(lengths, x_trj)
         x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
         h_trj, seg_mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
         return self.tci(ctx, h_trj, seg_mask)  # (N, 2)
