@@ -16,8 +16,10 @@ import sys
 SUBCOMMAND_MODULES = (
     "reranker.commands.demo",
     "reranker.commands.bench",
+    "reranker.commands.ablate",
     "reranker.feasibility.cli",
     "reranker.scorer.cli",
+    "reranker.dataset.cli",
 )
 
 

@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from policies.candidates import Observation
-from reranker.errors import UnknownNameError
+from reranker.errors import InvalidInputError, UnknownNameError
 
 STRATEGIES = ("first", "random", "feasibility", "scorer", "reranker", "oracle")
+NEEDS_RERANKER = ("feasibility", "scorer", "reranker")
 
 
 @dataclass
@@ -56,14 +57,17 @@ class Decision:
 
 
 class Pipeline:
-    """Candidate source + reranker + executor on a ``TabletopEnv``."""
+    """Candidate source + reranker + executor on a ``TabletopEnv``.
 
-    def __init__(self, source, reranker, executor=None):
+    ``reranker`` may be None for the strategies that need no scorer (first, random, oracle).
+    """
+
+    def __init__(self, source, reranker=None, executor=None):
         from reranker.executor import Executor
 
         self.source = source
         self.reranker = reranker
-        self.executor = executor or Executor(reranker.robot)
+        self.executor = executor or Executor(reranker.robot if reranker is not None else "panda")
 
     def run(self, env, seed: int, n: int, strategy: str = "reranker", *, record_every: int = 0,
             rng: np.random.Generator | None = None):
@@ -74,6 +78,8 @@ class Pipeline:
         """
         if strategy not in STRATEGIES:
             raise UnknownNameError(f"unknown strategy '{strategy}'; valid: {list(STRATEGIES)}")
+        if strategy in NEEDS_RERANKER and self.reranker is None:
+            raise InvalidInputError(f"strategy '{strategy}' needs a Reranker; this Pipeline has none")
         u = env.unwrapped
         obs, info = env.reset(seed=seed)
         rng = rng if rng is not None else np.random.default_rng([seed, n])
@@ -83,7 +89,7 @@ class Pipeline:
         timings = {"sampling": time.perf_counter() - t0}
         q0 = u.joint_positions()
         sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False) \
-            if strategy in ("reranker", "scorer", "feasibility") else None
+            if strategy in NEEDS_RERANKER else None
         if sel is not None:
             timings.update({k: sel.timings[k] for k in ("feasibility", "scoring") if k in sel.timings})
         n_infeasible = sel.n_infeasible if sel is not None else 0

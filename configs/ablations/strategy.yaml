@@ -1,0 +1,6 @@
+# Selection strategy at a fixed N: does reranking beat choosing the first or a random candidate?
+name: strategy
+episodes: 100
+n_values: [16]
+strategies: [first, random, feasibility, scorer, reranker, oracle]
+x_axis: strategy

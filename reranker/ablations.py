@@ -1,0 +1,198 @@
+"""Success-rate studies of the pipeline: selection strategy, N, and the scorer's model ablations.
+
+Each study runs seeded episodes whose seeds start at ``EVAL_SEED_OFFSET`` (disjoint from the seeds
+the dataset generator uses for training scenes), writes one CSV row per episode as it goes (so an
+interrupted study resumes where it stopped), then a Markdown table and a plot with 95% Wilson
+intervals:
+
+    p_hat = k / n,  z = 1.96,
+    centre = (p_hat + z^2 / 2n) / (1 + z^2 / n),
+    half   = z / (1 + z^2 / n) * sqrt(p_hat (1 - p_hat) / n + z^2 / 4n^2).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from reranker.errors import InvalidInputError
+from reranker.pipeline import NEEDS_RERANKER, STRATEGIES
+
+EVAL_SEED_OFFSET = 1_000_000  # evaluation scenes; dataset scenes use smaller seeds
+Z95 = 1.959963984540054
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion k / n (see the module docstring)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """One study: ``arms`` are (strategy, N, checkpoint) combinations run on the same episodes."""
+
+    name: str
+    episodes: int = 100
+    seed: int = EVAL_SEED_OFFSET
+    strategies: tuple[str, ...] = ("first", "random", "feasibility", "scorer", "reranker", "oracle")
+    n_values: tuple[int, ...] = (16,)
+    checkpoints: dict[str, str] = field(default_factory=dict)  # label -> checkpoint dir ("" = the shipped model)
+    threshold: float = 0.5
+    x_axis: str = "strategy"  # "strategy", "n" or "checkpoint": what the plot's x axis shows
+
+    def __post_init__(self):
+        bad = sorted(set(self.strategies) - set(STRATEGIES))
+        if bad:
+            raise InvalidInputError(f"unknown strategies {bad}; valid: {list(STRATEGIES)}")
+        if self.episodes < 1 or any(n < 1 for n in self.n_values):
+            raise InvalidInputError(f"episodes and every N must be >= 1; got {self.episodes}, {self.n_values}")
+        if self.x_axis not in ("strategy", "n", "checkpoint"):
+            raise InvalidInputError(f"x_axis must be 'strategy', 'n' or 'checkpoint'; got {self.x_axis!r}")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> StudyConfig:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise InvalidInputError(f"{path}: unknown keys {unknown}; valid: {sorted(names)}")
+        for key in ("strategies", "n_values"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return cls(**data)
+
+
+FIELDS = ["arm", "checkpoint", "strategy", "n", "seed", "task_family", "success", "abstained", "failure_reason",
+          "n_infeasible", "chosen_family", "p_chosen", "t_sampling", "t_feasibility", "t_scoring", "t_timing",
+          "t_execution"]
+
+
+def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -> Path:
+    """Run (or resume) ``cfg``; returns the output folder with results.csv, results.md and results.png."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import envs  # noqa: F401
+    from policies.vla_sampler import VLALikeSampler
+    from reranker.pipeline import Pipeline
+    from reranker.select import DEFAULT_CHECKPOINT, Reranker, SelectConfig
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    csv_path = out / "results.csv"
+    done = set()
+    if csv_path.exists():
+        with open(csv_path) as f:
+            done = {(r["arm"], int(r["seed"])) for r in csv.DictReader(f)}
+    checkpoints = cfg.checkpoints or {"shipped": ""}
+    env = gym.make("TabletopPanda-v0")
+    new = not csv_path.exists()
+    with open(csv_path, "a", newline="") as f:
+        writer = csv.DictWriter(f, FIELDS)
+        if new:
+            writer.writeheader()
+        for label, ck in checkpoints.items():
+            needs_scorer = any(s in NEEDS_RERANKER for s in cfg.strategies)
+            rr = Reranker.from_pretrained(Path(ck) if ck else DEFAULT_CHECKPOINT) if needs_scorer else None
+            if rr is not None:
+                rr.config = SelectConfig(threshold=cfg.threshold, temperature=rr.config.temperature)
+            pipe = Pipeline(VLALikeSampler(), rr)
+            arms = [(s, n) for n in cfg.n_values for s in cfg.strategies]
+            todo = [(s, n, cfg.seed + i) for s, n in arms for i in range(cfg.episodes)
+                    if (_arm(label, s, n), cfg.seed + i) not in done]
+            for s, n, seed in tqdm(todo, desc=f"{cfg.name}/{label}", disable=not progress):
+                r = pipe.run(env, seed, n, s).result
+                t = r.timings
+                writer.writerow({"arm": _arm(label, s, n), "checkpoint": label, "strategy": s, "n": n, "seed": seed,
+                                 "task_family": r.task_family, "success": int(r.success),
+                                 "abstained": int(r.abstained), "failure_reason": r.failure_reason,
+                                 "n_infeasible": r.n_infeasible, "chosen_family": r.chosen_family or "",
+                                 "p_chosen": "" if r.p_chosen is None else f"{r.p_chosen:.4f}",
+                                 **{f"t_{k}": f"{t.get(k, 0.0):.5f}" for k in
+                                    ("sampling", "feasibility", "scoring", "timing", "execution")}})
+                f.flush()
+    env.close()
+    summarize(out, cfg)
+    return out
+
+
+def _arm(label: str, strategy: str, n: int) -> str:
+    return f"{label}/{strategy}/N={n}"
+
+
+def summarize(out: str | Path, cfg: StudyConfig) -> list[dict]:
+    """Aggregate results.csv into results.md (table) and results.png (plot with Wilson 95% CIs)."""
+    out = Path(out)
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    arms: dict[str, list[dict]] = {}
+    for r in rows:
+        arms.setdefault(r["arm"], []).append(r)
+    table = []
+    for arm, rs in arms.items():
+        k, n = sum(int(r["success"]) for r in rs), len(rs)
+        lo, hi = wilson_interval(k, n)
+        times = {key: float(np.mean([float(r[f"t_{key}"]) for r in rs]))
+                 for key in ("sampling", "feasibility", "scoring", "timing", "execution")}
+        table.append({"arm": arm, "checkpoint": rs[0]["checkpoint"], "strategy": rs[0]["strategy"],
+                      "n": int(rs[0]["n"]), "episodes": n, "successes": k, "rate": k / n, "ci_low": lo,
+                      "ci_high": hi, "abstained": sum(int(r["abstained"]) for r in rs), **times})
+    lines = [f"# Study `{cfg.name}`", "",
+             f"Episodes per arm: {cfg.episodes}, seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1} (disjoint from "
+             "the training scenes); 95% Wilson intervals.", "",
+             "| checkpoint | strategy | N | success | rate | 95% CI | abstained | t_feas [ms] | t_score [ms] | "
+             "t_timing [ms] | t_exec [s] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in table:
+        lines.append(f"| {t['checkpoint']} | {t['strategy']} | {t['n']} | {t['successes']}/{t['episodes']} | "
+                     f"{100 * t['rate']:.1f}% | [{100 * t['ci_low']:.1f}, {100 * t['ci_high']:.1f}] | "
+                     f"{t['abstained']} | {1000 * t['feasibility']:.1f} | {1000 * t['scoring']:.1f} | "
+                     f"{1000 * t['timing']:.1f} | {t['execution']:.2f} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    _plot(table, cfg, out / "results.png")
+    return table
+
+
+def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    if cfg.x_axis == "n":
+        for s in cfg.strategies:
+            pts = sorted((t["n"], t) for t in table if t["strategy"] == s)
+            if not pts:
+                continue
+            x = [p[0] for p in pts]
+            y = np.array([p[1]["rate"] for p in pts])
+            err = np.array([[p[1]["rate"] - p[1]["ci_low"], p[1]["ci_high"] - p[1]["rate"]] for p in pts]).T
+            ax.errorbar(x, 100 * y, yerr=100 * err, marker="o", capsize=3, label=s)
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("N candidates")
+        ax.legend()
+    else:
+        labels = [t["strategy"] if cfg.x_axis == "strategy" else t["checkpoint"] for t in table]
+        y = np.array([t["rate"] for t in table])
+        err = np.array([[t["rate"] - t["ci_low"], t["ci_high"] - t["rate"]] for t in table]).T
+        ax.bar(range(len(table)), 100 * y, yerr=100 * err, capsize=4, color="#4c72b0")
+        ax.set_xticks(range(len(table)), labels, rotation=20)
+    ax.set_ylabel("success rate [%] (95% Wilson CI)")
+    ax.set_ylim(0, 100)
+    ax.set_title(f"{cfg.name}: {cfg.episodes} episodes per arm")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,35 @@
+"""``reranker ablate --config configs/ablations/<study>.yaml``: one success-rate study (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ablate", help="run a success-rate study: CSV, Markdown table and plot with Wilson CIs")
+    p.add_argument("--config", type=Path, required=True, help="study YAML under configs/ablations/")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default outputs/ablations/<name>)")
+    p.add_argument("--episodes", type=int, default=None, help="override the number of episodes per arm")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="LABEL=DIR",
+                   help="scorer checkpoint(s) to compare (default: the shipped model)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from reranker.ablations import StudyConfig, run_study
+
+    cfg = StudyConfig.from_yaml(args.config)
+    if args.episodes is not None:
+        cfg = dataclasses.replace(cfg, episodes=args.episodes)
+    if args.checkpoint:
+        pairs = [c.split("=", 1) for c in args.checkpoint]
+        if any(len(p) != 2 for p in pairs):
+            raise SystemExit(f"--checkpoint takes LABEL=DIR; got {args.checkpoint}")
+        cfg = dataclasses.replace(cfg, checkpoints=dict(pairs))
+    out = run_study(cfg, args.out or Path("outputs/ablations") / cfg.name)
+    print((out / "results.md").read_text())
+    print(f"wrote {out}/results.csv, results.md, results.png")
+    return 0

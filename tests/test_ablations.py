@@ -1,0 +1,54 @@
+"""Success-rate studies: Wilson intervals, output files, resumption, the oracle as the ceiling."""
+
+import csv
+
+import pytest
+
+from reranker.ablations import StudyConfig, run_study, wilson_interval
+from reranker.errors import InvalidInputError
+
+
+def test_wilson_interval_matches_known_values():
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_bad_study_configs_are_rejected():
+    with pytest.raises(InvalidInputError, match="unknown strategies"):
+        StudyConfig("x", strategies=("best",))
+    with pytest.raises(InvalidInputError, match="N must be >= 1"):
+        StudyConfig("x", n_values=(0,))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from reranker.scorer.checkpoint import save_checkpoint
+    from reranker.scorer.config import load_config
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    d = tmp_path_factory.mktemp("scorer")
+    cfg = load_config("configs/scorer/tiny.yaml")
+    return save_checkpoint(d / "ckpt", PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "c")), seed=0), cfg)
+
+
+def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path, checkpoint):
+    cfg = StudyConfig("tiny", episodes=2, seed=1_000_000, strategies=("first", "random", "reranker", "oracle"),
+                      n_values=(3,), checkpoints={"tiny": str(checkpoint)}, threshold=0.0)
+    out = run_study(cfg, tmp_path / "study", progress=False)
+    for name in ("results.csv", "results.md", "results.png", "config.json"):
+        assert (out / name).stat().st_size > 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 * 4
+    by_seed = {}
+    for r in rows:
+        by_seed.setdefault(r["seed"], {})[r["strategy"]] = int(r["success"])
+    for seed, res in by_seed.items():
+        assert res["oracle"] >= max(res.values()), (seed, res)
+    md = (out / "results.md").read_text()
+    assert "| tiny | oracle | 3 |" in md and "95% Wilson" in md
+    # resuming runs nothing new
+    run_study(cfg, tmp_path / "study", progress=False)
+    assert len(list(csv.DictReader(open(out / "results.csv")))) == 2 * 4
