@@ -367,6 +367,13 @@ class FeatureExtractor:
     def __init__(self, text_encoder: TextEncoder, image_encoder: ImageEncoder | None, cache: FeatureCache) -> None:
         self.text_encoder, self.image_encoder, self.cache = text_encoder, image_encoder, cache
 
+    def to(self, device: torch.device | str) -> FeatureExtractor:
+        """Run the frozen encoders on ``device`` (their features still come back on the CPU, for the cache)."""
+        for enc in (self.text_encoder, self.image_encoder):
+            if hasattr(enc, "to"):
+                enc.to(device)
+        return self
+
     def text(self, instructions: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """-> tokens (B, S, dim) zero-padded, mask (B, S) True = real token."""
         for s in instructions:

@@ -179,7 +179,7 @@ class PMAPScorer:
 
     def __init__(self, model: PMAPModel, extractor: FeatureExtractor, device: str | torch.device = "cpu") -> None:
         self.model = model.to(device).eval()
-        self.extractor = extractor
+        self.extractor = extractor.to(device)
         self.device = torch.device(device)
         self.image_size = model.cfg.encoders.image_size
 

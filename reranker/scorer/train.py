@@ -91,7 +91,7 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
         raise InvalidInputError(f"train.batch_size {t.batch_size} must be divisible by the {world} processes")
     out_dir = Path(out_dir)
     best_dir, last_dir = out_dir / "best", out_dir / "last"
-    extractor = extractor or build_extractor(cfg)
+    extractor = (extractor or build_extractor(cfg)).to(accelerator.device)
     spec = feature_spec(cfg, extractor)
     log_ = log if is_main else (lambda *a, **k: None)
 
