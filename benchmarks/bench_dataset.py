@@ -1,0 +1,76 @@
+"""Dataset generation benchmark: throughput (process pool and Ray), label balance, per-family success,
+feasibility/execution disagreements -> ``benchmarks/results/dataset.md``.
+
+Run: ``.venv/bin/python benchmarks/bench_dataset.py [--config configs/dataset/medium.yaml] [--ray-size 40]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from reranker.dataset.config import DatasetConfig
+from reranker.dataset.generate import generate
+from reranker.dataset.lerobot_io import read_episode_meta
+from reranker.dataset.stats import figures, markdown
+
+
+def timed(cfg: DatasetConfig, out: Path) -> tuple[float, float, dict]:
+    t0 = time.perf_counter()
+    s = generate(cfg, out, write=False, progress=False)
+    t1 = time.perf_counter()
+    from reranker.dataset.lerobot_io import write_splits
+
+    write_splits(cfg, s["selector"].samples, out, progress=False)
+    return t1 - t0, time.perf_counter() - t1, s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", default="configs/dataset/medium.yaml")
+    ap.add_argument("--ray-size", type=int, default=40, help="train samples of the Ray run (0 skips it)")
+    ap.add_argument("--out", default="benchmarks/results/dataset.md")
+    ap.add_argument("--work", default=None, help="work directory (kept on failure: a rerun resumes the cached scenes)")
+    args = ap.parse_args(argv)
+    cfg = DatasetConfig.from_yaml(args.config)
+    tmp = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_dataset_"))
+    for d in ("local", "ray"):  # written splits are rewritten; cached scenes would skew the timing
+        shutil.rmtree(tmp / d, ignore_errors=True)
+    rows = []
+    if True:
+        sim, wr, s = timed(cfg, tmp / "local")
+        n = sum(s["samples"].values())
+        rows.append(("local processes", cfg.workers, n, s["simulated"], sim, wr))
+        eps = [m for split in cfg.splits for m in read_episode_meta(tmp / "local" / split)]
+        fig = figures(eps)
+        if args.ray_size:
+            rcfg = cfg.replace(backend="ray", sizes={"train": args.ray_size})
+            sim_r, wr_r, s_r = timed(rcfg, tmp / "ray")
+            rows.append(("ray (local cluster)", rcfg.workers, sum(s_r["samples"].values()), s_r["simulated"], sim_r, wr_r))
+    shutil.rmtree(tmp, ignore_errors=True)
+    lines = ["# Dataset generation", "",
+             f"Command: `.venv/bin/python benchmarks/bench_dataset.py --config {args.config} --ray-size {args.ray_size}`",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared with other jobs: "
+             f"load average {os.getloadavg()[0]:.1f} at the end), Python {sys.version.split()[0]}", "",
+             f"{cfg.candidates_per_scene} candidates per scene, every candidate executed.", "",
+             "| backend | workers | samples | scenes simulated | simulate [s] | write [s] | samples/s (simulate) | samples/s (total) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, w, n, sc, sim, wr in rows:
+        lines.append(f"| {name} | {w} | {n} | {sc} | {sim:.1f} | {wr:.1f} | {n / sim:.2f} | {n / (sim + wr):.2f} |")
+    full = sum(DatasetConfig().sizes.values())
+    rate = rows[0][2] / (rows[0][4] + rows[0][5])
+    lines += ["", f"Default size ({full} samples) at the local rate: {full / rate / 60:.0f} min "
+              f"(goal: 20 min).", "", markdown(fig, title=f"Figures of the {args.config} run")]
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

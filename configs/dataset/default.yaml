@@ -1,0 +1,17 @@
+# SP-RT-1-Traj's size (11,915 / 1,000 / 1,000) plus two generalisation splits, balanced 1:1.
+# reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
+sizes: {train: 11915, val: 1000, test: 1000, test_unseen_templates: 500, test_unseen_objects: 500}
+positive_fraction: 0.5
+base_seed: 0
+candidates_per_scene: 4
+seen_template_groups: [A]
+heldout_template_groups: [B]
+heldout_objects: [7up can, blue block]
+sampler:
+  rates: {correct: 0.40, noisy: 0.15, wrong_object: 0.08, wrong_destination: 0.07, wrong_action: 0.07,
+          grasp_miss: 0.05, release_error: 0.05, rotated_grasp: 0.04, through_table: 0.03,
+          out_of_reach: 0.03, too_fast: 0.03}
+repo_id_prefix: local/pmap-sim
+backend: local
+workers: 2
+batch_scenes: 64

@@ -1,0 +1,150 @@
+"""The configuration of a simulated PMAP dataset (typed, validated, loadable from YAML).
+
+Splits are named; the name fixes what kind of scenes the split holds:
+
+=========================== ===================================================================
+split name                  scenes
+=========================== ===================================================================
+``train``, ``val``, ``test`` seen templates (``seen_template_groups``), catalogue minus ``heldout_objects``
+``test_unseen_templates``   held-out templates (``heldout_template_groups``), seen objects
+``test_unseen_objects``     seen templates; the target or reference is one of ``heldout_objects``
+=========================== ===================================================================
+
+The default is SP-RT-1-Traj's size (11,915 / 1,000 / 1,000) plus 500 samples in each generalisation
+split, balanced 1:1 (``positive_fraction`` = 0.5), 4 candidates per scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from envs.tabletop.catalogue import CATALOGUE
+from envs.tabletop.tasks import FAMILIES as TASK_FAMILIES
+from policies.vla_sampler import SamplerConfig
+from reranker.errors import InvalidInputError, UnknownNameError
+
+SPLIT_KINDS = {"train": "seen", "val": "seen", "test": "seen",
+               "test_unseen_templates": "unseen_templates", "test_unseen_objects": "unseen_objects"}
+BACKENDS = ("serial", "local", "ray")
+TEMPLATE_GROUPS = ("A", "B")
+
+
+def _default_sizes() -> dict[str, int]:
+    return {"train": 11915, "val": 1000, "test": 1000, "test_unseen_templates": 500, "test_unseen_objects": 500}
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    # --- size and splits
+    sizes: dict[str, int] = field(default_factory=_default_sizes)  # samples per split (after balancing)
+    positive_fraction: float | None = 0.5  # share of label-1 samples per split; None keeps the natural ratio
+    # --- scenes
+    base_seed: int = 0
+    candidates_per_scene: int = 4
+    task_families: tuple[str, ...] | None = None  # None = all four families
+    seen_template_groups: tuple[str, ...] = ("A",)
+    heldout_template_groups: tuple[str, ...] = ("B",)
+    heldout_objects: tuple[str, ...] = ("7up can", "blue block")  # green can, blue block: attributes seen, combinations not
+    # --- candidates
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    # --- storage
+    repo_id_prefix: str = "local/pmap-sim"
+    fps: int = 10  # frames are waypoints; the timestamps carry no physical time
+    # --- execution
+    backend: str = "local"
+    workers: int = 2
+    batch_scenes: int = 64  # scenes scheduled per round (only affects how many extra scenes get simulated)
+    ray_address: str | None = None  # None: start a local Ray cluster with ``workers`` CPUs
+
+    def __post_init__(self):
+        if not isinstance(self.sizes, dict) or not self.sizes:
+            raise InvalidInputError(f"DatasetConfig.sizes must map split names to sizes; got {self.sizes!r}")
+        unknown = sorted(set(self.sizes) - set(SPLIT_KINDS))
+        if unknown:
+            raise UnknownNameError(f"unknown split {unknown}; valid: {list(SPLIT_KINDS)}")
+        bad = {k: v for k, v in self.sizes.items() if isinstance(v, bool) or not isinstance(v, int) or v < 0}
+        if bad or sum(self.sizes.values()) == 0:
+            raise InvalidInputError(f"DatasetConfig.sizes must be integers >= 0, not all zero; got {self.sizes}")
+        pf = self.positive_fraction
+        if pf is not None and not (0.0 < pf < 1.0):
+            raise InvalidInputError(f"DatasetConfig.positive_fraction must be in (0, 1) or None; got {pf!r}")
+        n = self.candidates_per_scene
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise InvalidInputError(f"DatasetConfig.candidates_per_scene must be an integer >= 1; got {n!r}")
+        if self.task_families is not None:
+            bad_f = sorted(set(self.task_families) - set(TASK_FAMILIES))
+            if bad_f or not self.task_families:
+                raise UnknownNameError(f"unknown task family {bad_f or '(empty)'}; valid: {list(TASK_FAMILIES)} or None")
+        for key in ("seen_template_groups", "heldout_template_groups"):
+            groups = getattr(self, key)
+            if not groups or set(groups) - set(TEMPLATE_GROUPS):
+                raise InvalidInputError(f"DatasetConfig.{key} must be a non-empty subset of {TEMPLATE_GROUPS}; got {groups!r}")
+        if self.sizes.get("test_unseen_templates", 0) and set(self.seen_template_groups) & set(self.heldout_template_groups):
+            raise InvalidInputError(f"seen_template_groups {self.seen_template_groups} and heldout_template_groups "
+                                    f"{self.heldout_template_groups} overlap; the held-out split would not be held out")
+        names = {o.name for o in CATALOGUE}
+        bad_o = sorted(set(self.heldout_objects) - names)
+        if bad_o:
+            raise UnknownNameError(f"unknown heldout object {bad_o}; catalogue: {sorted(names)}")
+        if self.sizes.get("test_unseen_objects", 0) and not self.heldout_objects:
+            raise InvalidInputError("test_unseen_objects needs at least one name in heldout_objects")
+        if self.backend not in BACKENDS:
+            raise UnknownNameError(f"unknown backend {self.backend!r}; valid: {list(BACKENDS)}")
+        for key in ("workers", "batch_scenes", "fps"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise InvalidInputError(f"DatasetConfig.{key} must be an integer >= 1; got {v!r}")
+        if not isinstance(self.sampler, SamplerConfig):
+            raise InvalidInputError(f"DatasetConfig.sampler must be a SamplerConfig; got {type(self.sampler).__name__}")
+
+    @property
+    def splits(self) -> tuple[str, ...]:
+        return tuple(s for s in SPLIT_KINDS if self.sizes.get(s, 0) > 0)
+
+    def quotas(self, split: str) -> tuple[int, int]:
+        """(label-1, label-0) samples wanted in ``split``; with ``positive_fraction`` None, (size, -1)."""
+        n = self.sizes.get(split, 0)
+        if self.positive_fraction is None:
+            return n, -1
+        pos = int(round(n * self.positive_fraction))
+        return pos, n - pos
+
+    def replace(self, **changes) -> DatasetConfig:
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return DatasetConfig(**values)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DatasetConfig:
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise UnknownNameError(f"unknown DatasetConfig key {unknown}; valid: {sorted(known)}")
+        if "sampler" in d:
+            s = dict(d["sampler"] or {})
+            if "rates" in s:
+                s["rates"] = {str(k): float(v) for k, v in s["rates"].items()}
+            d["sampler"] = SamplerConfig(**s)
+        for key in ("task_families", "seen_template_groups", "heldout_template_groups", "heldout_objects"):
+            if d.get(key) is not None:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> DatasetConfig:
+        path = Path(path)
+        if not path.is_file():
+            raise InvalidInputError(f"dataset config {path} does not exist")
+        return cls.from_dict(yaml.safe_load(path.read_text()) or {})
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["sampler"] = {f.name: getattr(self.sampler, f.name) for f in fields(self.sampler)}
+        for k, v in list(d.items()):
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d

@@ -1,0 +1,239 @@
+"""Generate a simulated PMAP dataset: schedule scenes on workers, cache each scene, select, write.
+
+1. Scenes are numbered 0, 1, 2, ...; scene ``i``'s split, env seed and generators derive from
+   ``(base_seed, i)`` only (``worker.scene_split``, ``worker.scene_seed``), so a scene's record does not
+   depend on which worker ran it or when.
+2. Rounds of ``batch_scenes`` scenes whose split still needs samples run on the backend (``serial``:
+   this process; ``local``: a process pool of ``workers``; ``ray``: Ray tasks on a cluster, one
+   ``SceneWorker`` per Ray worker process). Every finished scene is written to
+   ``<out>/.work/scenes/<i>.pkl`` at once, so an interrupted run resumes with the scenes it has.
+3. ``select`` walks scenes in index order and takes candidates while their split's label-1 /
+   label-0 quota has room: the result depends on the records only, hence resumed, parallel and
+   serial runs with the same config give the same dataset.
+4. ``write_splits`` (``lerobot_io``) writes one LeRobotDataset per split.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+from tqdm import tqdm
+
+from reranker.dataset.config import DatasetConfig
+from reranker.dataset.worker import REJECTED, SceneRecord, SceneWorker, scene_split
+
+MAX_SCENES = 10_000_000
+
+
+class SceneCache:
+    """One pickle per finished scene under ``<root>/scenes``; writes are atomic (tmp file + rename)."""
+
+    def __init__(self, root: Path):
+        self.dir = Path(root) / "scenes"
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def path(self, index: int) -> Path:
+        return self.dir / f"{index:07d}.pkl"
+
+    def has(self, index: int) -> bool:
+        return self.path(index).is_file()
+
+    def load(self, index: int) -> SceneRecord:
+        with self.path(index).open("rb") as f:
+            return pickle.load(f)
+
+    def save(self, rec: SceneRecord) -> None:
+        tmp = self.path(rec.index).with_suffix(f".tmp{os.getpid()}")
+        with tmp.open("wb") as f:
+            pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(self.path(rec.index))
+
+
+# --- backends: map scene indices to records -----------------------------------------------------------
+
+_WORKER: SceneWorker | None = None  # one per pool process (set by the initializer)
+
+
+def _init_pool(config: DatasetConfig) -> None:
+    global _WORKER
+    _WORKER = SceneWorker(config)
+
+
+def _run_in_pool(index: int) -> SceneRecord:
+    return _WORKER.run(index)
+
+
+def run_scenes(config: DatasetConfig, indices: list[int], on_done: Callable[[SceneRecord], None],
+               *, pool=None, serial_worker: SceneWorker | None = None) -> None:
+    """Run ``indices`` on the configured backend, calling ``on_done`` for each record as it finishes."""
+    if config.backend == "serial":
+        for i in indices:
+            on_done(serial_worker.run(i))
+    elif config.backend == "local":
+        for rec in pool.imap_unordered(_run_in_pool, indices):
+            on_done(rec)
+    else:
+        import ray
+
+        pending = [pool(i) for i in indices]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            on_done(ray.get(done[0]))
+
+
+class _Backend:
+    """Context manager holding the process pool or the Ray remote function."""
+
+    def __init__(self, config: DatasetConfig):
+        self.config = config
+        self.pool = self.serial = None
+        self._ray_started = False
+
+    def __enter__(self):
+        cfg = self.config
+        if cfg.backend == "serial":
+            self.serial = SceneWorker(cfg)
+        elif cfg.backend == "local":
+            import multiprocessing as mp
+
+            self.pool = mp.get_context("spawn").Pool(cfg.workers, initializer=_init_pool, initargs=(cfg,))
+        else:
+            import ray
+
+            if not ray.is_initialized():
+                ray.init(address=cfg.ray_address, num_cpus=None if cfg.ray_address else cfg.workers,
+                         include_dashboard=False, log_to_driver=False)
+                self._ray_started = True
+            self.pool = _ray_task(cfg)
+        return self
+
+    def __exit__(self, *exc):
+        if self.pool is not None and self.config.backend == "local":
+            self.pool.terminate()
+            self.pool.join()
+        if self._ray_started:
+            import ray
+
+            ray.shutdown()
+
+
+def _run_scene_ray(index: int, config: DatasetConfig) -> SceneRecord:
+    """Body of the Ray task: one ``SceneWorker`` per Ray worker process, reused by its later tasks."""
+    global _WORKER
+    if _WORKER is None or _WORKER.config != config:
+        _WORKER = SceneWorker(config)
+    return _WORKER.run(index)
+
+
+def _ray_task(config: DatasetConfig):
+    import ray
+
+    ref = ray.put(config)
+    remote = ray.remote(num_cpus=1)(_run_scene_ray)
+    return lambda index: remote.remote(index, ref)
+
+
+# --- selection ------------------------------------------------------------------------------------------
+
+
+class Selector:
+    """Takes candidates in scene order while the split's (label-1, label-0) quotas have room."""
+
+    def __init__(self, config: DatasetConfig):
+        self.config = config
+        self.want = {s: list(config.quotas(s)) for s in config.splits}
+        self.samples: dict[str, list[tuple[SceneRecord, int]]] = {s: [] for s in config.splits}
+
+    def needs(self, split: str) -> bool:
+        pos, neg = self.want[split]
+        return pos > 0 or neg > 0
+
+    @property
+    def done(self) -> bool:
+        return not any(self.needs(s) for s in self.want)
+
+    def add(self, rec: SceneRecord) -> None:
+        if rec.status == REJECTED or not self.needs(rec.split):
+            return
+        want = self.want[rec.split]
+        for k, c in enumerate(rec.candidates):
+            if want[1] < 0:  # unbalanced: take everything up to the size
+                if want[0] > 0:
+                    self.samples[rec.split].append((rec, k))
+                    want[0] -= 1
+                continue
+            slot = 0 if c.label == 1 else 1
+            if want[slot] > 0:
+                self.samples[rec.split].append((rec, k))
+                want[slot] -= 1
+        if want[1] < 0 and want[0] == 0:
+            want[1] = 0
+
+
+def iter_needed(config: DatasetConfig, selector: Selector, start: int) -> Iterator[int]:
+    for i in range(start, MAX_SCENES):
+        if selector.needs(scene_split(config, i)):
+            yield i
+
+
+def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, write: bool = True,
+             max_scenes: int | None = None) -> dict:
+    """Generate (or resume) the dataset of ``config`` under ``out``; returns a summary dict.
+
+    ``max_scenes`` stops after that many newly simulated scenes (used to test resuming).
+    """
+    out = Path(out)
+    cache = SceneCache(out / ".work")
+    sel = Selector(config)
+    total = sum(config.sizes.values())
+    bar = tqdm(total=total, desc="samples", disable=not progress, unit="sample")
+    done: dict[int, SceneRecord] = {}
+    cursor = 0
+    simulated = 0
+    with _Backend(config) as be:
+        while not sel.done:
+            batch = []
+            for i in _take(iter_needed(config, sel, cursor), config.batch_scenes):
+                batch.append(i)
+            todo = [i for i in batch if not cache.has(i)]
+            stop = max_scenes is not None and len(todo) > max_scenes - simulated
+            if stop:
+                todo = todo[: max(0, max_scenes - simulated)]
+
+            def on_done(rec: SceneRecord) -> None:
+                cache.save(rec)
+                done[rec.index] = rec
+
+            run_scenes(config, todo, on_done, pool=be.pool, serial_worker=be.serial)
+            simulated += len(todo)
+            if stop:  # interrupted on purpose: the finished scenes are cached, a later call resumes
+                bar.close()
+                return {"complete": False, "simulated": simulated}
+            before = sum(len(v) for v in sel.samples.values())
+            for i in batch:  # in index order, whatever order they finished in
+                sel.add(done.pop(i) if i in done else cache.load(i))
+                if sel.done:
+                    break
+            bar.update(sum(len(v) for v in sel.samples.values()) - before)
+            cursor = batch[-1] + 1
+    bar.close()
+    summary = {"complete": True, "simulated": simulated, "scenes_used": cursor,
+               "samples": {s: len(v) for s, v in sel.samples.items()}}
+    if write:
+        from reranker.dataset.lerobot_io import write_splits
+
+        write_splits(config, sel.samples, out)
+    summary["selector"] = sel
+    return summary
+
+
+def _take(it: Iterable[int], n: int) -> list[int]:
+    out = []
+    for i in it:
+        out.append(i)
+        if len(out) == n:
+            break
+    return out

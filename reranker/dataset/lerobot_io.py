@@ -1,0 +1,183 @@
+"""PMAP samples in LeRobot's format: one LeRobotDataset (v3.0) per split, one episode per sample.
+
+Layout of ``<out>/<split>/`` (readable offline with ``LeRobotDataset(repo_id, root=<out>/<split>)``):
+
+- frames of an episode = the planned trajectory's waypoints (T frames);
+- ``action`` float32 (8,): the waypoint (x, y, z [m] base frame, qx, qy, qz, qw, gripper in [0, 1]);
+- ``observation.image`` (``image`` dtype, 224x224x3): frame 0 is the pre-manipulation egocentric image;
+  frames 1..T-1 hold a black image (a plan has no later observations; black PNGs cost ~1 kB);
+- ``observation.state`` float32 (8,): the robot state when the plan was made (7 joints [rad] +
+  gripper), the same in every frame;
+- ``label`` int64 (1,): 1 if the executed plan accomplished the instruction, the same in every frame;
+- the task string is the instruction;
+- ``meta/pmap_episodes.jsonl``: one JSON object per episode (instruction, task family, template,
+  label, candidate family, outcome, feasibility report, seed, object list, ...).
+
+LeRobot computes per-episode statistics over every image frame (0.5 s an episode here); the
+writer computes the image statistics over frame 0 only (the frames after it are black by
+construction), which also makes them the statistics of the pre-manipulation images.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from reranker.errors import InvalidInputError
+
+IMAGE_KEY = "observation.image"
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+LABEL_KEY = "label"
+EPISODES_FILE = "meta/pmap_episodes.jsonl"
+
+
+def features(image_size: tuple[int, int] = (224, 224)) -> dict:
+    h, w = image_size
+    return {
+        IMAGE_KEY: {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
+        STATE_KEY: {"dtype": "float32", "shape": (8,), "names": None},
+        ACTION_KEY: {"dtype": "float32", "shape": (8,), "names": ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"]},
+        LABEL_KEY: {"dtype": "int64", "shape": (1,), "names": None},
+    }
+
+
+@contextmanager
+def _frame0_image_stats():
+    import lerobot.datasets.lerobot_dataset as lrd
+
+    original = lrd.compute_episode_stats
+
+    def stats(episode_data, feats, quantile_list=None):
+        slim = {k: (v[:1] if feats.get(k, {}).get("dtype") in ("image", "video") else v) for k, v in episode_data.items()}
+        return original(slim, feats, quantile_list)
+
+    lrd.compute_episode_stats = stats
+    try:
+        yield
+    finally:
+        lrd.compute_episode_stats = original
+
+
+class PMAPWriter:
+    """Write PMAP episodes to a new LeRobotDataset at ``root`` (which must not exist)."""
+
+    def __init__(self, root: str | Path, repo_id: str, *, fps: int = 10, image_size: tuple[int, int] = (224, 224)):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.root = Path(root)
+        if self.root.exists():
+            raise InvalidInputError(f"{self.root} exists; LeRobotDataset.create needs a new directory")
+        self.image_size = tuple(image_size)
+        self.ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features(image_size), root=self.root,
+                                        use_videos=False, image_writer_threads=0)
+        self._tmp = Path(tempfile.mkdtemp(prefix="pmap_png_"))
+        from PIL import Image
+
+        self._blank = self._tmp / "blank.png"
+        Image.fromarray(np.zeros((*self.image_size, 3), np.uint8)).save(self._blank)
+        self._images: dict[int, Path] = {}
+        self.meta: list[dict] = []
+
+    def image_path(self, image: np.ndarray, image_id=None) -> Path:
+        """A PNG of ``image``, written once per ``image_id`` (e.g. the scene index; None: always a new file)."""
+        from PIL import Image
+
+        key = ("new", len(self._images)) if image_id is None else image_id
+        if key not in self._images:
+            if image.shape != (*self.image_size, 3) or image.dtype != np.uint8:
+                raise InvalidInputError(f"image must be uint8 {(*self.image_size, 3)}; got {image.dtype} {image.shape}")
+            p = self._tmp / f"img{len(self._images):07d}.png"
+            Image.fromarray(image).save(p)
+            self._images[key] = p
+        return self._images[key]
+
+    def add(self, image: np.ndarray, state: np.ndarray, trajectory: np.ndarray, label: int, instruction: str,
+            meta: dict, image_id=None) -> None:
+        T = len(trajectory)
+        buf = self.ds.create_episode_buffer()
+        buf["size"] = T
+        buf["task"] = [instruction] * T
+        buf["frame_index"] = list(range(T))
+        buf["timestamp"] = [k / self.ds.fps for k in range(T)]
+        buf[IMAGE_KEY] = [str(self.image_path(image, image_id))] + [str(self._blank)] * (T - 1)
+        buf[STATE_KEY] = [np.asarray(state, np.float32)] * T
+        buf[ACTION_KEY] = list(np.asarray(trajectory, np.float32))
+        buf[LABEL_KEY] = [np.array([int(label)], np.int64)] * T
+        import datasets
+
+        datasets.disable_progress_bars()  # one "Map" bar per episode otherwise
+        try:
+            with _frame0_image_stats():
+                self.ds.save_episode(episode_data=buf)
+        finally:
+            datasets.enable_progress_bars()
+        self.meta.append({"episode_index": len(self.meta), **meta})
+
+    def close(self, card: str | None = None) -> None:
+        self.ds.finalize()
+        with (self.root / EPISODES_FILE).open("w") as f:
+            for m in self.meta:
+                f.write(json.dumps(m, default=_json_default) + "\n")
+        if card is not None:
+            (self.root / "README.md").write_text(card)
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
+
+
+def episode_meta(rec, k: int) -> dict:
+    c = rec.candidates[k]
+    return {
+        "instruction": rec.instruction, "task_family": rec.task_family, "template_id": rec.template_id,
+        "template_group": rec.template_group, "label": c.label, "candidate_family": c.family,
+        "candidate_info": c.info, "success": bool(c.label), "failure_reason": c.failure_reason,
+        "exec_status": c.exec_status, "duration_s": c.duration_s, "max_tracking_error_ee_m": c.max_tracking_error_ee_m,
+        "feasible": c.feasible, "feasibility_reasons": c.feasibility_reasons,
+        "first_failing_waypoint": c.first_failing_waypoint, "margins": c.margins,
+        "scene_index": rec.index, "scene_seed": rec.seed, "candidate_index": k, "split": rec.split,
+        "target": rec.target, "reference": rec.reference, "direction": rec.direction, "objects": rec.objects,
+    }
+
+
+def write_splits(config, samples: dict[str, list], out: str | Path, *, progress: bool = True) -> dict[str, Path]:
+    """Write each split's selected ``(SceneRecord, candidate index)`` pairs to ``<out>/<split>``."""
+    from tqdm import tqdm
+
+    from reranker.dataset.card import dataset_card
+
+    out = Path(out)
+    roots = {}
+    for split, pairs in samples.items():
+        root = out / split
+        if root.exists():
+            shutil.rmtree(root)  # a half-written split from an interrupted run
+        w = PMAPWriter(root, f"{config.repo_id_prefix}-{split}", fps=config.fps)
+        for rec, k in tqdm(pairs, desc=f"write {split}", disable=not progress, unit="ep"):
+            c = rec.candidates[k]
+            w.add(rec.image, rec.q_start, c.trajectory, c.label, rec.instruction, episode_meta(rec, k), image_id=rec.index)
+        w.close(dataset_card(config, split, w.meta))
+        roots[split] = root
+    (out / "README.md").write_text(dataset_card(config, None, [m for s in samples for m in _read_meta(out / s)]))
+    return roots
+
+
+def _read_meta(root: Path) -> list[dict]:
+    p = Path(root) / EPISODES_FILE
+    if not p.is_file():
+        raise InvalidInputError(f"{root} is not a PMAP LeRobotDataset: {EPISODES_FILE} is missing")
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+read_episode_meta = _read_meta

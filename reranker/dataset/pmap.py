@@ -1,0 +1,80 @@
+"""Read a PMAP LeRobotDataset for training: ``PMAPLeRobotDataset(root)[i]`` is the scorer's ``Sample``.
+
+Each item (``reranker.scorer.data.Sample``): ``image`` uint8 (H, W, 3), the pre-manipulation image
+(frame 0); ``instruction`` str (the task string); ``trajectory`` float32 (T, 8), the episode's
+``action`` frames; ``label`` int; ``metadata`` dict[str, str] (task_family, template_id,
+candidate_family, failure_reason, scene_seed, split, ... from ``meta/pmap_episodes.jsonl``).
+
+``load_split`` is the scorer's data-source factory: set ``data.source:
+reranker.dataset.pmap:load_split`` and ``data.options: {root: <dataset dir>}`` in a scorer config.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from reranker.dataset.lerobot_io import ACTION_KEY, IMAGE_KEY, read_episode_meta
+from reranker.errors import InvalidInputError
+
+META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
+               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference")
+
+
+class PMAPLeRobotDataset:
+    """PMAP samples of one LeRobotDataset directory (one split) written by ``PMAPWriter``."""
+
+    def __init__(self, root: str | Path, repo_id: str | None = None, image_size: tuple[int, int] | None = None):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.root = Path(root)
+        if not (self.root / "meta" / "info.json").is_file():
+            raise InvalidInputError(f"{self.root} is not a LeRobotDataset (meta/info.json missing)")
+        self.meta = read_episode_meta(self.root)
+        self.lerobot = LeRobotDataset(repo_id or f"local/{self.root.name}", root=self.root)
+        eps = self.lerobot.meta.episodes
+        self._bounds = [(int(eps[i]["dataset_from_index"]), int(eps[i]["dataset_to_index"])) for i in range(len(eps))]
+        if len(self._bounds) != len(self.meta):
+            raise InvalidInputError(f"{self.root}: {len(self._bounds)} episodes but {len(self.meta)} metadata lines")
+        self._actions = np.asarray(self.lerobot.hf_dataset.with_format("numpy")[ACTION_KEY], dtype=np.float32)
+        self.image_size = image_size
+
+    def __len__(self) -> int:
+        return len(self.meta)
+
+    @property
+    def labels(self) -> np.ndarray:
+        return np.array([m["label"] for m in self.meta], dtype=np.int64)
+
+    def image(self, i: int) -> np.ndarray:
+        a, _ = self._bounds[i]
+        x = self.lerobot[a][IMAGE_KEY]  # (3, H, W) float32 in [0, 1]
+        img = (x.permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
+        if self.image_size is not None and tuple(img.shape[:2]) != tuple(self.image_size):
+            raise InvalidInputError(f"{self.root}: images are {img.shape[:2]}, the scorer expects {self.image_size}")
+        return img
+
+    def trajectory(self, i: int) -> np.ndarray:
+        a, b = self._bounds[i]
+        return self._actions[a:b]
+
+    def __getitem__(self, i: int):
+        from reranker.scorer.data import Sample
+
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} samples")
+        i = i % len(self)
+        m = self.meta[i]
+        meta = {k: str(m[k]) for k in META_FIELDS if k in m}
+        return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
+
+
+def load_split(split: str, image_size: tuple[int, int], root: str, repo_id_prefix: str | None = None) -> PMAPLeRobotDataset:
+    """``<root>/<split>`` as a scorer dataset (the factory named by ``data.source``)."""
+    path = Path(root) / split
+    if not path.is_dir():
+        avail = sorted(p.name for p in Path(root).iterdir() if (p / "meta").is_dir()) if Path(root).is_dir() else []
+        raise InvalidInputError(f"no split {split!r} under {root}; available: {avail}")
+    repo_id = None if repo_id_prefix is None else f"{repo_id_prefix}-{split}"
+    return PMAPLeRobotDataset(path, repo_id=repo_id, image_size=tuple(image_size))

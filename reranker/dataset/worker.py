@@ -1,0 +1,158 @@
+"""Execute-and-label one scene: reset to its seed, render once, draw N candidates, run each from the
+same initial state through the executor, and record what the physics says.
+
+A ``SceneWorker`` owns one env per scene kind (created lazily, reused for every scene), the
+sampler, the feasibility checker and the executor; ``run(index)`` is a pure function of
+``(config, index)``: the scene seed and every generator derive from ``(base_seed, index)``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from envs.tabletop.catalogue import CATALOGUE
+from reranker.dataset.config import SPLIT_KINDS, DatasetConfig
+
+REJECTED = "rejected"  # a test_unseen_objects scene whose task does not involve a held-out object
+
+
+def scene_seed(base_seed: int, index: int) -> int:
+    """The ``env.reset`` seed of scene ``index``: a 31-bit integer from SeedSequence([base_seed, index])."""
+    return int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0] >> 1)
+
+
+def scene_split(config: DatasetConfig, index: int) -> str:
+    """The split of scene ``index``: drawn with probability proportional to the split sizes."""
+    names = list(config.splits)
+    w = np.array([config.sizes[s] for s in names], dtype=float)
+    u = np.random.default_rng([config.base_seed, index, 1]).random()
+    return names[int(np.searchsorted(np.cumsum(w) / w.sum(), u, side="right").clip(0, len(names) - 1))]
+
+
+@dataclass
+class CandidateRecord:
+    trajectory: np.ndarray  # (T, 8) float32
+    family: str
+    info: dict
+    label: int  # 1 = the executed plan accomplished the instruction
+    exec_status: str  # executed / ik_failed / timing_failed
+    failure_reason: str  # "none" on success; "infeasible" when the executor refused the plan
+    duration_s: float
+    max_tracking_error_ee_m: float
+    feasible: bool  # the feasibility checker's verdict
+    feasibility_reasons: list[str]
+    first_failing_waypoint: int | None
+    margins: dict
+    exec_time_s: float  # CPU wall time of the execution
+
+
+@dataclass
+class SceneRecord:
+    index: int
+    seed: int
+    split: str
+    status: str = "ok"
+    image: np.ndarray | None = None  # (H, W, 3) uint8
+    instruction: str = ""
+    task_family: str = ""
+    template_id: str = ""
+    template_group: str = ""
+    target: str = ""
+    reference: str | None = None
+    direction: str | None = None
+    objects: list[dict] = field(default_factory=list)
+    q_start: np.ndarray | None = None  # (8,) joints [rad] + gripper
+    candidates: list[CandidateRecord] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)  # [s] per stage
+
+
+class SceneWorker:
+    def __init__(self, config: DatasetConfig):
+        from policies.vla_sampler import VLALikeSampler
+        from reranker.executor import Executor
+        from reranker.feasibility import FeasibilityChecker
+
+        self.config = config
+        self.sampler = VLALikeSampler(config.sampler)
+        self.checker = FeasibilityChecker("panda")
+        self.executor = Executor("panda")
+        self._envs: dict[str, object] = {}
+
+    def env(self, kind: str):
+        if kind not in self._envs:
+            import gymnasium as gym
+
+            import envs  # noqa: F401 - registers the ids
+
+            cfg = self.config
+            seen = tuple(o.name for o in CATALOGUE if o.name not in cfg.heldout_objects)
+            groups = cfg.heldout_template_groups if kind == "unseen_templates" else cfg.seen_template_groups
+            objects = None if kind == "unseen_objects" else seen
+            families = cfg.task_families
+            family = families[0] if families is not None and len(families) == 1 else None
+            self._envs[kind] = gym.make("TabletopPanda-v0", task_family=family, template_groups=tuple(groups),
+                                        objects=objects).unwrapped
+        return self._envs[kind]
+
+    def run(self, index: int) -> SceneRecord:
+        from policies.candidates import Observation
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        split = scene_split(cfg, index)
+        seed = scene_seed(cfg.base_seed, index)
+        kind = SPLIT_KINDS[split]
+        env = self.env(kind)
+        env.reset(seed=seed)
+        task = env.current_task
+        rec = SceneRecord(index, seed, split)
+        names = [o.spec.name for o in env.objects]
+        involved = {names[task.target]} | ({names[task.reference]} if task.reference is not None else set())
+        if (kind == "unseen_objects" and not involved & set(cfg.heldout_objects)) or (
+                cfg.task_families is not None and task.family not in cfg.task_families):
+            rec.status = REJECTED
+            return rec
+        t1 = time.perf_counter()
+        image = env.egocentric_image()
+        saved = env.save_state()
+        obs = Observation.from_env(env, image)
+        rng = np.random.default_rng([cfg.base_seed, index, 2])
+        cands = self.sampler.sample(obs, cfg.candidates_per_scene, rng)
+        t2 = time.perf_counter()
+        q0 = env.joint_positions()
+        reports = self.checker.check([c.trajectory for c in cands], q0)
+        t3 = time.perf_counter()
+        rec.image, rec.instruction, rec.task_family = image, task.instruction, task.family
+        rec.template_id, rec.template_group = task.template_id, task.template_group
+        rec.target, rec.direction = names[task.target], task.direction
+        rec.reference = None if task.reference is None else names[task.reference]
+        rec.objects = [{"name": o.spec.name, "category": o.spec.category.value, "colour": o.spec.colour,
+                        "size_word": o.spec.size_word, "noun": o.spec.noun,
+                        "init_pos": [float(v) for v in o.init_pos], "init_yaw": float(o.init_yaw)} for o in env.objects]
+        rec.q_start = obs.state.astype(np.float32)
+        for c, fr in zip(cands, reports, strict=True):
+            env.restore_state(saved)
+            te = time.perf_counter()
+            er = self.executor.execute(env, c.trajectory)
+            rec.candidates.append(CandidateRecord(
+                trajectory=c.trajectory.astype(np.float32), family=c.family, info=_plain(c.info),
+                label=int(bool(er.success)), exec_status=er.status.value, failure_reason=str(er.failure_reason),
+                duration_s=float(er.duration), max_tracking_error_ee_m=float(er.max_tracking_error_ee),
+                feasible=bool(fr.feasible), feasibility_reasons=[r.value for r in fr.reasons],
+                first_failing_waypoint=None if fr.first_failing_waypoint is None else int(fr.first_failing_waypoint),
+                margins={"collision_distance_m": float(fr.margins.collision_distance),
+                         "joint_limit_distance_rad": float(fr.margins.joint_limit_distance),
+                         "manipulability": float(fr.margins.manipulability)},
+                exec_time_s=time.perf_counter() - te))
+        env.restore_state(saved)
+        rec.timings = {"reset": t1 - t0, "render_and_sample": t2 - t1, "feasibility": t3 - t2,
+                       "execution": time.perf_counter() - t3}
+        return rec
+
+
+def _plain(d: dict) -> dict:
+    """JSON-friendly copy of a candidate's info (numpy scalars to Python)."""
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in d.items()}

@@ -1,0 +1,94 @@
+"""Dataset generation: determinism, resume equivalence, parallel = serial, splits, balance, bad configs."""
+
+import numpy as np
+import pytest
+
+from reranker.dataset.config import DatasetConfig
+from reranker.dataset.generate import generate
+from reranker.dataset.worker import scene_seed, scene_split
+from reranker.errors import InvalidInputError, UnknownNameError
+
+TINY = DatasetConfig(sizes={"train": 4, "val": 2, "test_unseen_objects": 2}, candidates_per_scene=2, backend="serial",
+                     workers=1, batch_scenes=3, base_seed=5)
+
+
+def signature(summary) -> dict:
+    """What the dataset would hold, per split: (scene seed, candidate, family, label, trajectory bytes)."""
+    out = {}
+    for split, pairs in summary["selector"].samples.items():
+        out[split] = [(r.seed, k, r.candidates[k].family, r.candidates[k].label, r.instruction,
+                       r.candidates[k].trajectory.tobytes(), r.image.tobytes()) for r, k in pairs]
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return generate(TINY, tmp_path_factory.mktemp("ref"), write=False, progress=False)
+
+
+def test_sizes_balance_and_split_disjointness(reference):
+    sel = reference["selector"]
+    for split, pairs in sel.samples.items():
+        assert len(pairs) == TINY.sizes[split]
+        labels = [r.candidates[k].label for r, k in pairs]
+        assert sum(labels) == TINY.quotas(split)[0]  # 1:1
+    scenes = {s: {r.index for r, _ in pairs} for s, pairs in sel.samples.items()}
+    assert not scenes["train"] & scenes["val"] and not scenes["train"] & scenes["test_unseen_objects"]
+    for r, _ in sel.samples["test_unseen_objects"]:
+        assert {r.target, r.reference} & set(TINY.heldout_objects)
+    for split in ("train", "val"):
+        for r, _ in sel.samples[split]:
+            assert not {o["name"] for o in r.objects} & set(TINY.heldout_objects)
+            assert r.template_group in TINY.seen_template_groups
+
+
+def test_same_seed_same_samples_and_resume(reference, tmp_path):
+    out = tmp_path / "resumed"
+    part = generate(TINY, out, write=False, progress=False, max_scenes=2)  # "interrupted" after 2 scenes
+    assert not part["complete"]
+    resumed = generate(TINY, out, write=False, progress=False)
+    assert resumed["simulated"] > 0
+    assert signature(resumed) == signature(reference)
+    again = generate(TINY, out, write=False, progress=False)  # everything cached: nothing simulated
+    assert again["simulated"] == 0 and signature(again) == signature(reference)
+
+
+def test_process_pool_equals_serial(reference, tmp_path):
+    par = generate(TINY.replace(backend="local", workers=2), tmp_path / "pool", write=False, progress=False)
+    assert signature(par) == signature(reference)
+
+
+def test_seeds_and_splits_are_pure_functions():
+    assert scene_seed(0, 7) == scene_seed(0, 7) != scene_seed(1, 7)
+    splits = [scene_split(TINY, i) for i in range(300)]
+    assert splits == [scene_split(TINY, i) for i in range(300)]
+    frac = np.mean([s == "train" for s in splits])
+    assert 0.35 < frac < 0.65  # proportional to the sizes (4 of 8)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"sizes": {"train": 10, "holdout": 3}}, "unknown split"),
+    ({"sizes": {"train": -1}}, "integers >= 0"),
+    ({"candidates_per_scene": 0}, "candidates_per_scene must be an integer >= 1"),
+    ({"positive_fraction": 1.5}, "positive_fraction"),
+    ({"backend": "dask"}, "unknown backend"),
+    ({"heldout_objects": ("unicorn",)}, "unknown heldout object"),
+    ({"task_families": ("juggle",)}, "unknown task family"),
+    ({"seen_template_groups": ("A", "B")}, "overlap"),
+])
+def test_bad_config_rejected(bad, match):
+    with pytest.raises((InvalidInputError, UnknownNameError), match=match):
+        DatasetConfig(**bad)
+
+
+def test_yaml_configs_load_and_reject_unknown_keys(tmp_path):
+    d = DatasetConfig.from_yaml("configs/dataset/default.yaml")
+    assert sum(d.sizes[s] for s in ("train", "val", "test")) == 13915 and d.positive_fraction == 0.5
+    DatasetConfig.from_yaml("configs/dataset/tiny.yaml")
+    p = tmp_path / "bad.yaml"
+    p.write_text("sizes: {train: 2}\nsampler: {rates: {correct: 1.0, teleport: 0.5}}\n")
+    with pytest.raises(UnknownNameError, match="teleport"):
+        DatasetConfig.from_yaml(p)
+    p.write_text("sizez: {train: 2}\n")
+    with pytest.raises(UnknownNameError, match="sizez"):
+        DatasetConfig.from_yaml(p)

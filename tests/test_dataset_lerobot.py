@@ -1,0 +1,123 @@
+"""LeRobotDataset round trip of generated samples, the scorer interface, and the real-data importer."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from reranker.dataset.config import DatasetConfig
+from reranker.dataset.generate import generate
+from reranker.dataset.importer import ImportConfig, import_lerobot, read_labels, trajectory_from_frames
+from reranker.dataset.pmap import PMAPLeRobotDataset, load_split
+from reranker.errors import InvalidInputError
+
+TINY = DatasetConfig(sizes={"train": 3, "val": 1}, positive_fraction=None, candidates_per_scene=2,
+                     backend="serial", workers=1, batch_scenes=2, base_seed=11)
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pmap")
+    summary = generate(TINY, out, progress=False)
+    return out, summary
+
+
+def test_round_trip_through_lerobot_dataset(generated):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out, summary = generated
+    pairs = summary["selector"].samples["train"]
+    raw = LeRobotDataset("local/pmap-sim-train", root=out / "train")  # plain LeRobot, offline
+    assert raw.meta.info["codebase_version"] == "v3.0" and raw.num_episodes == len(pairs)
+    ds = PMAPLeRobotDataset(out / "train")
+    assert len(ds) == len(pairs)
+    for i, (rec, k) in enumerate(pairs):
+        s = ds[i]
+        c = rec.candidates[k]
+        np.testing.assert_array_equal(s.image, rec.image)  # PNG is lossless
+        np.testing.assert_allclose(s.trajectory, c.trajectory, atol=1e-7)
+        assert s.instruction == rec.instruction and s.label == c.label
+        assert s.metadata["candidate_family"] == c.family and s.metadata["scene_seed"] == str(rec.seed)
+    card = (out / "train" / "README.md").read_text()
+    assert "execute" in card.lower() and "generate-dataset" in card
+    assert (out / "README.md").is_file()
+
+
+def test_scorer_collate_accepts_samples(generated):
+    from reranker.scorer.data import collate
+
+    out, _ = generated
+    ds = load_split("train", (224, 224), root=str(out))
+    batch = collate([ds[i] for i in range(len(ds))], (224, 224))
+    assert batch.images.shape == (len(ds), 224, 224, 3) and batch.trajectories.shape[2] == 8
+    with pytest.raises(InvalidInputError, match="no split 'nope'"):
+        load_split("nope", (224, 224), root=str(out))
+
+
+def _write_source(root, n_episodes=4, T=6):
+    """A small 'real robot' LeRobotDataset: camera, EE state (xyz, quat, gripper), delta actions."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    feats = {"observation.images.cam": {"dtype": "image", "shape": (32, 40, 3), "names": ["height", "width", "channels"]},
+             "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
+             "action": {"dtype": "float32", "shape": (7,), "names": None}}
+    ds = LeRobotDataset.create("test/robot", fps=5, features=feats, root=root, use_videos=False, image_writer_threads=0)
+    rng = np.random.default_rng(0)
+    states = []
+    for e in range(n_episodes):
+        p = np.array([0.5, 0.0, 0.3]) + rng.normal(0, 0.02, 3)
+        ep = []
+        for t in range(T):
+            dp = np.array([0.01, -0.005 * e, -0.01])
+            state = np.concatenate([p, [1.0, 0.0, 0.0, 0.0], [t / (T - 1)]]).astype(np.float32)
+            img = np.full((32, 40, 3), 40 * e + t, np.uint8)
+            ds.add_frame({"observation.images.cam": img, "observation.state": state,
+                          "action": np.concatenate([dp, [0, 0, 0], [t / (T - 1)]]).astype(np.float32),
+                          "task": f"move the block {e}"})
+            ep.append(state)
+            p = p + dp
+        ds.save_episode()
+        states.append(np.stack(ep))
+    ds.finalize()
+    return states
+
+
+def test_import_from_lerobot_dataset(tmp_path):
+    states = _write_source(tmp_path / "src")
+    labels = tmp_path / "labels.csv"
+    labels.write_text("episode_index,label\n0,1\n1,0\n3,1\n")  # episode 2 unlabelled: skipped
+    n = import_lerobot("test/robot", tmp_path / "src", labels, tmp_path / "pmap")
+    assert n == 3
+    ds = PMAPLeRobotDataset(tmp_path / "pmap")
+    assert [s.label for s in ds] == [1, 0, 1]
+    s = ds[2]
+    assert s.instruction == "move the block 3" and s.image.shape == (32, 40, 3)
+    assert (s.image == 40 * 3).all()  # the first frame
+    np.testing.assert_allclose(s.trajectory, states[3], atol=1e-6)
+    # integrating the actions from the first state reproduces the recorded states here
+    n = import_lerobot("test/robot", tmp_path / "src", labels, tmp_path / "pmap_act",
+                       ImportConfig(trajectory_from="actions"))
+    np.testing.assert_allclose(PMAPLeRobotDataset(tmp_path / "pmap_act")[2].trajectory, states[3], atol=1e-5)
+
+
+def test_import_config_and_labels_errors(tmp_path):
+    with pytest.raises(InvalidInputError, match="trajectory_from"):
+        ImportConfig(trajectory_from="vibes")
+    p = tmp_path / "l.json"
+    p.write_text(json.dumps({"0": 2}))
+    with pytest.raises(InvalidInputError, match="must be 0 or 1"):
+        read_labels(p)
+    with pytest.raises(InvalidInputError, match="needs the 'observation.state'"):
+        trajectory_from_frames(None, None, ImportConfig())
+
+
+def test_writer_rejects_existing_root_and_bad_image(tmp_path):
+    from reranker.dataset.lerobot_io import PMAPWriter
+
+    with pytest.raises(InvalidInputError, match="exists"):
+        PMAPWriter(tmp_path, "local/x")
+    w = PMAPWriter(tmp_path / "new", "local/x", image_size=(8, 8))
+    with pytest.raises(InvalidInputError, match="uint8"):
+        w.image_path(np.zeros((8, 8, 3), np.float32))
+    Image  # noqa: B018 - PIL is a dependency of the writer
