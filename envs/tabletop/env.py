@@ -202,9 +202,11 @@ class TabletopEnv(gym.Env):
         super().reset(seed=seed)
         self.seed_used = seed
         rng = self.np_random
-        for _ in range(100):
+        # The family is drawn once, then scenes are drawn until one hosts it, so every family keeps its
+        # share (re-drawing it per try would starve push, whose corridor constraint rejects most scenes).
+        family = self.task_family or str(rng.choice(T.FAMILIES))
+        for _ in range(200):
             self.objects = self._sample_scene(rng)
-            family = self.task_family or str(rng.choice(T.FAMILIES))
             task = T.make_task(family, self.objects, rng, self.template_groups)
             if task is not None:
                 break
