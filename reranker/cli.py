@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES = (
     "reranker.commands.demo",
     "reranker.commands.bench",
     "reranker.commands.ablate",
+    "reranker.commands.model",
     "reranker.feasibility.cli",
     "reranker.scorer.cli",
     "reranker.dataset.cli",

@@ -1,0 +1,103 @@
+"""``reranker build-model``: train, evaluate over seeds, calibrate and ship the default scorer.
+
+For each seed: train on the dataset's ``train`` split with model selection on ``val``, evaluate on
+``test``, ``test_unseen_templates`` and ``test_unseen_objects``; report mean ± std over seeds (the
+paper's Table 2 layout) with the confusion matrix. The first seed's best model is calibrated by
+temperature scaling on ``val`` and copied, with a model card, to ``--ship`` (default
+``reranker/checkpoints/default``, the model ``reranker.select`` loads). Runs are resumable: a seed
+whose run folder holds a finished model is not retrained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+EVAL_SPLITS = ("test", "test_unseen_templates", "test_unseen_objects")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("build-model", help="train over seeds, evaluate, calibrate and ship the default scorer")
+    p.add_argument("--config", type=Path, default=Path("configs/scorer/dev.yaml"))
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--runs", type=Path, default=Path("runs/build-model"))
+    p.add_argument("--ship", type=Path, default=None, help="where to copy the model (default: the shipped path)")
+    p.set_defaults(func=run)
+
+
+def _metrics_table(per_seed: list[dict]) -> dict:
+    from reranker.scorer.evaluate import summarize_seeds
+
+    out = {}
+    for split in EVAL_SPLITS:
+        rows = [s[split]["metrics"] for s in per_seed if split in s]
+        if rows:
+            out[split] = summarize_seeds([{k: v for k, v in r.items() if isinstance(v, (int, float))} for r in rows])
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from reranker.calibration import calibrate_checkpoint
+    from reranker.scorer.config import load_config
+    from reranker.scorer.data import load_split
+    from reranker.scorer.evaluate import evaluate_checkpoint
+    from reranker.scorer.train import train
+    from reranker.select import DEFAULT_CHECKPOINT
+
+    base = load_config(args.config)
+    size = base.encoders.image_size
+    splits = {s: load_split(base.data, s, size) for s in ("train", "val", *EVAL_SPLITS)}
+    per_seed = []
+    for seed in args.seeds:
+        cfg = dataclasses.replace(base, train=dataclasses.replace(base.train, seed=seed))
+        run_dir = args.runs / f"seed{seed}"
+        result_file = run_dir / "eval.json"
+        if result_file.is_file():
+            per_seed.append(json.loads(result_file.read_text()))
+            continue
+        res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
+        ev = {"seed": seed, "best_val_accuracy": res.best_val_accuracy}
+        for s in EVAL_SPLITS:
+            ev[s] = evaluate_checkpoint(res.best_dir, splits[s])
+        result_file.write_text(json.dumps(ev, indent=2))
+        per_seed.append(ev)
+        m = ev["test"]["metrics"]
+        print(f"seed {seed}: val {res.best_val_accuracy:.3f}  test acc {m['accuracy']:.3f}  "
+              f"unseen templates {ev['test_unseen_templates']['metrics']['accuracy']:.3f}  "
+              f"unseen objects {ev['test_unseen_objects']['metrics']['accuracy']:.3f}", flush=True)
+    summary = _metrics_table(per_seed)
+    best = args.runs / f"seed{args.seeds[0]}" / "best"
+    cal = calibrate_checkpoint(best, splits["val"], splits["test"])
+    ship = args.ship or DEFAULT_CHECKPOINT
+    if ship.exists():
+        shutil.rmtree(ship)
+    shutil.copytree(best, ship, ignore=shutil.ignore_patterns("train_state.safetensors"))
+    card = {"config": str(args.config), "seeds": args.seeds, "shipped_seed": args.seeds[0],
+            "command": f"reranker build-model --config {args.config} --seeds {' '.join(map(str, args.seeds))}",
+            "data": base.data.options, "summary_mean_std": summary, "per_seed": per_seed, "calibration": cal}
+    (ship / "metrics.json").write_text(json.dumps(card, indent=2) + "\n")
+    (ship / "README.md").write_text(_card_markdown(card))
+    print((ship / "README.md").read_text())
+    return 0
+
+
+def _card_markdown(card: dict) -> str:
+    lines = ["# Default PMAP scorer", "",
+             f"Trained with `{card['command']}` (config `{card['config']}`, data {card['data']}).", "",
+             f"Shipped: the seed-{card['shipped_seed']} model, selected on the validation split, calibrated by "
+             f"temperature scaling (T = {card['calibration']['temperature']:.3f}).", "",
+             "| split | accuracy (mean ± std over seeds) | ROC-AUC | ECE |", "|---|---|---|---|"]
+    for split, m in card["summary_mean_std"].items():
+        lines.append(f"| {split} | {100 * m['accuracy']['mean']:.1f} ± {100 * m['accuracy']['std']:.1f} % | "
+                     f"{m['roc_auc']['mean']:.3f} ± {m['roc_auc']['std']:.3f} | {m['ece']['mean']:.3f} |")
+    c = card["calibration"]
+    lines += ["", f"ECE on val: {c['val']['ece_before']:.3f} before, {c['val']['ece_after']:.3f} after calibration"
+              + (f"; on test: {c['test']['ece_before']:.3f} before, {c['test']['ece_after']:.3f} after." if "test" in c
+                 else "."), "", "Confusion matrix of the shipped model on test (TP / TN / FP / FN): "]
+    m0 = card["per_seed"][0]["test"]["metrics"]
+    lines[-1] += f"{m0['tp']} / {m0['tn']} / {m0['fp']} / {m0['fn']}."
+    return "\n".join(lines) + "\n"
