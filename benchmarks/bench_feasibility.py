@@ -12,6 +12,7 @@ iteration's worth; manipulability and collision placements reuse them).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import subprocess
 import time
@@ -64,6 +65,7 @@ def run_benchmark(repeats: int = 5, seed: int = 0, write: bool = True) -> str:
     robot = load_robot("panda")
     checker = FeasibilityChecker(robot)
     rng = np.random.default_rng(seed)
+    load_before = os.getloadavg()[0]
     lines = ["| N | T | checker [ms] | floor [ms] | ratio | feasible |", "|---|---|---|---|---|---|"]
     for N, T in [(64, 64), (1, 64), (4, 64), (16, 64), (64, 16), (64, 32), (64, 128)]:
         X = make_candidates(robot, N, T, rng)
@@ -74,7 +76,7 @@ def run_benchmark(repeats: int = 5, seed: int = 0, write: bool = True) -> str:
         lines.append(f"| {N} | {T} | {t_check * 1e3:.1f} | {t_floor * 1e3:.1f} | {t_check / t_floor:.1f} | "
                      f"{sum(r.feasible for r in reports)}/{N} |")
     cpu = subprocess.run("lscpu | grep 'Model name'", shell=True, capture_output=True, text=True).stdout.strip()
-    import os
+    load_after = os.getloadavg()[0]
     text = "\n".join([
         "# Feasibility checker benchmark",
         "",
@@ -83,6 +85,8 @@ def run_benchmark(repeats: int = 5, seed: int = 0, write: bool = True) -> str:
         f"pin {pin.__version__}; median of {repeats} repeats.",
         "",
         "Floor = one Pinocchio `framesForwardKinematics` + `computeFrameJacobian` per waypoint, same run.",
+        f"Load average (1 min) {load_before:.1f} before, {load_after:.1f} after: other jobs share the cores, so",
+        "the absolute times vary from run to run; the checker/floor ratio is the steadier number.",
         "",
         *lines,
         "",

@@ -7,10 +7,14 @@ For each waypoint with desired placement ``oMdes`` the solver iterates (Pinocchi
     dq  = J^T (J J^T + lambda I)^-1 err               J = frame Jacobian in LOCAL, (6, nq)
     q  <- clip(integrate(q, alpha dq), q_lower, q_upper)   alpha caps |dq|_inf at max_step_rad
 
-For 1-DoF joints ``pin.integrate(q, v) = q + v``, which is what the batch applies.
+For 1-DoF joints ``pin.integrate(q, v) = q + v``, which is what the batch applies. The batch
+works batch-last (``(.., B)`` arrays) and in world axes: the step is the same with the error rotated
+into the world and the world-aligned Jacobian (``_world_errors``); ``J J^T + lambda I`` is solved by
+LAPACK for small batches and by a batch-last 6x6 Cholesky for large ones. Rows stop as soon as they
+converge (zero steps while most rows still iterate, a compacted batch once few do).
 
 Warm start along the path: keyframes every ``keyframe_stride`` waypoints are solved in order
-(each from the previous keyframe's solution plus a linear prediction), then the waypoints between
+(each from the previous keyframe's solution), then the waypoints between
 keyframes start from the joint-space interpolation of their two keyframes and are solved all at
 once. The joint path therefore stays on one IK branch; a step larger than ``max_joint_jump_rad``
 between consecutive configurations (start configuration included) is reported (a branch flip).
@@ -25,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from reranker.errors import InvalidInputError
-from reranker.kinematics import BatchKinematics, log6, rotation_angle
+from reranker.kinematics import NEAR_PI, SMALL_ANGLE, BatchKinematics, log3, log6, rotation_angle
 from reranker.robots import Robot
 from reranker.trajectory import POS, QUAT, validate_trajectory
 
@@ -113,7 +117,10 @@ def targets_from_trajectories(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pose_errors(kin, q, R_des, p_des):
-    """Errors at ``q (B, nq)``: pos [m] (B,), rot [rad] (B,), body error (B, 6), LOCAL Jacobian (B, 6, nq)."""
+    """Errors at ``q (B, nq)``: pos [m] (B,), rot [rad] (B,), body error (B, 6), LOCAL Jacobian (B, 6, nq).
+
+    The straightforward batch-first form (kept for reference and tests); the solver uses ``_world_errors``.
+    """
     R, p, J = kin.ee_pose_and_jacobian(q)  # (B,3,3) (B,3) (B,6,nq) world-aligned
     Rt = np.swapaxes(R, 1, 2)
     dp = p_des - p  # (B, 3)
@@ -123,69 +130,258 @@ def _pose_errors(kin, q, R_des, p_des):
     return np.linalg.norm(dp, axis=1), rotation_angle(R_err), err, J_local
 
 
-def _dls(kin, q, R_des, p_des, iters, cfg: IKConfig, lower, upper):
-    """Iterate damped least squares on the batch; return q, pos_err, rot_err (all rows)."""
-    q = q.copy()
+_ROT1, _ROT2 = [1, 2, 0], [2, 0, 1]  # (a x b) = a[_ROT1] b[_ROT2] - a[_ROT2] b[_ROT1] on axis 0
+
+
+def _world_errors(E, R_des, p_des):
+    """Pose error of the ee at ``E = [R | p] (3,4,B)`` towards ``R_des (3,3,B), p_des (3,B)``, batch-last.
+
+    Returns pos [m] (B,), rot [rad] (B,) and ``e_w (6, B)``: the body error ``log6(oMf^-1 oMdes)``
+    rotated into the world axes, ``e_w = diag(R, R) e``. With ``w_w = R w = log3(R_des R^T)`` and
+    ``V(R w) = R V(w) R^T``, ``e_w = (V(w_w)^-1 dp, w_w)``, ``dp = p_des - p``. The DLS step is the same
+    in either axes: for ``J_l = diag(R^T, R^T) J_w``,
+    ``J_l^T (J_l J_l^T + lambda I)^-1 e = J_w^T (J_w J_w^T + lambda I)^-1 e_w``.
+    """
+    R, p = E[:, :3], E[:, 3]
+    B = p.shape[1]
+    dp = p_des - p  # (3, B)
+    pos = np.sqrt(np.einsum("ib,ib->b", dp, dp))
+    M = np.einsum("ikb,jkb->ijb", R_des, R)  # (3, 3, B) R_des R^T
+    cos = M[0, 0] + M[1, 1]
+    cos += M[2, 2]
+    cos -= 1.0
+    cos *= 0.5
+    np.clip(cos, -1.0, 1.0, out=cos)
+    theta = np.arccos(cos)  # (B,) angle of R^T R_des
+    e = np.empty((6, B))
+    w = e[3:]
+    np.subtract(M[_ROT2, _ROT1], M[_ROT1, _ROT2], out=w)  # vee(M - M^T)
+    s = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = theta / (2.0 * s)  # log3: w = theta / (2 sin theta) vee(M - M^T)
+        t2 = theta * theta
+        # V^-1 = I - [w]/2 + c [w]^2, c = (1 - theta sin / (2 (1 - cos))) / theta^2 (-> 1/12 + theta^2/720 + ...)
+        c = (1.0 - theta * s / (2.0 * (1.0 - cos))) / t2
+    small = theta < SMALL_ANGLE
+    if small.any():
+        scale[small] = 0.5 + t2[small] / 12.0
+    w *= scale
+    near_pi = theta > np.pi - NEAR_PI
+    if near_pi.any():  # the axis from the symmetric part of R_des R^T (``log3``), rare
+        w[:, near_pi] = log3(M[..., near_pi].transpose(2, 0, 1)).T
+    taylor = theta < 1e-2
+    if taylor.any():
+        t2s = t2[taylor]
+        c[taylor] = 1.0 / 12.0 + t2s * (1.0 / 720.0 + t2s / 30240.0)
+    # v = dp - w x dp / 2 + c w x (w x dp),  w x (w x dp) = w (w . dp) - theta^2 dp
+    wxp = w[_ROT1] * dp[_ROT2]
+    wxp -= w[_ROT2] * dp[_ROT1]
+    wxp *= -0.5
+    v = e[:3]
+    np.multiply(dp, 1.0 - c * np.einsum("ib,ib->b", w, w), out=v)
+    v += wxp
+    v += (c * np.einsum("ib,ib->b", w, dp)) * w
+    return pos, theta, e
+
+
+def _cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batch-last Cholesky ``A = L L^T`` of ``A (n, n, B)``: ``L (n, n, B)``, pivots ``d = L_jj^2 (n, B)``
+    and ``1 / L_jj (n, B)``. A pivot <= 0 (not positive definite) leaves NaN / inf in its column."""
+    n, B = A.shape[0], A.shape[-1]
+    L = np.zeros((n, n, B))
+    d = np.empty((n, B))
+    inv = np.empty((n, B))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(n):
+            if j:
+                np.subtract(A[j, j], np.einsum("kb,kb->b", L[j, :j], L[j, :j]), out=d[j])
+            else:
+                d[0] = A[0, 0]
+            np.sqrt(d[j], out=inv[j])
+            np.divide(1.0, inv[j], out=inv[j])
+            if j + 1 < n:
+                col = A[j + 1:, j] - np.einsum("ikb,kb->ib", L[j + 1:, :j], L[j, :j]) if j else A[1:, 0]
+                np.multiply(col, inv[j], out=L[j + 1:, j])
+    return L, d, inv
+
+
+def _cholesky_pivots(A: np.ndarray) -> np.ndarray:
+    """Squared Cholesky pivots ``(n, B)`` of ``A (n, n, B)``: ``det A = prod``; all > 0 iff A is PD."""
+    return _cholesky(A)[1]
+
+
+def _solve_spd6(A: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``A^-1 e`` for symmetric positive definite ``A (n, n, B)``, ``e (n, B)``: batch-last Cholesky.
+
+    Rows whose factorisation breaks down (a pivot <= 0, e.g. a tiny damping at a singularity) go to
+    ``np.linalg.solve``.
+    """
+    n, B = e.shape
+    L, d, inv_d = _cholesky(A)
+    y = np.empty((n, B))
+    with np.errstate(invalid="ignore"):
+        for j in range(n):  # L y = e
+            if j:
+                np.subtract(e[j], np.einsum("kb,kb->b", L[j, :j], y[:j]), out=y[j])
+            else:
+                y[0] = e[0]
+            y[j] *= inv_d[j]
+        for j in range(n - 1, -1, -1):  # L^T x = y
+            if j + 1 < n:
+                y[j] -= np.einsum("kb,kb->b", L[j + 1:, j], y[j + 1:])
+            y[j] *= inv_d[j]
+    bad = ~(d > 0).all(axis=0)
+    if bad.any():
+        y[:, bad] = np.linalg.solve(A[..., bad].transpose(2, 0, 1), e[:, bad].T[..., None])[..., 0].T
+    return y
+
+
+class _Sink:
+    """Where each row's final state goes: columns of batch-last arrays."""
+
+    def __init__(self, nq: int, M: int) -> None:
+        self.q = np.empty((nq, M))
+        self.pos, self.rot = np.empty(M), np.empty(M)
+
+    def put(self, cols, rows, q, pos, rot) -> None:
+        """Store ``rows`` of the batch (an index array or a mask) in columns ``cols``."""
+        self.q[:, cols], self.pos[cols], self.rot[cols] = q[:, rows], pos[rows], rot[rows]
+
+
+def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink, cols) -> None:
+    """Iterate damped least squares on a batch-last batch ``qT (nq, B)`` towards ``R_des (3,3,B)``,
+    ``p_des (3,B)``; every row's final q and errors go to ``sink`` columns ``cols (B,)``.
+
+    A row stops as soon as its errors are below ``refine_fraction`` of the tolerances. While most rows
+    are still active, the stopped ones only get a zero step (their state is what the sink holds);
+    once fewer than ``_COMPACT`` are active, the batch is compacted to them.
+    """
+    qT = qT.copy()
     pos_goal, rot_goal = cfg.pos_tol_m * cfg.refine_fraction, cfg.rot_tol_rad * cfg.refine_fraction
-    pos_err = np.full(len(q), np.inf)
-    rot_err = np.full(len(q), np.inf)
-    active = np.arange(len(q))
-    eye6 = cfg.damping * np.eye(6)
+    live = None  # rows of the current batch not yet stored (None: all)
+    lo, hi = lower[:, None], upper[:, None]
     for it in range(iters + 1):
-        pe, re, err, J = _pose_errors(kin, q[active], R_des[active], p_des[active])
-        pos_err[active], rot_err[active] = pe, re
-        todo = (pe > pos_goal) | (re > rot_goal)
-        if it == iters or not todo.any():
-            break
-        active, err, J = active[todo], err[todo], J[todo]
-        A = J @ np.swapaxes(J, 1, 2) + eye6  # (b, 6, 6) J J^T + lambda I
-        dq = np.einsum("bji,bj->bi", J, np.linalg.solve(A, err[..., None])[..., 0])  # (b, nq)
-        step = np.abs(dq).max(axis=1, keepdims=True)
-        dq *= np.minimum(1.0, cfg.max_step_rad / np.maximum(step, 1e-12))
-        q[active] = np.clip(q[active] + dq, lower, upper)
-    return q, pos_err, rot_err
+        F = kin.transforms(qT, batch_last=True)
+        E = kin.ee_transform(F)
+        J = kin.ee_jacobian_world(F[:, :, :3], F[:, :, 3], E[:, 3])
+        pos, rot, e = _world_errors(E, R_des, p_des)
+        if it == iters:
+            todo = np.zeros(len(pos), dtype=bool)
+        else:
+            todo = pos > pos_goal
+            todo |= rot > rot_goal
+        done = ~todo if live is None else live & ~todo
+        if done.any():
+            sink.put(cols[done], done, qT, pos, rot)
+        n_todo = int(np.count_nonzero(todo))
+        if not n_todo:
+            return
+        live = todo
+        if n_todo < _COMPACT * len(todo):
+            idx = np.flatnonzero(todo)
+            qT, R_des, p_des, cols, J, e = qT[:, idx], R_des[..., idx], p_des[:, idx], cols[idx], J[..., idx], e[:, idx]
+            live = None
+        if qT.shape[1] <= _SMALL_BATCH:  # LAPACK per row beats the ~100 numpy calls of the Cholesky
+            A = np.einsum("kib,lib->bkl", J, J)  # (b, 6, 6) J J^T
+            A[:, _DIAG6[0], _DIAG6[1]] += cfg.damping
+            y = np.linalg.solve(A, e.T[..., None])[..., 0].T
+        else:
+            A = np.einsum("kib,lib->klb", J, J)  # (6, 6, b)
+            A[_DIAG6] += cfg.damping
+            y = _solve_spd6(A, e)
+        dq = np.einsum("kib,kb->ib", J, y)  # (nq, b)
+        scale = np.abs(dq).max(axis=0)
+        np.maximum(scale, 1e-12, out=scale)
+        np.divide(cfg.max_step_rad, scale, out=scale)
+        np.minimum(scale, 1.0, out=scale)
+        if live is not None:
+            scale *= live  # stopped rows keep their q
+        dq *= scale
+        qT += dq
+        np.clip(qT, lo, hi, out=qT)
+
+
+_SMALL_BATCH = 256
+_FILL_BLOCK = 2048
+_COMPACT = 0.75  # compact the batch once fewer than this fraction of its rows is still iterating
+_DIAG6 = (np.arange(6), np.arange(6))
+
+
+@dataclass(frozen=True)
+class _BatchSolution:
+    """Arrays of ``_solve_batch``: q ``(N, T, nq)``, errors ``(N, T)``, status ``(N, T)`` int8 and the
+    joint steps ``|q[t] - q[t-1]|_inf`` ``(N, T)`` (``q[-1]`` = q_start)."""
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    status: np.ndarray
+    steps: np.ndarray
+
+
+def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) -> _BatchSolution:
+    """``solve_batch_ik`` on arrays: ``X (N, T, 8)`` validated, ``q0 (N, nq)``."""
+    N, T = X.shape[:2]
+    nq = robot.nq
+    kin = _kinematics(robot)
+    lo, hi = robot.q_lower, robot.q_upper
+    sink = _Sink(nq, N * T)
+    R_des, p_des = targets_from_trajectories(X)  # (N, T, 3, 3), (N, T, 3)
+    R_des = R_des.transpose(2, 3, 0, 1)  # (3, 3, N, T)
+    p_des = p_des.transpose(2, 0, 1)  # (3, N, T)
+    keys = list(range(0, T, config.keyframe_stride))
+    if keys[-1] != T - 1:
+        keys.append(T - 1)
+    col0 = np.arange(N) * T  # sink column of waypoint 0 of each candidate
+    q_prev = np.clip(q0, lo, hi).T.copy()  # (nq, N)
+    for k, t in enumerate(keys):
+        # Warm start from the previous keyframe's solution. (A linear prediction from the last two
+        # keyframes saves iterations but carries the joints along the null space while the target
+        # stands still, e.g. while the gripper closes: joint 2 drifted 0.7 rad over a dwell.)
+        iters = config.max_iters_first if k == 0 else config.max_iters
+        _dls(kin, q_prev, R_des[:, :, :, t], p_des[:, :, t], iters, config, lo, hi, sink, col0 + t)
+        q_prev = sink.q[:, col0 + t]
+    fill = np.setdiff1d(np.arange(T), keys)
+    if fill.size:
+        keys_a = np.asarray(keys)
+        right = np.searchsorted(keys_a, fill)  # keyframe index after each filled waypoint
+        t0, t1 = keys_a[right - 1], keys_a[right]
+        w = (fill - t0) / (t1 - t0)  # (F,)
+        qa = sink.q[:, col0[:, None] + t0]  # (nq, N, F)
+        qb = sink.q[:, col0[:, None] + t1]
+        guess = (1 - w) * qa + w * qb  # (nq, N, F)
+        F = fill.size
+        guess, R_f, p_f = guess.reshape(nq, N * F), R_des[:, :, :, fill].reshape(3, 3, N * F), p_des[:, :, fill].reshape(3, N * F)
+        cols = (col0[:, None] + fill).ravel()
+        n_blocks = max(1, round(N * F / _FILL_BLOCK))  # independent rows: blocks that stay in cache
+        for sl in np.array_split(np.arange(N * F), n_blocks):
+            sl = slice(sl[0], sl[-1] + 1)
+            _dls(kin, guess[:, sl], R_f[..., sl], p_f[:, sl], config.max_iters, config, lo, hi, sink, cols[sl])
+    q = sink.q.T.reshape(N, T, nq)
+    pos_err, rot_err = sink.pos.reshape(N, T), sink.rot.reshape(N, T)
+    ok = (pos_err <= config.pos_tol_m) & (rot_err <= config.rot_tol_rad)
+    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)
+    steps = np.empty((N, T))
+    d = np.empty((N, T, nq))
+    np.subtract(q[:, 1:], q[:, :-1], out=d[:, 1:])
+    np.subtract(q[:, 0], q0, out=d[:, 0])
+    np.abs(d, out=d)
+    d.max(axis=2, out=steps)
+    return _BatchSolution(q, pos_err, rot_err, status, steps)
 
 
 def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
                    config: IKConfig = IKConfig()) -> list[PathIKResult]:
     """IK of N paths of equal length at once: ``trajectories (N, T, 8)``, ``q_start (nq,)`` or ``(N, nq)``."""
     X = np.asarray(trajectories, dtype=np.float64)
-    N, T = X.shape[:2]
+    N = X.shape[0]
     q0 = np.broadcast_to(np.asarray(q_start, dtype=np.float64), (N, robot.nq)).copy()
-    kin = _kinematics(robot)
-    lo, hi = robot.q_lower, robot.q_upper
-    R_des, p_des = targets_from_trajectories(X)  # (N, T, 3, 3), (N, T, 3)
-    q = np.empty((N, T, robot.nq))
-    pos_err, rot_err = np.empty((N, T)), np.empty((N, T))
-    keys = list(range(0, T, config.keyframe_stride))
-    if keys[-1] != T - 1:
-        keys.append(T - 1)
-    q_prev = np.clip(q0, lo, hi)
-    for k, t in enumerate(keys):
-        # Warm start from the previous keyframe's solution. (A linear prediction from the last two
-        # keyframes saves iterations but carries the joints along the null space while the target
-        # stands still, e.g. while the gripper closes: joint 2 drifted 0.7 rad over a dwell.)
-        guess = q_prev
-        iters = config.max_iters_first if k == 0 else config.max_iters
-        q[:, t], pos_err[:, t], rot_err[:, t] = _dls(kin, guess, R_des[:, t], p_des[:, t], iters, config, lo, hi)
-        q_prev = q[:, t]
-    fill = np.setdiff1d(np.arange(T), keys)
-    if fill.size:
-        right = np.searchsorted(keys, fill)  # keyframe index after each filled waypoint
-        t0, t1 = np.asarray(keys)[right - 1], np.asarray(keys)[right]
-        w = ((fill - t0) / (t1 - t0))[None, :, None]
-        guess = (1 - w) * q[:, t0] + w * q[:, t1]  # (N, F, nq)
-        F = fill.size
-        qf, pe, re = _dls(kin, guess.reshape(N * F, -1), R_des[:, fill].reshape(N * F, 3, 3),
-                          p_des[:, fill].reshape(N * F, 3), config.max_iters, config, lo, hi)
-        q[:, fill], pos_err[:, fill], rot_err[:, fill] = qf.reshape(N, F, -1), pe.reshape(N, F), re.reshape(N, F)
-    ok = (pos_err <= config.pos_tol_m) & (rot_err <= config.rot_tol_rad)
-    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)
-    steps = np.abs(np.diff(np.concatenate([q0[:, None], q], axis=1), axis=1)).max(axis=2)  # (N, T)
-    jump_index = steps.argmax(axis=1)
+    sol = _solve_batch(robot, X, q0, config)
+    jump_index = sol.steps.argmax(axis=1)
+    jump = sol.steps[np.arange(N), jump_index]
     return [
-        PathIKResult(q[n], pos_err[n], rot_err[n], status[n], float(steps[n, jump_index[n]]), int(jump_index[n]),
-                     bool(steps[n, jump_index[n]] <= config.max_joint_jump_rad))
+        PathIKResult(sol.q[n], sol.pos_err[n], sol.rot_err[n], sol.status[n], float(jump[n]), int(jump_index[n]),
+                     bool(jump[n] <= config.max_joint_jump_rad))
         for n in range(N)
     ]
 

@@ -7,6 +7,9 @@ prismatic about a fixed axis):
 
     oMi = oM_parent(i) * M_i * exp(S_i q_i),   S_i = (0, a_i) revolute or (a_i, 0) prismatic
 
+``transforms`` keeps the frames as one batch-last ``(nj+1, 3, 4, B)`` array ``[R | p]``, so that each
+joint costs one small gemm (``[R_par | p_par] @ [[C_i, t_i], [0, 1]]``) plus four elementwise ops.
+
 ``tests/test_ik.py`` checks every function here against ``pin.framePlacement`` /
 ``pin.computeFrameJacobian`` / ``pin.log6``.
 """
@@ -72,68 +75,104 @@ class BatchKinematics:
             while k > 0:
                 self.support[j, k - 1] = True
                 k = self.parents[k - 1]
+        # stacked constants for ``frames`` / ``ee_jacobian_world``
+        self._HT = [self._homogeneous_T(C, t) for C, t in zip(self.C, self.t, strict=True)]
+        self._H_ee_T = self._homogeneous_T(self.ee_R, self.ee_p)
+        self._H0 = np.hstack([np.eye(3), np.zeros((3, 1))])[:, :, None]  # the universe frame
+        self._prismatic_idx = np.flatnonzero(self.prismatic)
+        self._off_support = [np.flatnonzero(~row) for row in self.support]
+
+    @staticmethod
+    def _homogeneous_T(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``[[R, p], [0, 1]]^T`` (4, 4): ``matmul`` of it with ``[R_par | p_par] (3, 4, B)`` composes."""
+        H = np.eye(4)
+        H[:3, :3], H[:3, 3] = R, p
+        return np.ascontiguousarray(H.T)
 
     def local_in_aligned(self, joint: int, jMx: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
         """Express a placement given in Pinocchio's joint frame ``joint`` in the aligned frame ``joint'``."""
         return self.Ra[joint].T @ jMx.rotation, self.Ra[joint].T @ jMx.translation
 
+    def transforms(self, q: np.ndarray, *, batch_last: bool = False) -> np.ndarray:
+        """Aligned joint frames ``oMi' = [R | p]`` stacked, ``(nj+1, 3, 4, B)`` (index 0 = universe) [m].
+
+        ``q`` is ``(B, nq)``, or ``(nq, B)`` with ``batch_last``. Per joint one small gemm,
+        ``[R_par | p_par] @ [[C_i, t_i], [0, 1]]``, then the rotation about z mixes columns 0 and 1
+        (revolute) or the translation moves along column 2 (prismatic).
+        """
+        q = np.asarray(q, dtype=np.float64)
+        qT = q.reshape(self.nq, -1) if batch_last else q.reshape(-1, self.nq).T
+        B = qT.shape[1]
+        F = np.empty((self.nj + 1, 3, 4, B))
+        F[0] = self._H0
+        c, s = np.cos(qT), np.sin(qT)  # (nq, B)
+        S = np.empty((3, 2, B))
+        for i, par in enumerate(self.parents):
+            Fi = F[i + 1]
+            np.matmul(self._HT[i], F[par], out=Fi)  # Fi[k, :, b] = F_par[k, :, b] @ H_i
+            if self.prismatic[i]:
+                Fi[:, 3] += Fi[:, 2] * qT[i]
+            else:  # [x0 x1 x2 p] @ Rz(q): (c x0 + s x1, c x1 - s x0, x2, p)
+                np.multiply(Fi[:, 1::-1], s[i], out=S)  # (s x1, s x0)
+                Fi[:, :2] *= c[i]
+                Fi[:, 0] += S[:, 0]
+                Fi[:, 1] -= S[:, 1]
+        return F
+
+    def frames(self, q: np.ndarray, *, batch_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Aligned joint frames ``oMi'`` stacked: ``R (nj+1, 3, 3, B)``, ``p (nj+1, 3, B)`` [m] (views of
+        ``transforms``)."""
+        F = self.transforms(q, batch_last=batch_last)
+        return F[:, :, :3], F[:, :, 3]
+
+    def ee_transform(self, F: np.ndarray) -> np.ndarray:
+        """``T_base_ee = [R | p]`` ``(3, 4, B)`` from the stacked ``transforms``."""
+        return np.matmul(self._H_ee_T, F[self.ee_joint])
+
     def joint_placements(self, q: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Aligned joint frames ``oMi'``: lists (index 0 = universe) of ``(3, 3, B)`` and ``(3, B)`` [m]."""
-        q = np.asarray(q, dtype=np.float64).reshape(-1, self.nq)  # (B, nq)
-        B = q.shape[0]
-        oR = [np.repeat(np.eye(3)[:, :, None], B, axis=2)]
-        op = [np.zeros((3, B))]
-        for i, par in enumerate(self.parents):
-            R_par, p_par = oR[par], op[par]
-            X = np.matmul(self.C[i].T, R_par)  # (3, 3, B): X[:, :, b] = oR_par'[:, :, b] @ C_i
-            p = p_par + np.einsum("ijb,j->ib", R_par, self.t[i])  # (3, B)
-            if self.prismatic[i]:
-                p = p + X[:, 2] * q[:, i]
-                R = X
-            else:  # X @ Rz(q): columns (c x0 + s x1, c x1 - s x0, x2)
-                c, s = np.cos(q[:, i]), np.sin(q[:, i])  # (B,)
-                R = np.empty_like(X)
-                R[:, 0] = c * X[:, 0] + s * X[:, 1]
-                R[:, 1] = c * X[:, 1] - s * X[:, 0]
-                R[:, 2] = X[:, 2]
-            oR.append(R)
-            op.append(p)
-        return oR, op
+        R, p = self.frames(q)
+        return list(R), list(p)
 
     @staticmethod
     def compose(R: np.ndarray, p: np.ndarray, R_local: np.ndarray, p_local: np.ndarray):
         """``oMx = oMj * jMx`` for batch-last ``R (3,3,B), p (3,B)`` and a constant local placement."""
-        return np.matmul(R_local.T, R), p + np.einsum("ijb,j->ib", R, p_local)
+        return np.matmul(R_local.T, R), p + np.matmul(p_local, R)
 
-    def ee_placement(self, oR: list, op: list) -> tuple[np.ndarray, np.ndarray]:
+    def ee_placement(self, oR, op) -> tuple[np.ndarray, np.ndarray]:
         """``T_base_ee``, batch-last: rotation ``(3, 3, B)``, translation ``(3, B)`` [m]."""
         return self.compose(oR[self.ee_joint], op[self.ee_joint], self.ee_R, self.ee_p)
 
-    def ee_jacobian_world(self, oR: list, op: list, p_ee: np.ndarray) -> np.ndarray:
+    def ee_jacobian_world(self, oR, op, p_ee: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Frame Jacobian in ``LOCAL_WORLD_ALIGNED``, batch-last ``(6, nq, B)``, rows (v [m/s], w [rad/s]).
 
         Column i of a revolute joint with world axis w_i (z of frame i') at origin p_i:
         ``[w_i x (p_ee - p_i); w_i]``; of a prismatic joint: ``[w_i; 0]``; zero if i does not move the frame.
+        ``oR, op`` are the lists of ``joint_placements`` or the stacked arrays of ``frames``.
         """
         B = p_ee.shape[1]
-        J = np.zeros((6, self.nq, B))
-        for i in range(self.nj):
-            if not self.support[self.ee_joint, i]:
-                continue
-            w = oR[i + 1][:, 2]  # (3, B)
-            if self.prismatic[i]:
-                J[:3, i] = w
-            else:
-                r = p_ee - op[i + 1]  # (3, B)
-                J[0, i] = w[1] * r[2] - w[2] * r[1]
-                J[1, i] = w[2] * r[0] - w[0] * r[2]
-                J[2, i] = w[0] * r[1] - w[1] * r[0]
-                J[3:, i] = w
+        R = oR if isinstance(oR, np.ndarray) else np.stack(oR)
+        p = op if isinstance(op, np.ndarray) else np.stack(op)
+        J = np.empty((6, self.nq, B)) if out is None else out
+        W = R[1:, :, 2]  # (nj, 3, B) joint axes
+        r = p_ee - p[1:]  # (nj, 3, B) joint origin -> ee
+        tmp = np.empty((self.nq, B))
+        for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):  # (w x r)_k = w_a r_b - w_b r_a
+            np.multiply(W[:, a], r[:, b], out=J[k])
+            np.multiply(W[:, b], r[:, a], out=tmp)
+            J[k] -= tmp
+        J[3:] = W.transpose(1, 0, 2)
+        if self._prismatic_idx.size:
+            J[:3, self._prismatic_idx] = J[3:, self._prismatic_idx]
+            J[3:, self._prismatic_idx] = 0.0
+        off = self._off_support[self.ee_joint]
+        if off.size:
+            J[:, off] = 0.0
         return J
 
     def ee_pose_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Batch-first ``(R (B,3,3), p (B,3), J_lwa (B,6,nq))`` of the end-effector frame."""
-        oR, op = self.joint_placements(q)
+        oR, op = self.frames(q)
         R, p = self.ee_placement(oR, op)
         J = self.ee_jacobian_world(oR, op, p)
         return R.transpose(2, 0, 1), p.T, J.transpose(2, 0, 1)

@@ -94,3 +94,28 @@ def test_bad_input():
         solve_path_ik(robot, X, robot.q_start)
     with pytest.raises(InvalidInputError, match="max_iters"):
         IKConfig(max_iters=0)
+
+
+@pytest.mark.parametrize("stride", [1, 8])
+def test_dwell_keeps_the_joints_still(stride):
+    """10 identical waypoints (a gripper dwell): the joints must not drift along the null space.
+
+    (A warm start extrapolated from the last two keyframes carried joint 2 by 0.7 rad over a dwell.)
+    """
+    robot = load_robot("panda")
+    cfg = IKConfig(keyframe_stride=stride)
+    q_b = robot.q_start + np.array([0.3, -0.2, 0.2, 0.3, -0.2, 0.3, 0.2])
+    approach = joint_path_trajectory(robot, robot.q_start, q_b, 6)
+    dwell = np.repeat(approach[-1:], 10, axis=0)
+    dwell[:, 7] = np.linspace(0.0, 1.0, 10)  # the gripper closes meanwhile
+    cases = [(dwell, 0)]
+    if stride == 1:  # the executor's setting; with stride 8 the interpolated fill waypoints of an approach
+        cases.append((np.vstack([approach, dwell]), 5))  # stop anywhere within the solver tolerance (~2 mrad)
+    for X, first in cases:
+        res = solve_path_ik(robot, X, robot.q_start, config=cfg)
+        assert res.converged and res.jump_ok
+        held = res.q[first:]
+        assert np.abs(held - held[0]).max() <= 1e-3, np.abs(held - held[0]).max(axis=0)
+    batch = solve_batch_ik(robot, np.stack([dwell, dwell]), robot.q_start, cfg)
+    for r in batch:
+        assert np.abs(r.q - r.q[0]).max() <= 1e-3

@@ -9,6 +9,8 @@ closed-form duration bounds cannot decide (see ``timing.duration_bounds``).
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from reranker.feasibility.collision import CollisionModel
@@ -16,10 +18,62 @@ from reranker.feasibility.common import interior_points, joint_limit_distance, t
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, Reason, make_report
 from reranker.feasibility.scene import StaticScene
-from reranker.ik import IKStatus, solve_batch_ik
+from reranker.ik import IKStatus, _cholesky_pivots, _solve_batch
 from reranker.robots import Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
-from reranker.trajectory import as_batch
+from reranker.trajectory import GRIPPER, MAX_WAYPOINTS, QUAT, UNIT_QUAT_TOL, as_batch
+from reranker.trajectory import J as TRAJ_DIM
+
+_BLAS = None  # threadpoolctl's view of the loaded BLAS libraries, made on first use
+
+
+def _single_threaded_blas():
+    """A context limiting BLAS to one thread while the checker runs (via threadpoolctl if installed).
+
+    The checker's products are tiny (3x4 @ 4xB frames, (pairs x nq) @ (nq x N T) motion bounds), yet
+    the last ones pass OpenBLAS's threading threshold; its worker threads then spin and take the second
+    core from the main thread (on 2 loaded cores the check ran 2x slower with them).
+    """
+    global _BLAS
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS = ThreadpoolController().select(user_api="blas")
+        except Exception:  # threadpoolctl missing or failing: leave the threads as they are
+            _BLAS = False
+    return _BLAS.limit(limits=1) if _BLAS else contextlib.nullcontext()
+
+
+def _valid_stack(candidates) -> np.ndarray | None:
+    """``as_batch`` for the common case, vectorised: an ``(N, T, 8)`` array or a sequence of equal-shape
+    ``(T, 8)`` arrays that passes every check of ``validate_trajectory`` comes back as one float64
+    ``(N, T, 8)`` array with renormalised quaternions; anything else (or any failure) gives None, and
+    ``as_batch`` then validates it one trajectory at a time (and raises its errors)."""
+    if isinstance(candidates, np.ndarray):
+        if candidates.ndim != 3:
+            return None
+        arr = candidates
+    elif isinstance(candidates, (list, tuple)) and candidates and all(isinstance(c, np.ndarray) for c in candidates):
+        if len({c.shape for c in candidates}) != 1:
+            return None
+        arr = candidates
+    else:
+        return None
+    try:
+        X = np.array(arr, dtype=np.float64)  # a copy
+    except (TypeError, ValueError):
+        return None
+    if X.ndim != 3 or X.shape[0] < 1 or X.shape[2] != TRAJ_DIM or not 2 <= X.shape[1] <= MAX_WAYPOINTS:
+        return None
+    if not np.isfinite(X).all():
+        return None
+    norms = np.linalg.norm(X[..., QUAT], axis=-1)  # (N, T)
+    g = X[..., GRIPPER]
+    if (np.abs(norms - 1.0) > UNIT_QUAT_TOL).any() or (g < 0.0).any() or (g > 1.0).any():
+        return None
+    X[..., QUAT] /= norms[..., None]
+    return X
 
 
 class FeasibilityChecker:
@@ -38,50 +92,58 @@ class FeasibilityChecker:
         Raises:
             InvalidTrajectoryError: empty batch, wrong shape, NaN...; InvalidInputError: bad ``q_start``.
         """
-        X = as_batch(candidates)
+        X = _valid_stack(candidates)
+        if X is None:  # sequences of different lengths, EETrajectory objects, or invalid input (raises)
+            X = as_batch(candidates)
         q0 = self.robot.validate_q(self.robot.q_start if q_start is None else q_start, name="q_start")
+        if isinstance(X, np.ndarray):
+            with _single_threaded_blas():
+                return self._check_equal_length(X, q0)
         reports: list[FeasibilityReport | None] = [None] * len(X)
-        for T in sorted({x.shape[0] for x in X}):  # one vectorised pass per trajectory length
-            idx = [i for i, x in enumerate(X) if x.shape[0] == T]
-            for i, rep in zip(idx, self._check_equal_length(np.stack([X[i] for i in idx]), q0), strict=True):
-                reports[i] = rep
+        with _single_threaded_blas():
+            for T in sorted({x.shape[0] for x in X}):  # one vectorised pass per trajectory length
+                idx = [i for i, x in enumerate(X) if x.shape[0] == T]
+                for i, rep in zip(idx, self._check_equal_length(np.stack([X[i] for i in idx]), q0), strict=True):
+                    reports[i] = rep
         return reports
 
     def _check_equal_length(self, X: np.ndarray, q0: np.ndarray) -> list[FeasibilityReport]:
         cfg, robot, cm = self.config, self.robot, self.collision
         N, T = X.shape[:2]
-        iks = solve_batch_ik(robot, X, q0, cfg.ik)
-        Q = np.stack([r.q for r in iks])  # (N, T, nq)
-        paths = np.concatenate([np.broadcast_to(q0, (N, 1, robot.nq)), Q], axis=1)  # (N, T+1, nq)
+        nq = robot.nq
+        ik = _solve_batch(robot, X, np.broadcast_to(q0, (N, nq)), cfg.ik)
+        Q = ik.q  # (N, T, nq)
+        # every configuration at once: column 0 = q_start, then the waypoints (n, t) -> 1 + n T + t
+        Qall = np.empty((nq, 1 + N * T))
+        Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
+        F = cm.kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
+        J = cm.kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], cm.kin.ee_transform(F[..., 1:])[:, 3])
+        paths = np.empty((N, T + 1, nq))
+        paths[:, 0], paths[:, 1:] = q0, Q
         found = [dict() for _ in range(N)]
 
         def note(n: int, reason: Reason, t: int) -> None:
             found[n][reason] = min(t, found[n].get(reason, t))
 
-        for n, r in enumerate(iks):
-            bad = np.flatnonzero(r.status != IKStatus.CONVERGED)
-            if bad.size:
-                note(n, Reason.IK_FAILED, int(bad[0]))
-            if not r.jump_ok:
-                steps = np.abs(np.diff(paths[n], axis=0)).max(axis=1)
-                note(n, Reason.IK_JUMP, int(np.argmax(steps > cfg.ik.max_joint_jump_rad)))
+        def note_first(reason: Reason, bad: np.ndarray) -> None:  # bad (N, T): first t per candidate
+            for n in np.flatnonzero(bad.any(axis=1)):
+                note(int(n), reason, int(np.argmax(bad[n])))
+
+        ik_failed = ik.status != IKStatus.CONVERGED
+        note_first(Reason.IK_FAILED, ik_failed)
+        note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)
         lim = joint_limit_distance(robot, Q)  # (N, T)
-        for n in np.flatnonzero((lim < cfg.joint_limit_margin_rad).any(axis=1)):
-            note(n, Reason.JOINT_LIMIT, int(np.argmax(lim[n] < cfg.joint_limit_margin_rad)))
+        note_first(Reason.JOINT_LIMIT, lim < cfg.joint_limit_margin_rad)
 
-        # --- every configuration at once: column 0 = q_start, then the waypoints (n, t) -> 1 + n T + t
-        Qall = np.vstack([q0[None], Q.reshape(N * T, -1)])  # (1 + N T, nq)
-        oR, op = cm.kin.joint_placements(Qall)
-        _, p_ee = cm.kin.ee_placement(oR, op)
-        J = cm.kin.ee_jacobian_world(oR, op, p_ee).transpose(2, 0, 1)[1:]  # (N T, 6, nq)
-        w = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, 1, 2)), 0.0)).reshape(N, T)
-        for n in np.flatnonzero((w < cfg.min_manipulability).any(axis=1)):
-            note(n, Reason.NEAR_SINGULAR, int(np.argmax(w[n] < cfg.min_manipulability)))
+        w = _manipulability(J).reshape(N, T)
+        note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)
 
-        d_self, d_scene = self._distances(oR, op, cfg.collision_horizon_m)  # (P, B), (S, B)
+        body = cm.body_bounds(F)
+        d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, B), (S, B)
         coll_self = (d_self < cfg.collision_margin_m).any(axis=0)  # (B,)
         coll_scene = (d_scene < cfg.collision_margin_m).any(axis=0)
-        d_min = np.minimum(np.vstack([d_self, d_scene]).min(axis=0, initial=np.inf), cfg.collision_horizon_m)
+        d_min = np.minimum(np.minimum(d_self.min(axis=0, initial=np.inf), d_scene.min(axis=0, initial=np.inf)),
+                           cfg.collision_horizon_m)
         for b in np.flatnonzero(coll_self | coll_scene):
             n, t = (0, 0) if b == 0 else divmod(b - 1, T)
             targets = range(N) if b == 0 else (n,)
@@ -90,48 +152,77 @@ class FeasibilityChecker:
                     note(m, Reason.SELF_COLLISION, t)
                 if coll_scene[b]:
                     note(m, Reason.SCENE_COLLISION, t)
-        self._swept(paths, d_self, d_scene, note)
+        self._swept(paths, d_self, d_scene, note, body, cfg.collision_horizon_m)
 
         lo, hi = duration_bounds(paths, JointLimits.of(robot))  # (N,), (N,) [s]
+        d_min_n = d_min[1:].reshape(N, T).min(axis=1)
+        lim_n, w_n = lim.min(axis=1), w.min(axis=1)
+        cap = cfg.max_duration_s
         reports = []
         for n in range(N):
             duration, bounds = None, (float("nan"), float("nan"))
             if Reason.IK_FAILED not in found[n]:
-                timing, duration, bounds = timing_reasons(robot, paths[n], cfg, exact=cfg.exact_timing,
-                                                          bounds=(lo[n], hi[n]))
-                for r, t in timing.items():
-                    note(n, r, t)
-            margins = Margins(float(d_min[1 + n * T: 1 + (n + 1) * T].min()), float(lim[n].min()), float(w[n].min()))
+                if not cfg.exact_timing and (cap is None or hi[n] <= cap):  # timing_reasons' first case
+                    bounds = (float(lo[n]), float(hi[n]))
+                else:
+                    timing, duration, bounds = timing_reasons(robot, paths[n], cfg, exact=cfg.exact_timing,
+                                                              bounds=(lo[n], hi[n]))
+                    for r, t in timing.items():
+                        note(n, r, t)
+            margins = Margins(float(d_min_n[n]), float(lim_n[n]), float(w_n[n]))
             reports.append(make_report(found[n], q_path=Q[n], margins=margins, duration_s=duration,
-                                       duration_bounds_s=bounds, ik_pos_err=iks[n].pos_err, ik_rot_err=iks[n].rot_err))
+                                       duration_bounds_s=bounds, ik_pos_err=ik.pos_err[n], ik_rot_err=ik.rot_err[n]))
         return reports
 
-    def _distances(self, oR: list, op: list, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    def _distances(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds on every distance [m], replaced by coal's exact value where the bound < ``horizon``."""
         cm = self.collision
-        lb_self, lb_scene = cm.lower_bounds(oR, op, horizon)  # (P, B), (S, B)
-        near_self, near_scene = np.nonzero(lb_self < horizon), np.nonzero(lb_scene < horizon)
-        if near_self[0].size or near_scene[0].size:
-            place = cm.geometry_placements(oR, op)
-            for p, b in zip(*near_self, strict=True):
-                lb_self[p, b] = cm.exact_self(p, place, b)
-            for s, b in zip(*near_scene, strict=True):
-                lb_scene[s, b] = cm.exact_scene(s, place, b)
+        lb_self, lb_scene = cm.lower_bounds_from(F, horizon, body)  # (P, B), (S, B)
+        for p, b in zip(*np.nonzero(lb_self < horizon), strict=True):
+            lb_self[p, b] = cm.exact_self_at(p, F, b)
+        for s, b in zip(*np.nonzero(lb_scene < horizon), strict=True):
+            lb_scene[s, b] = cm.exact_scene_at(s, F, b)
         return lb_self, lb_scene
 
-    def _swept(self, paths: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray, note) -> None:
-        """Collisions between configurations: sample the segments the motion bound cannot certify."""
+    def _swept(self, paths: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray, note, body=None,
+               horizon: float | None = None) -> None:
+        """Collisions between configurations: sample the segments the motion bound cannot certify.
+
+        With the coarse ``body`` bounds (``CollisionModel.body_bounds``) of the same columns, a segment
+        whose two end configurations are clear of ``horizon`` for every body pair (so every pair's
+        distance there is its body pair's bound) is first tested per body pair against the largest
+        motion bound of its pairs; only the segments that test cannot certify get the per-pair test.
+        """
         cm, cfg = self.collision, self.config
         N, T1, nq = paths.shape
         T = T1 - 1
-        dq = np.diff(paths, axis=1).reshape(N * T, nq)  # segment (n, s): path[n, s] -> path[n, s+1]
-        mu = cm.motion_bounds(dq)  # (G, N T)
-        col_end = 1 + np.arange(N * T)  # batch column of each segment's end configuration
-        col_start = np.where(np.arange(N * T) % T == 0, 0, col_end - 1)
-        g1, g2 = cm.self_pairs[:, 0], cm.self_pairs[:, 1]
-        unsafe_self = (d_self[:, col_start] + d_self[:, col_end] <= mu[g1] + mu[g2]).any(axis=0)  # (N T,)
-        unsafe_scene = (d_scene[:, col_start] + d_scene[:, col_end] <= mu[cm.scene_pairs[:, 0]]).any(axis=0)
-        todo = np.flatnonzero(unsafe_self | unsafe_scene)
+        adq = np.abs(np.diff(paths, axis=1).reshape(N * T, nq)).T  # (nq, N T) segment (n, s): path[n, s] -> [n, s+1]
+
+        def ends(d: np.ndarray) -> np.ndarray:
+            # segment k = n T + s ends at batch column 1 + k and starts at column k, or 0 (q_start) when s = 0
+            e = d[:, :-1] + d[:, 1:]  # (rows, N T)
+            e[:, T::T] = d[:, :1] + d[:, T + 1::T]
+            return e
+
+        segs = np.arange(N * T)
+        if body is not None:
+            clean = np.ones(N * T + 1, dtype=bool)
+            ok = np.ones(N * T, dtype=bool)
+            for d, rho in zip(body, (cm.rho_body_self, cm.rho_body_scene), strict=True):
+                if len(d):
+                    clean &= (d >= horizon).all(axis=0)
+                    ok &= (ends(d) > rho @ adq).all(axis=0)
+            ok &= ends(clean[None].astype(float))[0] == 2.0  # both ends clean
+            segs = np.flatnonzero(~ok)
+        unsafe = np.zeros(N * T, dtype=bool)
+        if segs.size:
+            col_end = segs + 1
+            col_start = np.where(segs % T == 0, 0, segs)
+            sub = adq[:, segs]
+            for d, rho in ((d_self, cm.rho_self), (d_scene, cm.rho_scene)):
+                if len(d):
+                    unsafe[segs] |= (d[:, col_start] + d[:, col_end] <= rho @ sub).any(axis=0)
+        todo = np.flatnonzero(unsafe)
         if not todo.size:
             return
         owners, configs = [], []
@@ -143,8 +234,7 @@ class FeasibilityChecker:
         Qin = np.vstack(configs)
         if not len(Qin):
             return
-        oR, op = cm.kin.joint_placements(Qin)
-        d_self_in, d_scene_in = self._distances(oR, op, cfg.collision_margin_m)
+        d_self_in, d_scene_in = self._distances(cm.kin.transforms(Qin), cfg.collision_margin_m)
         hit_self = (d_self_in < cfg.collision_margin_m).any(axis=0)
         hit_scene = (d_scene_in < cfg.collision_margin_m).any(axis=0)
         for b in np.flatnonzero(hit_self | hit_scene):
@@ -153,3 +243,18 @@ class FeasibilityChecker:
                 note(n, Reason.SELF_COLLISION, s)
             if hit_scene[b]:
                 note(n, Reason.SCENE_COLLISION, s)
+
+
+def _manipulability(J: np.ndarray) -> np.ndarray:
+    """Yoshikawa ``sqrt(det(J J^T))`` of world-aligned ee Jacobians ``J (6, nq, B)``, ``(B,)``.
+
+    ``det`` from a batch-last Cholesky of ``J J^T`` (product of the squared pivots); rows where it breaks
+    down (rank-deficient) go to ``np.linalg.det`` as before.
+    """
+    A = np.einsum("kib,lib->klb", J, J)  # (6, 6, B)
+    d = _cholesky_pivots(A)  # (6, B) squared pivots
+    det = d.prod(axis=0)
+    bad = ~(d > 0).all(axis=0)
+    if bad.any():
+        det[bad] = np.linalg.det(A[..., bad].transpose(2, 0, 1))
+    return np.sqrt(np.maximum(det, 0.0))

@@ -25,7 +25,14 @@ from reranker.feasibility.scene import StaticScene
 from reranker.kinematics import BatchKinematics
 from reranker.robots import Robot
 
+
+def _shared_kinematics(robot: Robot) -> BatchKinematics:
+    from reranker.ik import _kinematics  # the IK's instance (one per robot)
+
+    return _kinematics(robot)
+
 _EPS = 1e-12
+_BLOCK = 1024  # configurations per block of the coarse bounds
 
 
 def _vertices(geometry) -> np.ndarray:
@@ -66,19 +73,70 @@ def fit_capsule(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 def segment_distance(p1, q1, p2, q2) -> np.ndarray:
     """Distance between segments [p1, q1] and [p2, q2], arrays ``(3, ...)``; Ericson's closest points."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    d1, d2 = q1 - p1, q2 - p2
+    return _segment_distance(p1, d1, p2, d2, _dot(d1, d1), _dot(d2, d2), axis=0)
 
-    def dot(x, y):
-        return np.einsum("i...,i...->...", x, y)
 
-    a, e, b, c, f = dot(d1, d1), dot(d2, d2), dot(d1, d2), dot(d1, r), dot(d2, r)
+def _dot(x, y, axis=0):
+    return np.einsum("i...,i...->...", x, y) if axis == 0 else np.einsum("ki...,ki...->k...", x, y)
+
+
+def _segment_distance(p1, d1, p2, d2, a, e, axis=0) -> np.ndarray:
+    """``segment_distance`` of ``[p1, p1 + d1]`` and ``[p2, p2 + d2]`` with the squared lengths ``a = |d1|^2``,
+    ``e = |d2|^2`` given (constant for rigid capsules). Components on ``axis`` 0, or on axis 1 of
+    ``(K, 3, ...)`` arrays with ``a, e`` broadcasting against ``(K, ...)``."""
+    r = p1 - p2
+    b, c, f = _dot(d1, d2, axis), _dot(d1, r, axis), _dot(d2, r, axis)
     denom = a * e - b * b
-    s = np.where(denom > _EPS, np.clip((b * f - c * e) / np.maximum(denom, _EPS), 0.0, 1.0), 0.0)
-    t = (b * s + f) / np.maximum(e, _EPS)
-    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, _EPS), 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / np.maximum(a, _EPS), 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    gap = p1 + s * d1 - p2 - t * d2
-    return np.sqrt(dot(gap, gap))
+    inv_a, inv_e = 1.0 / np.maximum(a, _EPS), 1.0 / np.maximum(e, _EPS)
+    s = b * f
+    s -= c * e
+    s /= np.maximum(denom, _EPS)
+    np.clip(s, 0.0, 1.0, out=s)
+    s[denom <= _EPS] = 0.0
+    t = b * s
+    t += f
+    t *= inv_e
+    lo, hi = t < 0.0, t > 1.0
+    if lo.any():
+        s = np.where(lo, np.clip(-c * inv_a, 0.0, 1.0), s)
+    if hi.any():
+        s = np.where(hi, np.clip((b - c) * inv_a, 0.0, 1.0), s)
+    np.clip(t, 0.0, 1.0, out=t)
+    ex = np.expand_dims
+    gap = r
+    gap += ex(s, axis) * d1
+    gap -= ex(t, axis) * d2
+    return np.sqrt(_dot(gap, gap, axis))
+
+
+class _Capsules:
+    """Capsules fixed to joint frames: ``joints (K,)``, local end ``a`` and axis ``d = b - a`` (aligned
+    frame), radii ``(K,)``, squared lengths ``(K,)``; ``ends`` places them for a batch."""
+
+    def __init__(self, joints, caps, radii) -> None:
+        self.joints = np.asarray(joints, dtype=int)
+        a = np.array([c[0] for c in caps]).reshape(-1, 3)
+        d = np.array([c[1] - c[0] for c in caps]).reshape(-1, 3)
+        PT = np.zeros((len(a), 1, 2, 4))  # rows (a, 1) and (d, 0): F @ P gives (end a, axis d)
+        PT[:, 0, 0, :3], PT[:, 0, 0, 3], PT[:, 0, 1, :3] = a, 1.0, d
+        self.PT = PT
+        self.radii = np.asarray(radii, dtype=float)
+        self.length2 = np.einsum("ki,ki->k", d, d)
+        self._by_joint = [(int(j), np.flatnonzero(self.joints == j)) for j in np.unique(self.joints)]
+
+    def ends(self, F: np.ndarray, idx=None, cols=None) -> tuple[np.ndarray, np.ndarray]:
+        """End ``A (k, 3, b)`` and axis ``D (k, 3, b)`` in the base frame of capsules ``idx`` (all if None)
+        at batch columns ``cols`` (all if None) of the stacked joint frames ``F (nj+1, 3, 4, B)``."""
+        if idx is None and cols is None:  # one product per joint, F not copied
+            E = np.empty((len(self.joints), 3, 2, F.shape[-1]))
+            for j, members in self._by_joint:
+                E[members] = np.matmul(self.PT[members], F[j][None])
+        else:
+            joints, PT = (self.joints, self.PT) if idx is None else (self.joints[idx], self.PT[idx])
+            Fc = F if cols is None else F[..., cols]
+            E = np.matmul(PT, Fc[joints])  # (k, 3, 2, b)
+        return E[:, :, 0], E[:, :, 1]
 
 
 class CollisionModel:
@@ -92,7 +150,7 @@ class CollisionModel:
 
     def __init__(self, robot: Robot, scene: StaticScene) -> None:
         self.robot, self.scene = robot, scene
-        self.kin = BatchKinematics(robot.model, robot.ee_frame_id)
+        self.kin = _shared_kinematics(robot)
         gm = robot.geom_model
         self.joints, self.shapes, self.local, self.caps, self.radii, self.reach = [], [], [], [], [], []
         for g in gm.geometryObjects:
@@ -108,16 +166,13 @@ class CollisionModel:
             self.radii.append(r)
             self.reach.append(float(np.linalg.norm(V, axis=1).max()))
         self.radii = np.array(self.radii)  # (G,)
-        # one capsule per body (all geometry on one joint) for the first, coarse pass
+        # one capsule per body (all geometry on one joint): the coarse scene pass, and the groups of _init_pairs
         self.bodies = sorted(set(self.joints))
         self.body_of = np.array([self.bodies.index(j) for j in self.joints])  # (G,)
         self.body_caps, self.body_radii = [], []
         for j in self.bodies:
-            V = np.vstack([_vertices(self.shapes[g]) @ gm.geometryObjects[g].placement.rotation.T
-                           + gm.geometryObjects[g].placement.translation
-                           for g in range(len(self.joints)) if self.joints[g] == j])
-            a, b, r = fit_capsule(V)
-            self.body_caps.append((self.kin.Ra[j].T @ a, self.kin.Ra[j].T @ b))
+            a, b, r = self._fit_group([g for g in range(len(self.joints)) if self.joints[g] == j])
+            self.body_caps.append((a, b))
             self.body_radii.append(r)
         self.body_radii = np.array(self.body_radii)
         self.self_pairs = np.array([[cp.first, cp.second] for cp in gm.collisionPairs], dtype=int).reshape(-1, 2)
@@ -125,6 +180,7 @@ class CollisionModel:
         self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))], dtype=int).reshape(-1, 2)
         self._init_boxes()
         self._init_motion_radii()
+        self._init_pairs()
         self.req, self.res = coal.DistanceRequest(), coal.DistanceResult()
         self.obstacle_tf = [coal.Transform3s(o.T_base_obstacle.rotation, o.T_base_obstacle.translation)
                             for o in scene.obstacles]
@@ -155,63 +211,137 @@ class CollisionModel:
                 chain += float(np.linalg.norm(model.jointPlacements[k].translation))
                 k = int(model.parents[k])
         self.prismatic = np.array(self.kin.prismatic)
+        # mu = rho_eff @ |dq| equals motion_bounds; summed per checked pair for the swept-motion test
+        self.rho_eff = self.rho + (self.rho > 0) * self.prismatic[None, :]
+        self.rho_self = self.rho_eff[self.self_pairs[:, 0]] + self.rho_eff[self.self_pairs[:, 1]]  # (P, nq)
+        self.rho_scene = self.rho_eff[self.scene_pairs[:, 0]]  # (S, nq)
 
     def geometry_placements(self, oR: list, op: list) -> list[tuple[np.ndarray, np.ndarray]]:
         """``oMg`` per geometry: (R (3, 3, B), p (3, B))."""
         return [self.kin.compose(oR[j], op[j], *loc) for j, loc in zip(self.joints, self.local, strict=True)]
 
-    @staticmethod
-    def _ends(oR, op, joints, caps, cols):
-        """Capsule end points in the base frame: A, B ``(3, K, b)`` for capsules on ``joints``."""
-        A = np.stack([op[j][:, cols] + np.einsum("ijb,j->ib", oR[j][:, :, cols], a) for j, (a, _) in zip(joints, caps, strict=True)], 1)
-        Bq = np.stack([op[j][:, cols] + np.einsum("ijb,j->ib", oR[j][:, :, cols], b) for j, (_, b) in zip(joints, caps, strict=True)], 1)
-        return A, Bq
+    def _fit_group(self, geoms) -> tuple[np.ndarray, np.ndarray, float]:
+        """Capsule (a, b in the aligned joint frame, r) around the convex shapes ``geoms`` of one joint."""
+        gos = self.robot.geom_model.geometryObjects
+        V = np.vstack([_vertices(self.shapes[g]) @ gos[g].placement.rotation.T + gos[g].placement.translation
+                       for g in geoms])
+        a, b, r = fit_capsule(V)
+        Ra = self.kin.Ra[self.joints[geoms[0]]]
+        return Ra.T @ a, Ra.T @ b, r
 
-    def _capsule_bounds(self, A, Bq, radii, pairs, scene_pairs):
-        """Self ``(P, b)`` and scene ``(S, b)`` bounds for capsules ``A, B (3, K, b)``, ``radii (K,)``."""
-        g1, g2 = pairs[:, 0], pairs[:, 1]
-        lb_self = segment_distance(A[:, g1], Bq[:, g1], A[:, g2], Bq[:, g2]) - (radii[g1] + radii[g2])[:, None]
-        g, o = scene_pairs[:, 0], scene_pairs[:, 1]
-        n, c = self.box_n[o], self.box_c[o]  # (S, 6, 3), (S, 6)
-        sd_a = np.matmul(n, A[:, g].transpose(1, 0, 2)) - c[..., None]  # (S, 6, b)
-        sd_b = np.matmul(n, Bq[:, g].transpose(1, 0, 2)) - c[..., None]
-        return lb_self, np.minimum(sd_a, sd_b).max(axis=1) - radii[g][:, None]
+    def _init_pairs(self) -> None:
+        """Capsule sets and index arrays of the broad phase (body pairs first, then geometry pairs).
 
-    def lower_bounds(self, oR: list, op: list, horizon: float) -> tuple[np.ndarray, np.ndarray]:
-        """Capsule lower bounds [m] on the exact distances: self ``(P, B)``, scene ``(S, B)``.
-
-        First one capsule per body for every configuration; the per-geometry capsules only for the
-        configurations where a body bound is below ``horizon`` (a body capsule contains its geometry,
-        so its bound is a valid, looser bound for every geometry pair under it).
+        The coarse capsule of one side of a body pair holds only the geometries that side's pairs use
+        (e.g. the hand and fingers, without link 7, against link 5): the body capsules (everything on
+        one joint) are the groups 0..len(bodies)-1, the others are fitted on first use.
         """
-        B = op[0].shape[1]
-        cols = np.arange(B)
-        A, Bq = self._ends(oR, op, self.bodies, self.body_caps, cols)
         bp = self.body_of[self.self_pairs]  # (P, 2) body pairs
         bs = np.column_stack([self.body_of[self.scene_pairs[:, 0]], self.scene_pairs[:, 1]]).reshape(-1, 2)
         ubp, inv_p = np.unique(bp, axis=0, return_inverse=True)
         ubs, inv_s = np.unique(bs, axis=0, return_inverse=True)
-        body_self, body_scene = self._capsule_bounds(A, Bq, self.body_radii, ubp.reshape(-1, 2), ubs.reshape(-1, 2))
-        lb_self, lb_scene = body_self[inv_p.ravel()], body_scene[inv_s.ravel()]  # (P, B), (S, B)
+        self._ubp, self._inv_p = ubp.reshape(-1, 2), inv_p.ravel()
+        self._ubs, self._inv_s = ubs.reshape(-1, 2), inv_s.ravel()
+        groups = {tuple(int(g) for g in np.flatnonzero(self.body_of == k)): k for k in range(len(self.bodies))}
+        joints, caps, radii = list(self.bodies), list(self.body_caps), list(self.body_radii)
+
+        def group(geoms) -> int:
+            key = tuple(int(g) for g in np.unique(geoms))
+            if key not in groups:
+                a, b, r = self._fit_group(list(key))
+                groups[key] = len(joints)
+                joints.append(self.joints[key[0]])
+                caps.append((a, b))
+                radii.append(r)
+            return groups[key]
+
+        # per body pair: its group capsules, its geometry pairs and the geometries they use
+        self._fine_self, pair_groups = [], []
+        for k in range(len(self._ubp)):
+            pairs = np.flatnonzero(self._inv_p == k)
+            pair_groups.append((group(self.self_pairs[pairs, 0]), group(self.self_pairs[pairs, 1])))
+            g = np.unique(self.self_pairs[pairs])
+            self._fine_self.append((pairs, g, np.searchsorted(g, self.self_pairs[pairs])))
+        self._pair_groups = np.array(pair_groups, dtype=int).reshape(-1, 2)
+        self._fine_scene = [np.flatnonzero(self._inv_s == k) for k in range(len(self._ubs))]
+        self.group_capsules = _Capsules(joints, caps, radii)
+        # per body pair, the largest motion-bound coefficients of its pairs (mu_k >= every pair's mu)
+        self.rho_body_self = np.array([self.rho_self[pairs].max(axis=0) for pairs, _, _ in self._fine_self]).reshape(-1, self.robot.nq)
+        self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0) for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
+        self.geom_capsules = _Capsules(self.joints, self.caps, self.radii)
+
+    def _scene_bounds(self, A, D, radii, obstacles) -> np.ndarray:
+        """``max_faces min(sd_f(a), sd_f(a + d)) - r`` for capsules ``A, D (k, 3, b)`` vs ``obstacles (k,)``."""
+        n, c = self.box_n[obstacles], self.box_c[obstacles]  # (k, 6, 3), (k, 6)
+        sd_a = np.matmul(n, A)  # (k, 6, b)
+        sd_a -= c[..., None]
+        sd_b = np.matmul(n, D)
+        sd_b += sd_a
+        np.minimum(sd_a, sd_b, out=sd_a)
+        out = sd_a.max(axis=1)
+        out -= np.asarray(radii)[:, None]
+        return out
+
+    def body_bounds(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Coarse capsule bounds [m] for every configuration of ``F (nj+1, 3, 4, B)``: self ``(Kp, B)`` over
+        the distinct body pairs (group capsules), scene ``(Ks, B)`` over the distinct (body, obstacle) pairs.
+
+        Computed in blocks of ``_BLOCK`` configurations, so that the temporaries stay in cache."""
+        caps = self.group_capsules
+        B = F.shape[-1]
+        body_self, body_scene = np.empty((len(self._ubp), B)), np.empty((len(self._ubs), B))
+        i, j = self._pair_groups[:, 0], self._pair_groups[:, 1]
+        a_i, a_j, r_ij = caps.length2[i, None], caps.length2[j, None], (caps.radii[i] + caps.radii[j])[:, None]
+        g = self._ubs[:, 0]
+        for b0 in range(0, B, _BLOCK):
+            Fb = F[..., b0:b0 + _BLOCK]
+            A, D = caps.ends(Fb)
+            if len(i):
+                out = body_self[:, b0:b0 + _BLOCK]
+                out[...] = _segment_distance(A[i], D[i], A[j], D[j], a_i, a_j, axis=1)
+                out -= r_ij
+            if len(g):
+                body_scene[:, b0:b0 + _BLOCK] = self._scene_bounds(A[g], D[g], caps.radii[g], self._ubs[:, 1])
+        return body_self, body_scene
+
+    def lower_bounds(self, oR, op, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        """Capsule lower bounds [m] on the exact distances: self ``(P, B)``, scene ``(S, B)``.
+
+        ``oR, op``: the lists of ``joint_placements`` or the stacked ``frames``. First one capsule per
+        side of each body pair (around the geometries its pairs use) for every configuration; the
+        per-geometry capsules only for the configurations where that bound is below ``horizon`` (a group
+        capsule contains its geometry, so its bound is a valid, looser bound for every pair under it).
+        """
+        return self.lower_bounds_from(self._stack(oR, op), horizon)
+
+    @staticmethod
+    def _stack(oR, op) -> np.ndarray:
+        R = oR if isinstance(oR, np.ndarray) else np.stack(oR)
+        p = op if isinstance(op, np.ndarray) else np.stack(op)
+        return np.concatenate([R, p[:, :, None]], axis=2)
+
+    def lower_bounds_from(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
+        """``lower_bounds`` for stacked joint frames ``F (nj+1, 3, 4, B)`` (``BatchKinematics.transforms``);
+        ``body``: ``body_bounds(F)`` if already computed."""
+        body_self, body_scene = self.body_bounds(F) if body is None else body
+        lb_self, lb_scene = body_self[self._inv_p], body_scene[self._inv_s]  # (P, B), (S, B)
+        caps = self.geom_capsules
         # refine, per body pair, only the configurations where that body pair is near
-        for k in range(len(ubp) if bp.size else 0):
+        for k, (pairs, g, local) in enumerate(self._fine_self):
             near = np.flatnonzero(body_self[k] < horizon)
-            pairs = np.flatnonzero(inv_p.ravel() == k)
             if near.size:
-                g = np.unique(self.self_pairs[pairs])
-                A, Bq = self._ends(oR, op, [self.joints[i] for i in g], [self.caps[i] for i in g], near)
-                local = np.searchsorted(g, self.self_pairs[pairs])
-                fine = segment_distance(A[:, local[:, 0]], Bq[:, local[:, 0]], A[:, local[:, 1]], Bq[:, local[:, 1]])
-                fine -= (self.radii[self.self_pairs[pairs, 0]] + self.radii[self.self_pairs[pairs, 1]])[:, None]
+                A, D = caps.ends(F, g, near)
+                i, j = local[:, 0], local[:, 1]
+                gi, gj = g[i], g[j]
+                fine = _segment_distance(A[i], D[i], A[j], D[j], caps.length2[gi, None], caps.length2[gj, None], axis=1)
+                fine -= (caps.radii[gi] + caps.radii[gj])[:, None]
                 lb_self[np.ix_(pairs, near)] = np.maximum(lb_self[np.ix_(pairs, near)], fine)
-        for k in range(len(ubs) if bs.size else 0):
+        for k, pairs in enumerate(self._fine_scene):
             near = np.flatnonzero(body_scene[k] < horizon)
-            pairs = np.flatnonzero(inv_s.ravel() == k)
             if near.size:
                 g = self.scene_pairs[pairs, 0]
-                A, Bq = self._ends(oR, op, [self.joints[i] for i in g], [self.caps[i] for i in g], near)
-                _, fine = self._capsule_bounds(A, Bq, self.radii[g], np.zeros((0, 2), dtype=int),
-                                               np.column_stack([np.arange(len(g)), self.scene_pairs[pairs, 1]]))
+                A, D = caps.ends(F, g, near)
+                fine = self._scene_bounds(A, D, caps.radii[g], self.scene_pairs[pairs, 1])
                 lb_scene[np.ix_(pairs, near)] = np.maximum(lb_scene[np.ix_(pairs, near)], fine)
         return lb_self, lb_scene
 
@@ -223,6 +353,21 @@ class CollisionModel:
     def exact_scene(self, pair: int, place: list, b: int) -> float:
         g, o = self.scene_pairs[pair]
         return self._distance(self.shapes[g], self._tf(place[g], b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+
+    def exact_self_at(self, pair: int, F: np.ndarray, b: int) -> float:
+        """``exact_self`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
+        g1, g2 = self.self_pairs[pair]
+        return self._distance(self.shapes[g1], self._tf_at(g1, F, b), self.shapes[g2], self._tf_at(g2, F, b))
+
+    def exact_scene_at(self, pair: int, F: np.ndarray, b: int) -> float:
+        """``exact_scene`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
+        g, o = self.scene_pairs[pair]
+        return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+
+    def _tf_at(self, g: int, F: np.ndarray, b: int) -> coal.Transform3s:
+        M = F[self.joints[g], :, :, b]  # (3, 4) aligned joint frame
+        R_al, p_al = self.local[g]
+        return coal.Transform3s(M[:, :3] @ R_al, M[:, :3] @ p_al + M[:, 3])
 
     @staticmethod
     def _tf(placement, b: int) -> coal.Transform3s:
