@@ -151,16 +151,10 @@ class Reranker:
         return cls(scorer, robot=robot, scene=scene, config=cfg)
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
-        """Resize to the scorer's input size (bilinear, antialiased), as a processor would."""
-        h, w = self.scorer.image_size
-        if image.shape[:2] == (h, w):
-            return image
-        import torch
-        import torch.nn.functional as F
+        """Resize to the scorer's input size, with the same preprocessing as its training data."""
+        from reranker.scorer.data import resize_image
 
-        x = torch.from_numpy(image).permute(2, 0, 1)[None].float()
-        y = F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
-        return y[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+        return resize_image(image, tuple(self.scorer.image_size))
 
     def select(self, image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | None = None,
                time_winner: bool = True) -> SelectionResult:

@@ -17,6 +17,7 @@ import numpy as np
 
 from reranker.dataset.lerobot_io import ACTION_KEY, IMAGE_KEY, read_episode_meta
 from reranker.errors import InvalidInputError
+from reranker.scorer.data import resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
                "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference")
@@ -51,8 +52,8 @@ class PMAPLeRobotDataset:
         a, _ = self._bounds[i]
         x = self.lerobot[a][IMAGE_KEY]  # (3, H, W) float32 in [0, 1]
         img = (x.permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
-        if self.image_size is not None and tuple(img.shape[:2]) != tuple(self.image_size):
-            raise InvalidInputError(f"{self.root}: images are {img.shape[:2]}, the scorer expects {self.image_size}")
+        if self.image_size is not None:  # the scorer's preprocessing, as at inference (Reranker)
+            img = resize_image(img, tuple(self.image_size))
         return img
 
     def trajectory(self, i: int) -> np.ndarray:

@@ -252,10 +252,16 @@ def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
         raise InvalidInputError(f"config section '{where or cls.__name__}': {e}") from e
 
 
+REPLACED_KEYS = ("options",)  # free-form dicts owned by another key (data.source): replaced, not merged
+
+
 def _deep_merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``, recursively; ``REPLACED_KEYS`` (and a changed ``data.source``'s
+    options) are replaced whole, since their keys belong to whatever they configure."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        merge = isinstance(v, dict) and isinstance(out.get(k), dict) and k not in REPLACED_KEYS
+        out[k] = _deep_merge(out[k], v) if merge else v
     return out
 
 

@@ -75,6 +75,17 @@ def validate_image(image: Any, size: tuple[int, int], *, name: str = "image") ->
     return arr
 
 
+def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """uint8 (H, W, 3) -> uint8 (h, w, 3), bilinear with antialiasing: the scorer's one image
+    preprocessing step, shared by training data and inference so both see the same pixels."""
+    h, w = size
+    if tuple(image.shape[:2]) == (h, w):
+        return image
+    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()  # (1, 3, H, W)
+    y = torch.nn.functional.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+    return y[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
 def as_sample(item: Sample | Mapping[str, Any]) -> Sample:
     if isinstance(item, Sample):
         return item
