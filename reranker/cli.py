@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = (
     "reranker.feasibility.cli",
     "reranker.scorer.cli",
     "reranker.dataset.cli",
+    "reranker.lerobot_data.cli",
 )
 
 

@@ -1,0 +1,143 @@
+"""A trained LeRobot policy alone vs reranked (N candidates) on ``TabletopPanda``; writes benchmarks/results/lerobot.md.
+
+Both conditions are the ``reranked`` LeRobot policy run through LeRobot's own ``rollout`` (the loop of
+``lerobot-eval``: preprocess_observation, task, processors, ``select_action``, ``env.step``) on the same
+seeds:
+
+- **base**: N = 1, no feasibility filter, no abstention: the base policy's one sample, executed by the
+  same executor (IK + Ruckig) the reranker uses, i.e. the policy alone;
+- **reranked**: N candidates, feasibility filter on; abstention as set by ``--abstain`` (off by default:
+  an untrained scorer's probabilities hover around 0.5, so a threshold would abstain at random).
+
+Usage::
+
+    OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py \\
+        --base outputs/lerobot/diffusion_pickup/checkpoints/last/pretrained_model [--scorer CKPT] \\
+        [--episodes 20 --seed 0 --n 16 --episode-length 400]
+
+Without ``--scorer`` an untrained tiny scorer (configs/scorer/tiny.yaml, seed 0) is built and the
+results are labelled as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+REPO = Path(__file__).resolve().parent.parent
+OUT = REPO / "benchmarks" / "results" / "lerobot.md"
+
+
+def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
+                  episode_length: int, task: str) -> dict:
+    import gymnasium as gym
+    import torch
+    from lerobot.envs.factory import make_env_pre_post_processors
+    from lerobot.scripts.lerobot_eval import rollout
+
+    from envs.lerobot_env import TabletopEnvConfig
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+    from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
+
+    env_cfg = TabletopEnvConfig(task=task, episode_length=episode_length)
+    cfg = RerankedConfig(base_policy_path=base, scorer_path=scorer, num_candidates=n, feasibility=feasibility,
+                         abstain=abstain, device="cpu", seed=seed)
+    policy = RerankedPolicy(cfg)
+    pre, post = make_reranked_pre_post_processors(cfg)
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
+    env = gym.vector.SyncVectorEnv([lambda: gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs)])
+    successes, steps, t0 = [], [], time.perf_counter()
+    for ep in range(episodes):
+        torch.manual_seed(seed + ep)
+        data = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed + ep])
+        successes.append(bool(data["success"][0].any()))
+        steps.append(int(data["done"].shape[1]))
+        print(f"  N={n} episode {ep} (seed {seed + ep}): success={successes[-1]} steps={steps[-1]}", flush=True)
+    env.close()
+    d = policy.decisions
+    sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
+                                                                          "timing", "total")}
+    return {"n": n, "successes": successes, "steps": steps, "decisions": len(d),
+            "abstentions": sum(x.abstained for x in d), "reasons": sorted({x.reason for x in d if x.reason}),
+            "seconds": sec, "wall": time.perf_counter() - t0}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", required=True, help="the base policy's pretrained_model folder")
+    ap.add_argument("--scorer", default=None, help="a PMAP scorer checkpoint (default: an untrained tiny one)")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n", type=int, default=16)
+    ap.add_argument("--episode-length", type=int, default=400)
+    ap.add_argument("--task", default="TabletopPanda-PickUp-v0")
+    ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (threshold 0.5)")
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    scorer, label = args.scorer, "given checkpoint"
+    if scorer is None:
+        sys.path.insert(0, str(REPO))
+        from tests.test_lerobot_source import make_tiny_scorer
+
+        d = REPO / "outputs" / "lerobot" / "tiny_scorer"
+        scorer = str(d / "ckpt") if (d / "ckpt" / "model.safetensors").is_file() else str(make_tiny_scorer(d))
+        label = "UNTRAINED tiny scorer (configs/scorer/tiny.yaml, seed 0): its ranking is uninformative"
+    common = dict(episodes=args.episodes, seed=args.seed, episode_length=args.episode_length, task=args.task)
+    print("base (N = 1, no filter, no abstention)")
+    base = run_condition(args.base, scorer, n=1, feasibility=False, abstain=False, **common)
+    print(f"reranked (N = {args.n})")
+    rr = run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain, **common)
+    write(args, scorer, label, base, rr)
+    return 0
+
+
+def write(args, scorer, label, base, rr) -> None:
+    def rate(r):
+        s = r["successes"]
+        return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)})"
+
+    extra = rr["seconds"]["total"] - base["seconds"]["total"]
+    cmd = (f"OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --base {args.base}"
+           + (f" --scorer {args.scorer}" if args.scorer else "")
+           + f" --episodes {args.episodes} --seed {args.seed} --n {args.n} --episode-length {args.episode_length}"
+           + (" --abstain" if args.abstain else ""))
+    lines = [
+        "# LeRobot policy alone vs reranked",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs, "
+        "torch on 1 thread, no GPU.",
+        "",
+        f"Task: `{args.task}`, seeds {args.seed}..{args.seed + args.episodes - 1} (the demonstrations used seeds "
+        f">= 1000), at most {args.episode_length} env steps (50 Hz), an episode ends at its first success.",
+        f"Base policy: `{args.base}`.",
+        f"Scorer: {label} (`{Path(scorer).name}`).",
+        "",
+        "| condition | success | decisions | abstentions | time per decision [s] (sample / feasibility / scoring / timing) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in (("base policy alone (N = 1)", base), (f"reranked (N = {rr['n']}, feasibility on, "
+                                                           f"abstention {'on' if args.abstain else 'off'})", rr)):
+        s = r["seconds"]
+        lines.append(f"| {name} | {rate(r)} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
+                     f"{s['total']:.2f} ({s['sample']:.2f} / {s['feasibility']:.2f} / {s['scoring']:.3f} / "
+                     f"{s['timing']:.3f}) |")
+    lines += ["", f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
+    Path(args.out).write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

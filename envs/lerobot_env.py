@@ -1,0 +1,117 @@
+"""``TabletopPanda`` for LeRobot: the ``EnvConfig`` type ``tabletop`` (``--env.type=tabletop``).
+
+LeRobot 0.4.4 has no env plugin prefix; ``--env.discover_packages_path=envs`` makes its CLI import
+this package and all its submodules before parsing, which registers this config. Importing this
+module registers, besides, one gym id per task family in the ``lerobot_tabletop`` namespace
+(``lerobot_tabletop/TabletopPanda-PickUp-v0``), and does nothing else: no MuJoCo, no env is built.
+
+Why a second gym id: LeRobot reads the instruction with ``hasattr(env.envs[0], "task_description")``
+and the step limit with ``env.call("_max_episode_steps")``, and Gymnasium >= 1.0 wrappers no longer
+forward attributes, so the env it gets from ``gym.make`` must be the bare ``TabletopEnv``: these ids
+are registered without ``TimeLimit`` / ``OrderEnforcing`` (the env truncates at its own
+``max_episode_steps``), and ``make_env`` sets ``_max_episode_steps`` on it.
+
+    lerobot-eval --env.type=tabletop --env.discover_packages_path=envs --env.task=TabletopPanda-PickUp-v0 ...
+
+Observation keys are the ones LeRobot's ``preprocess_observation`` converts: ``pixels`` ->
+``observation.image``, ``agent_pos`` -> ``observation.state``, ``environment_state`` ->
+``observation.environment_state``. The action is the env's: 7 joint targets [rad] + gripper [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+
+from envs import FAMILY_IDS
+from reranker.errors import RerankerError
+
+NAMESPACE = "lerobot_tabletop"
+
+ACTION_DIM = 8  # 7 joint targets + gripper
+STATE_DIM = 8  # 7 joints + gripper opening
+ENV_STATE_DIM = 48  # = envs.tabletop.env.MAX_OBJECTS * SLOT (literal: importing the env would import MuJoCo)
+MAX_STEPS = 600  # = envs.tabletop.env.MAX_EPISODE_STEPS: the env truncates there itself
+MAX_OBJECTS = 6
+
+
+
+
+def make_env(*, task_family: str | None, episode_length: int = MAX_STEPS, **kwargs):
+    """A bare ``TabletopEnv`` that truncates after ``episode_length`` steps, with LeRobot's
+    ``_max_episode_steps`` attribute (see the module docstring); ``kwargs`` go to ``TabletopEnv``."""
+    from envs.tabletop.env import TabletopEnv
+
+    env = TabletopEnv(task_family=task_family, max_episode_steps=episode_length, **kwargs)
+    env._max_episode_steps = int(episode_length)
+    return env
+
+
+for _family, _id in FAMILY_IDS.items():
+    if f"{NAMESPACE}/{_id}" not in gymnasium.registry:
+        gymnasium.register(id=f"{NAMESPACE}/{_id}", entry_point="envs.lerobot_env:make_env", order_enforce=False,
+                           disable_env_checker=True, kwargs={"task_family": _family})
+
+
+class TabletopConfigError(RerankerError):
+    """A bad ``tabletop`` env config; not a ``ValueError``, whose message draccus would drop."""
+
+
+@EnvConfig.register_subclass("tabletop")
+@dataclass
+class TabletopEnvConfig(EnvConfig):
+    task: str | None = "TabletopPanda-PickUp-v0"  # a gym id registered by ``envs``
+    fps: int = 50  # the env's control rate
+    episode_length: int = MAX_STEPS  # env steps before truncation
+    terminate_on_success: bool = True  # end the episode at the first success (LeRobot reads the final step)
+    min_objects: int = 3
+    max_objects: int = 6
+    image_height: int = 224
+    image_width: int = 224
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {
+        "action": "action",
+        "agent_pos": "observation.state",
+        "environment_state": "observation.environment_state",
+        "pixels": "observation.image",
+    })
+
+    def __post_init__(self):
+        ids = sorted(FAMILY_IDS.values())
+        if self.task not in ids:
+            raise TabletopConfigError(f"tabletop: unknown task {self.task!r}; valid gym ids: {ids}")
+        if not 1 <= self.episode_length <= MAX_STEPS:
+            raise TabletopConfigError(f"tabletop: episode_length must be in [1, {MAX_STEPS}]; got {self.episode_length}")
+        if not 2 <= self.min_objects <= self.max_objects <= MAX_OBJECTS:
+            raise TabletopConfigError(f"tabletop: need 2 <= min_objects <= max_objects <= {MAX_OBJECTS}; "
+                             f"got {self.min_objects}, {self.max_objects}")
+        if self.fps != 50:
+            raise TabletopConfigError(f"tabletop: the env runs at 50 Hz (control_dt 0.02 s); got fps={self.fps}")
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(ENV_STATE_DIM,)),
+            "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_height, self.image_width, 3)),
+        }
+
+    @property
+    def package_name(self) -> str:
+        return "envs"  # imported by make_env if the gym id is not registered yet
+
+    @property
+    def gym_id(self) -> str:
+        return f"{NAMESPACE}/{self.task}"
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "episode_length": self.episode_length,  # not max_episode_steps: gym.make would add a TimeLimit
+            "terminate_on_success": self.terminate_on_success,
+            "n_objects": (self.min_objects, self.max_objects),
+            "image_size": (self.image_height, self.image_width),
+            "render_mode": self.render_mode,
+        }

@@ -1,0 +1,188 @@
+"""``RerankedPolicy``: a saved LeRobot policy proposes N trajectories, the reranker executes the best.
+
+Per env step (``select_action``, one row per env of LeRobot's vector env):
+
+1. the raw observation is appended to that env's history (every step, so the base policy always
+   sees a current window: its ``n_obs_steps`` frames are taken ``planning_stride`` steps apart,
+   the rate it was trained at, and its own queues are refilled from this history at each decision);
+2. while the env's action queue holds joint targets, the next one is returned;
+3. when it is empty, a **decision**: N candidates from the base policy (``LeRobotSource``), then
+   ``Reranker.select`` (feasibility filter, PMAP scores, abstention, Ruckig timing of the winner);
+   the winner's 50 Hz joint targets fill the queue;
+4. on **abstention** (nothing feasible, or the best p(aligned) below the threshold) the robot holds
+   still, the safe behaviour: the last commanded target (or the measured joints before any command)
+   is repeated for ``abstain_hold_steps`` steps, a warning is logged, and the next decision is made
+   from the observation after that.
+
+Every decision is recorded in ``self.decisions`` (``Decision``: abstained, reason, winner, seconds
+per stage), which the benchmark reads; ``lerobot-eval`` shows the warnings.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+from policies.candidates import PerturbationConfig
+from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Decision:
+    env_index: int
+    step: int  # env steps since reset when the decision was made
+    abstained: bool
+    reason: str | None  # AbstainReason value when abstaining
+    winner: int | None
+    n_feasible: int
+    duration: float  # [s] of the queued motion (the Ruckig-timed plan, or the hold)
+    seconds: dict[str, float] = field(default_factory=dict)  # wall time per stage [s]
+
+
+class RerankedPolicy(PreTrainedPolicy):
+    config_class = RerankedConfig
+    name = "reranked"
+
+    def __init__(self, config: RerankedConfig, **kwargs):
+        """``kwargs`` (``dataset_stats``, ``dataset_meta`` from ``make_policy``) are unused: the base
+        policy brings its own normalisation stats."""
+        super().__init__(config)
+        from reranker.select import Reranker, SelectConfig
+
+        self.config = config
+        device = config.device or "cpu"
+        base_cfg = PreTrainedConfig.from_pretrained(config.base_policy_path)
+        base_cfg.device = device
+        self.base = get_policy_class(base_cfg.type).from_pretrained(config.base_policy_path, config=base_cfg)
+        base_pre, base_post = make_pre_post_processors(
+            base_cfg, pretrained_path=config.base_policy_path,
+            preprocessor_overrides={"device_processor": {"device": device}})
+        self.source = LeRobotSource(
+            self.base, base_pre, base_post, robot=config.robot, sampling=config.sampling,
+            perturbation=PerturbationConfig(config.perturb_pos_sigma_m, config.perturb_rot_sigma_rad),
+            chunk_steps=config.chunk_steps)
+        nq = self.source.robot.nq
+        action = (config.output_features or {}).get("action")
+        if action is not None and tuple(action.shape) != (nq + 1,):
+            raise ValueError(f"reranked: the env action has shape {tuple(action.shape)}, but robot "
+                             f"'{config.robot}' needs ({nq + 1},) = joint targets + gripper")
+        select_cfg = SelectConfig(threshold=config.threshold, abstain=config.abstain, feasibility=config.feasibility)
+        self.reranker = Reranker.from_pretrained(config.scorer_path, robot=self.source.robot, config=select_cfg,
+                                                 device=device)
+        self._rng = np.random.default_rng(config.seed)
+        self.decisions: list[Decision] = []
+        self.reset()
+
+    # ------------------------------------------------------------------ PreTrainedPolicy surface
+    def get_optim_params(self):
+        return self.base.parameters()
+
+    def reset(self):
+        """Clear every env's history and action queue (LeRobot calls this at each rollout's start)."""
+        self.base.reset()
+        self._history: list[deque] = []
+        self._queues: list[deque] = []
+        self._last_action: list[torch.Tensor | None] = []
+        self._steps: list[int] = []
+
+    def forward(self, batch):
+        raise NotImplementedError(
+            "reranked wraps a trained policy and is not trained itself: train the base policy with "
+            "lerobot-train (e.g. --policy.type=diffusion) and pass it as --policy.base_policy_path")
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
+        """(B, K, A): one decision per env row, each winner's joint targets (shorter ones padded by holding)."""
+        self._ensure(batch)
+        plans = []
+        for b in range(self._batch_size(batch)):
+            self._push(batch, b)
+            plans.append(torch.stack(list(self._decide(batch, b))))
+        K = max(len(p) for p in plans)
+        return torch.stack([torch.cat([p, p[-1:].expand(K - len(p), -1)]) for p in plans])
+
+    @torch.no_grad()
+    def select_action(self, batch: dict, **kwargs) -> torch.Tensor:
+        """(B, A) joint targets + gripper for this env step; see the module docstring."""
+        self._ensure(batch)
+        out = []
+        for b in range(self._batch_size(batch)):
+            self._push(batch, b)
+            if not self._queues[b]:
+                self._queues[b].extend(self._decide(batch, b))
+            a = self._queues[b].popleft()
+            self._last_action[b] = a
+            self._steps[b] += 1
+            out.append(a)
+        return torch.stack(out)
+
+    # ------------------------------------------------------------------ internals
+    @staticmethod
+    def _batch_size(batch: dict) -> int:
+        return int(batch[OBS_STATE].shape[0])
+
+    def _ensure(self, batch: dict) -> None:
+        B = self._batch_size(batch)
+        if len(self._queues) != B:
+            span = (self.source.n_obs_steps - 1) * self.config.planning_stride + 1
+            self._history = [deque(maxlen=span) for _ in range(B)]
+            self._queues = [deque() for _ in range(B)]
+            self._last_action = [None] * B
+            self._steps = [0] * B
+
+    def _push(self, batch: dict, b: int) -> None:
+        frame = {k: v[b: b + 1] for k, v in batch.items() if k.startswith("observation.") and torch.is_tensor(v)}
+        self._history[b].append(frame)
+
+    def _window(self, b: int) -> list[dict]:
+        """The base policy's frames, oldest first, ``planning_stride`` steps apart (clamped at the reset frame)."""
+        h, s = self._history[b], self.config.planning_stride
+        idx = [max(0, len(h) - 1 - j * s) for j in reversed(range(self.source.n_obs_steps))]
+        return [h[i] for i in idx]
+
+    def _image(self, batch: dict, b: int) -> np.ndarray:
+        key = OBS_IMAGE if OBS_IMAGE in batch else next(
+            (k for k in sorted(batch) if k.startswith("observation.images.")), None)
+        if key is None:
+            raise ValueError("reranked: the observation has no image (observation.image or observation.images.*); "
+                             "the scorer needs the egocentric camera")
+        img = batch[key][b].detach().float().cpu()  # (3, H, W) in [0, 1]
+        return (img.permute(1, 2, 0) * 255.0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+    def _decide(self, batch: dict, b: int) -> list[torch.Tensor]:
+        t0 = time.perf_counter()
+        state = batch[OBS_STATE][b].detach().double().cpu().numpy()
+        nq = self.source.robot.nq
+        cands = self.source.sample_history(self._window(b), self.config.num_candidates, self._rng)
+        t1 = time.perf_counter()
+        tasks = batch.get("task") or [""] * self._batch_size(batch)
+        res = self.reranker.select(self._image(batch, b), tasks[b], [c.trajectory for c in cands],
+                                   q_start=state[:nq])
+        seconds = {"sample": t1 - t0, **res.timings, "total": time.perf_counter() - t0}
+        n_feasible = sum(s.feasible for s in res.scores)
+        dt = 1.0 / 50.0
+        if res.abstained or res.plan is None or len(res.plan.q) < 2:
+            reason = res.abstain_reason.value if res.abstain_reason is not None else "empty_plan"
+            hold = self._last_action[b]
+            if hold is None:
+                hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
+            n = self.config.abstain_hold_steps
+            self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds))
+            log.warning("reranked: env %d step %d abstained (%s, %d/%d feasible): holding still for %d steps",
+                        b, self._steps[b], reason, n_feasible, len(cands), n)
+            return [hold.to(batch[OBS_STATE].device)] * n
+        plan = res.plan
+        targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
+        self.decisions.append(Decision(b, self._steps[b], False, None, res.index, n_feasible, plan.duration, seconds))
+        return list(torch.as_tensor(targets, dtype=torch.float32, device=batch[OBS_STATE].device))

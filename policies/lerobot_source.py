@@ -1,0 +1,208 @@
+"""Any LeRobot ``PreTrainedPolicy`` as a candidate source (``policies.candidates.CandidateSource``).
+
+The base policy's action is a joint-space waypoint (7 joint targets [rad] + gripper in [0, 1]) at
+its own planning rate (``reranker.lerobot_data.record``: 5 Hz). One sampled action chunk
+``a_1 .. a_H`` becomes one candidate end-effector trajectory (``chunk_to_trajectory``):
+
+    x_0 = (FK(q_now), g_1),   x_h = (FK(a_h[:7]), g_h),   g_h = 1 if a_h[7] >= 0.5 else 0
+
+so the reranker checks and ranks end-effector trajectories (T = H + 1, starting where the robot is),
+and the executor re-times the winner with Ruckig. The gripper is snapped to open / closed because
+the executor treats every gripper change as a dwell (arm at rest while the fingers move); a
+sampled gripper that wobbles by 1e-3 would otherwise stop the arm at every waypoint.
+
+Sampling (``LeRobotSource.sample_history``):
+
+- **stochastic** policies (Diffusion, anything whose samples differ): the observation history is
+  repeated N times and the policy predicts N chunks in one batch, under a torch RNG seeded from
+  the caller's ``np.random.Generator`` (``torch.random.fork_rng``: the global RNG is untouched);
+- **deterministic** policies (ACT at inference: its latent is zero) give one chunk, whose
+  trajectory goes through ``PerturbationSource`` (Gaussian perturbation around the plan).
+
+The observation is normalised by the base policy's own saved preprocessor and the chunk is
+un-normalised by its saved postprocessor; the caller deals in physical units only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from policies.candidates import Candidate, Observation, PerturbationConfig, PerturbationSource, check_n
+from reranker.errors import InvalidInputError
+from reranker.robots import load_robot
+
+OBS_STATE = "observation.state"
+OBS_ENV_STATE = "observation.environment_state"
+OBS_IMAGE = "observation.image"
+OBS_IMAGES = "observation.images"
+GRIPPER_CLOSED = 0.5  # a sampled gripper command >= this is "closed" (1), below it "open" (0)
+DETERMINISTIC_TYPES = frozenset({"act"})  # LeRobot policy types whose inference is deterministic
+SAMPLING_MODES = ("auto", "stochastic", "perturb")
+
+
+@dataclass(frozen=True)
+class LeRobotObservation(Observation):
+    """An ``Observation`` plus the object poses (``environment_state`` (48,)) that a state policy reads."""
+
+    environment_state: np.ndarray | None = None
+
+
+def load_base_policy(path: str | Path, device: str = "cpu"):
+    """(policy, preprocessor, postprocessor) of a LeRobot policy saved at ``path`` (``pretrained_model``)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    path = Path(path)
+    if not (path / "config.json").is_file():
+        raise InvalidInputError(f"no LeRobot policy at {path} (expected config.json there; pass the "
+                                "checkpoint's pretrained_model folder)")
+    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg.device = device
+    policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+    policy.eval()
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(path),
+                                         preprocessor_overrides={"device_processor": {"device": device}})
+    return policy, pre, post
+
+
+def snap_gripper(g: np.ndarray) -> np.ndarray:
+    return (np.asarray(g) >= GRIPPER_CLOSED).astype(np.float64)
+
+
+def chunk_to_trajectory(robot, chunk: np.ndarray, q_now: np.ndarray) -> np.ndarray:
+    """(H, 8) joint waypoints [rad] + gripper -> (H + 1, 8) end-effector trajectory from ``q_now``."""
+    chunk = np.asarray(chunk, dtype=np.float64)
+    nq = robot.nq
+    if chunk.ndim != 2 or chunk.shape[1] != nq + 1:
+        raise InvalidInputError(f"an action chunk must be (H, {nq + 1}) = joint targets + gripper; got {chunk.shape}")
+    q = np.vstack([np.asarray(q_now, dtype=np.float64)[:nq], chunk[:, :nq]])  # (H + 1, nq)
+    g = snap_gripper(chunk[:, nq])  # (H,)
+    x = np.empty((len(q), 8))
+    for t, qt in enumerate(q):
+        x[t, :7] = robot.fk_xyzquat(qt)
+    x[:, 7] = np.concatenate([g[:1], g])
+    return x
+
+
+def observation_to_frame(observation: Observation, needs_env_state: bool) -> dict[str, torch.Tensor]:
+    """One raw LeRobot frame (``observation.*`` tensors with a batch dim of 1) from an ``Observation``."""
+    frame = {OBS_STATE: torch.as_tensor(np.asarray(observation.state, dtype=np.float32))[None]}
+    if observation.image is not None:
+        img = torch.as_tensor(np.asarray(observation.image)).permute(2, 0, 1).float() / 255.0  # (3, H, W)
+        frame[OBS_IMAGE] = img[None]
+    if needs_env_state:
+        env_state = getattr(observation, "environment_state", None)
+        if env_state is None and observation.env is not None:
+            from reranker.lerobot_data.record import low_dim_obs
+
+            env_state = low_dim_obs(observation.env)["environment_state"]
+        if env_state is None:
+            raise InvalidInputError("the base policy reads observation.environment_state: pass a "
+                                    "LeRobotObservation with environment_state, or an Observation with env")
+        frame[OBS_ENV_STATE] = torch.as_tensor(np.asarray(env_state, dtype=np.float32))[None]
+    return frame
+
+
+class _FixedPlan:
+    """A ``PlanSource`` that returns one precomputed trajectory (the deterministic policy's plan)."""
+
+    def __init__(self, trajectory: np.ndarray):
+        self.trajectory = trajectory
+
+    def plan(self, observation, rng) -> np.ndarray:
+        return self.trajectory
+
+
+class LeRobotSource:
+    """N candidate end-effector trajectories from a LeRobot policy; see the module docstring.
+
+    ``chunk_steps``: waypoints per candidate (default: the policy's ``n_action_steps``).
+    """
+
+    def __init__(self, policy, preprocessor, postprocessor, *, robot="panda", sampling: str = "auto",
+                 perturbation: PerturbationConfig | None = None, chunk_steps: int | None = None):
+        if sampling not in SAMPLING_MODES:
+            raise InvalidInputError(f"sampling must be one of {SAMPLING_MODES}; got {sampling!r}")
+        self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
+        self.robot = load_robot(robot)
+        cfg = policy.config
+        action = cfg.output_features.get("action")
+        if action is None or tuple(action.shape) != (self.robot.nq + 1,):
+            raise InvalidInputError(f"the base policy's action must be ({self.robot.nq + 1},) = joint targets + gripper "
+                                    f"for robot '{self.robot.name}'; got {None if action is None else action.shape}")
+        self.deterministic = sampling == "perturb" or (sampling == "auto" and cfg.type in DETERMINISTIC_TYPES)
+        self.perturbation = perturbation or PerturbationConfig()
+        self.chunk_steps = chunk_steps or getattr(cfg, "n_action_steps", None)
+        self.n_obs_steps = int(getattr(cfg, "n_obs_steps", 1) or 1)
+        self.needs_env_state = cfg.env_state_feature is not None
+        self.image_keys = list(cfg.image_features)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, *, device: str = "cpu", **kwargs) -> LeRobotSource:
+        return cls(*load_base_policy(path, device), **kwargs)
+
+    # ------------------------------------------------------------------ the CandidateSource interface
+    def sample(self, observation: Observation, n: int, rng: np.random.Generator) -> list[Candidate]:
+        """N candidates for one observation; its history window is filled with copies of it (as
+        LeRobot's own queues are after ``reset``)."""
+        frame = observation_to_frame(observation, self.needs_env_state)
+        return self.sample_history([frame], n, rng, observation=observation)
+
+    def sample_history(self, history: Sequence[dict[str, torch.Tensor]], n: int, rng: np.random.Generator, *,
+                       observation: Observation | None = None) -> list[Candidate]:
+        """N candidates from raw frames, oldest first (the last is now); frames hold (1, ...) tensors.
+
+        Only the last ``n_obs_steps`` frames are used; fewer are padded with copies of the oldest.
+        """
+        n = check_n(n)
+        if not history:
+            raise InvalidInputError("history is empty: pass at least the current frame")
+        q_now = history[-1][OBS_STATE][0, : self.robot.nq].double().cpu().numpy()
+        k = self.n_obs_steps
+        frames = [history[0]] * max(0, k - len(history)) + list(history[-k:])
+        if self.deterministic:
+            nominal = chunk_to_trajectory(self.robot, self.chunks(frames, 1, rng)[0], q_now)
+            source = PerturbationSource(_FixedPlan(nominal), self.perturbation)
+            return source.sample(observation, n, rng)
+        chunks = self.chunks(frames, n, rng)  # (n, H, 8)
+        return [Candidate(chunk_to_trajectory(self.robot, c, q_now), "sampled", {"sample": i})
+                for i, c in enumerate(chunks)]
+
+    # ------------------------------------------------------------------ the policy call
+    @torch.no_grad()
+    def chunks(self, frames: Sequence[dict[str, torch.Tensor]], n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, H, 8) un-normalised action chunks for the observation window ``frames`` (oldest first)."""
+        policy = self.policy
+        normed = [self._normalise(f) for f in frames]
+        batch = {key: v.expand(n, *v.shape[1:]) for key, v in normed[-1].items()}  # (n, ...)
+        seed = int(rng.integers(0, 2**63 - 1))
+        device = next(policy.parameters()).device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(seed)
+            queues = getattr(policy, "_queues", None)
+            if isinstance(queues, dict):  # Diffusion-like: the policy stacks its own observation queues
+                policy.reset()
+                from lerobot.policies.utils import populate_queues
+
+                for f in normed:
+                    step = {key: v.expand(n, *v.shape[1:]) for key, v in f.items()}
+                    if self.image_keys and OBS_IMAGES in policy._queues:
+                        step[OBS_IMAGES] = torch.stack([step[key] for key in self.image_keys], dim=-4)
+                    populate_queues(policy._queues, step, exclude_keys=["action"])
+                if self.image_keys:
+                    batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.image_keys], dim=-4)
+            actions = policy.predict_action_chunk(batch)  # (n, H', 8), normalised
+        if self.chunk_steps:
+            actions = actions[:, : self.chunk_steps]
+        actions = self.postprocessor(actions)
+        return actions.double().cpu().numpy()
+
+    def _normalise(self, frame: dict[str, Any]) -> dict[str, torch.Tensor]:
+        out = self.preprocessor(dict(frame))
+        return {k: v for k, v in out.items() if k.startswith("observation.") and isinstance(v, torch.Tensor)}

@@ -1,0 +1,153 @@
+"""Record scripted-expert demonstrations of ``TabletopPanda`` as a LeRobotDataset (format v3.0).
+
+Action representation (one for the whole project)
+-------------------------------------------------
+The env's action stays what it is: 7 joint position targets [rad] + a gripper command in [0, 1]
+at 50 Hz. A demonstration is the expert's plan executed exactly as the reranker executes a winner
+(``Executor.plan``: Pinocchio IK + Ruckig timing, 50 Hz joint targets). The dataset keeps that plan
+at a lower *planning rate*, one frame every ``stride`` control steps (default 10, i.e. 5 Hz):
+
+- frame ``i`` is taken after ``s_i = i * stride`` control steps: ``observation.state`` (8,) =
+  ``agent_pos``, ``observation.environment_state`` (48,), optionally ``observation.image``;
+- its ``action`` (8,) is the joint target the plan commands one planning period later,
+  ``(q_cmd[s_i + stride], gripper[s_i + stride])``: a *waypoint* of the executed joint trajectory.
+
+A policy trained on these frames with an action chunk of ``H`` steps predicts the next ``H``
+waypoints, ``H * stride * 0.02`` s of motion (H = 24 at 5 Hz: 4.8 s, most of a pick-up). A
+chunk becomes a candidate end-effector trajectory by forward kinematics of its joint waypoints
+(``policies.lerobot_source.chunk_to_trajectory``): the reranker checks and ranks end-effector
+trajectories, and the winner is re-timed by Ruckig into 50 Hz joint targets for the env. Frames
+continue for ``SETTLE_TIME`` after the plan ends (the targets then repeat), so a policy also learns
+to stop. Only episodes in which the expert succeeded are kept.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reranker.errors import InvalidInputError
+
+STATE_NAMES = [f"joint_{i}" for i in range(1, 8)] + ["gripper"]
+DEFAULT_STRIDE = 10  # control steps per dataset frame: 50 Hz / 10 = 5 Hz
+CONTROL_HZ = 50
+
+
+def dataset_features(image_size: tuple[int, int] | None) -> dict:
+    """LeRobot feature spec; ``image_size`` (H, W) adds ``observation.image`` as an ``image`` feature."""
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": (8,), "names": STATE_NAMES},
+        "observation.environment_state": {"dtype": "float32", "shape": (48,), "names": None},
+        "action": {"dtype": "float32", "shape": (8,), "names": STATE_NAMES},
+    }
+    if image_size is not None:
+        feats["observation.image"] = {"dtype": "image", "shape": (*image_size, 3),
+                                      "names": ["height", "width", "channels"]}
+    return feats
+
+
+@dataclass
+class RecordStats:
+    episodes: int = 0
+    frames: int = 0
+    expert_failures: int = 0
+    plan_failures: int = 0
+    seconds: float = 0.0
+
+
+def low_dim_obs(env) -> dict[str, np.ndarray]:
+    """``agent_pos`` and ``environment_state`` exactly as ``TabletopEnv`` observes them, without rendering.
+
+    Rendering the head camera costs ~30 ms on these CPUs, 10x the physics of a control step; a
+    test checks this against the env's own observation.
+    """
+    from envs.tabletop.env import MAX_OBJECTS, SLOT
+
+    u = env.unwrapped
+    agent = np.append(u.joint_positions(), np.clip(u.gripper_opening(), 0, 1)).astype(np.float32)
+    env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
+    for k, o in enumerate(u.objects):
+        b = u._obj_body[o.spec.name]
+        env_state[k * SLOT: (k + 1) * SLOT] = [*u.data.xpos[b], *u.data.xquat[b], 1.0]
+    return {"agent_pos": agent, "environment_state": env_state}
+
+
+def episode_frames(env, expert, executor, seed: int, stride: int, images: bool) -> list[dict] | None:
+    """The frames of one expert episode from ``env.reset(seed=seed)``; None if the expert fails."""
+    env.reset(seed=seed)
+    u = env.unwrapped
+    task = u.current_task.instruction
+    traj = expert.plan(env)
+    plan, _ = executor.plan(traj.data, u.joint_positions())
+    if plan is None:
+        return None
+    K = len(plan.q)  # samples 0 .. K-1, sample 0 = where the robot is
+    n_total = K - 1 + int(round(executor.config.settle_time * CONTROL_HZ))
+    frames: list[dict] = []
+    for s in range(0, n_total + 1):
+        if s % stride == 0:
+            k = min(s + stride, K - 1)
+            obs = low_dim_obs(env)
+            frame = {"observation.state": obs["agent_pos"],
+                     "observation.environment_state": obs["environment_state"],
+                     "action": np.append(plan.q[k], plan.gripper[k]).astype(np.float32),
+                     "task": task}
+            if images:
+                frame["observation.image"] = u.egocentric_image()
+            frames.append(frame)
+        if s == n_total:
+            break
+        k = min(s + 1, K - 1)
+        u.apply_action(np.append(plan.q[k], plan.gripper[k]))
+    return frames if u.outcome().success else None
+
+
+def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", seed: int = 0,
+           stride: int = DEFAULT_STRIDE, images: bool = False, repo_id: str = "local/tabletop_expert",
+           n_objects: tuple[int, int] = (3, 6), overwrite: bool = False, log=print) -> RecordStats:
+    """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``."""
+    import gymnasium as gym
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    import envs
+    from policies.scripted_expert import ScriptedExpert
+    from reranker.executor import Executor
+
+    if episodes < 1 or stride < 1:
+        raise InvalidInputError(f"episodes and stride must be >= 1; got episodes={episodes}, stride={stride}")
+    if CONTROL_HZ % stride:
+        raise InvalidInputError(f"stride must divide the control rate {CONTROL_HZ} Hz; got {stride}")
+    root = Path(root)
+    if root.exists():
+        if not overwrite:
+            raise InvalidInputError(f"{root} exists; pass overwrite=True (--overwrite) to replace it")
+        shutil.rmtree(root)
+    env = gym.make(envs.FAMILY_IDS[family], n_objects=n_objects)
+    image_size = tuple(env.unwrapped.image_size) if images else None
+    ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride, features=dataset_features(image_size),
+                               root=root, use_videos=False, image_writer_threads=0)
+    expert, executor = ScriptedExpert(), Executor()
+    stats, t0, s = RecordStats(), time.perf_counter(), seed
+    while stats.episodes < episodes:
+        frames = episode_frames(env, expert, executor, s, stride, images)
+        s += 1
+        if frames is None:
+            stats.expert_failures += 1
+            if stats.expert_failures > 2 * episodes + 10:
+                raise RuntimeError(f"the expert failed {stats.expert_failures} times; check the env")
+            continue
+        for f in frames:
+            ds.add_frame(f)
+        ds.save_episode()
+        stats.episodes += 1
+        stats.frames += len(frames)
+        if log and stats.episodes % 10 == 0:
+            log(f"recorded {stats.episodes}/{episodes} episodes, {stats.frames} frames")
+    ds.finalize()
+    env.close()
+    stats.seconds = time.perf_counter() - t0
+    return stats

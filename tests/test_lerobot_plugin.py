@@ -1,0 +1,147 @@
+"""The ``reranked`` LeRobot plugin: discovery, config-time errors, the env config, select_action."""
+
+import draccus
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from tests.test_lerobot_source import make_tiny_base, make_tiny_scorer
+
+
+@pytest.fixture(scope="module")
+def paths(tmp_path_factory):
+    return (make_tiny_base(tmp_path_factory.mktemp("base")), make_tiny_scorer(tmp_path_factory.mktemp("scorer")))
+
+
+def test_lerobot_discovers_the_plugin_by_its_distribution_name():
+    import importlib.metadata
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    assert importlib.metadata.distribution("lerobot_policy_reranker").metadata["Name"] == "lerobot_policy_reranker"
+    register_third_party_plugins()
+    assert "reranked" in PreTrainedConfig.get_known_choices()
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+
+    assert get_policy_class("reranked") is RerankedPolicy
+
+
+def test_walking_the_envs_package_registers_the_env_config():
+    from lerobot.configs.parser import load_plugin
+    from lerobot.envs.configs import EnvConfig
+
+    load_plugin("envs")  # what --env.discover_packages_path=envs does
+    assert "tabletop" in EnvConfig.get_known_choices()
+
+
+def _parse(args):
+    from lerobot.configs.eval import EvalPipelineConfig
+
+    import envs.lerobot_env  # noqa: F401
+    import lerobot_policy_reranker  # noqa: F401
+
+    return draccus.parse(EvalPipelineConfig, args=["--env.type=tabletop", "--policy.type=reranked", *args])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"base_policy_path": None}, "base_policy_path is required"),
+    ({"base_policy_path": "/nonexistent"}, "is not a saved LeRobot policy"),
+    ({"num_candidates": 0}, "num_candidates must be an integer >= 1; got 0"),
+    ({"robot": "kuka"}, r"unknown robot 'kuka'; valid: \['panda'"),
+    ({"scorer_path": "/nonexistent"}, "has no model.safetensors"),
+])
+def test_bad_config_fails_at_parse_time_with_the_reason(paths, change, message):
+    base, scorer = paths
+    fields = {"base_policy_path": base, "scorer_path": scorer, **change}  # None: the flag is left out
+    with pytest.raises(draccus.utils.DecodingError, match=message):
+        _parse([f"--policy.{k}={v}" for k, v in fields.items() if v is not None])
+
+
+def test_bad_env_config_fails_at_parse_time():
+    with pytest.raises(draccus.utils.DecodingError, match="unknown task 'Nope-v0'"):
+        _parse(["--env.task=Nope-v0"])
+
+
+def test_env_config_features_and_a_bare_env_with_task_and_step_limit():
+    from lerobot.envs.utils import env_to_policy_features
+
+    from envs.lerobot_env import TabletopEnvConfig
+
+    cfg = TabletopEnvConfig(episode_length=5)
+    feats = env_to_policy_features(cfg)
+    assert feats["action"].shape == (8,) and feats["observation.state"].shape == (8,)
+    assert feats["observation.environment_state"].shape == (48,) and feats["observation.image"].shape == (3, 224, 224)
+    env = gym.make(cfg.gym_id, disable_env_checker=True, **cfg.gym_kwargs)
+    assert hasattr(env, "task_description") and env._max_episode_steps == 5  # what lerobot-eval reads
+    obs, info = env.reset(seed=0)
+    assert env.task and set(obs) == {"pixels", "agent_pos", "environment_state"}
+    for _ in range(5):
+        obs, _, terminated, truncated, info = env.step(np.append(env.joint_positions(), 0.0))
+        assert "is_success" in info
+    assert truncated and env.render().ndim == 3
+    env.close()
+
+
+def _batch(env, obs):
+    from lerobot.envs.utils import preprocess_observation
+
+    b = preprocess_observation({k: v[None] for k, v in obs.items()})
+    b["task"] = [env.task]
+    return b
+
+
+def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(paths):
+    from envs.lerobot_env import TabletopEnvConfig
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+
+    base, scorer = paths
+    ecfg = TabletopEnvConfig(episode_length=50)
+    env = gym.make(ecfg.gym_id, disable_env_checker=True, **ecfg.gym_kwargs)
+    obs, _ = env.reset(seed=1)
+    # threshold 1: every decision abstains (an untrained scorer never reaches p = 1)
+    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=3,
+                                           threshold=1.0, abstain_hold_steps=4, device="cpu"))
+    q0 = obs["agent_pos"][:7].copy()
+    for _ in range(5):
+        a = policy.select_action(_batch(env, obs))
+        assert a.shape == (1, 8)
+        np.testing.assert_allclose(a[0, :7].numpy(), q0, atol=1e-6)  # held where the robot was
+        obs, *_ = env.step(a[0].numpy())
+    assert len(policy.decisions) == 2 and all(d.abstained for d in policy.decisions)
+
+    # no filter, no abstention: the single candidate is timed and its joint targets are queued
+    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=1,
+                                           feasibility=False, abstain=False, device="cpu"))
+    obs, _ = env.reset(seed=1)
+    a = policy.select_action(_batch(env, obs))
+    d = policy.decisions[-1]
+    if not d.abstained:  # a random base may still produce a path whose IK/timing fails: then it holds
+        assert d.winner == 0 and len(policy._queues[0]) == round(d.duration / 0.02) - 1
+    assert torch.isfinite(a).all()
+    policy.reset()
+    assert policy._queues == [] and policy._history == []
+    env.close()
+
+
+def test_save_and_reload_a_reranked_policy(paths, tmp_path):
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+    from reranker.lerobot_data.cli import save_reranked
+
+    base, scorer = paths
+    out = save_reranked(tmp_path / "reranked", base_policy_path=str(base), scorer_path=str(scorer), num_candidates=5,
+                        device="cpu")
+    cfg = PreTrainedConfig.from_pretrained(out)
+    assert cfg.type == "reranked" and cfg.num_candidates == 5
+    policy = RerankedPolicy.from_pretrained(out, config=cfg)
+    assert policy.config.base_policy_path == str(base.resolve())
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(out), preprocessor_overrides={
+        "device_processor": {"device": "cpu"}, "rename_observations_processor": {"rename_map": {}}})  # as lerobot-eval
+    assert [type(s).__name__ for s in pre.steps] == [
+        "RenameObservationsProcessorStep", "AddBatchDimensionProcessorStep", "DeviceProcessorStep"]
