@@ -40,6 +40,18 @@ class PMAPLeRobotDataset:
             raise InvalidInputError(f"{self.root}: {len(self._bounds)} episodes but {len(self.meta)} metadata lines")
         self._actions = np.asarray(self.lerobot.hf_dataset.with_format("numpy")[ACTION_KEY], dtype=np.float32)
         self.image_size = image_size
+        self._images: np.ndarray | None = None  # (N, H, W, 3) uint8 frame-0 images, decoded once
+
+    def _load_images(self) -> np.ndarray:
+        """Decode every episode's pre-manipulation image in one bulk read (a per-item LeRobotDataset
+        lookup costs ~50 ms, which starved training) and apply the scorer's resize once."""
+        starts = [a for a, _ in self._bounds]
+        frames = self.lerobot.hf_dataset.select(starts)[IMAGE_KEY]  # list of (3, H, W) float in [0, 1]
+        out = []
+        for x in frames:
+            img = (np.asarray(x, dtype=np.float32).transpose(1, 2, 0) * 255.0).round().astype(np.uint8)
+            out.append(resize_image(img, tuple(self.image_size)) if self.image_size is not None else img)
+        return np.stack(out)
 
     def __len__(self) -> int:
         return len(self.meta)
@@ -49,12 +61,11 @@ class PMAPLeRobotDataset:
         return np.array([m["label"] for m in self.meta], dtype=np.int64)
 
     def image(self, i: int) -> np.ndarray:
-        a, _ = self._bounds[i]
-        x = self.lerobot[a][IMAGE_KEY]  # (3, H, W) float32 in [0, 1]
-        img = (x.permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
-        if self.image_size is not None:  # the scorer's preprocessing, as at inference (Reranker)
-            img = resize_image(img, tuple(self.image_size))
-        return img
+        """Frame 0 of episode ``i``, uint8 (H, W, 3), resized to ``image_size`` (the scorer's
+        preprocessing, as the Reranker applies at inference)."""
+        if self._images is None:
+            self._images = self._load_images()
+        return self._images[i]
 
     def trajectory(self, i: int) -> np.ndarray:
         a, b = self._bounds[i]
