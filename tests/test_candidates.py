@@ -85,26 +85,39 @@ def test_smooth_noise_is_smooth():
     assert np.abs(np.diff(x, axis=0)).max() < 0.002 < np.abs(x).max()
 
 
-# Each failure family really fails (seeds where the family applies); infeasible ones are refused by both
-# the executor and the feasibility checker. One execution costs ~0.5 s, so two scenes per family.
+# Each failure family really fails on the first two scenes (seeds 0, 1, ...) where it applies; infeasible
+# ones are refused by both the executor and the feasibility checker. One execution costs ~0.5 s.
 CLAIMS = {
-    "wrong_object": ("failure", (0, 2)), "wrong_destination": ("failure", (0, 3)),
-    "wrong_action": ("failure", (0, 1)), "grasp_miss": ("failure", (0, 2)),
-    "release_error": ("failure", (1, 2)), "rotated_grasp": ("failure", (1, 5)),
-    "through_table": ("collision", (1, 3)), "out_of_reach": ("infeasible", (0, 2)),
-    "too_fast": ("infeasible", (1, 2)),
+    # A wrong destination can still satisfy the instruction (placing a can *in* the bowl is also *near*
+    # it): the label is measured, so the claim is only that the destination changed.
+    "wrong_object": "failure", "wrong_destination": "changed", "wrong_action": "failure", "grasp_miss": "failure",
+    "release_error": "failure", "rotated_grasp": "failure", "through_table": "collision",
+    "out_of_reach": "infeasible", "too_fast": "infeasible",
 }
+SCENES_PER_FAMILY = 2
+MAX_SEED = 40
 
 
 @pytest.mark.parametrize("family", sorted(CLAIMS))
 def test_family_fails_as_claimed(env, sampler, family):
-    claim, seeds = CLAIMS[family]
+    claim = CLAIMS[family]
     ex, fc = Executor(), FeasibilityChecker("panda")
-    for seed in seeds:
+    tested = 0
+    for seed in range(MAX_SEED):
         env.reset(seed=seed)
         saved = env.save_state()
         c = sampler.sample_family(Observation.from_env(env), family, np.random.default_rng([seed, 7]))
-        assert c is not None, f"{family} does not apply to seed {seed}"
+        if c is None:  # the family does not apply to this scene (e.g. a release error in a push task)
+            continue
+        if claim == "changed":
+            task = env.unwrapped.current_task
+            original = env.unwrapped.objects[task.reference].spec.name if task.reference is not None else None
+            assert (c.info["surrogate_family"], c.info["surrogate_reference"], c.info["surrogate_direction"]) != (
+                task.family, original, task.direction), c.info
+            tested += 1
+            if tested == SCENES_PER_FAMILY:
+                break
+            continue
         r = ex.execute(env, c.trajectory)
         env.restore_state(saved)
         assert not r.success, (family, seed, c.info)
@@ -113,6 +126,10 @@ def test_family_fails_as_claimed(env, sampler, family):
             assert not fc.check([c.trajectory], env.joint_positions())[0].feasible
         if claim == "collision":
             assert r.failure_reason == "collision" or not fc.check([c.trajectory], env.joint_positions())[0].feasible
+        tested += 1
+        if tested == SCENES_PER_FAMILY:
+            break
+    assert tested == SCENES_PER_FAMILY, f"{family} applied to only {tested} of seeds 0..{MAX_SEED - 1}"
 
 
 def test_correct_plans_succeed_and_phases(env, sampler):
