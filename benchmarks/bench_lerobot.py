@@ -36,7 +36,7 @@ OUT = REPO / "benchmarks" / "results" / "lerobot.md"
 
 
 def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
-                  episode_length: int, task: str) -> dict:
+                  episode_length: int, task: str, hold_steps: int) -> dict:
     import gymnasium as gym
     import torch
     from lerobot.envs.factory import make_env_pre_post_processors
@@ -49,7 +49,7 @@ def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain:
 
     env_cfg = TabletopEnvConfig(task=task, episode_length=episode_length)
     cfg = RerankedConfig(base_policy_path=base, scorer_path=scorer, num_candidates=n, feasibility=feasibility,
-                         abstain=abstain, device="cpu", seed=seed)
+                         abstain=abstain, device="cpu", seed=seed, abstain_hold_steps=hold_steps)
     policy = RerankedPolicy(cfg)
     pre, post = make_reranked_pre_post_processors(cfg)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
@@ -79,6 +79,7 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--episode-length", type=int, default=400)
     ap.add_argument("--task", default="TabletopPanda-PickUp-v0")
+    ap.add_argument("--hold-steps", type=int, default=25, help="env steps held after an abstention")
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (threshold 0.5)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
@@ -93,13 +94,24 @@ def main() -> int:
         d = REPO / "outputs" / "lerobot" / "tiny_scorer"
         scorer = str(d / "ckpt") if (d / "ckpt" / "model.safetensors").is_file() else str(make_tiny_scorer(d))
         label = "UNTRAINED tiny scorer (configs/scorer/tiny.yaml, seed 0): its ranking is uninformative"
-    common = dict(episodes=args.episodes, seed=args.seed, episode_length=args.episode_length, task=args.task)
+    common = dict(episodes=args.episodes, seed=args.seed, episode_length=args.episode_length, task=args.task,
+                  hold_steps=args.hold_steps)
     print("base (N = 1, no filter, no abstention)")
     base = run_condition(args.base, scorer, n=1, feasibility=False, abstain=False, **common)
     print(f"reranked (N = {args.n})")
     rr = run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain, **common)
     write(args, scorer, label, base, rr)
     return 0
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine()
 
 
 def write(args, scorer, label, base, rr) -> None:
@@ -111,19 +123,22 @@ def write(args, scorer, label, base, rr) -> None:
     cmd = (f"OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --base {args.base}"
            + (f" --scorer {args.scorer}" if args.scorer else "")
            + f" --episodes {args.episodes} --seed {args.seed} --n {args.n} --episode-length {args.episode_length}"
+           + f" --hold-steps {args.hold_steps}"
            + (" --abstain" if args.abstain else ""))
     lines = [
         "# LeRobot policy alone vs reranked",
         "",
         f"Command: `{cmd}`",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores shared with other jobs, "
-        "torch on 1 thread, no GPU.",
+        f"Machine: {_cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch on 1 thread, "
+        f"no GPU; load average {os.getloadavg()[0]:.1f} at the end (other jobs shared the cores: times are inflated).",
         "",
         f"Task: `{args.task}`, seeds {args.seed}..{args.seed + args.episodes - 1} (the demonstrations used seeds "
         f">= 1000), at most {args.episode_length} env steps (50 Hz), an episode ends at its first success.",
         f"Base policy: `{args.base}`.",
         f"Scorer: {label} (`{Path(scorer).name}`).",
+        f"An abstention (or a winner whose IK / timing fails) holds the robot still for {args.hold_steps} steps, "
+        "then the policy decides again.",
         "",
         "| condition | success | decisions | abstentions | time per decision [s] (sample / feasibility / scoring / timing) |",
         "|---|---|---|---|---|",

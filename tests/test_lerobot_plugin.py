@@ -53,16 +53,29 @@ def _parse(args):
     ({"robot": "kuka"}, r"unknown robot 'kuka'; valid: \['panda'"),
     ({"scorer_path": "/nonexistent"}, "has no model.safetensors"),
 ])
-def test_bad_config_fails_at_parse_time_with_the_reason(paths, change, message):
+def test_bad_config_fails_at_config_time_with_the_reason(paths, change, message):
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
+
     base, scorer = paths
-    fields = {"base_policy_path": base, "scorer_path": scorer, **change}  # None: the flag is left out
-    with pytest.raises(draccus.utils.DecodingError, match=message):
-        _parse([f"--policy.{k}={v}" for k, v in fields.items() if v is not None])
+    with pytest.raises(RerankedConfigError, match=message):
+        RerankedConfig(**{"base_policy_path": str(base), "scorer_path": str(scorer), **change})
 
 
-def test_bad_env_config_fails_at_parse_time():
-    with pytest.raises(draccus.utils.DecodingError, match="unknown task 'Nope-v0'"):
-        _parse(["--env.task=Nope-v0"])
+def test_the_cli_parser_reports_the_reason(paths):
+    """Through LeRobot's parser (draccus), as lerobot-eval parses flags: the message survives (a ValueError's
+    would be replaced by "Couldn't instantiate class"). Slow: draccus builds the help of every policy type."""
+    base, scorer = paths
+    with pytest.raises(draccus.utils.DecodingError, match="num_candidates must be an integer >= 1; got 0"):
+        _parse([f"--policy.base_policy_path={base}", f"--policy.scorer_path={scorer}", "--policy.num_candidates=0"])
+
+
+def test_bad_env_config_fails_at_config_time():
+    from envs.lerobot_env import TabletopConfigError, TabletopEnvConfig
+
+    with pytest.raises(TabletopConfigError, match="unknown task 'Nope-v0'"):
+        TabletopEnvConfig(task="Nope-v0")
+    with pytest.raises(TabletopConfigError, match="episode_length"):
+        TabletopEnvConfig(episode_length=0)
 
 
 def test_env_config_features_and_a_bare_env_with_task_and_step_limit():
