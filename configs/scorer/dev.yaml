@@ -3,7 +3,7 @@
 #   reranker scorer-train --config configs/scorer/dev.yaml --out runs/dev
 # It departs from the paper's settings where a 2-core CPU and a small dataset force it: d' = 256 (slim),
 # 64 x 64 images (16 CNN tokens; a training step at 112 x 112 costs 3.3 s, 60% of it in the CNN),
-# lr 3e-4 with a cosine decay over 20 epochs instead of a constant 1e-5 for 50 (a 1,600-sample run
+# lr 3e-4 with a cosine decay over 12 epochs instead of a constant 1e-5 for 50 (a 1,600-sample run
 # at 1e-5 has only 500 steps). The paper-setting model is configs/scorer/default.yaml, to be trained
 # on the paper-size dataset on a GPU.
 base: slim.yaml
@@ -16,6 +16,6 @@ train:
   lr: 3.0e-4
   lr_schedule: cosine
   warmup_steps: 50
-  epochs: 20
+  epochs: 12
   batch_size: 64
   seed: 0
