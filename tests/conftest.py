@@ -5,3 +5,17 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # before any test module imports mujoco
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory):
+    """An untrained tiny PMAP scorer checkpoint (configs/scorer/tiny.yaml) for pipeline tests."""
+    from reranker.scorer.checkpoint import save_checkpoint
+    from reranker.scorer.config import load_config
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    d = tmp_path_factory.mktemp("tiny_scorer")
+    cfg = load_config("configs/scorer/tiny.yaml")
+    return save_checkpoint(d / "ckpt", PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "cache")), seed=0), cfg)

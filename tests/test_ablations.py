@@ -24,14 +24,8 @@ def test_bad_study_configs_are_rejected():
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    from reranker.scorer.checkpoint import save_checkpoint
-    from reranker.scorer.config import load_config
-    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
-
-    d = tmp_path_factory.mktemp("scorer")
-    cfg = load_config("configs/scorer/tiny.yaml")
-    return save_checkpoint(d / "ckpt", PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "c")), seed=0), cfg)
+def checkpoint(tiny_checkpoint):
+    return tiny_checkpoint
 
 
 def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path, checkpoint):

@@ -1,25 +1,18 @@
 """``reranker.select``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention, bad input."""
 
-import envs  # noqa: F401
 import gymnasium as gym
 import numpy as np
 import pytest
 
+import envs  # noqa: F401
 from policies.scripted_expert import ScriptedExpert, topdown_quat
 from reranker.errors import CheckpointError, InvalidInputError, InvalidTrajectoryError
 from reranker.select import AbstainReason, Reranker, SelectConfig, calibrate
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    from reranker.scorer.checkpoint import save_checkpoint
-    from reranker.scorer.config import load_config
-    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
-
-    d = tmp_path_factory.mktemp("scorer")
-    cfg = load_config("configs/scorer/tiny.yaml")
-    model = PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "cache")), seed=0)
-    return save_checkpoint(d / "ckpt", model, cfg)
+def checkpoint(tiny_checkpoint):
+    return tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
