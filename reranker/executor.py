@@ -24,6 +24,7 @@ from enum import Enum
 
 import numpy as np
 
+from reranker.errors import InvalidInputError
 from reranker.ik import IKConfig, solve_path_ik
 from reranker.robots import Robot, load_robot
 from reranker.timing import JointLimits, TimingResult, time_parameterize
@@ -58,12 +59,12 @@ class ExecutorConfig:
     def __post_init__(self):
         for name in ("control_dt", "gripper_time", "max_duration"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"ExecutorConfig.{name} must be > 0; got {getattr(self, name)}")
+                raise InvalidInputError(f"ExecutorConfig.{name} must be > 0; got {getattr(self, name)}")
         for name in ("velocity_scale", "acceleration_scale", "jerk_scale"):
             if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"ExecutorConfig.{name} must be in (0, 1]; got {getattr(self, name)}")
+                raise InvalidInputError(f"ExecutorConfig.{name} must be in (0, 1]; got {getattr(self, name)}")
         if self.settle_time < 0:
-            raise ValueError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
+            raise InvalidInputError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
 
 
 @dataclass
@@ -131,7 +132,7 @@ class Executor:
         else:
             q_ik = np.asarray(q_path, dtype=np.float64)
             if q_ik.shape != (len(x), self.robot.nq) or not np.isfinite(q_ik).all():
-                raise ValueError(f"q_path must be finite with shape (T, nq) = {(len(x), self.robot.nq)}; "
+                raise InvalidInputError(f"q_path must be finite with shape (T, nq) = {(len(x), self.robot.nq)}; "
                                  f"got {q_ik.shape}")
             unknown = np.full(len(x), np.nan)  # residuals are the checker's (FeasibilityReport.ik_pos_err)
             report = ExecutionReport(ExecStatus.EXECUTED, unknown, unknown.copy())
@@ -189,7 +190,7 @@ class Executor:
         """
         env = env.unwrapped
         if abs(env.control_dt - self.config.control_dt) > 1e-12:
-            raise ValueError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
+            raise InvalidInputError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
         plan, report = self.plan(trajectory, env.joint_positions(), q_path=q_path)
         if plan is None:  # never sent to the robot
             report.success, report.failure_reason = False, "infeasible"
