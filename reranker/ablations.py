@@ -179,7 +179,7 @@ def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> None:
                 continue
             x = [p[0] for p in pts]
             y = np.array([p[1]["rate"] for p in pts])
-            err = np.array([[p[1]["rate"] - p[1]["ci_low"], p[1]["ci_high"] - p[1]["rate"]] for p in pts]).T
+            err = np.clip([[p[1]["rate"] - p[1]["ci_low"], p[1]["ci_high"] - p[1]["rate"]] for p in pts], 0, None).T
             ax.errorbar(x, 100 * y, yerr=100 * err, marker="o", capsize=3, label=s)
         ax.set_xscale("log", base=2)
         ax.set_xlabel("N candidates")
@@ -187,7 +187,7 @@ def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> None:
     else:
         labels = [t["strategy"] if cfg.x_axis == "strategy" else t["checkpoint"] for t in table]
         y = np.array([t["rate"] for t in table])
-        err = np.array([[t["rate"] - t["ci_low"], t["ci_high"] - t["rate"]] for t in table]).T
+        err = np.clip([[t["rate"] - t["ci_low"], t["ci_high"] - t["rate"]] for t in table], 0, None).T  # rounding
         ax.bar(range(len(table)), 100 * y, yerr=100 * err, capsize=4, color="#4c72b0")
         ax.set_xticks(range(len(table)), labels, rotation=20)
     ax.set_ylabel("success rate [%] (95% Wilson CI)")
