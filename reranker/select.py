@@ -19,6 +19,7 @@ The decision, for one image and one instruction:
 
 from __future__ import annotations
 
+import copy
 import functools
 import time
 from dataclasses import dataclass, field
@@ -232,6 +233,7 @@ def select(image: np.ndarray, text: str, candidates, *, robot: str = "panda", q_
            checkpoint: str | Path = DEFAULT_CHECKPOINT, config: SelectConfig | None = None) -> SelectionResult:
     """One decision with a cached ``Reranker`` for (checkpoint, robot); see the module docstring."""
     rr = _default_reranker(str(checkpoint), robot)
-    if config is not None:
-        rr = Reranker(rr.scorer, robot=rr.robot, config=config)
+    if config is not None:  # same loaded scorer, checker and executor; another decision policy
+        rr = copy.copy(rr)
+        rr.config = config
     return rr.select(image, text, candidates, q_start=q_start)
