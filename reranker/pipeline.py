@@ -88,11 +88,16 @@ class Pipeline:
         trajs = [c.trajectory for c in cands]
         timings = {"sampling": time.perf_counter() - t0}
         q0 = u.joint_positions()
-        sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False) \
-            if strategy in NEEDS_RERANKER else None
-        if sel is not None:
+        sel, reports = None, None
+        if strategy in ("scorer", "reranker"):
+            sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False)
             timings.update({k: sel.timings[k] for k in ("feasibility", "scoring") if k in sel.timings})
-        n_infeasible = sel.n_infeasible if sel is not None else 0
+            reports = sel.feasibility
+        elif strategy == "feasibility":  # the filter alone: no scoring
+            t1 = time.perf_counter()
+            reports = self.reranker.checker.check(trajs, q0)
+            timings["feasibility"] = time.perf_counter() - t1
+        n_infeasible = 0 if reports is None or reports[0] is None else sum(not r.feasible for r in reports)
         pick_rng = np.random.default_rng([seed, n, 1])
         chosen, p_chosen, abstained = None, None, False
         if strategy == "first":
@@ -100,7 +105,7 @@ class Pipeline:
         elif strategy == "random":
             chosen = int(pick_rng.integers(n))
         elif strategy == "feasibility":
-            ok = [s.index for s in sel.scores if s.feasible]
+            ok = [i for i, r in enumerate(reports) if r.feasible]
             chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
         elif strategy == "scorer":
             chosen = int(np.argmax([s.p_raw for s in sel.scores]))
@@ -116,8 +121,8 @@ class Pipeline:
         else:
             t1 = time.perf_counter()
             q_path = None
-            if strategy in ("reranker", "feasibility") and sel.feasibility[chosen] is not None:
-                q_path = sel.feasibility[chosen].q_path  # execute exactly the joint path the checker verified
+            if strategy in ("reranker", "feasibility") and reports[chosen] is not None:
+                q_path = reports[chosen].q_path  # execute exactly the joint path the checker verified
             report = self.executor.execute(env, trajs[chosen], record_every=record_every, q_path=q_path)
             timings["timing"] = report.timings.get("timing", 0.0) + report.timings.get("ik", 0.0)
             timings["execution"] = time.perf_counter() - t1 - timings["timing"]
