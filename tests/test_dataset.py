@@ -17,7 +17,7 @@ def signature(summary) -> dict:
     out = {}
     for split, pairs in summary["selector"].samples.items():
         out[split] = [(r.seed, k, r.candidates[k].family, r.candidates[k].label, r.instruction,
-                       r.candidates[k].trajectory.tobytes(), r.image.tobytes()) for r, k in pairs]
+                       r.candidates[k].trajectory.tobytes(), r.image.tobytes()) for r, k, _ in pairs]
     return out
 
 
@@ -30,14 +30,14 @@ def test_sizes_balance_and_split_disjointness(reference):
     sel = reference["selector"]
     for split, pairs in sel.samples.items():
         assert len(pairs) == TINY.sizes[split]
-        labels = [r.candidates[k].label for r, k in pairs]
+        labels = [r.candidates[k].label for r, k, _ in pairs]
         assert sum(labels) == TINY.quotas(split)[0]  # 1:1
-    scenes = {s: {r.index for r, _ in pairs} for s, pairs in sel.samples.items()}
+    scenes = {s: {r.index for r, *_ in pairs} for s, pairs in sel.samples.items()}
     assert not scenes["train"] & scenes["val"] and not scenes["train"] & scenes["test_unseen_objects"]
-    for r, _ in sel.samples["test_unseen_objects"]:
+    for r, *_ in sel.samples["test_unseen_objects"]:
         assert {r.target, r.reference} & set(TINY.heldout_objects)
     for split in ("train", "val"):
-        for r, _ in sel.samples[split]:
+        for r, *_ in sel.samples[split]:
             assert not {o["name"] for o in r.objects} & set(TINY.heldout_objects)
             assert r.template_group in TINY.seen_template_groups
 
@@ -75,6 +75,8 @@ def test_seeds_and_splits_are_pure_functions():
     ({"heldout_objects": ("unicorn",)}, "unknown heldout object"),
     ({"task_families": ("juggle",)}, "unknown task family"),
     ({"seen_template_groups": ("A", "B")}, "overlap"),
+    ({"hindsight_splits": ("training",)}, "unknown hindsight split"),
+    ({"hindsight_negatives": -1}, "hindsight_negatives must be an integer >= 0"),
 ])
 def test_bad_config_rejected(bad, match):
     with pytest.raises((InvalidInputError, UnknownNameError), match=match):
@@ -92,3 +94,35 @@ def test_yaml_configs_load_and_reject_unknown_keys(tmp_path):
     p.write_text("sizez: {train: 2}\n")
     with pytest.raises(UnknownNameError, match="sizez"):
         DatasetConfig.from_yaml(p)
+
+
+def test_hindsight_relabels_share_the_execution_and_keep_the_balance(tmp_path):
+    cfg = TINY.replace(sizes={"train": 8, "val": 2}, hindsight_splits=("train",), hindsight_positives=1,
+                       hindsight_negatives=2)
+    summary = generate(cfg, tmp_path, progress=False)
+    train, val = summary["selector"].samples["train"], summary["selector"].samples["val"]
+    assert all(j is None for _, _, j in val)  # relabelling only where configured
+    relabels = [(r, k, j) for r, k, j in train if j is not None]
+    assert relabels, "no hindsight sample was selected"
+    labels = []
+    for r, k, j in train:
+        c = r.candidates[k]
+        labels.append(c.label if j is None else c.hindsight[j]["label"])
+        if j is not None:
+            h = c.hindsight[j]
+            assert h["instruction"] != r.instruction and h["template_group"] in cfg.seen_template_groups
+            assert (h["task_family"], h["target"], h["reference"], h["direction"]) != (
+                r.task_family, r.target, r.reference, r.direction)
+            if c.failure_reason == "infeasible":
+                assert h["label"] == 0
+    assert sum(labels) == cfg.quotas("train")[0]  # still 1:1
+    for r, k, _ in train:  # every candidate carries its relabels; few achieve another instruction
+        hs = r.candidates[k].hindsight
+        assert hs and sum(h["label"] for h in hs) <= len(hs) // 2
+    from reranker.dataset.pmap import PMAPLeRobotDataset
+
+    ds = PMAPLeRobotDataset(tmp_path / "train")  # what the trainer reads: the relabelled instruction and label
+    for i, (r, k, j) in enumerate(train):
+        s = ds[i]
+        assert s.label == labels[i] and s.metadata["hindsight"] == str(j is not None)
+        assert s.instruction == (r.instruction if j is None else r.candidates[k].hindsight[j]["instruction"])

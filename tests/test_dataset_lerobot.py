@@ -32,7 +32,7 @@ def test_round_trip_through_lerobot_dataset(generated):
     assert raw.meta.info["codebase_version"] == "v3.0" and raw.num_episodes == len(pairs)
     ds = PMAPLeRobotDataset(out / "train")
     assert len(ds) == len(pairs)
-    for i, (rec, k) in enumerate(pairs):
+    for i, (rec, k, _) in enumerate(pairs):
         s = ds[i]
         c = rec.candidates[k]
         np.testing.assert_array_equal(s.image, rec.image)  # PNG is lossless

@@ -12,7 +12,7 @@ CFG = DatasetConfig(sizes={"train": 3}, candidates_per_scene=2, backend="serial"
 
 def key(summary):
     return [(r.seed, k, r.candidates[k].family, r.candidates[k].label, r.candidates[k].trajectory.tobytes())
-            for r, k in summary["selector"].samples["train"]]
+            for r, k, _ in summary["selector"].samples["train"]]
 
 
 def test_ray_local_cluster_matches_serial(tmp_path):

@@ -150,3 +150,31 @@ def test_catalogue_has_every_kind_of_object():
     cats = {o.category.value for o in CATALOGUE}
     assert cats == {"block", "can", "bottle", "fruit", "receptacle"}
     assert {"7up can", "white bowl", "blue plate", "brown tray", "apple"} <= {o.name for o in CATALOGUE}
+
+
+def test_hindsight_outcome_equals_rerunning_with_that_task():
+    """``outcome_for(task)`` after one execution == ``outcome()`` of the same execution under ``task``."""
+    import dataclasses
+
+    from envs.tabletop.tasks import all_tasks, task_options
+    from policies.scripted_expert import ScriptedExpert
+    from reranker.executor import Executor
+
+    env = gym.make("TabletopPanda-PickUp-v0").unwrapped
+    env.reset(seed=3)
+    own = env.current_task
+    assert (own.target, own.reference, own.direction) in task_options(own.family, env.objects)
+    tasks = all_tasks(env.objects, np.random.default_rng(0), env.template_groups)
+    assert len({(t.family, t.target, t.reference, t.direction) for t in tasks}) == len(tasks)
+    saved = env.save_state()
+    plan = ScriptedExpert().plan(env).data
+    ex = Executor("panda")
+    ex.execute(env, plan)
+    assert env.outcome_for(own) == env.outcome()
+    hindsight = {t: env.outcome_for(t) for t in tasks}
+    assert hindsight[next(t for t in tasks if (t.family, t.target) == ("pick_up", own.target))].success
+    others = [t for t in tasks if t.target != own.target][:2] + [t for t in tasks if t.family != own.family][:1]
+    for t in others:  # replay the same plan with ``t`` as the episode's task
+        env.restore_state({**saved, "task": dataclasses.replace(t)})
+        ex.execute(env, plan)
+        assert env.outcome() == hindsight[t], t.instruction

@@ -216,6 +216,7 @@ class TabletopEnv(gym.Env):
         self.task = self.task_description = task.instruction
         self._place()
         self.tracker = T.EpisodeTracker()
+        self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
         self._steps = 0
         return self._obs(), self._info(is_success=False)
 
@@ -288,35 +289,51 @@ class TabletopEnv(gym.Env):
         g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
         return g1, g2
 
+    def _finger_contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per scene object (K,): (touches both fingers, touches any finger)."""
+        g1, g2 = self._contacts()
+        b1, b2 = self.model.geom_bodyid[g1], self.model.geom_bodyid[g2]
+        both = np.zeros(len(self.objects), dtype=bool)
+        anyf = np.zeros(len(self.objects), dtype=bool)
+        for k, o in enumerate(self.objects):
+            ob = self._obj_body[o.spec.name]
+            other = set(np.concatenate([b2[b1 == ob], b1[b2 == ob]]).tolist())
+            n = len(self._finger_bodies & other)
+            both[k], anyf[k] = n == 2, n > 0
+        return both, anyf
+
     def _target_contacts(self) -> tuple[bool, bool]:
         """(touches both fingers, touches any finger) for the task's target object."""
-        g1, g2 = self._contacts()
-        tb = self._obj_body[self.objects[self.current_task.target].spec.name]
-        b1, b2 = self.model.geom_bodyid[g1], self.model.geom_bodyid[g2]
-        other = np.concatenate([b2[b1 == tb], b1[b2 == tb]])
-        fingers = self._finger_bodies & set(other.tolist())
-        return len(fingers) == 2, len(fingers) > 0
+        both, anyf = self._finger_contacts()
+        X = self.current_task.target
+        return bool(both[X]), bool(anyf[X])
 
     def _track(self, gripper_cmd: float) -> None:
+        """Accumulate the predicates' events, for the task's target and (for hindsight relabelling, see
+        ``outcome_for``) for every scene object as if it were the target."""
         g1, g2 = self._contacts()
-        rt = (self._robot_geom[g1] & (g2 == self._table_geom)) | (self._robot_geom[g2] & (g1 == self._table_geom))
-        both, _ = self._target_contacts()
-        X = self.objects[self.current_task.target]
-        z = self.data.xpos[self._obj_body[X.spec.name], 2]
-        held = both and z > X.init_pos[2] + 0.01
-        self.tracker.update(robot_table_contact=bool(rt.any()), target_held=held, gripper_cmd=gripper_cmd,
-                            target_rise=float(z - X.init_pos[2]))
+        rt = bool(((self._robot_geom[g1] & (g2 == self._table_geom)) | (self._robot_geom[g2] & (g1 == self._table_geom))).any())
+        both, _ = self._finger_contacts()
+        z = self.data.xpos[[self._obj_body[o.spec.name] for o in self.objects], 2]
+        rise = z - np.array([o.init_pos[2] for o in self.objects])
+        held = both & (rise > 0.01)
+        for k, tr in enumerate(self.object_trackers):
+            tr.update(robot_table_contact=rt, target_held=bool(held[k]), gripper_cmd=gripper_cmd,
+                      target_rise=float(rise[k]))
+        X = self.current_task.target
+        self.tracker.update(robot_table_contact=rt, target_held=bool(held[X]), gripper_cmd=gripper_cmd,
+                            target_rise=float(rise[X]))
 
-    def _scene_state(self) -> T.SceneState:
+    def _scene_state(self, target: int | None = None) -> T.SceneState:
+        X = self.current_task.target if target is None else target
         ids = [self._obj_body[o.spec.name] for o in self.objects]
         pos = self.data.xpos[ids].copy()
         vel = np.zeros((len(ids), 6))
         for k, b in enumerate(ids):
             mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, b, vel[k], 0)
-        both, anyf = self._target_contacts()
-        X = self.objects[self.current_task.target]
-        held = both and pos[self.current_task.target, 2] > X.init_pos[2] + 0.01
-        return T.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, anyf)
+        both, anyf = self._finger_contacts()
+        held = bool(both[X]) and pos[X, 2] > self.objects[X].init_pos[2] + 0.01
+        return T.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, bool(anyf[X]))
 
     def _evaluate(self, timed_out: bool = False) -> tuple[bool, T.FailureReason]:
         return T.evaluate(self.current_task, self.objects, self._scene_state(), self.tracker, timed_out=timed_out)
@@ -326,6 +343,18 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)  # after mj_step, xpos lags qpos by one integration
         ok, reason = self._evaluate(timed_out)
         return Outcome(ok, reason, self.current_task.family)
+
+    def outcome_for(self, task: T.Task, timed_out: bool = False) -> Outcome:
+        """Evaluate another task of this scene (``tasks.all_tasks``) on what has happened so far, as if it
+        had been the instruction: hindsight relabelling. The events are tracked per object from the
+        reset on, so this equals ``outcome()`` of an episode whose task was ``task``."""
+        n = len(self.objects)
+        if not (0 <= task.target < n) or (task.reference is not None and not 0 <= task.reference < n):
+            raise InvalidInputError(f"task {task.instruction!r} indexes objects outside this scene's {n}")
+        mujoco.mj_forward(self.model, self.data)
+        ok, reason = T.evaluate(task, self.objects, self._scene_state(task.target), self.object_trackers[task.target],
+                                timed_out=timed_out)
+        return Outcome(ok, reason, task.family)
 
     def save_state(self) -> dict:
         """Everything needed to replay from this instant: MuJoCo's full state, the command and the tracker.
@@ -338,6 +367,7 @@ class TabletopEnv(gym.Env):
         mujoco.mj_getState(self.model, self.data, state, full)
         return {"mj": state, "q_cmd": self._q_cmd.copy(), "steps": self._steps,
                 "tracker": copy.deepcopy(self.tracker), "task": self.current_task,
+                "object_trackers": copy.deepcopy(self.object_trackers),
                 "objects": copy.deepcopy(self.objects)}
 
     def restore_state(self, saved: dict) -> None:
@@ -351,6 +381,7 @@ class TabletopEnv(gym.Env):
         self._q_cmd = saved["q_cmd"].copy()
         self._steps = saved["steps"]
         self.tracker = copy.deepcopy(saved["tracker"])
+        self.object_trackers = copy.deepcopy(saved.get("object_trackers", [T.EpisodeTracker() for _ in self.objects]))
 
     def gripper_opening(self) -> float:
         """Gripper state in [0, 1]: 0 fully open, 1 fully closed."""

@@ -213,38 +213,50 @@ def _prep(dest: ObjectSpec) -> str:
     return "on" if dest.shape is Shape.PLATE else "in"
 
 
-def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
-              template_groups: tuple[str, ...] = ("A", "B")) -> Task | None:
-    """Draw a task of ``family`` for this scene, or ``None`` if the scene cannot host one."""
+def task_options(family: str, objects: list[SceneObject]) -> list[tuple[int, int | None, str | None]]:
+    """Every ``(target, reference, direction)`` that ``family`` can be instantiated with in this scene."""
     if family not in TEMPLATES:
         raise UnknownNameError(f"unknown task family '{family}'; valid: {sorted(TEMPLATES)}")
     graspable = [k for k, o in enumerate(objects) if o.spec.graspable]
     receptacles = [k for k, o in enumerate(objects) if o.spec.category is Category.RECEPTACLE]
     pushable = [k for k, o in enumerate(objects) if o.spec.category in (Category.BLOCK, Category.CAN)]
-    reference = direction = None
     if family == "pick_place":
-        if not graspable or not receptacles:
-            return None
+        return [(a, b, None) for a in graspable for b in receptacles]
+    if family == "move_near":
+        return [(a, b, None) for a in graspable for b in range(len(objects)) if a != b
+                and _gap(objects[a], objects[a].init_pos, objects[b], objects[b].init_pos) > NEAR_GAP + 0.08]
+    if family == "pick_up":
+        return [(k, None, None) for k in graspable]
+    # push: only directions that keep the pushed object inside the workspace (a push towards the robot
+    # from the front edge would drive the hand into the base).
+    return [(k, None, d) for k in pushable for d in sorted(DIRECTIONS)
+            if _inside_push_bounds(objects[k].init_pos[:2] + PUSH_REACH * np.array(DIRECTIONS[d]))
+            and _push_corridor_clear(objects, k, np.array(DIRECTIONS[d]))]
+
+
+def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
+              template_groups: tuple[str, ...] = ("A", "B")) -> Task | None:
+    """Draw a task of ``family`` for this scene, or ``None`` if the scene cannot host one."""
+    options = task_options(family, objects)
+    if not options:
+        return None
+    if family == "pick_place":  # two independent draws (the generator stream of the shipped datasets)
+        graspable = sorted({a for a, _, _ in options})
+        receptacles = sorted({b for _, b, _ in options})
         target, reference = int(rng.choice(graspable)), int(rng.choice(receptacles))
-    elif family == "move_near":
-        pairs = [(a, b) for a in graspable for b in range(len(objects)) if a != b
-                 and _gap(objects[a], objects[a].init_pos, objects[b], objects[b].init_pos) > NEAR_GAP + 0.08]
-        if not pairs:
-            return None
-        target, reference = pairs[int(rng.integers(len(pairs)))]
+        option = (target, reference, None)
     elif family == "pick_up":
-        if not graspable:
-            return None
-        target = int(rng.choice(graspable))
-    else:  # push
-        # Only directions that keep the pushed object inside the workspace (a push towards the robot from
-        # the front edge would drive the hand into the base).
-        options = [(k, d) for k in pushable for d in sorted(DIRECTIONS)
-                   if _inside_push_bounds(objects[k].init_pos[:2] + PUSH_REACH * np.array(DIRECTIONS[d]))
-                   and _push_corridor_clear(objects, k, np.array(DIRECTIONS[d]))]
-        if not options:
-            return None
-        target, direction = options[int(rng.integers(len(options)))]
+        option = (int(rng.choice([a for a, _, _ in options])), None, None)
+    else:
+        option = options[int(rng.integers(len(options)))]
+    return realise_task(family, option, objects, rng, template_groups)
+
+
+def realise_task(family: str, option: tuple[int, int | None, str | None], objects: list[SceneObject],
+                 rng: np.random.Generator, template_groups: tuple[str, ...] = ("A", "B")) -> Task:
+    """The ``Task`` of ``family`` on ``option`` = (target, reference, direction), with a template drawn
+    from ``template_groups`` and referring expressions drawn with ``rng``."""
+    target, reference, direction = option
     templates = [t for t in TEMPLATES[family] if t.group in template_groups]
     if not templates:
         raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B'")
@@ -257,6 +269,14 @@ def make_task(family: str, objects: list[SceneObject], rng: np.random.Generator,
     if direction is not None:
         words["dir"] = DIRECTION_WORDS[direction]
     return Task(family, target, reference, direction, tpl.text.format(**words), tpl.template_id, tpl.group)
+
+
+def all_tasks(objects: list[SceneObject], rng: np.random.Generator,
+              template_groups: tuple[str, ...] = ("A", "B")) -> list[Task]:
+    """One realised task for every (family, target, reference, direction) this scene can host, in a
+    fixed order (families as in ``FAMILIES``, then options): the instructions that hindsight
+    relabelling evaluates on an executed candidate."""
+    return [realise_task(f, o, objects, rng, template_groups) for f in TEMPLATES for o in task_options(f, objects)]
 
 
 def evaluate(task: Task, objects: list[SceneObject], state: SceneState, tracker: EpisodeTracker,

@@ -35,6 +35,11 @@ each candidate was executed in the `TabletopPanda-v0` MuJoCo simulation from the
 - Splits by scene (no scene in two splits); `test_unseen_templates` uses held-out instruction
   templates (groups {list(config.heldout_template_groups)}), `test_unseen_objects` tasks on held-out
   objects {list(config.heldout_objects)}, which never appear in the other splits.
+- Hindsight relabelling in splits {list(config.hindsight_splits) or "(none)"}: each executed candidate is
+  also evaluated against every other instruction its scene can host (the same success predicates, on the
+  same physics, with per-object event tracking); up to {config.hindsight_positives} achieved and
+  {config.hindsight_negatives} missed ones per candidate are added as samples (`hindsight` true), so the same
+  image and trajectory appear with instructions they do and do not accomplish.
 - Balance: label-1 fraction {config.positive_fraction} per split (samples taken in scene order until each
   class quota is full).
 - Command: `reranker generate-dataset --config <yaml> --out <dir>`.

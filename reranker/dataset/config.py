@@ -50,6 +50,13 @@ class DatasetConfig:
     heldout_objects: tuple[str, ...] = ("7up can", "blue block")  # green can, blue block: attributes seen, combinations not
     # --- candidates
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    # --- hindsight relabelling: in these splits, every executed candidate is also evaluated against every
+    # other instruction the scene can host (``tasks.all_tasks``; the physics decides each label, as for the
+    # original one) and up to ``hindsight_positives`` achieved / ``hindsight_negatives`` missed ones are
+    # added as samples with the same image and trajectory (same-family instructions first).
+    hindsight_splits: tuple[str, ...] = ()
+    hindsight_positives: int = 2
+    hindsight_negatives: int = 2
     # --- storage
     repo_id_prefix: str = "local/pmap-sim"
     fps: int = 10  # frames are waypoints; the timestamps carry no physical time
@@ -91,6 +98,13 @@ class DatasetConfig:
             raise UnknownNameError(f"unknown heldout object {bad_o}; catalogue: {sorted(names)}")
         if self.sizes.get("test_unseen_objects", 0) and not self.heldout_objects:
             raise InvalidInputError("test_unseen_objects needs at least one name in heldout_objects")
+        bad_h = sorted(set(self.hindsight_splits) - set(SPLIT_KINDS))
+        if bad_h:
+            raise UnknownNameError(f"unknown hindsight split {bad_h}; valid: {list(SPLIT_KINDS)}")
+        for key in ("hindsight_positives", "hindsight_negatives"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InvalidInputError(f"DatasetConfig.{key} must be an integer >= 0; got {v!r}")
         if self.backend not in BACKENDS:
             raise UnknownNameError(f"unknown backend {self.backend!r}; valid: {list(BACKENDS)}")
         for key in ("workers", "batch_scenes", "fps"):
@@ -129,7 +143,8 @@ class DatasetConfig:
             if "rates" in s:
                 s["rates"] = {str(k): float(v) for k, v in s["rates"].items()}
             d["sampler"] = SamplerConfig(**s)
-        for key in ("task_families", "seen_template_groups", "heldout_template_groups", "heldout_objects"):
+        for key in ("task_families", "seen_template_groups", "heldout_template_groups", "heldout_objects",
+                    "hindsight_splits"):
             if d.get(key) is not None:
                 d[key] = tuple(d[key])
         return cls(**d)

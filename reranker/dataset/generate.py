@@ -20,6 +20,7 @@ import pickle
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from reranker.dataset.config import DatasetConfig
@@ -140,12 +141,17 @@ def _ray_task(config: DatasetConfig):
 
 
 class Selector:
-    """Takes candidates in scene order while the split's (label-1, label-0) quotas have room."""
+    """Takes samples in scene order while the split's (label-1, label-0) quotas have room.
+
+    A sample is ``(record, candidate index, hindsight index)``; the hindsight index is ``None`` for the
+    instruction the scene was drawn with, else an index into ``candidates[k].hindsight`` (see
+    ``hindsight_order``).
+    """
 
     def __init__(self, config: DatasetConfig):
         self.config = config
         self.want = {s: list(config.quotas(s)) for s in config.splits}
-        self.samples: dict[str, list[tuple[SceneRecord, int]]] = {s: [] for s in config.splits}
+        self.samples: dict[str, list[tuple[SceneRecord, int, int | None]]] = {s: [] for s in config.splits}
 
     def needs(self, split: str) -> bool:
         pos, neg = self.want[split]
@@ -155,22 +161,42 @@ class Selector:
     def done(self) -> bool:
         return not any(self.needs(s) for s in self.want)
 
+    def _offer(self, split: str, rec: SceneRecord, k: int, j: int | None, label: int) -> None:
+        want = self.want[split]
+        if want[1] < 0:  # unbalanced: take everything up to the size
+            if want[0] > 0:
+                self.samples[split].append((rec, k, j))
+                want[0] -= 1
+            if want[0] == 0:
+                want[1] = 0
+            return
+        slot = 0 if label == 1 else 1
+        if want[slot] > 0:
+            self.samples[split].append((rec, k, j))
+            want[slot] -= 1
+
     def add(self, rec: SceneRecord) -> None:
         if rec.status == REJECTED or not self.needs(rec.split):
             return
-        want = self.want[rec.split]
         for k, c in enumerate(rec.candidates):
-            if want[1] < 0:  # unbalanced: take everything up to the size
-                if want[0] > 0:
-                    self.samples[rec.split].append((rec, k))
-                    want[0] -= 1
-                continue
-            slot = 0 if c.label == 1 else 1
-            if want[slot] > 0:
-                self.samples[rec.split].append((rec, k))
-                want[slot] -= 1
-        if want[1] < 0 and want[0] == 0:
-            want[1] = 0
+            self._offer(rec.split, rec, k, None, c.label)
+            for j in hindsight_order(self.config, rec, k):
+                self._offer(rec.split, rec, k, j, c.hindsight[j]["label"])
+
+
+def hindsight_order(config: DatasetConfig, rec: SceneRecord, k: int) -> list[int]:
+    """The hindsight relabels of candidate ``k`` that are offered as samples, in order: up to
+    ``hindsight_positives`` achieved and ``hindsight_negatives`` missed instructions, those of the scene's
+    own task family first (the hard cases: same verb, another object or place), otherwise in an order
+    drawn from ``(base_seed, scene index, 4, k)``."""
+    hs = rec.candidates[k].hindsight
+    if not hs:
+        return []
+    perm = np.random.default_rng([config.base_seed, rec.index, 4, k]).permutation(len(hs))
+    perm = sorted(perm.tolist(), key=lambda j: hs[j]["task_family"] != rec.task_family)  # stable
+    pos = [j for j in perm if hs[j]["label"] == 1][: config.hindsight_positives]
+    neg = [j for j in perm if hs[j]["label"] == 0][: config.hindsight_negatives]
+    return sorted(pos + neg, key=perm.index)
 
 
 def iter_needed(config: DatasetConfig, selector: Selector, start: int) -> Iterator[int]:

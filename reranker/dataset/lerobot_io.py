@@ -137,17 +137,26 @@ def _json_default(v):
     raise TypeError(f"{type(v).__name__} is not JSON serialisable")
 
 
-def episode_meta(rec, k: int) -> dict:
+def episode_meta(rec, k: int, j: int | None = None) -> dict:
+    """The metadata line of sample ``(rec, k, j)``: candidate ``k`` of scene ``rec`` under the scene's own
+    instruction (``j`` None) or under its hindsight relabel ``j`` (``hindsight`` true, the scene's own
+    instruction kept as ``original_instruction``)."""
     c = rec.candidates[k]
+    task = {"instruction": rec.instruction, "task_family": rec.task_family, "template_id": rec.template_id,
+            "template_group": rec.template_group, "target": rec.target, "reference": rec.reference,
+            "direction": rec.direction, "label": c.label, "failure_reason": c.failure_reason}
+    if j is not None:
+        task = dict(c.hindsight[j])
     return {
-        "instruction": rec.instruction, "task_family": rec.task_family, "template_id": rec.template_id,
-        "template_group": rec.template_group, "label": c.label, "candidate_family": c.family,
-        "candidate_info": c.info, "success": bool(c.label), "failure_reason": c.failure_reason,
+        "instruction": task["instruction"], "task_family": task["task_family"], "template_id": task["template_id"],
+        "template_group": task["template_group"], "label": task["label"], "candidate_family": c.family,
+        "candidate_info": c.info, "success": bool(task["label"]), "failure_reason": task["failure_reason"],
         "exec_status": c.exec_status, "duration_s": c.duration_s, "max_tracking_error_ee_m": c.max_tracking_error_ee_m,
         "feasible": c.feasible, "feasibility_reasons": c.feasibility_reasons,
         "first_failing_waypoint": c.first_failing_waypoint, "margins": c.margins,
         "scene_index": rec.index, "scene_seed": rec.seed, "candidate_index": k, "split": rec.split,
-        "target": rec.target, "reference": rec.reference, "direction": rec.direction, "objects": rec.objects,
+        "target": task["target"], "reference": task["reference"], "direction": task["direction"],
+        "objects": rec.objects, "hindsight": j is not None, "original_instruction": rec.instruction,
     }
 
 
@@ -164,9 +173,10 @@ def write_splits(config, samples: dict[str, list], out: str | Path, *, progress:
         if root.exists():
             shutil.rmtree(root)  # a half-written split from an interrupted run
         w = PMAPWriter(root, f"{config.repo_id_prefix}-{split}", fps=config.fps)
-        for rec, k in tqdm(pairs, desc=f"write {split}", disable=not progress, unit="ep"):
-            c = rec.candidates[k]
-            w.add(rec.image, rec.q_start, c.trajectory, c.label, rec.instruction, episode_meta(rec, k), image_id=rec.index)
+        for rec, k, j in tqdm(pairs, desc=f"write {split}", disable=not progress, unit="ep"):
+            meta = episode_meta(rec, k, j)
+            w.add(rec.image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
+                  image_id=rec.index)
         w.close(dataset_card(config, split, w.meta))
         roots[split] = root
     (out / "README.md").write_text(dataset_card(config, None, [m for s in samples for m in _read_meta(out / s)]))

@@ -20,7 +20,7 @@ from reranker.errors import InvalidInputError
 from reranker.scorer.data import resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
-               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference")
+               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "hindsight")
 
 
 class PMAPLeRobotDataset:

@@ -18,9 +18,16 @@ KINEMATIC_FAILURES = ("infeasible", "collision")
 
 
 def figures(episodes: list[dict]) -> dict:
-    """``episodes``: dicts with label, candidate_family, feasible, failure_reason (``pmap_episodes.jsonl``)."""
+    """``episodes``: dicts with label, candidate_family, feasible, failure_reason (``pmap_episodes.jsonl``).
+
+    The balance counts every sample; the per-family success rates and the disagreements count only the
+    samples under the scene's own instruction (a hindsight relabel re-uses an execution already counted).
+    """
     n = len(episodes)
     pos = sum(e["label"] for e in episodes)
+    n_hindsight = sum(bool(e.get("hindsight")) for e in episodes)
+    hindsight_pos = sum(e["label"] for e in episodes if e.get("hindsight"))
+    episodes = [e for e in episodes if not e.get("hindsight")]
     fam: dict[str, list[int]] = defaultdict(list)
     reasons: dict[str, Counter] = defaultdict(Counter)
     for e in episodes:
@@ -42,6 +49,7 @@ def figures(episodes: list[dict]) -> dict:
                 examples[kind].append((e.get("scene_seed"), e["candidate_family"], e["failure_reason"],
                                        e.get("feasibility_reasons")))
     return {"n": n, "positives": pos, "positive_fraction": pos / n if n else float("nan"),
+            "hindsight": n_hindsight, "hindsight_positives": hindsight_pos,
             "families": {f: (len(v), sum(v) / len(v)) for f, v in sorted(fam.items())},
             "failure_reasons": {f: dict(c) for f, c in reasons.items()},
             "disagreements": dict(dis), "disagreement_examples": dict(examples),
@@ -51,6 +59,8 @@ def figures(episodes: list[dict]) -> dict:
 def markdown(fig: dict, title: str = "PMAP dataset") -> str:
     lines = [f"### {title}", "", f"- samples: {fig['n']}, label 1: {fig['positives']} "
              f"({100 * fig['positive_fraction']:.1f} %)",
+             f"- hindsight relabels among them: {fig.get('hindsight', 0)} ({fig.get('hindsight_positives', 0)} label 1); "
+             "the rows below count the scene's own instruction only",
              f"- task families: {fig['task_families']}", "",
              "| candidate family | samples | success rate | outcomes |", "|---|---|---|---|"]
     for f, (k, rate) in fig["families"].items():

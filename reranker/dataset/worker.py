@@ -47,6 +47,9 @@ class CandidateRecord:
     first_failing_waypoint: int | None
     margins: dict
     exec_time_s: float  # CPU wall time of the execution
+    # hindsight relabels (splits in ``hindsight_splits``): one dict per other task of the scene, with its
+    # instruction, family, template, target/reference/direction names, label and failure reason
+    hindsight: list[dict] = field(default_factory=list)
 
 
 @dataclass
@@ -123,6 +126,14 @@ class SceneWorker:
         cands = self.sampler.sample(obs, cfg.candidates_per_scene, rng)
         t2 = time.perf_counter()
         q0 = env.joint_positions()
+        alt_tasks = []
+        if split in cfg.hindsight_splits:
+            from envs.tabletop.tasks import all_tasks
+
+            key = (task.family, task.target, task.reference, task.direction)
+            alt_tasks = [t for t in all_tasks(env.objects, np.random.default_rng([cfg.base_seed, index, 3]),
+                                              env.template_groups)
+                         if (t.family, t.target, t.reference, t.direction) != key]
         reports = self.checker.check([c.trajectory for c in cands], q0)
         t3 = time.perf_counter()
         rec.image, rec.instruction, rec.task_family = image, task.instruction, task.family
@@ -137,6 +148,15 @@ class SceneWorker:
             env.restore_state(saved)
             te = time.perf_counter()
             er = self.executor.execute(env, c.trajectory)
+            hindsight = []
+            refused = er.failure_reason == "infeasible"  # the executor did not move: every task fails as refused
+            for t in alt_tasks:
+                o = None if refused else env.outcome_for(t)
+                hindsight.append({"instruction": t.instruction, "task_family": t.family, "template_id": t.template_id,
+                                  "template_group": t.template_group, "target": names[t.target],
+                                  "reference": None if t.reference is None else names[t.reference],
+                                  "direction": t.direction, "label": 0 if refused else int(bool(o.success)),
+                                  "failure_reason": "infeasible" if refused else o.failure_reason.value})
             rec.candidates.append(CandidateRecord(
                 trajectory=c.trajectory.astype(np.float32), family=c.family, info=_plain(c.info),
                 label=int(bool(er.success)), exec_status=er.status.value, failure_reason=str(er.failure_reason),
@@ -146,7 +166,7 @@ class SceneWorker:
                 margins={"collision_distance_m": float(fr.margins.collision_distance),
                          "joint_limit_distance_rad": float(fr.margins.joint_limit_distance),
                          "manipulability": float(fr.margins.manipulability)},
-                exec_time_s=time.perf_counter() - te))
+                exec_time_s=time.perf_counter() - te, hindsight=hindsight))
         env.restore_state(saved)
         rec.timings = {"reset": t1 - t0, "render_and_sample": t2 - t1, "feasibility": t3 - t2,
                        "execution": time.perf_counter() - t3}

@@ -1,0 +1,26 @@
+# The development dataset with hindsight relabelling (the data behind the shipped scorer from 2026-12-12):
+# every executed training candidate is also labelled, by the same success predicates on the same physics,
+# against the other instructions its scene can host, and up to 3 achieved + 2 missed ones are kept. That
+# puts the same image and trajectory next to instructions it does and does not accomplish, which is the
+# signal that makes the scorer read the instruction and the image (without it the development scorer
+# learned trajectory-only cues: shuffling images or instructions changed its accuracy by < 1 point).
+# Validation and test splits hold the scene's own instruction only (the deployment distribution).
+#   reranker generate-dataset --config configs/dataset/dev_hindsight.yaml --out data/pmap_sim_hs
+sizes: {train: 4000, val: 300, test: 300, test_unseen_templates: 200, test_unseen_objects: 200}
+positive_fraction: 0.5
+base_seed: 1
+candidates_per_scene: 4
+seen_template_groups: [A]
+heldout_template_groups: [B]
+heldout_objects: [7up can, blue block]
+hindsight_splits: [train]
+hindsight_positives: 3
+hindsight_negatives: 2
+sampler:
+  rates: {correct: 0.40, noisy: 0.15, wrong_object: 0.08, wrong_destination: 0.07, wrong_action: 0.07,
+          grasp_miss: 0.05, release_error: 0.05, rotated_grasp: 0.04, through_table: 0.03,
+          out_of_reach: 0.03, too_fast: 0.03}
+repo_id_prefix: local/pmap-sim-hs
+backend: local
+workers: 2
+batch_scenes: 16
