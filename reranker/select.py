@@ -51,6 +51,10 @@ class SelectConfig:
     feasibility: bool = True  # False: skip the filter (an ablation); infeasible winners then fail timing
     temperature: float = 1.0  # calibration; overwritten by the checkpoint's calibration.json
     tie_tolerance: float = 1e-6  # totals closer than this are ties
+    # Score on a second thread while the checker runs: torch releases the GIL inside its kernels, so the
+    # Pinocchio/coal checks and the network overlap on two cores (the scorer then scores every candidate,
+    # including those the checker rejects; the ranking is the same).
+    concurrent: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.threshold <= 1.0:
@@ -151,6 +155,14 @@ class Reranker:
             cfg = SelectConfig(temperature=float(json.loads(cal.read_text())["temperature"]))
         return cls(scorer, robot=robot, scene=scene, config=cfg)
 
+    def _pool(self):
+        """The one-thread pool that scores while the checker runs (created on first use)."""
+        if getattr(self, "_executor_pool", None) is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
+        return self._executor_pool
+
     def _resize(self, image: np.ndarray) -> np.ndarray:
         """Resize to the scorer's input size, with the same preprocessing as its training data."""
         from reranker.scorer.data import resize_image
@@ -165,14 +177,17 @@ class Reranker:
         q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
         timings = {}
         t0 = time.perf_counter()
-        if cfg.feasibility:
+        small = self._resize(image)
+        if cfg.feasibility and cfg.concurrent:
+            scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
             reports = self.checker.check(cands, q0)
+            timings["feasibility"] = time.perf_counter() - t0
+            p_raw, timings["scoring"] = scoring.result()
         else:
-            reports = [None] * len(cands)
-        t1 = time.perf_counter()
-        p_raw = self.scorer.score(self._resize(image), text, cands)  # (N,)
-        t2 = time.perf_counter()
-        timings["feasibility"], timings["scoring"] = t1 - t0, t2 - t1
+            reports = self.checker.check(cands, q0) if cfg.feasibility else [None] * len(cands)
+            timings["feasibility"] = time.perf_counter() - t0
+            p_raw, timings["scoring"] = _timed(self.scorer.score, small, text, cands)  # (N,)
+        timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
         p_cal = calibrate(p_raw, cfg.temperature)
         scores = []
         for i, (p, pr, rep) in enumerate(zip(p_cal, p_raw, reports, strict=True)):
@@ -205,6 +220,12 @@ class Reranker:
             result.abstain_reason = AbstainReason.TIMING_FAILED
         timings["timing"] = time.perf_counter() - t3
         return result
+
+
+def _timed(fn, *args):
+    t = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t
 
 
 def _margins(report) -> dict[str, float]:

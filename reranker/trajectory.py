@@ -130,3 +130,30 @@ def as_batch(candidates, *, name: str = "candidates") -> list[np.ndarray]:
     if not out:
         raise InvalidTrajectoryError(f"{name} is empty; pass at least one (T, {J}) trajectory")
     return out
+
+
+def resample(trajectory, T: int) -> np.ndarray:
+    """``trajectory`` (T0, 8) re-sampled to exactly ``T`` waypoints at uniform steps of its index.
+
+    Positions are interpolated linearly, orientations by spherical linear interpolation (slerp) between
+    neighbouring waypoints, and the gripper command takes the value of the nearest original waypoint,
+    so an open/close switch stays a switch instead of becoming a half-closed ramp. The first and last
+    waypoints are kept exactly. Useful to give every candidate the same horizon (a VLA's chunk length).
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    x = trajectory.data if isinstance(trajectory, EETrajectory) else validate_trajectory(trajectory)
+    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or not 2 <= T <= MAX_WAYPOINTS:
+        raise InvalidTrajectoryError(f"resample: T must be an integer in [2, {MAX_WAYPOINTS}]; got {T!r}")
+    T0 = len(x)
+    if T0 == 1:
+        return np.repeat(x, T, axis=0)
+    s = np.linspace(0.0, T0 - 1, T)
+    out = np.empty((T, J))
+    idx = np.arange(T0)
+    for c in range(3):
+        out[:, c] = np.interp(s, idx, x[:, c])
+    out[:, QUAT] = Slerp(idx, Rotation.from_quat(x[:, QUAT]))(s).as_quat()  # (qx, qy, qz, qw), scalar last
+    out[:, GRIPPER] = x[np.rint(s).astype(int), GRIPPER]
+    out[[0, -1]] = x[[0, -1]]
+    return out

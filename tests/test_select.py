@@ -94,3 +94,16 @@ def test_bad_inputs_get_clear_errors(checkpoint, decision):
         Reranker.from_pretrained(checkpoint.parent / "missing")
     with pytest.raises(InvalidInputError, match="threshold"):
         SelectConfig(threshold=1.5)
+
+
+def test_concurrent_scoring_gives_the_same_decision_as_serial(checkpoint, decision):
+    image, text, cands = decision
+    out = {}
+    for concurrent in (True, False):
+        rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, concurrent=concurrent))
+        out[concurrent] = rr.select(image, text, cands)
+    a, b = out[True], out[False]
+    assert a.index == b.index and a.abstain_reason == b.abstain_reason
+    np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in b.scores], rtol=1e-6)
+    assert [s.feasible for s in a.scores] == [s.feasible for s in b.scores]
+    assert a.timings["feasibility_and_scoring"] <= a.timings["feasibility"] + a.timings["scoring"] + 0.05

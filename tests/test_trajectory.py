@@ -51,3 +51,26 @@ def test_batch_validation():
         as_batch([_traj(), _traj()[:, :6]])
     with pytest.raises(InvalidTrajectoryError, match="sequence"):
         as_batch(_traj())
+
+
+def test_resample_keeps_ends_switches_and_unit_quaternions():
+    from scipy.spatial.transform import Rotation
+
+    from reranker.trajectory import resample
+
+    rng = np.random.default_rng(0)
+    T0 = 13
+    x = np.zeros((T0, 8))
+    x[:, :3] = np.cumsum(rng.normal(0, 0.01, (T0, 3)), 0) + [0.5, 0, 0.3]
+    x[:, 3:7] = Rotation.from_euler("xyz", np.c_[np.linspace(0, 1, T0), np.zeros(T0), np.linspace(0, -0.5, T0)]).as_quat()
+    x[7:, 7] = 1.0
+    y = resample(x, 64)
+    assert y.shape == (64, 8)
+    np.testing.assert_allclose(y[[0, -1]], x[[0, -1]])
+    np.testing.assert_allclose(np.linalg.norm(y[:, 3:7], axis=1), 1.0, atol=1e-9)
+    assert set(np.unique(y[:, 7])) == {0.0, 1.0} and np.all(np.diff(y[:, 7]) >= 0)  # one switch, no ramp
+    np.testing.assert_allclose(resample(x, T0), x, atol=1e-9)  # same length: the identity
+    mid = resample(x[:2], 3)[1]
+    np.testing.assert_allclose(mid[:3], x[:2, :3].mean(0))
+    with pytest.raises(InvalidTrajectoryError, match="T must be an integer"):
+        resample(x, 1)
