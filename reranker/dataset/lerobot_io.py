@@ -64,6 +64,43 @@ def _frame0_image_stats():
         lrd.compute_episode_stats = original
 
 
+def _embed_images_batched(dataset):
+    """``lerobot.datasets.utils.embed_images`` with one ``map`` call per episode instead of one per frame.
+
+    LeRobot 0.4.4 maps ``datasets.table.embed_table_storage`` row by row (``batched=False``), which
+    rebuilds the Arrow schema for every frame: ~60% of the write time of a PMAP episode. The function
+    works on a whole table, so batching the map gives the same embedded bytes.
+    """
+    from datasets.table import embed_table_storage
+
+    from datasets.fingerprint import generate_random_fingerprint
+
+    fmt = dataset.format
+    out = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=None,
+                                           new_fingerprint=generate_random_fingerprint())
+    return out.with_format(**fmt)
+
+
+@contextmanager
+def _fast_episode_save():
+    """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0, batched embedding,
+    and random fingerprints for the per-episode in-memory ``datasets.Dataset`` objects (hashing their
+    tables only serves ``datasets``' on-disk cache, which an in-memory episode never uses; ~1/3 of the
+    remaining write time)."""
+    import datasets.arrow_dataset as ad
+    import lerobot.datasets.lerobot_dataset as lrd
+    from datasets.fingerprint import generate_random_fingerprint
+
+    original, original_fp = lrd.embed_images, ad.generate_fingerprint
+    lrd.embed_images = _embed_images_batched
+    ad.generate_fingerprint = lambda dataset: generate_random_fingerprint()
+    try:
+        with _frame0_image_stats():
+            yield
+    finally:
+        lrd.embed_images, ad.generate_fingerprint = original, original_fp
+
+
 class PMAPWriter:
     """Write PMAP episodes to a new LeRobotDataset at ``root`` (which must not exist)."""
 
@@ -113,7 +150,7 @@ class PMAPWriter:
 
         datasets.disable_progress_bars()  # one "Map" bar per episode otherwise
         try:
-            with _frame0_image_stats():
+            with _fast_episode_save():
                 self.ds.save_episode(episode_data=buf)
         finally:
             datasets.enable_progress_bars()
