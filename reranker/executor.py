@@ -13,7 +13,9 @@
 ``execute`` feeds the samples to a ``TabletopEnv`` one control step at a time, lets the scene
 settle, and returns an ``ExecutionReport`` with the joint trajectory, its duration [s], the maximum
 tracking error, the IK residuals, whether every sample respects the limits, and the task outcome.
-A trajectory whose IK or timing fails is never sent to the environment.
+A trajectory whose IK or timing fails is never sent to the environment; one the arm cannot follow
+(the TCP more than ``max_tracking_error_m`` from its command: it is pushing against something) is
+stopped where it is, as a real arm's protective stop would, and fails with ``"blocked"``.
 """
 
 from __future__ import annotations
@@ -55,6 +57,11 @@ class ExecutorConfig:
     # Solve every waypoint sequentially from the previous one (stride 1): the executor runs one path and
     # wants the most continuous joint path; the batched checker may use larger strides for speed.
     ik: IKConfig = field(default_factory=lambda: IKConfig(keyframe_stride=1))
+    # Protective stop, like the Franka controller's reflexes: when the measured TCP lags the commanded one
+    # by more than this, the arm is pushing against something (a plan driving the hand into the table
+    # with a grasped object under it, for instance); the motion stops there and the execution fails
+    # with "blocked". Free-space tracking error stays below 5 mm (benchmarks/results/expert.md). None: off.
+    max_tracking_error_m: float | None = 0.03
 
     def __post_init__(self):
         for name in ("control_dt", "gripper_time", "max_duration"):
@@ -65,6 +72,8 @@ class ExecutorConfig:
                 raise InvalidInputError(f"ExecutorConfig.{name} must be in (0, 1]; got {getattr(self, name)}")
         if self.settle_time < 0:
             raise InvalidInputError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
+        if self.max_tracking_error_m is not None and not self.max_tracking_error_m > 0:
+            raise InvalidInputError(f"ExecutorConfig.max_tracking_error_m must be > 0 or None; got {self.max_tracking_error_m}")
 
 
 @dataclass
@@ -199,6 +208,8 @@ class Executor:
         err_q = err_p = 0.0
         n_settle = int(round(self.config.settle_time / self.config.control_dt))
         steps = len(plan.q) - 1
+        limit = self.config.max_tracking_error_m
+        blocked = False
         for k in range(1, len(plan.q) + n_settle):
             kk = min(k, steps)
             env.apply_action(np.append(plan.q[kk], plan.gripper[kk]))
@@ -208,10 +219,19 @@ class Executor:
                 # Keep the SE3 objects alive: ``.translation`` is a view into them.
                 T_meas, T_cmd = self.robot.fk(q_meas), self.robot.fk(plan.q[kk])  # = MuJoCo's TCP to 1e-6 m
                 err_p = max(err_p, float(np.linalg.norm(T_meas.translation - T_cmd.translation)))
+                if limit is not None and err_p > limit:  # protective stop: hold where the arm is
+                    blocked = True
+                    report.message = (f"protective stop at sample {k}/{steps}: TCP {1e3 * err_p:.0f} mm from its "
+                                      f"command (limit {1e3 * limit:.0f} mm)")
+                    for _ in range(n_settle):
+                        env.apply_action(np.append(q_meas, plan.gripper[kk]))
+                    break
             if record_every and k % record_every == 0:
                 report.frames.append(env.render())
         report.timings["execution"] = time.perf_counter() - t0
         out = env.outcome()
         report.max_tracking_error, report.max_tracking_error_ee = err_q, err_p
         report.success, report.failure_reason = out.success, out.failure_reason.value
+        if blocked:
+            report.success, report.failure_reason = False, "blocked"
         return report

@@ -104,3 +104,26 @@ def test_restore_state_replays_an_execution_exactly(executor, expert):
     assert first.success == second.success
     np.testing.assert_allclose(u.data.qpos, qpos_first, atol=1e-9)
     env.close()
+
+
+def test_protective_stop_when_the_arm_is_blocked(expert):
+    """A grasp commanded 6 cm under the object presses it into the table: stopped, "blocked", not a success."""
+    from reranker.executor import ExecutorConfig
+
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=7)
+    saved = env.unwrapped.save_state()
+    plan = expert.plan(env).data
+    deep = plan.copy()
+    low = plan[:, 2] < plan[:, 2].min() + 0.02  # the grasp waypoints
+    deep[low, 2] -= 0.06
+    rep = Executor().execute(env, deep)
+    assert not rep.success and rep.failure_reason == "blocked" and "protective stop" in rep.message
+    assert 0.03 < rep.max_tracking_error_ee < 0.05  # stopped right after crossing the limit
+    env.unwrapped.restore_state(saved)
+    free = Executor(config=ExecutorConfig(max_tracking_error_m=None)).execute(env, deep)
+    assert free.failure_reason != "blocked" and free.max_tracking_error_ee > 0.03
+    env.unwrapped.restore_state(saved)
+    ok = Executor().execute(env, plan)
+    assert ok.success and ok.max_tracking_error_ee < 0.01
+    env.close()

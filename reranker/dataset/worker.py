@@ -149,14 +149,15 @@ class SceneWorker:
             te = time.perf_counter()
             er = self.executor.execute(env, c.trajectory)
             hindsight = []
-            refused = er.failure_reason == "infeasible"  # the executor did not move: every task fails as refused
+            # refused (never moved) or stopped by the protective stop: the execution fails whatever the instruction
+            refused = er.failure_reason in ("infeasible", "blocked")
             for t in alt_tasks:
                 o = None if refused else env.outcome_for(t)
                 hindsight.append({"instruction": t.instruction, "task_family": t.family, "template_id": t.template_id,
                                   "template_group": t.template_group, "target": names[t.target],
                                   "reference": None if t.reference is None else names[t.reference],
                                   "direction": t.direction, "label": 0 if refused else int(bool(o.success)),
-                                  "failure_reason": "infeasible" if refused else o.failure_reason.value})
+                                  "failure_reason": er.failure_reason if refused else o.failure_reason.value})
             rec.candidates.append(CandidateRecord(
                 trajectory=c.trajectory.astype(np.float32), family=c.family, info=_plain(c.info),
                 label=int(bool(er.success)), exec_status=er.status.value, failure_reason=str(er.failure_reason),

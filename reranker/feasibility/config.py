@@ -21,11 +21,16 @@ class FeasibilityConfig:
     # --- joint limits
     joint_limit_margin_rad: float = 0.02  # closer than this to a limit fails [rad]
     # --- collisions
-    collision_margin_m: float = 0.002  # exact distance below this is a collision [m]
+    # exact distance below this is a collision [m]: above the executor's free-space tracking error (max 4.6 mm,
+    # benchmarks/results/expert.md), so a plan that clears it cannot touch the table when executed (with
+    # 2 mm, 4 of 2,200 dev candidates passed and touched the table in MuJoCo)
+    collision_margin_m: float = 0.005
     collision_horizon_m: float = 0.02  # distances are exact below this, reported as this above [m]
     swept_resolution_m: float = 0.01  # no robot point moves more than this between checked configurations [m]
     # --- singularity
-    min_manipulability: float = 0.01  # Yoshikawa sqrt(det(J J^T)) of the ee frame
+    # Yoshikawa sqrt(det(J J^T)) of the ee frame; on the dev train split, every executed plan that dipped below
+    # 0.006 failed, while 4 successful plans lay in [0.006, 0.01) (the former default 0.01 rejected them)
+    min_manipulability: float = 0.006
     # --- timing
     max_duration_s: float | None = None  # the timed path must not last longer [s]; None = no cap
     exact_timing: bool = False  # run Ruckig on every candidate (else only where the bounds cannot decide)
