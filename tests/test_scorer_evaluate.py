@@ -63,3 +63,16 @@ def test_multiseed_reports_mean_and_std(tmp_path) -> None:
     out = multiseed(cfg, *ds, tmp_path, seeds=(0, 1), progress=False, log=lambda *a: None)
     assert [r["seed"] for r in out["runs"]] == [0, 1] and set(out["summary"]["accuracy"]) == {"mean", "std"}
     assert (tmp_path / "multiseed.json").is_file()
+
+
+def test_within_scene_ranking_ignores_between_scene_offsets():
+    from reranker.scorer.evaluate import within_scene_ranking
+
+    # scene a ranks perfectly but all its scores are low; scene b is inverted; scene c has one class only
+    y = [1, 0, 1, 0, 1]
+    p = [0.2, 0.1, 0.7, 0.9, 0.5]
+    meta = [{"scene_seed": s} for s in "aabbc"]
+    r = within_scene_ranking(y, p, meta)
+    assert r["pairs"] == 2 and r["scenes"] == 2
+    assert r["pairwise_accuracy"] == 0.5 and r["top1_aligned"] == 0.5
+    assert np.isnan(within_scene_ranking([1, 1], [0.1, 0.2], [{"scene_seed": 1}] * 2)["pairwise_accuracy"])

@@ -32,7 +32,8 @@ def _metrics_table(per_seed: list[dict]) -> dict:
 
     out = {}
     for split in EVAL_SPLITS:
-        rows = [s[split]["metrics"] for s in per_seed if split in s]
+        rows = [{**s[split]["metrics"], **{f"within_scene_{k}": v for k, v in s[split].get("within_scene", {}).items()}}
+                for s in per_seed if split in s]
         if rows:
             out[split] = summarize_seeds([{k: v for k, v in r.items() if isinstance(v, (int, float))} for r in rows])
     return out
@@ -62,13 +63,14 @@ def run(args: argparse.Namespace) -> int:
         res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
         ev = {"seed": seed, "best_val_accuracy": res.best_val_accuracy}
         for s in EVAL_SPLITS:
-            ev[s] = evaluate_checkpoint(res.best_dir, splits[s])
+            ev[s] = evaluate_checkpoint(res.best_dir, splits[s], family_key="candidate_family")
         result_file.write_text(json.dumps(ev, indent=2))
         per_seed.append(ev)
         m = ev["test"]["metrics"]
         print(f"seed {seed}: val {res.best_val_accuracy:.3f}  test acc {m['accuracy']:.3f}  "
               f"unseen templates {ev['test_unseen_templates']['metrics']['accuracy']:.3f}  "
-              f"unseen objects {ev['test_unseen_objects']['metrics']['accuracy']:.3f}", flush=True)
+              f"unseen objects {ev['test_unseen_objects']['metrics']['accuracy']:.3f}  within-scene pairs "
+              f"{ev['test'].get('within_scene', {}).get('pairwise_accuracy', float('nan')):.3f}", flush=True)
     summary = _metrics_table(per_seed)
     best = args.runs / f"seed{args.seeds[0]}" / "best"
     cal = calibrate_checkpoint(best, splits["val"], splits["test"])
@@ -90,10 +92,15 @@ def _card_markdown(card: dict) -> str:
              f"Trained with `{card['command']}` (config `{card['config']}`, data {card['data']}).", "",
              f"Shipped: the seed-{card['shipped_seed']} model, selected on the validation split, calibrated by "
              f"temperature scaling (T = {card['calibration']['temperature']:.3f}).", "",
-             "| split | accuracy (mean ± std over seeds) | ROC-AUC | ECE |", "|---|---|---|---|"]
+             "| split | accuracy (mean ± std over seeds) | ROC-AUC | ECE | within-scene pairwise accuracy |",
+             "|---|---|---|---|---|"]
     for split, m in card["summary_mean_std"].items():
+        w = m.get("within_scene_pairwise_accuracy")
         lines.append(f"| {split} | {100 * m['accuracy']['mean']:.1f} ± {100 * m['accuracy']['std']:.1f} % | "
-                     f"{m['roc_auc']['mean']:.3f} ± {m['roc_auc']['std']:.3f} | {m['ece']['mean']:.3f} |")
+                     f"{m['roc_auc']['mean']:.3f} ± {m['roc_auc']['std']:.3f} | {m['ece']['mean']:.3f} | "
+                     + (f"{100 * w['mean']:.1f} ± {100 * w['std']:.1f} % |" if w else "- |"))
+    lines += ["", "Within-scene pairwise accuracy: over pairs of an aligned and a misaligned candidate of the same "
+              "scene, how often the aligned one scores higher (what reranking needs)."]
     c = card["calibration"]
     lines += ["", f"ECE on val: {c['val']['ece_before']:.3f} before, {c['val']['ece_after']:.3f} after calibration"
               + (f"; on test: {c['test']['ece_before']:.3f} before, {c['test']['ece_after']:.3f} after." if "test" in c

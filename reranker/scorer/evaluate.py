@@ -127,6 +127,31 @@ def per_family_accuracy(labels: Sequence[int], probs: Sequence[float], metadata:
     return {g: {"n": len(ix), "accuracy": float((pred[ix] == y[ix]).mean())} for g, ix in sorted(groups.items())}
 
 
+def within_scene_ranking(labels, probs, metadata, key: str = "scene_seed") -> dict[str, float]:
+    """How well the scores rank candidates *of the same scene* (what a reranker needs; accuracy and ROC-AUC
+    also reward telling scenes apart): the share of (aligned, misaligned) pairs from one scene in which the
+    aligned one scores higher (ties 1/2), and the share of scenes with both kinds whose top-scored sample
+    is aligned. NaN when no scene has both."""
+    y, p = np.asarray(labels), np.asarray(probs, dtype=np.float64)
+    groups: dict[str, list[int]] = defaultdict(list)
+    for i, m in enumerate(metadata):
+        if key in m:
+            groups[str(m[key])].append(i)
+    good = pairs = top = mixed = 0.0
+    for ix in groups.values():
+        ix = np.asarray(ix)
+        pos, neg = p[ix][y[ix] == 1], p[ix][y[ix] == 0]
+        if len(pos) and len(neg):
+            d = pos[:, None] - neg[None, :]
+            good += (d > 0).sum() + 0.5 * (d == 0).sum()
+            pairs += d.size
+            mixed += 1
+            top += float(y[ix][np.argmax(p[ix])] == 1)
+    nan = float("nan")
+    return {"pairwise_accuracy": good / pairs if pairs else nan, "top1_aligned": top / mixed if mixed else nan,
+            "pairs": int(pairs), "scenes": int(mixed)}
+
+
 def error_breakdown(labels, probs, metadata, key: str = "failure_family") -> dict[str, int]:
     """Number of wrong predictions per ``metadata[key]`` value (the paper's Table 6 layout)."""
     y, pred = np.asarray(labels), (np.asarray(probs) >= 0.5).astype(int)
@@ -145,6 +170,8 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: PMAPDataset, *, family_
     probs, labels, metadata = predict(scorer.model, dataset, scorer.extractor, image_size=scorer.image_size,
                                       batch_size=batch_size, device=scorer.device)
     out: dict[str, Any] = {"metrics": compute_metrics(labels, probs).as_dict()}
+    if any("scene_seed" in m for m in metadata):
+        out["within_scene"] = within_scene_ranking(labels, probs, metadata)
     if family_key and any(family_key in m for m in metadata):
         out["per_family"] = per_family_accuracy(labels, probs, metadata, family_key)
         out["errors_per_family"] = error_breakdown(labels, probs, metadata, family_key)
