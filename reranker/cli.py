@@ -18,6 +18,7 @@ SUBCOMMAND_MODULES = (
     "reranker.commands.bench",
     "reranker.commands.ablate",
     "reranker.commands.model",
+    "reranker.commands.model_ablations",
     "reranker.feasibility.cli",
     "reranker.scorer.cli",
     "reranker.dataset.cli",

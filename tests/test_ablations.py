@@ -46,3 +46,15 @@ def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path,
     # resuming runs nothing new
     run_study(cfg, tmp_path / "study", progress=False)
     assert len(list(csv.DictReader(open(out / "results.csv")))) == 2 * 4
+
+
+def test_every_model_ablation_config_loads_and_has_a_table_row():
+    from reranker.commands.model_ablations import FULL, TABLE, VARIANTS, _name
+    from reranker.scorer.config import load_config
+
+    full = load_config(FULL)
+    files = sorted(VARIANTS.glob("*.yaml"))
+    assert {_name(p) for p in files} | {"full"} == set(TABLE)
+    for p in files:  # each variant differs from the full model in the model section only
+        cfg = load_config(p)
+        assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train and cfg.encoders == full.encoders

@@ -1,0 +1,121 @@
+"""``reranker model-ablations``: the paper's model ablations (Tables 3-5) as accuracy and as success rate.
+
+Every variant config (default: ``configs/scorer/dev_ablations/*.yaml`` plus the full model
+``configs/scorer/dev_hs.yaml``) is trained on the same data with the same seed (resumable: a
+variant whose run folder holds ``eval.json`` is not retrained), evaluated on the test splits
+(accuracy, ROC-AUC, within-scene pairwise accuracy), and then every best checkpoint drives the
+pipeline (feasibility + scorer, ``reranker`` strategy) on the same seeded evaluation episodes
+(``reranker.ablations.run_study`` with one arm per checkpoint). Writes ``<out>/models.md`` (one
+table: accuracy and success rate side by side), ``<out>/models.csv`` and the study's plot.
+
+    reranker model-ablations --episodes 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+FULL = Path("configs/scorer/dev_hs.yaml")
+VARIANTS = Path("configs/scorer/dev_ablations")
+TABLE = {  # variant file stem -> (paper table, row label)
+    "full": ("3-5", "S4 + transformer, trj-img then txt-it (full PMAP)"),
+    "mtf_s4_only": ("3", "MTF: S4 only"),
+    "mtf_transformer_only": ("3", "MTF: transformer only"),
+    "mtf_fc": ("3", "MTF: neither (fully connected)"),
+    "tci_no_traj_image": ("4", "TCI without trajectory-image cross-attention"),
+    "order_txt_img": ("5", "order: CrossAttn(txt, img), then trj"),
+    "order_trj_txt": ("5", "order: CrossAttn(trj, txt), then img"),
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("model-ablations", help="train the paper's model ablations; accuracy and pipeline success rate")
+    p.add_argument("--configs", type=Path, nargs="*", default=None,
+                   help=f"variant configs (default: {FULL} and {VARIANTS}/*.yaml)")
+    p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"))
+    p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"))
+    p.add_argument("--episodes", type=int, default=40, help="pipeline episodes per variant")
+    p.add_argument("--n", type=int, default=16, help="candidates per decision")
+    p.add_argument("--seed", type=int, default=0, help="training seed of every variant")
+    p.set_defaults(func=run)
+
+
+def _name(path: Path) -> str:
+    return "full" if path.resolve() == FULL.resolve() else path.stem
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from reranker.ablations import StudyConfig, run_study
+    from reranker.commands.model import EVAL_SPLITS
+    from reranker.scorer.config import load_config
+    from reranker.scorer.data import load_split
+    from reranker.scorer.evaluate import evaluate_checkpoint
+    from reranker.scorer.train import train
+
+    configs = args.configs or [FULL, *sorted(VARIANTS.glob("*.yaml"))]
+    missing = [str(c) for c in configs if not Path(c).is_file()]
+    if missing:
+        raise SystemExit(f"missing variant configs: {missing}")
+    rows, checkpoints, splits_cache = [], {}, {}
+    for path in configs:
+        name = _name(Path(path))
+        cfg = load_config(path)
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed))
+        key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.encoders.image_size))
+        if key not in splits_cache:
+            splits_cache[key] = {s: load_split(cfg.data, s, cfg.encoders.image_size) for s in ("train", "val", *EVAL_SPLITS)}
+        splits = splits_cache[key]
+        run_dir = args.runs / name
+        result = run_dir / "eval.json"
+        if result.is_file():
+            ev = json.loads(result.read_text())
+        else:
+            print(f"== {name}: training ({path})", flush=True)
+            res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
+            ev = {"config": str(path), "best_val_accuracy": res.best_val_accuracy, "best_dir": str(res.best_dir)}
+            for s in EVAL_SPLITS:
+                ev[s] = evaluate_checkpoint(res.best_dir, splits[s], family_key="candidate_family")
+            result.write_text(json.dumps(ev, indent=2))
+        checkpoints[name] = ev["best_dir"]
+        rows.append((name, ev))
+    study = StudyConfig(name="model_ablations", episodes=args.episodes, strategies=("reranker",), n_values=(args.n,),
+                        checkpoints=checkpoints, threshold=0.0, x_axis="checkpoint")
+    table = {t["checkpoint"]: t for t in _study_table(run_study(study, args.out))}
+    args.out.mkdir(parents=True, exist_ok=True)
+    lines = ["# Model ablations (paper Tables 3-5) on the development data", "",
+             f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}`: every variant "
+             f"trained with seed {args.seed} on the same data; accuracy on the test splits; success rate of the "
+             f"pipeline (feasibility + that scorer, N = {args.n}, no abstention) on {args.episodes} seeded evaluation "
+             "episodes (the same for every variant), 95% Wilson interval.", "",
+             "| table | variant | test acc | unseen templates acc | unseen objects acc | test ROC-AUC | "
+             "within-scene pairwise acc | success rate | 95% CI |", "|---|---|---|---|---|---|---|---|---|"]
+    with open(args.out / "models.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["variant", "test_accuracy", "unseen_templates_accuracy", "unseen_objects_accuracy", "test_roc_auc",
+                    "within_scene_pairwise", "success_rate", "ci_low", "ci_high"])
+        for name, ev in rows:
+            t = table.get(name, {})
+            acc = [ev[s]["metrics"]["accuracy"] for s in EVAL_SPLITS]
+            ws = ev["test"].get("within_scene", {}).get("pairwise_accuracy", float("nan"))
+            w.writerow([name, *acc, ev["test"]["metrics"]["roc_auc"], ws, t.get("rate"), t.get("ci_low"), t.get("ci_high")])
+            tab, label = TABLE.get(name, ("-", name))
+            lines.append(f"| {tab} | {label} | {100 * acc[0]:.1f}% | {100 * acc[1]:.1f}% | {100 * acc[2]:.1f}% | "
+                         f"{ev['test']['metrics']['roc_auc']:.3f} | {100 * ws:.1f}% | "
+                         + (f"{t['successes']}/{t['episodes']} = {100 * t['rate']:.1f}% | "
+                            f"[{100 * t['ci_low']:.1f}, {100 * t['ci_high']:.1f}] |" if t else "- | - |"))
+    (args.out / "models.md").write_text("\n".join(lines) + "\n")
+    print((args.out / "models.md").read_text())
+    return 0
+
+
+def _study_table(out: Path) -> list[dict]:
+    from reranker.ablations import StudyConfig, summarize
+
+    cfg = StudyConfig(**{k: (tuple(v) if isinstance(v, list) else v)
+                         for k, v in json.loads((out / "config.json").read_text()).items()})
+    return summarize(out, cfg)
