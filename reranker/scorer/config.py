@@ -145,6 +145,34 @@ class EncoderConfig:
 
 
 @dataclass
+class SpatialConfig:
+    """Table-plane positional encoding of image and trajectory tokens (``spatial.py``; not in the paper).
+
+    Needs a fixed camera whose pose is known in the robot base frame; the defaults are
+    ``TabletopPanda-v0``'s head camera (``envs/tabletop/scene.py``: HEAD_POS, HEAD_TARGET, HEAD_FOVY).
+    """
+
+    enabled: bool = False
+    camera_pos: tuple[float, float, float] = (0.05, 0.55, 1.00)  # [m] base frame
+    camera_target: tuple[float, float, float] = (0.55, -0.05, 0.0)  # [m]
+    fovy_deg: float = 55.0
+    plane_z: float = 0.03  # [m] the height rays are cut at (about the objects' centres)
+    n_freq: int = 8
+    min_wavelength_m: float = 0.04
+    max_wavelength_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        self.camera_pos = tuple(float(v) for v in self.camera_pos)  # type: ignore[assignment]
+        self.camera_target = tuple(float(v) for v in self.camera_target)  # type: ignore[assignment]
+        _check(len(self.camera_pos) == 3 and len(self.camera_target) == 3,
+               f"spatial.camera_pos and camera_target must be 3 floats; got {self.camera_pos}, {self.camera_target}")
+        _check(0.0 < self.fovy_deg < 180.0, f"spatial.fovy_deg must be in (0, 180); got {self.fovy_deg}")
+        _check(self.n_freq >= 1, f"spatial.n_freq must be >= 1; got {self.n_freq}")
+        _check(0.0 < self.min_wavelength_m < self.max_wavelength_m,
+               f"spatial needs 0 < min_wavelength_m < max_wavelength_m; got {self.min_wavelength_m}, {self.max_wavelength_m}")
+
+
+@dataclass
 class ModelConfig:
     """The PMAP network: widths shared by MTF and TCI, plus the module configs."""
 
@@ -155,6 +183,7 @@ class ModelConfig:
     n_classes: int = 2  # p = softmax(W_o h_itl + b_o) over {hallucinated, aligned}
     mtf: MTFConfig = field(default_factory=MTFConfig)
     tci: TCIConfig = field(default_factory=TCIConfig)
+    spatial: SpatialConfig = field(default_factory=SpatialConfig)
 
     def __post_init__(self) -> None:
         _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")

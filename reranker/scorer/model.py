@@ -36,6 +36,7 @@ from reranker.scorer.encoders import (
     build_text_encoder,
 )
 from reranker.scorer.mtf import MTF
+from reranker.scorer.spatial import fourier_features, segment_features, token_table_xy
 from reranker.scorer.tci import TCI, TCIContext
 from reranker.trajectory import J, as_batch
 
@@ -71,13 +72,19 @@ def as_lengths(lengths_or_mask: torch.Tensor, x_trj: torch.Tensor) -> torch.Tens
     return lengths
 
 
-def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
-    """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
+def grid_shape(enc, n_tokens: int) -> tuple[int, int]:
+    """(rows, cols) of the image-token grid (row-major; 1 x n when the count is not a grid)."""
     H, W = enc.image_size
     rows = max(1, round((n_tokens * H / W) ** 0.5))
     cols = n_tokens // rows
     if rows * cols != n_tokens:
         rows, cols = 1, n_tokens
+    return rows, cols
+
+
+def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
+    """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
+    rows, cols = grid_shape(enc, n_tokens)
     r, c = torch.meshgrid(torch.arange(rows, dtype=torch.float32), torch.arange(cols, dtype=torch.float32), indexing="ij")
     from reranker.scorer.layers import sinusoidal_positions
 
@@ -113,6 +120,13 @@ class PMAPModel(nn.Module):
         self.register_buffer("traj_std", torch.ones(J))  # (J,)
         self.mtf = MTF(cfg.model, J, g)
         self.tci = TCI(cfg.model)
+        sp = cfg.model.spatial
+        if sp.enabled:  # table-plane positions of image tokens and trajectory tokens (spatial.py)
+            rows, cols = grid_shape(cfg.encoders, spec.n_image_tokens)
+            H, W = cfg.encoders.image_size
+            xy = token_table_xy(sp.camera_pos, sp.camera_target, sp.fovy_deg, rows, cols, sp.plane_z, aspect=W / H)
+            self.register_buffer("img_table_xy", torch.from_numpy(xy))  # (P, 2) [m]
+            self.spatial_proj = nn.Linear(4 * sp.n_freq, d)  # shared by both modalities
         init_weights(self, g)
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
@@ -134,7 +148,10 @@ class PMAPModel(nn.Module):
             raise InvalidInputError(
                 f"image features must be (B, {self.spec.n_image_tokens}, {self.spec.image_dim}); got {tuple(feats.shape)}"
             )
-        h_img = self.img_norm(self.img_proj(feats) + self.img_pos)  # (B, P, d')
+        h = self.img_proj(feats) + self.img_pos
+        if self.cfg.model.spatial.enabled:
+            h = h + self.spatial_proj(self._fourier(self.img_table_xy))  # (P, d') broadcast over B
+        h_img = self.img_norm(h)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
         return self.tci.prepare(h_img, h_txt, txt_mask)
 
@@ -144,7 +161,15 @@ class PMAPModel(nn.Module):
         lengths = as_lengths(lengths, x_trj)
         x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
         h_trj, seg_mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
+        sp = self.cfg.model.spatial
+        if sp.enabled:  # where each sub-trajectory is, in the image tokens' frame
+            h_trj = h_trj + self.spatial_proj(segment_features(x_trj, lengths, self.mtf.L, sp.n_freq,
+                                                               sp.min_wavelength_m, sp.max_wavelength_m))
         return self.tci(ctx, h_trj, seg_mask)  # (N, 2)
+
+    def _fourier(self, xy: torch.Tensor) -> torch.Tensor:
+        sp = self.cfg.model.spatial
+        return fourier_features(xy, sp.n_freq, sp.min_wavelength_m, sp.max_wavelength_m)
 
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
