@@ -14,7 +14,7 @@ import contextlib
 import numpy as np
 
 from reranker.feasibility.collision import CollisionModel
-from reranker.feasibility.common import interior_points, joint_limit_distance, timing_reasons
+from reranker.feasibility.common import interior_points_batch, joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, Reason, make_report
 from reranker.feasibility.scene import StaticScene
@@ -225,20 +225,15 @@ class FeasibilityChecker:
         todo = np.flatnonzero(unsafe)
         if not todo.size:
             return
-        owners, configs = [], []
-        for k in todo:
-            n, s = divmod(int(k), T)
-            pts = interior_points(cm, paths[n], s, cfg)
-            owners += [(n, s)] * len(pts)
-            configs.append(pts)
-        Qin = np.vstack(configs)
+        Qin, owner = interior_points_batch(cm, paths, todo, T, cfg)
         if not len(Qin):
             return
+        owner_seg = todo[owner]  # (M,) the segment of each interior configuration
         d_self_in, d_scene_in = self._distances(cm.kin.transforms(Qin), cfg.collision_margin_m)
         hit_self = (d_self_in < cfg.collision_margin_m).any(axis=0)
         hit_scene = (d_scene_in < cfg.collision_margin_m).any(axis=0)
         for b in np.flatnonzero(hit_self | hit_scene):
-            n, s = owners[b]
+            n, s = divmod(int(owner_seg[b]), T)
             if hit_self[b]:
                 note(n, Reason.SELF_COLLISION, s)
             if hit_scene[b]:
