@@ -82,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
             "command": f"reranker build-model --config {args.config} --seeds {' '.join(map(str, args.seeds))}",
             "data": base.data.options, "summary_mean_std": summary, "per_seed": per_seed, "calibration": cal}
     (ship / "metrics.json").write_text(json.dumps(card, indent=2) + "\n")
+    data_card = Path(str(base.data.options.get("root", ""))) / "README.md"
+    if data_card.is_file():  # the dataset card travels with the model
+        shutil.copy(data_card, ship / "DATASET.md")
     (ship / "README.md").write_text(_card_markdown(card))
     print((ship / "README.md").read_text())
     return 0

@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=40, help="pipeline episodes per variant")
     p.add_argument("--n", type=int, default=16, help="candidates per decision")
     p.add_argument("--seed", type=int, default=0, help="training seed of every variant")
+    p.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (same for all)")
     p.set_defaults(func=run)
 
 
@@ -65,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     for path in configs:
         name = _name(Path(path))
         cfg = load_config(path)
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed))
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
+                                                                 epochs=args.epochs or cfg.train.epochs))
         key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.encoders.image_size))
         if key not in splits_cache:
             splits_cache[key] = {s: load_split(cfg.data, s, cfg.encoders.image_size) for s in ("train", "val", *EVAL_SPLITS)}
@@ -75,9 +77,14 @@ def run(args: argparse.Namespace) -> int:
         if result.is_file():
             ev = json.loads(result.read_text())
         else:
-            print(f"== {name}: training ({path})", flush=True)
-            res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
-            ev = {"config": str(path), "best_val_accuracy": res.best_val_accuracy, "best_dir": str(res.best_dir)}
+            if (run_dir / "done").is_file():  # trained elsewhere (e.g. build-model's seed run, linked here)
+                best_dir, best_val = run_dir / "best", float("nan")
+            else:
+                print(f"== {name}: training ({path})", flush=True)
+                res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
+                best_dir, best_val = res.best_dir, res.best_val_accuracy
+                (run_dir / "done").write_text("trained\n")
+            ev = {"config": str(path), "best_val_accuracy": best_val, "best_dir": str(best_dir)}
             for s in EVAL_SPLITS:
                 ev[s] = evaluate_checkpoint(res.best_dir, splits[s], family_key="candidate_family")
             result.write_text(json.dumps(ev, indent=2))
@@ -88,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
     table = {t["checkpoint"]: t for t in _study_table(run_study(study, args.out))}
     args.out.mkdir(parents=True, exist_ok=True)
     lines = ["# Model ablations (paper Tables 3-5) on the development data", "",
-             f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}`: every variant "
-             f"trained with seed {args.seed} on the same data; accuracy on the test splits; success rate of the "
+             f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
+             + (f" --epochs {args.epochs}" if args.epochs else "") + f"`: every variant "
+             f"trained with seed {args.seed}" + (f" for {args.epochs} epochs" if args.epochs else "") + " on the same data; accuracy on the test splits; success rate of the "
              f"pipeline (feasibility + that scorer, N = {args.n}, no abstention) on {args.episodes} seeded evaluation "
              "episodes (the same for every variant), 95% Wilson interval.", "",
              "| table | variant | test acc | unseen templates acc | unseen objects acc | test ROC-AUC | "

@@ -173,6 +173,22 @@ class SpatialConfig:
 
 
 @dataclass
+class GroundingConfig:
+    """Instruction pointing (``model.py``; not in the paper, needs ``spatial``): from the image and text only,
+    two attention heads over the image tokens point, by a soft-argmax over the tokens' table-plane
+    positions, at the instruction's target object and at its reference object (destination); both points
+    join the text tokens as spatially encoded tokens, and in training a cross-entropy over the image
+    tokens (``weight``) pulls each head to the token nearest the object's true position, which simulated
+    data records (``metadata['target_xy']``)."""
+
+    enabled: bool = False
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check(self.weight >= 0, f"grounding.weight must be >= 0; got {self.weight}")
+
+
+@dataclass
 class ModelConfig:
     """The PMAP network: widths shared by MTF and TCI, plus the module configs."""
 
@@ -184,8 +200,11 @@ class ModelConfig:
     mtf: MTFConfig = field(default_factory=MTFConfig)
     tci: TCIConfig = field(default_factory=TCIConfig)
     spatial: SpatialConfig = field(default_factory=SpatialConfig)
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
 
     def __post_init__(self) -> None:
+        _check(not self.grounding.enabled or self.spatial.enabled,
+               "model.grounding.enabled needs model.spatial.enabled (it points in the table-plane frame)")
         _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         _check(self.d_ff >= 1, f"d_ff must be >= 1; got {self.d_ff}")
         _check(0.0 <= self.dropout < 1.0, f"dropout must lie in [0, 1); got {self.dropout}")

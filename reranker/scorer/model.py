@@ -35,6 +35,7 @@ from reranker.scorer.encoders import (
     build_frozen_image_encoder,
     build_text_encoder,
 )
+from reranker.scorer.layers import masked_mean
 from reranker.scorer.mtf import MTF
 from reranker.scorer.spatial import fourier_features, segment_features, token_table_xy
 from reranker.scorer.tci import TCI, TCIContext
@@ -127,6 +128,10 @@ class PMAPModel(nn.Module):
             xy = token_table_xy(sp.camera_pos, sp.camera_target, sp.fovy_deg, rows, cols, sp.plane_z, aspect=W / H)
             self.register_buffer("img_table_xy", torch.from_numpy(xy))  # (P, 2) [m]
             self.spatial_proj = nn.Linear(4 * sp.n_freq, d)  # shared by both modalities
+        if cfg.model.grounding.enabled:  # two pointing heads: the target and the reference object
+            self.point_q = nn.Linear(d, 2 * d)
+            self.point_k = nn.Linear(d, d)
+            self.point_type = nn.Parameter(torch.zeros(2, d))
         init_weights(self, g)
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
@@ -153,7 +158,26 @@ class PMAPModel(nn.Module):
             h = h + self.spatial_proj(self._fourier(self.img_table_xy))  # (P, d') broadcast over B
         h_img = self.img_norm(h)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
-        return self.tci.prepare(h_img, h_txt, txt_mask)
+        pointer = None
+        if self.cfg.model.grounding.enabled:
+            pointer, pointer_logits = self.point(h_img, h_txt, txt_mask)  # (B, 2, 2) [m], (B, 2, P)
+            h_ptr = self.spatial_proj(self._fourier(pointer)) + self.point_type  # (B, 2, d')
+            h_txt = torch.cat([h_txt, self.txt_norm(h_ptr)], 1)
+            txt_mask = torch.cat([txt_mask, txt_mask.new_ones(txt_mask.shape[0], 2)], 1)
+        ctx = self.tci.prepare(h_img, h_txt, txt_mask)
+        ctx.pointer = pointer
+        ctx.pointer_logits = None if pointer is None else pointer_logits
+        return ctx
+
+    def point(self, h_img: torch.Tensor, h_txt: torch.Tensor, txt_mask: torch.Tensor):
+        """Where the instruction's target and reference objects are: (B, 2, 2) base-frame (x, y) [m], each a
+        soft-argmax of one attention head (text mean as query, image tokens as keys) over the tokens'
+        table-plane positions, and the heads' logits over the P tokens (B, 2, P)."""
+        B, P, d = h_img.shape
+        q = self.point_q(masked_mean(h_txt, txt_mask)).view(B, 2, d)  # (B, 2, d')
+        k = self.point_k(h_img)  # (B, P, d')
+        logits = q @ k.transpose(1, 2) / d ** 0.5  # (B, 2, P)
+        return torch.softmax(logits, -1) @ self.img_table_xy, logits  # (B, 2, 2), (B, 2, P)
 
     # -- the per-candidate side --
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -174,6 +198,12 @@ class PMAPModel(nn.Module):
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
         return self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
+
+    def forward_with_pointer(self, image, txt_tokens, txt_mask, x_trj, lengths):
+        """``forward``, the grounding points (B, 2, 2) [m] and their logits over the image tokens (B, 2, P)
+        (both None without ``model.grounding``)."""
+        ctx = self.encode_context(image, txt_tokens, txt_mask)
+        return self.score_candidates(ctx, x_trj, lengths), ctx.pointer, ctx.pointer_logits
 
     def score(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
         """One decision: image (1, ...) and text (1, S, D) shared by N candidates -> p(aligned) (N,)."""

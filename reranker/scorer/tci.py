@@ -43,6 +43,8 @@ class TCIContext:
     mem_it: Memory | None = None  # keys/values of Eq. 8's memory when it is image or text
     q_itl: Queries | None = None  # Eq. 9's queries when they are text or image
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
+    pointer: torch.Tensor | None = None  # (B_c, 2, 2) grounding points [m] (model.grounding), else None
+    pointer_logits: torch.Tensor | None = None  # (B_c, 2, P) their logits over the image tokens
 
     @property
     def batch_size(self) -> int:

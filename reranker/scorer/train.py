@@ -64,6 +64,30 @@ def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048
     return x.mean(0), x.std(0)
 
 
+def grounding_targets(metadata) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 2, 2) base-frame (x, y) [m] of each sample's target and reference object from
+    ``metadata['target_xy']`` / ``['reference_xy']`` ("x,y" strings), and (B, 2) which are known."""
+    xy = torch.zeros(len(metadata), 2, 2)
+    known = torch.zeros(len(metadata), 2, dtype=torch.bool)
+    for i, m in enumerate(metadata):
+        for j, key in enumerate(("target_xy", "reference_xy")):
+            v = m.get(key)
+            if v:
+                xy[i, j] = torch.tensor([float(a) for a in v.split(",")])
+                known[i, j] = True
+    return xy, known
+
+
+def grounding_loss(pointer_logits: torch.Tensor, token_xy: torch.Tensor, xy: torch.Tensor,
+                   known: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of each pointing head's logits over the image tokens (B, 2, P) against the token whose
+    table-plane position ``token_xy`` (P, 2) is nearest to the true object position ``xy`` (B, 2, 2), over
+    the ``known`` (B, 2) heads: a classification target gives the pointer a useful gradient from the start,
+    where a regression of the soft-argmax stays stuck near the mean of the token positions."""
+    nearest = torch.cdist(xy.reshape(-1, 2), token_xy).argmin(-1).view(xy.shape[:2])  # (B, 2)
+    return F.cross_entropy(pointer_logits[known], nearest[known])
+
+
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
     from accelerate.utils import gather_object
 
@@ -125,8 +149,16 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
                 txt, txt_mask = extractor.text(batch.instructions)
                 img = extractor.image(batch.images)
                 dev = accelerator.device
-                logits = model(img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev))
+                logits, pointer, pointer_logits = accelerator.unwrap_model(model).forward_with_pointer(
+                    img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev)) \
+                    if cfg.model.grounding.enabled else (model(img.to(dev), txt.to(dev), txt_mask.to(dev),
+                                                               batch.trajectories.to(dev), batch.lengths.to(dev)), None, None)
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
+                if pointer is not None:
+                    xy, known = grounding_targets(batch.metadata)  # (B, 2, 2) [m], (B, 2)
+                    if known.any():
+                        loss = loss + cfg.model.grounding.weight * grounding_loss(
+                            pointer_logits, accelerator.unwrap_model(model).img_table_xy, xy.to(dev), known.to(dev))
                 accelerator.backward(loss)
                 if t.grad_clip:
                     accelerator.clip_grad_norm_(model.parameters(), t.grad_clip)
