@@ -36,3 +36,42 @@ def test_fourier_and_segment_features():
     assert seg.shape == (2, 2, 16)
     # the short trajectory's second segment is its last waypoint repeated
     torch.testing.assert_close(seg[1, 1], fourier_features(x[1, 4, :2], 4, 0.04, 2.0))
+
+
+def test_grounding_targets_and_loss():
+    from reranker.scorer.train import grounding_loss, grounding_targets
+
+    xy, known = grounding_targets([{"target_xy": "0.5,-0.1", "reference_xy": "0.4,0.2"}, {"target_xy": "0.6,0.0"}, {}])
+    assert known.tolist() == [[True, True], [True, False], [False, False]]
+    torch.testing.assert_close(xy[0], torch.tensor([[0.5, -0.1], [0.4, 0.2]]))
+    token_xy = torch.tensor([[0.5, -0.1], [0.4, 0.2], [0.6, 0.0], [0.9, 0.9]])
+    good = torch.full((3, 2, 4), -10.0)
+    good[0, 0, 0] = good[0, 1, 1] = good[1, 0, 2] = 10.0  # each known head on its nearest token
+    bad = good.flip(-1)
+    assert grounding_loss(good, token_xy, xy, known) < 1e-3 < grounding_loss(bad, token_xy, xy, known)
+
+
+def test_grounding_model_points_and_trains_a_step():
+    import dataclasses
+
+    from reranker.scorer.config import GroundingConfig, load_config
+    from reranker.scorer.data import SyntheticAlignmentDataset, collate
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+    from reranker.scorer.train import grounding_loss, grounding_targets
+
+    from .test_scorer_helpers import TINY
+
+    cfg = load_config(TINY)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, spatial=SpatialConfig(enabled=True),
+                                                             grounding=GroundingConfig(enabled=True)))
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex))
+    ds = SyntheticAlignmentDataset(4, seed=0, image_size=tuple(cfg.encoders.image_size))
+    b = collate([ds[i] for i in range(4)], cfg.encoders.image_size)
+    txt, m = ex.text(b.instructions)
+    logits, pointer, plog = model.forward_with_pointer(ex.image(b.images), txt, m, b.trajectories, b.lengths)
+    assert logits.shape == (4, 2) and pointer.shape == (4, 2, 2) and plog.shape == (4, 2, model.spec.n_image_tokens)
+    xy, known = grounding_targets([{"target_xy": "0.5,0.0"}] * 4)
+    loss = torch.nn.functional.cross_entropy(logits, b.labels) + grounding_loss(plog, model.img_table_xy, xy, known)
+    loss.backward()
+    assert torch.isfinite(loss) and model.point_q.weight.grad.abs().sum() > 0
