@@ -50,6 +50,7 @@ class StudyConfig:
     n_values: tuple[int, ...] = (16,)
     checkpoints: dict[str, str] = field(default_factory=dict)  # label -> checkpoint dir ("" = the shipped model)
     threshold: float = 0.5
+    consensus_weight: float = 0.0  # SelectConfig.consensus_weight of the reranker arms
     x_axis: str = "strategy"  # "strategy", "n" or "checkpoint": what the plot's x axis shows
 
     def __post_init__(self):
@@ -108,7 +109,8 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -
             needs_scorer = any(s in NEEDS_RERANKER for s in cfg.strategies)
             rr = Reranker.from_pretrained(Path(ck) if ck else DEFAULT_CHECKPOINT) if needs_scorer else None
             if rr is not None:
-                rr.config = SelectConfig(threshold=cfg.threshold, temperature=rr.config.temperature)
+                rr.config = SelectConfig(threshold=cfg.threshold, temperature=rr.config.temperature,
+                                         consensus_weight=cfg.consensus_weight)
             pipe = Pipeline(VLALikeSampler(), rr)
             arms = [(s, n) for n in cfg.n_values for s in cfg.strategies]
             todo = [(s, n, cfg.seed + i) for s, n in arms for i in range(cfg.episodes)

@@ -55,6 +55,13 @@ class SelectConfig:
     # Pinocchio/coal checks and the network overlap on two cores (the scorer then scores every candidate,
     # including those the checker rejects; the ranking is the same).
     concurrent: bool = True
+    # Consensus term (not in the paper): ``consensus_weight * log density`` with density = mean over the other
+    # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
+    # ``CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
+    # A policy's samples concentrate on its mode; a plan far from every other sample is more often a
+    # failure. 0 turns it off (the ranking is PMAP alone).
+    consensus_weight: float = 0.0
+    consensus_bandwidth_m: float = 0.03
 
     def __post_init__(self):
         if not 0.0 <= self.threshold <= 1.0:
@@ -63,6 +70,9 @@ class SelectConfig:
             raise InvalidInputError(f"SelectConfig.temperature must be > 0; got {self.temperature}")
         if self.tie_tolerance < 0:
             raise InvalidInputError(f"SelectConfig.tie_tolerance must be >= 0; got {self.tie_tolerance}")
+        if self.consensus_weight < 0 or not self.consensus_bandwidth_m > 0:
+            raise InvalidInputError(f"SelectConfig.consensus_weight must be >= 0 and consensus_bandwidth_m > 0; got "
+                                    f"{self.consensus_weight}, {self.consensus_bandwidth_m}")
 
 
 @dataclass(frozen=True)
@@ -189,10 +199,15 @@ class Reranker:
             p_raw, timings["scoring"] = _timed(self.scorer.score, small, text, cands)  # (N,)
         timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
         p_cal = calibrate(p_raw, cfg.temperature)
+        feasible_mask = np.array([True if rep is None else bool(rep.feasible) for rep in reports])
+        log_density = consensus_log_density(cands, feasible_mask, cfg.consensus_bandwidth_m) \
+            if cfg.consensus_weight > 0 else None
         scores = []
         for i, (p, pr, rep) in enumerate(zip(p_cal, p_raw, reports, strict=True)):
-            feasible = True if rep is None else bool(rep.feasible)
+            feasible = bool(feasible_mask[i])
             terms = {"log_p_aligned": float(np.log(p)), "feasibility": 0.0 if feasible else float("-inf")}
+            if log_density is not None:
+                terms["consensus"] = float(cfg.consensus_weight * log_density[i])
             margins = {} if rep is None else {k: float(v) for k, v in _margins(rep).items()}
             reasons = () if rep is None else tuple(r.name for r in rep.reasons)
             scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
@@ -220,6 +235,31 @@ class Reranker:
             result.abstain_reason = AbstainReason.TIMING_FAILED
         timings["timing"] = time.perf_counter() - t3
         return result
+
+
+CONSENSUS_WAYPOINTS = 32
+GRIPPER_DISTANCE_M = 0.05  # [m] per unit of mean gripper-command mismatch
+
+
+def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float) -> np.ndarray:
+    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,); 0 for
+    all when fewer than two are feasible; floored at log(1e-3)."""
+    from reranker.trajectory import resample
+
+    N = len(cands)
+    out = np.zeros(N)
+    idx = np.flatnonzero(feasible)
+    if len(idx) < 2:
+        return out
+    X = np.stack([resample(c, CONSENSUS_WAYPOINTS) for c in cands])  # (N, K, 8)
+    P, G = X[:, :, :3], X[:, :, 7]
+    d = np.linalg.norm(P[:, None] - P[None, idx], axis=-1).mean(-1)  # (N, F) mean waypoint distance [m]
+    d = d + GRIPPER_DISTANCE_M * np.abs(G[:, None] - G[None, idx]).mean(-1)
+    k = np.exp(-0.5 * (d / bandwidth) ** 2)
+    self_col = idx[None, :] == np.arange(N)[:, None]  # (N, F) a candidate is not its own neighbour
+    k[self_col] = 0.0
+    dens = k.sum(1) / np.maximum((~self_col).sum(1), 1)
+    return np.log(np.maximum(dens, 1e-3))
 
 
 def _timed(fn, *args):

@@ -107,3 +107,24 @@ def test_concurrent_scoring_gives_the_same_decision_as_serial(checkpoint, decisi
     np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in b.scores], rtol=1e-6)
     assert [s.feasible for s in a.scores] == [s.feasible for s in b.scores]
     assert a.timings["feasibility_and_scoring"] <= a.timings["feasibility"] + a.timings["scoring"] + 0.05
+
+
+def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
+    from reranker.select import consensus_log_density
+
+    image, text, cands = decision
+    good = cands[1]
+    mode = [good + np.r_[0.002 * k, 0, 0, 0, 0, 0, 0, 0] for k in range(4)]  # 4 plans within 6 mm
+    outlier = good.copy()
+    outlier[:, 1] += 0.08  # the same plan 8 cm to the side
+    batch = mode + [outlier]
+    ld = consensus_log_density(batch, np.ones(5, bool), 0.03)
+    assert ld[:4].min() > -0.3 and ld[4] == pytest.approx(-0.5 * (0.08 / 0.03) ** 2, rel=0.02)  # Gaussian kernel
+    assert np.all(consensus_log_density(batch, np.eye(5, dtype=bool)[0], 0.03) == 0)  # one feasible: no term
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, consensus_weight=1.0))
+    res = rr.select(image, text, batch)
+    for s in res.scores:
+        assert "consensus" in s.terms and s.total == pytest.approx(sum(s.terms.values()))
+    assert res.index != 4
+    with pytest.raises(InvalidInputError, match="consensus_weight"):
+        SelectConfig(consensus_weight=-1.0)

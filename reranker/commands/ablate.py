@@ -11,6 +11,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, required=True, help="study YAML under configs/ablations/")
     p.add_argument("--out", type=Path, default=None, help="output folder (default outputs/ablations/<name>)")
     p.add_argument("--episodes", type=int, default=None, help="override the number of episodes per arm")
+    p.add_argument("--seed", type=int, default=None, help="override the first episode seed")
+    p.add_argument("--consensus-weight", type=float, default=None, help="override SelectConfig.consensus_weight")
+    p.add_argument("--strategies", default=None, help="comma-separated subset of the config's strategies")
     p.add_argument("--checkpoint", action="append", default=[], metavar="LABEL=DIR",
                    help="scorer checkpoint(s) to compare (default: the shipped model)")
     p.set_defaults(func=run)
@@ -24,6 +27,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = StudyConfig.from_yaml(args.config)
     if args.episodes is not None:
         cfg = dataclasses.replace(cfg, episodes=args.episodes)
+    if args.seed is not None:
+        cfg = dataclasses.replace(cfg, seed=args.seed)
+    if args.consensus_weight is not None:
+        cfg = dataclasses.replace(cfg, consensus_weight=args.consensus_weight)
+    if args.strategies:
+        cfg = dataclasses.replace(cfg, strategies=tuple(args.strategies.split(",")))
     if args.checkpoint:
         pairs = [c.split("=", 1) for c in args.checkpoint]
         if any(len(p) != 2 for p in pairs):
