@@ -50,7 +50,7 @@ class StudyConfig:
     n_values: tuple[int, ...] = (16,)
     checkpoints: dict[str, str] = field(default_factory=dict)  # label -> checkpoint dir ("" = the shipped model)
     threshold: float = 0.5
-    consensus_weight: float = 0.0  # SelectConfig.consensus_weight of the reranker arms
+    consensus_weight: float = 1.0  # SelectConfig.consensus_weight of the reranker arms (0: PMAP alone)
     x_axis: str = "strategy"  # "strategy", "n" or "checkpoint": what the plot's x axis shows
 
     def __post_init__(self):

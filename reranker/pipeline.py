@@ -5,6 +5,7 @@ Strategies (the selection-strategy study of the ablation scripts):
 - ``first``: the first candidate (no reranking);
 - ``random``: a uniformly random candidate (the control: reranking must beat it);
 - ``feasibility``: a random candidate among the feasible ones;
+- ``consensus``: the feasible candidate closest to the others (``select.consensus_log_density``), no scorer;
 - ``scorer``: the highest scorer probability, no feasibility filter;
 - ``reranker``: feasibility filter + scorer (``reranker.select``), with abstention;
 - ``oracle``: executes every candidate from the same initial state and succeeds when any does
@@ -24,8 +25,8 @@ import numpy as np
 from policies.candidates import Observation
 from reranker.errors import InvalidInputError, UnknownNameError
 
-STRATEGIES = ("first", "random", "feasibility", "scorer", "reranker", "oracle")
-NEEDS_RERANKER = ("feasibility", "scorer", "reranker")
+STRATEGIES = ("first", "random", "feasibility", "consensus", "scorer", "reranker", "oracle")
+NEEDS_RERANKER = ("feasibility", "consensus", "scorer", "reranker")
 
 
 @dataclass
@@ -93,7 +94,7 @@ class Pipeline:
             sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False)
             timings.update({k: sel.timings[k] for k in ("feasibility", "scoring") if k in sel.timings})
             reports = sel.feasibility
-        elif strategy == "feasibility":  # the filter alone: no scoring
+        elif strategy in ("feasibility", "consensus"):  # the filter alone: no scoring
             t1 = time.perf_counter()
             reports = self.reranker.checker.check(trajs, q0)
             timings["feasibility"] = time.perf_counter() - t1
@@ -107,6 +108,15 @@ class Pipeline:
         elif strategy == "feasibility":
             ok = [i for i, r in enumerate(reports) if r.feasible]
             chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
+        elif strategy == "consensus":
+            from reranker.select import consensus_log_density
+
+            ok = np.array([r.feasible for r in reports])
+            if ok.any():
+                ld = consensus_log_density(trajs, ok, self.reranker.config.consensus_bandwidth_m)
+                chosen = int(np.flatnonzero(ok)[np.argmax(ld[ok])])
+            else:
+                chosen = int(pick_rng.integers(n))
         elif strategy == "scorer":
             chosen = int(np.argmax([s.p_raw for s in sel.scores]))
         elif strategy == "reranker":
@@ -121,7 +131,7 @@ class Pipeline:
         else:
             t1 = time.perf_counter()
             q_path = None
-            if strategy in ("reranker", "feasibility") and reports[chosen] is not None:
+            if strategy in ("reranker", "feasibility", "consensus") and reports[chosen] is not None:
                 q_path = reports[chosen].q_path  # execute exactly the joint path the checker verified
             report = self.executor.execute(env, trajs[chosen], record_every=record_every, q_path=q_path)
             timings["timing"] = report.timings.get("timing", 0.0) + report.timings.get("ik", 0.0)

@@ -59,8 +59,9 @@ class SelectConfig:
     # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
     # ``CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
     # A policy's samples concentrate on its mode; a plan far from every other sample is more often a
-    # failure. 0 turns it off (the ranking is PMAP alone).
-    consensus_weight: float = 0.0
+    # failure. 0 turns it off (the ranking is PMAP alone). 1.0 is the smallest of {0.5, 1, 2, 4} that reached
+    # the best success rate on the tuning episodes (seeds 2,000,000+, disjoint from the reported ones).
+    consensus_weight: float = 1.0
     consensus_bandwidth_m: float = 0.03
 
     def __post_init__(self):
