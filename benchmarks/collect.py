@@ -9,7 +9,7 @@ produced them and the machine); this script puts them together in a fixed order:
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
-ORDER = ["expert", "env", "feasibility", "scorer", "dataset", "select", "ablations"]
+ORDER = ["expert", "env", "feasibility", "agreement", "scorer", "dataset", "decision", "ablations"]
 HEADER = """# Benchmarks
 
 Latest figures of every benchmark, each with the command that produced it and the machine.
