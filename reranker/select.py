@@ -162,8 +162,10 @@ class Reranker:
         scorer = PMAPScorer.from_checkpoint(path, device=device)
         cfg = config or SelectConfig()
         cal = path / CALIBRATION_FILE
-        if config is None and cal.is_file():
-            cfg = SelectConfig(temperature=float(json.loads(cal.read_text())["temperature"]))
+        if cal.is_file() and cfg.temperature == SelectConfig.temperature:  # an explicit temperature wins
+            import dataclasses
+
+            cfg = dataclasses.replace(cfg, temperature=float(json.loads(cal.read_text())["temperature"]))
         return cls(scorer, robot=robot, scene=scene, config=cfg)
 
     def _pool(self):
