@@ -2,6 +2,6 @@
 name: n_candidates
 episodes: 100
 n_values: [1, 2, 4, 8, 16, 32]
-strategies: [random, reranker, oracle]
+strategies: [random, consensus, reranker, oracle]
 x_axis: n
 threshold: 0.0  # abstention off: the study measures the ranking (abstention is a separate safety choice)

@@ -1,5 +1,5 @@
-# The development dataset behind the shipped scorer (reranker/checkpoints/default): small enough to
-# generate on a 2-core CPU in about half an hour. The paper-size dataset is configs/dataset/default.yaml.
+# The first development dataset (1,600 training samples, no hindsight relabelling; superseded by dev_hindsight.yaml).
+# It took about half an hour on a 2-core CPU. The paper-size dataset is configs/dataset/default.yaml.
 # reranker generate-dataset --config configs/dataset/dev.yaml --out data/pmap_sim_dev
 sizes: {train: 1600, val: 200, test: 200, test_unseen_templates: 100, test_unseen_objects: 100}
 positive_fraction: 0.5

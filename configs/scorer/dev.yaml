@@ -1,5 +1,5 @@
-# The scorer shipped in reranker/checkpoints/default, trained on the development dataset
-# (configs/dataset/dev.yaml, 1,600 training samples) on a 2-core CPU:
+# The first development scorer (shipped until 2026-12-12, before hindsight relabelling; now superseded by dev_hs.yaml),
+# trained on configs/dataset/dev.yaml (1,600 training samples) on a 2-core CPU:
 #   reranker scorer-train --config configs/scorer/dev.yaml --out runs/dev
 # It departs from the paper's settings where a 2-core CPU and a small dataset force it: d' = 256 (slim),
 # 64 x 64 images (16 CNN tokens; a training step at 112 x 112 costs 3.3 s, 60% of it in the CNN),
