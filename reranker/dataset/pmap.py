@@ -79,6 +79,10 @@ class PMAPLeRobotDataset:
         i = i % len(self)
         m = self.meta[i]
         meta = {k: str(m[k]) for k in META_FIELDS if k in m}
+        pos = {o["name"]: o["init_pos"] for o in m.get("objects", [])}
+        for key in ("target", "reference"):  # where the instruction's objects are (grounding supervision)
+            if m.get(key) in pos:
+                meta[f"{key}_xy"] = f"{pos[m[key]][0]:.5f},{pos[m[key]][1]:.5f}"
         return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
 
 
