@@ -41,6 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, default=16, help="candidates per decision")
     p.add_argument("--seed", type=int, default=0, help="training seed of every variant")
     p.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (same for all)")
+    p.add_argument("--consensus-weight", type=float, default=1.0,
+                   help="SelectConfig.consensus_weight of the pipeline runs (0: the scorer alone ranks)")
     p.set_defaults(func=run)
 
 
@@ -91,14 +93,17 @@ def run(args: argparse.Namespace) -> int:
         checkpoints[name] = ev["best_dir"]
         rows.append((name, ev))
     study = StudyConfig(name="model_ablations", episodes=args.episodes, strategies=("reranker",), n_values=(args.n,),
-                        checkpoints=checkpoints, threshold=0.0, x_axis="checkpoint")
+                        checkpoints=checkpoints, threshold=0.0, x_axis="checkpoint",
+                        consensus_weight=args.consensus_weight)
     table = {t["checkpoint"]: t for t in _study_table(run_study(study, args.out))}
     args.out.mkdir(parents=True, exist_ok=True)
     lines = ["# Model ablations (paper Tables 3-5) on the development data", "",
              f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
-             + (f" --epochs {args.epochs}" if args.epochs else "") + f"`: every variant "
+             + (f" --epochs {args.epochs}" if args.epochs else "")
+             + (f" --consensus-weight {args.consensus_weight:g}" if args.consensus_weight != 1.0 else "") + "`: every variant "
              f"trained with seed {args.seed}" + (f" for {args.epochs} epochs" if args.epochs else "") + " on the same data; accuracy on the test splits; success rate of the "
-             f"pipeline (feasibility + that scorer, N = {args.n}, no abstention) on {args.episodes} seeded evaluation "
+             f"pipeline (feasibility + that scorer + consensus weight {args.consensus_weight:g}, N = {args.n}, no abstention) "
+             f"on {args.episodes} seeded evaluation "
              "episodes (the same for every variant), 95% Wilson interval.", "",
              "| table | variant | test acc | unseen templates acc | unseen objects acc | test ROC-AUC | "
              "within-scene pairwise acc | success rate | 95% CI |", "|---|---|---|---|---|---|---|---|---|"]
