@@ -1,0 +1,65 @@
+"""What a scorer checkpoint uses: accuracy with images or instructions shuffled across samples, mean
+p(aligned) per candidate family, within-scene ranking, and (with ``model.grounding``) the pointing error.
+
+    .venv/bin/python benchmarks/diagnose_scorer.py [--checkpoint reranker/checkpoints/default]
+        [--data data/pmap_sim_hs --split val --seed 0]
+
+A scorer that ignores the image keeps its accuracy when the images are shuffled; one that reads the
+instruction loses accuracy when the instructions are.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+
+import numpy as np
+
+
+def main() -> None:
+    from reranker.dataset.pmap import load_split
+    from reranker.scorer.evaluate import within_scene_ranking
+    from reranker.scorer.model import PMAPScorer
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", default="reranker/checkpoints/default")
+    ap.add_argument("--data", default="data/pmap_sim_hs")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    sc = PMAPScorer.from_checkpoint(args.checkpoint)
+    ds = load_split(args.split, tuple(sc.image_size), args.data)
+    samples = [ds[i] for i in range(len(ds))]
+    y = np.array([s.label for s in samples])
+    perm = np.random.default_rng(args.seed).permutation(len(samples))
+
+    def scores(image_of, text_of) -> np.ndarray:
+        return np.array([float(sc.score(image_of(i), text_of(i), [s.trajectory])[0]) for i, s in enumerate(samples)])
+
+    p = scores(lambda i: samples[i].image, lambda i: samples[i].instruction)
+    p_img = scores(lambda i: samples[perm[i]].image, lambda i: samples[i].instruction)
+    p_txt = scores(lambda i: samples[i].image, lambda i: samples[perm[i]].instruction)
+    acc = lambda q: float(((q >= 0.5) == y).mean())  # noqa: E731
+    print(f"{args.checkpoint} on {args.data}/{args.split} ({len(samples)} samples)")
+    print(f"accuracy {acc(p):.3f}; images shuffled {acc(p_img):.3f} (mean |dp| {np.abs(p_img - p).mean():.3f}); "
+          f"instructions shuffled {acc(p_txt):.3f} (mean |dp| {np.abs(p_txt - p).mean():.3f})")
+    ws = within_scene_ranking(y, p, [s.metadata for s in samples])
+    print(f"within-scene pairwise accuracy {ws['pairwise_accuracy']:.3f} over {ws['pairs']} pairs in {ws['scenes']} scenes")
+    fam = defaultdict(list)
+    for s, q in zip(samples, p, strict=True):
+        fam[s.metadata.get("candidate_family", "?")].append((s.label, q))
+    print("| candidate family | n | success rate | mean p(aligned) |\n|---|---|---|---|")
+    for f, v in sorted(fam.items()):
+        a = np.array(v)
+        print(f"| {f} | {len(a)} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.3f} |")
+    if sc.model.cfg.model.grounding.enabled:
+        err = []
+        for s in samples:
+            if "target_xy" in s.metadata:
+                ptr = sc.context(s.image, s.instruction).pointer[0, 0].detach().numpy()
+                err.append(np.linalg.norm(ptr - np.array([float(v) for v in s.metadata["target_xy"].split(",")])))
+        print(f"pointing error to the target: median {np.median(err):.3f} m, within 5 cm {np.mean(np.array(err) < 0.05):.2f}")
+
+
+if __name__ == "__main__":
+    main()
