@@ -247,15 +247,15 @@ GRIPPER_DISTANCE_M = 0.05  # [m] per unit of mean gripper-command mismatch
 def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float) -> np.ndarray:
     """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,); 0 for
     all when fewer than two are feasible; floored at log(1e-3)."""
-    from reranker.trajectory import resample
+    from reranker.trajectory import resample_position_gripper
 
     N = len(cands)
     out = np.zeros(N)
     idx = np.flatnonzero(feasible)
     if len(idx) < 2:
         return out
-    X = np.stack([resample(c, CONSENSUS_WAYPOINTS) for c in cands])  # (N, K, 8)
-    P, G = X[:, :, :3], X[:, :, 7]
+    PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
+    P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
     d = np.linalg.norm(P[:, None] - P[None, idx], axis=-1).mean(-1)  # (N, F) mean waypoint distance [m]
     d = d + GRIPPER_DISTANCE_M * np.abs(G[:, None] - G[None, idx]).mean(-1)
     k = np.exp(-0.5 * (d / bandwidth) ** 2)

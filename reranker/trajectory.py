@@ -150,10 +150,19 @@ def resample(trajectory, T: int) -> np.ndarray:
         return np.repeat(x, T, axis=0)
     s = np.linspace(0.0, T0 - 1, T)
     out = np.empty((T, J))
-    idx = np.arange(T0)
-    for c in range(3):
-        out[:, c] = np.interp(s, idx, x[:, c])
-    out[:, QUAT] = Slerp(idx, Rotation.from_quat(x[:, QUAT]))(s).as_quat()  # (qx, qy, qz, qw), scalar last
-    out[:, GRIPPER] = x[np.rint(s).astype(int), GRIPPER]
+    out[:, POS], out[:, GRIPPER] = resample_position_gripper(x, T)
+    out[:, QUAT] = Slerp(np.arange(T0), Rotation.from_quat(x[:, QUAT]))(s).as_quat()  # (qx, qy, qz, qw), scalar last
     out[[0, -1]] = x[[0, -1]]
     return out
+
+
+def resample_position_gripper(x: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """The position (T, 3) and gripper (T,) columns of ``resample(x, T)`` for an already validated ``x``,
+    without the orientation (slerp is most of ``resample``'s cost)."""
+    T0 = len(x)
+    if T0 == 1:
+        return np.repeat(x[:, POS], T, axis=0), np.repeat(x[:, GRIPPER], T)
+    s = np.linspace(0.0, T0 - 1, T)
+    idx = np.arange(T0)
+    pos = np.stack([np.interp(s, idx, x[:, c]) for c in range(3)], axis=1)
+    return pos, x[np.rint(s).astype(int), GRIPPER]
