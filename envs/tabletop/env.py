@@ -215,7 +215,6 @@ class TabletopEnv(gym.Env):
         self.current_task = task
         self.task = self.task_description = task.instruction
         self._place()
-        self.tracker = T.EpisodeTracker()
         self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
         self._steps = 0
         return self._obs(), self._info(is_success=False)
@@ -309,8 +308,8 @@ class TabletopEnv(gym.Env):
         return bool(both[X]), bool(anyf[X])
 
     def _track(self, gripper_cmd: float) -> None:
-        """Accumulate the predicates' events, for the task's target and (for hindsight relabelling, see
-        ``outcome_for``) for every scene object as if it were the target."""
+        """Accumulate the predicates' events for every scene object as if it were the target (``tracker`` is
+        the task target's; the others serve hindsight relabelling, ``outcome_for``)."""
         g1, g2 = self._contacts()
         rt = bool(((self._robot_geom[g1] & (g2 == self._table_geom)) | (self._robot_geom[g2] & (g1 == self._table_geom))).any())
         both, _ = self._finger_contacts()
@@ -320,9 +319,6 @@ class TabletopEnv(gym.Env):
         for k, tr in enumerate(self.object_trackers):
             tr.update(robot_table_contact=rt, target_held=bool(held[k]), gripper_cmd=gripper_cmd,
                       target_rise=float(rise[k]))
-        X = self.current_task.target
-        self.tracker.update(robot_table_contact=rt, target_held=bool(held[X]), gripper_cmd=gripper_cmd,
-                            target_rise=float(rise[X]))
 
     def _scene_state(self, target: int | None = None) -> T.SceneState:
         X = self.current_task.target if target is None else target
@@ -334,6 +330,11 @@ class TabletopEnv(gym.Env):
         both, anyf = self._finger_contacts()
         held = bool(both[X]) and pos[X, 2] > self.objects[X].init_pos[2] + 0.01
         return T.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, bool(anyf[X]))
+
+    @property
+    def tracker(self) -> T.EpisodeTracker:
+        """The events of the task's target (one of ``object_trackers``)."""
+        return self.object_trackers[self.current_task.target]
 
     def _evaluate(self, timed_out: bool = False) -> tuple[bool, T.FailureReason]:
         return T.evaluate(self.current_task, self.objects, self._scene_state(), self.tracker, timed_out=timed_out)
@@ -366,8 +367,7 @@ class TabletopEnv(gym.Env):
         state = np.empty(mujoco.mj_stateSize(self.model, full))
         mujoco.mj_getState(self.model, self.data, state, full)
         return {"mj": state, "q_cmd": self._q_cmd.copy(), "steps": self._steps,
-                "tracker": copy.deepcopy(self.tracker), "task": self.current_task,
-                "object_trackers": copy.deepcopy(self.object_trackers),
+                "task": self.current_task, "object_trackers": copy.deepcopy(self.object_trackers),
                 "objects": copy.deepcopy(self.objects)}
 
     def restore_state(self, saved: dict) -> None:
@@ -380,8 +380,7 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         self._q_cmd = saved["q_cmd"].copy()
         self._steps = saved["steps"]
-        self.tracker = copy.deepcopy(saved["tracker"])
-        self.object_trackers = copy.deepcopy(saved.get("object_trackers", [T.EpisodeTracker() for _ in self.objects]))
+        self.object_trackers = copy.deepcopy(saved["object_trackers"])
 
     def gripper_opening(self) -> float:
         """Gripper state in [0, 1]: 0 fully open, 1 fully closed."""
