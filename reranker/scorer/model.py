@@ -195,8 +195,11 @@ class PMAPModel(nn.Module):
         sp = self.cfg.model.spatial
         return fourier_features(xy, sp.n_freq, sp.min_wavelength_m, sp.max_wavelength_m)
 
-    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
-        """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_pointer: bool = False):
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2), or with ``with_pointer``
+        the tuple of ``forward_with_pointer`` (so a DDP-wrapped model can be asked for both)."""
+        if with_pointer:
+            return self.forward_with_pointer(image, txt_tokens, txt_mask, x_trj, lengths)
         return self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
 
     def forward_with_pointer(self, image, txt_tokens, txt_mask, x_trj, lengths):

@@ -149,12 +149,13 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
                 txt, txt_mask = extractor.text(batch.instructions)
                 img = extractor.image(batch.images)
                 dev = accelerator.device
-                logits, pointer, pointer_logits = accelerator.unwrap_model(model).forward_with_pointer(
-                    img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev)) \
-                    if cfg.model.grounding.enabled else (model(img.to(dev), txt.to(dev), txt_mask.to(dev),
-                                                               batch.trajectories.to(dev), batch.lengths.to(dev)), None, None)
+                inputs = (img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev))
+                if cfg.model.grounding.enabled:
+                    logits, _, pointer_logits = model(*inputs, with_pointer=True)
+                else:
+                    logits, pointer_logits = model(*inputs), None
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
-                if pointer is not None:
+                if pointer_logits is not None:
                     xy, known = grounding_targets(batch.metadata)  # (B, 2, 2) [m], (B, 2)
                     if known.any():
                         loss = loss + cfg.model.grounding.weight * grounding_loss(
