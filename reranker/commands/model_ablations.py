@@ -53,7 +53,7 @@ def _name(path: Path) -> str:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from reranker.ablations import StudyConfig, run_study
+    from reranker.ablations import StudyConfig, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
     from reranker.scorer.config import load_config
     from reranker.scorer.data import load_split
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     study = StudyConfig(name="model_ablations", episodes=args.episodes, strategies=("reranker",), n_values=(args.n,),
                         checkpoints=checkpoints, threshold=0.0, x_axis="checkpoint",
                         consensus_weight=args.consensus_weight)
-    table = {t["checkpoint"]: t for t in _study_table(run_study(study, args.out))}
+    table = {t["checkpoint"]: t for t in summarize(run_study(study, args.out), study)}
     args.out.mkdir(parents=True, exist_ok=True)
     lines = ["# Model ablations (paper Tables 3-5) on the development data", "",
              f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
@@ -125,10 +125,3 @@ def run(args: argparse.Namespace) -> int:
     print((args.out / "models.md").read_text())
     return 0
 
-
-def _study_table(out: Path) -> list[dict]:
-    from reranker.ablations import StudyConfig, summarize
-
-    cfg = StudyConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                         for k, v in json.loads((out / "config.json").read_text()).items()})
-    return summarize(out, cfg)
