@@ -145,6 +145,7 @@ class Reranker:
         self.checker = FeasibilityChecker(robot, scene)
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
+        self._executor_pool = None  # the one-thread pool of concurrent scoring, created on first use
 
     @classmethod
     def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
@@ -170,7 +171,7 @@ class Reranker:
 
     def _pool(self):
         """The one-thread pool that scores while the checker runs (created on first use)."""
-        if getattr(self, "_executor_pool", None) is None:
+        if self._executor_pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._executor_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
