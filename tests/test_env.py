@@ -178,3 +178,81 @@ def test_hindsight_outcome_equals_rerunning_with_that_task():
         env.restore_state({**saved, "task": dataclasses.replace(t)})
         ex.execute(env, plan)
         assert env.outcome() == hindsight[t], t.instruction
+
+
+def _expert_actions(env, seed: int, family: str = "pick_place") -> np.ndarray:
+    from policies.scripted_expert import ScriptedExpert
+    from reranker.executor import Executor
+
+    env.task_family = family
+    env.reset(seed=seed)
+    plan, _ = Executor().plan(ScriptedExpert().plan(env).data, env.joint_positions())
+    return np.column_stack([plan.q[1:], plan.gripper[1:]])
+
+
+def test_batched_control_steps_equal_single_steps():
+    """``apply_actions`` (one mujoco.rollout call) reaches the same state and events as K ``apply_action`` calls."""
+    import copy
+
+    env = TabletopEnv()
+    actions = _expert_actions(env, seed=5)
+    env.reset(seed=5)
+    saved = env.save_state()
+    for a in actions:
+        env.apply_action(a)
+    qpos, qvel, trackers = env.data.qpos.copy(), env.data.qvel.copy(), copy.deepcopy(env.object_trackers)
+    assert env.outcome().success and trackers[env.current_task.target].target_ever_held
+    env.restore_state(saved)
+    q = np.concatenate([env.apply_actions(actions[:100]), env.apply_actions(actions[100:])])  # two calls chain
+    np.testing.assert_array_equal(env.data.qpos, qpos)
+    np.testing.assert_array_equal(env.data.qvel, qvel)
+    assert [vars(t) for t in env.object_trackers] == [vars(t) for t in trackers]
+    assert q.shape == (len(actions), 7) and np.array_equal(q[-1], env.joint_positions())
+    with pytest.raises(InvalidInputError, match=r"\(K, 8\)"):
+        env.apply_actions(np.zeros((3, 7)))
+    with pytest.raises(InvalidInputError, match="finite"):
+        env.apply_actions(np.full((2, 8), np.nan))
+    env.close()
+
+
+def test_event_sensors_match_the_contact_list():
+    """The tracked events come from sensors; at every control step they equal what the contact list says."""
+    env = TabletopEnv()
+    actions = _expert_actions(env, seed=11)
+    env.reset(seed=11)
+    m = env.model
+    robot = np.array([m.body(m.geom_bodyid[g]).name.startswith("panda") for g in range(m.ngeom)])
+    table = m.geom("table").id
+    seen_both = 0
+    for a in actions:
+        env.apply_action(a)
+        sd = env.data.sensordata
+        adr = np.array([env._sens_obj[o.spec.name] for o in env.objects])
+        both = (sd[adr[:, 0]] > 0) & (sd[adr[:, 1]] > 0)
+        np.testing.assert_array_equal(both, env._finger_contacts()[0])
+        g1, g2 = env._contacts()
+        rt = bool(((robot[g1] & (g2 == table)) | (robot[g2] & (g1 == table))).any())
+        assert (sd[env._sens_table] > 0) == rt
+        pos = sd[adr[:, 2, None] + np.arange(3)]
+        np.testing.assert_array_equal(pos, env.data.xpos[[env._obj_body[o.spec.name] for o in env.objects]])
+        seen_both += both.any()
+    assert seen_both > 20  # the grasp was observed
+    env.close()
+
+
+def test_physics_model_holds_only_the_episode_objects():
+    """Each episode simulates a model with just its objects; the render model is posed like it."""
+    env = TabletopEnv()
+    for seed in (1, 2):
+        env.reset(seed=seed)
+        m = env.model
+        bodies = {m.body(b).name for b in range(m.nbody) if m.body(b).name.startswith("obj_")}
+        assert bodies == {"obj_" + o.spec.name.replace(" ", "_") for o in env.objects}
+        rd = env._sync_render_data()
+        mujoco.mj_forward(m, env.data)  # after mj_step xpos lags qpos by one step; the render poses from qpos
+        for o in env.objects:
+            b = "obj_" + o.spec.name.replace(" ", "_")
+            np.testing.assert_allclose(rd.body(b).xpos, env.data.body(b).xpos, atol=1e-12)
+        parked = [o for o in CATALOGUE if o.name not in {p.spec.name for p in env.objects}]
+        assert all(rd.body("obj_" + o.name.replace(" ", "_")).xpos[0] > 2.0 for o in parked)  # out of view
+    env.close()

@@ -8,8 +8,8 @@ Observation (``Dict``), the keys LeRobot's ``preprocess_observation`` understand
   qw, qx, qy, qz, present), slots in scene order, absent slots zero.
 
 Action: float32 (8,) in a ``Box``: 7 joint position targets [rad] within the Panda's limits and a
-gripper command in [0, 1]. The default control rate is 50 Hz (``control_dt`` = 0.02 s, 10 physics
-substeps of 2 ms): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
+gripper command in [0, 1]. The default control rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics
+substeps of 4 ms: ``physics_dt``): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
 (joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
 Within a control step the joint target moves linearly from the previous target to the new
 one (first-order hold) and the velocity reference is their difference over ``control_dt``, so
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import os
+from collections import OrderedDict
 from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on the CPU; set before importing mujoco
@@ -37,14 +38,12 @@ from gymnasium import spaces
 from envs.tabletop import tasks as T
 from envs.tabletop.catalogue import CATALOGUE, Category, ObjectSpec, body_name
 from envs.tabletop.scene import (
-    ALL_CONAFFINITY,
     ARM_JOINTS,
     FINGER_JOINTS,
     FINGER_OPEN,
-    PARK_X,
-    TABLE_HEIGHT,
-    WORLD_CONTYPE,
+    PHYSICS_TIMESTEP,
     build_spec,
+    event_sensor_names,
 )
 from reranker.errors import InvalidInputError, UnknownNameError
 
@@ -55,6 +54,8 @@ HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)  # [rad] the start pose: 
 WORKSPACE_X = (0.40, 0.68)  # [m] object centres are drawn here (all reachable, top-down)
 WORKSPACE_Y = (-0.26, 0.26)  # [m]
 CLEARANCE = 0.03  # [m] minimum gap between object footprints
+FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what mujoco.rollout starts from
+SCENE_MODEL_CACHE = 64  # compiled per-object-set physics models kept
 MAX_EPISODE_STEPS = 600  # 12 s at 50 Hz: the scripted expert's longest plan takes about 8 s
 STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within the room, unit quaternions)
 SETTLE_STEPS = 50  # physics steps after placing objects, so they rest before the first frame
@@ -76,7 +77,8 @@ class TabletopEnv(gym.Env):
                  control_dt: float = 0.02, image_size: tuple[int, int] = (224, 224),
                  render_size: tuple[int, int] = (240, 320), render_mode: str = "rgb_array",
                  template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
-                 objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS):
+                 objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
+                 physics_dt: float = PHYSICS_TIMESTEP):
         if task_family is not None and task_family not in T.FAMILIES:
             raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(T.FAMILIES)} or None (any)")
         lo, hi = n_objects
@@ -94,9 +96,20 @@ class TabletopEnv(gym.Env):
         self.render_size = tuple(render_size)
         self._catalogue = CATALOGUE if objects is None else tuple(o for o in CATALOGUE if o.name in objects)
 
-        spec = build_spec(image_size=self.image_size)
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
+        if not physics_dt > 0:
+            raise InvalidInputError(f"physics_dt must be > 0 s; got {physics_dt}")
+        self._spec_kwargs = dict(timestep=physics_dt, image_size=self.image_size)
+        # Rendering uses one model with every catalogue object (those not in the episode parked out of
+        # view); the physics runs on a model compiled per object set with just the episode's objects
+        # (``_use_objects``), since parked free bodies cost every step ~30% for nothing.
+        self._render_model = build_spec(**self._spec_kwargs).compile()
+        self._render_data = mujoco.MjData(self._render_model)
+        rm = self._render_model
+        self._render_robot_qadr = np.array([rm.joint(n).qposadr[0] for n in ARM_JOINTS + FINGER_JOINTS])
+        self._render_obj_qadr = {o.name: rm.joint(body_name(o) + "_free").qposadr[0] for o in CATALOGUE}
+        self._scene_models: OrderedDict[tuple[str, ...], mujoco.MjModel] = OrderedDict()
+        self._active: tuple[str, ...] | None = None
+        self._use_objects(tuple(o.name for o in CATALOGUE))
         self.physics_dt = self.model.opt.timestep
         self.n_substeps = int(round(control_dt / self.physics_dt))
         if self.n_substeps < 1 or abs(self.n_substeps * self.physics_dt - control_dt) > 1e-9:
@@ -104,25 +117,9 @@ class TabletopEnv(gym.Env):
                                     f"got {control_dt}")
         self.control_dt = self.n_substeps * self.physics_dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
-
         m = self.model
-        self._qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
-        self._dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINTS])
-        self._finger_qadr = np.array([m.joint(n).qposadr[0] for n in FINGER_JOINTS])
-        self._pos_act = np.array([m.actuator("act_" + n).id for n in ARM_JOINTS])
-        self._vel_act = np.array([m.actuator("vel_" + n).id for n in ARM_JOINTS])
-        self._grip_act = m.actuator("act_gripper").id
         self.joint_lower = m.jnt_range[[m.joint(n).id for n in ARM_JOINTS], 0].copy()
         self.joint_upper = m.jnt_range[[m.joint(n).id for n in ARM_JOINTS], 1].copy()
-        self._obj_joint = {o.name: self.data.joint(body_name(o) + "_free") for o in CATALOGUE}
-        self._obj_body = {o.name: m.body(body_name(o)).id for o in CATALOGUE}
-        self._obj_geoms = {o.name: np.flatnonzero(m.geom_bodyid == self._obj_body[o.name]) for o in CATALOGUE}
-        geom_body = m.geom_bodyid
-        robot_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith("panda")}
-        self._robot_geom = np.isin(geom_body, list(robot_bodies))
-        self._table_geom = m.geom("table").id
-        self._pad_geoms = {m.geom("panda_leftfinger_pad").id, m.geom("panda_rightfinger_pad").id}
-        self._finger_bodies = {m.body("panda_leftfinger").id, m.body("panda_rightfinger").id}
 
         self.action_space = spaces.Box(
             low=np.append(self.joint_lower, 0.0).astype(np.float32),
@@ -165,11 +162,11 @@ class TabletopEnv(gym.Env):
         return placed
 
     def _place(self) -> None:
+        self._use_objects(tuple(o.spec.name for o in self.objects))
         d = self.data
         mujoco.mj_resetData(self.model, d)
         d.qpos[self._qadr] = HOME_Q
         d.qpos[self._finger_qadr] = FINGER_OPEN
-        self._place_collisions(park=True)
         for o in self.objects:
             c, s = np.cos(o.init_yaw / 2), np.sin(o.init_yaw / 2)
             self._obj_joint[o.spec.name].qpos = [*o.init_pos, c, 0, 0, s]
@@ -181,21 +178,34 @@ class TabletopEnv(gym.Env):
         for o in self.objects:  # the resting pose after settling is the reference for "moved"
             o.init_pos = d.xpos[self._obj_body[o.spec.name]].copy()
 
-    def _place_collisions(self, park: bool = False) -> None:
-        """Enable gravity and collisions of this episode's objects; park the others (if ``park``)."""
-        active = {o.spec.name for o in self.objects}
-        m = self.model
-        for k, spec in enumerate(CATALOGUE):
-            # Parked objects float out of view with gravity compensated and collisions off, so they cost
-            # the solver nothing; active ones get their gravity and collisions back.
-            parked = spec.name not in active
-            b = self._obj_body[spec.name]
-            m.body_gravcomp[b] = 1.0 if parked else 0.0
-            geoms = self._obj_geoms[spec.name]
-            m.geom_contype[geoms] = 0 if parked else WORLD_CONTYPE
-            m.geom_conaffinity[geoms] = 0 if parked else ALL_CONAFFINITY
-            if parked and park:
-                self._obj_joint[spec.name].qpos = [PARK_X + 0.3 * k, 0.0, spec.half_height - TABLE_HEIGHT, 1, 0, 0, 0]
+    def _use_objects(self, names: tuple[str, ...]) -> None:
+        """Switch the physics to the model holding exactly the objects ``names`` (compiled on first use,
+        ~6 ms, and cached) with a fresh ``MjData``; every index into it is rebound."""
+        key = tuple(o.name for o in CATALOGUE if o.name in set(names))
+        if key == self._active:
+            return
+        m = self._scene_models.get(key)
+        if m is None:
+            m = self._scene_models[key] = build_spec(**self._spec_kwargs, objects=key).compile()
+            if len(self._scene_models) > SCENE_MODEL_CACHE:
+                self._scene_models.popitem(last=False)
+        self._scene_models.move_to_end(key)
+        self.model, self.data, self._active = m, mujoco.MjData(m), key
+        self._qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
+        self._dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINTS])
+        self._finger_qadr = np.array([m.joint(n).qposadr[0] for n in FINGER_JOINTS])
+        self._pos_act = np.array([m.actuator("act_" + n).id for n in ARM_JOINTS])
+        self._vel_act = np.array([m.actuator("vel_" + n).id for n in ARM_JOINTS])
+        self._grip_act = m.actuator("act_gripper").id
+        present = [o for o in CATALOGUE if o.name in key]
+        self._obj_joint = {o.name: self.data.joint(body_name(o) + "_free") for o in present}
+        self._obj_body = {o.name: m.body(body_name(o)).id for o in present}
+        self._obj_geoms = {o.name: np.flatnonzero(m.geom_bodyid == self._obj_body[o.name]) for o in present}
+        self._finger_bodies = {m.body("panda_leftfinger").id, m.body("panda_rightfinger").id}
+        # sensordata addresses of the tracked events (scene.py: _add_event_sensors)
+        self._sens_table = int(m.sensor_adr[m.sensor("robot_table").id])
+        self._sens_obj = {o.name: tuple(int(m.sensor_adr[m.sensor(n).id]) for n in event_sensor_names(o))
+                          for o in present}
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -232,8 +242,8 @@ class TabletopEnv(gym.Env):
     def apply_action(self, action) -> None:
         """Advance the physics by one control step under ``action``, without rendering an observation.
 
-        ``step`` is this plus the observation and ``info``; the executor calls this directly when it
-        needs no frame, since rendering costs more than the physics.
+        ``step`` is this plus the observation and ``info``; the executor calls ``apply_actions``, which
+        runs many control steps at once, when it needs no frame, since rendering costs more than the physics.
         """
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (8,) or not np.isfinite(action).all():
@@ -249,7 +259,44 @@ class TabletopEnv(gym.Env):
             mujoco.mj_step(self.model, self.data)
         self._q_cmd = q_target
         self._steps += 1
-        self._track(gripper)
+        self._track(self.data.sensordata[None], np.array([gripper]))
+        self._check_physics()
+
+    def apply_actions(self, actions) -> np.ndarray:
+        """Advance ``K`` control steps under ``actions`` (K, 8) in one ``mujoco.rollout`` call.
+
+        The same commands (first-order hold per substep), physics and tracked events as ``K`` calls of
+        ``apply_action``, bit for bit (tested), without Python in the physics loop. Returns the arm's
+        joint positions after each control step, (K, 7) [rad].
+        """
+        from mujoco import rollout
+
+        a = np.asarray(actions, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 8 or len(a) == 0 or not np.isfinite(a).all():
+            raise InvalidInputError(f"actions must be a non-empty (K, 8) array of finite floats (7 joint targets "
+                                    f"[rad], gripper in [0, 1]); got shape {a.shape}")
+        K, n, m, d = len(a), self.n_substeps, self.model, self.data
+        q_target = np.clip(a[:, :7], self.joint_lower, self.joint_upper)
+        gripper = np.clip(a[:, 7], 0.0, 1.0)
+        q_prev = np.vstack([self._q_cmd[None], q_target[:-1]])
+        ctrl = np.repeat(d.ctrl[None, None], K, axis=0).repeat(n, axis=1)  # (K, n, nu)
+        for k in range(n):  # the same arithmetic as apply_action, so the controls are identical
+            ctrl[:, k, self._pos_act] = q_prev + (k + 1) / n * (q_target - q_prev)
+        ctrl[:, :, self._vel_act] = ((q_target - q_prev) / self.control_dt)[:, None]
+        ctrl[:, :, self._grip_act] = (FINGER_OPEN * (1.0 - gripper))[:, None]
+        state0 = np.empty(mujoco.mj_stateSize(m, FULL_STATE))
+        mujoco.mj_getState(m, d, state0, FULL_STATE)
+        # rollout steps ``d`` itself (warm start included), so it ends in the state K apply_action calls reach
+        state, sensordata = rollout.rollout(m, d, state0[None], ctrl.reshape(1, K * n, -1),
+                                            initial_warmstart=d.qacc_warmstart[None].copy())
+        ends = np.arange(1, K + 1) * n - 1  # the last physics step of each control step
+        self._q_cmd = q_target[-1].copy()
+        self._steps += K
+        self._track(sensordata[0, ends], gripper)
+        self._check_physics()
+        return state[0, ends][:, 1 + self._qadr]
+
+    def _check_physics(self) -> None:
         if not np.isfinite(self.data.qpos).all():
             raise RuntimeError("MuJoCo state became non-finite; the simulation is unstable")
         if self.data.warning.number.any():
@@ -274,9 +321,21 @@ class TabletopEnv(gym.Env):
     def _render(self, camera: str, size: tuple[int, int]) -> np.ndarray:
         r = self._renderers.get(size)
         if r is None:
-            r = self._renderers[size] = mujoco.Renderer(self.model, size[0], size[1])
-        r.update_scene(self.data, camera=camera)
+            r = self._renderers[size] = mujoco.Renderer(self._render_model, size[0], size[1])
+        r.update_scene(self._sync_render_data(), camera=camera)
         return r.render()
+
+    def _sync_render_data(self) -> mujoco.MjData:
+        """The render model posed like the physics: robot joints and the episode's objects; the rest parked."""
+        rm, rd, d = self._render_model, self._render_data, self.data
+        rd.qpos[:] = rm.qpos0
+        rd.qpos[self._render_robot_qadr] = d.qpos[np.concatenate([self._qadr, self._finger_qadr])]
+        for name, joint in self._obj_joint.items():
+            a = self._render_obj_qadr[name]
+            rd.qpos[a: a + 7] = joint.qpos
+        mujoco.mj_kinematics(rm, rd)
+        mujoco.mj_camlight(rm, rd)
+        return rd
 
     def egocentric_image(self) -> np.ndarray:
         """The head camera's RGB image, uint8 (H, W, 3)."""
@@ -307,18 +366,21 @@ class TabletopEnv(gym.Env):
         X = self.current_task.target
         return bool(both[X]), bool(anyf[X])
 
-    def _track(self, gripper_cmd: float) -> None:
-        """Accumulate the predicates' events for every scene object as if it were the target (``tracker`` is
-        the task target's; the others serve hindsight relabelling, ``outcome_for``)."""
-        g1, g2 = self._contacts()
-        rt = bool(((self._robot_geom[g1] & (g2 == self._table_geom)) | (self._robot_geom[g2] & (g1 == self._table_geom))).any())
-        both, _ = self._finger_contacts()
-        z = self.data.xpos[[self._obj_body[o.spec.name] for o in self.objects], 2]
-        rise = z - np.array([o.init_pos[2] for o in self.objects])
+    def _track(self, sensordata: np.ndarray, gripper_cmd: np.ndarray) -> None:
+        """Accumulate the predicates' events for every scene object as if it were the target, from the
+        event sensors after each of ``len(sensordata)`` control steps (``tracker`` is the task target's;
+        the others serve hindsight relabelling, ``outcome_for``). The sensors read the contact list and
+        ``xpos`` of the step's last forward pass, as the predicates always have."""
+        adr = np.array([self._sens_obj[o.spec.name] for o in self.objects])  # (n_obj, 3): left, right, pos
+        robot_table = sensordata[:, self._sens_table] > 0
+        both = (sensordata[:, adr[:, 0]] > 0) & (sensordata[:, adr[:, 1]] > 0)  # (K, n_obj)
+        rise = sensordata[:, adr[:, 2] + 2] - np.array([o.init_pos[2] for o in self.objects])
         held = both & (rise > 0.01)
-        for k, tr in enumerate(self.object_trackers):
-            tr.update(robot_table_contact=rt, target_held=bool(held[k]), gripper_cmd=gripper_cmd,
-                      target_rise=float(rise[k]))
+        for j in range(len(sensordata)):
+            rt, g = bool(robot_table[j]), float(gripper_cmd[j])
+            for k, tr in enumerate(self.object_trackers):
+                tr.update(robot_table_contact=rt, target_held=bool(held[j, k]), gripper_cmd=g,
+                          target_rise=float(rise[j, k]))
 
     def _scene_state(self, target: int | None = None) -> T.SceneState:
         X = self.current_task.target if target is None else target
@@ -375,7 +437,7 @@ class TabletopEnv(gym.Env):
         self.objects = copy.deepcopy(saved["objects"])
         self.current_task = saved["task"]
         self.task = self.task_description = self.current_task.instruction
-        self._place_collisions()
+        self._use_objects(tuple(o.spec.name for o in self.objects))
         mujoco.mj_setState(self.model, self.data, saved["mj"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self._q_cmd = saved["q_cmd"].copy()

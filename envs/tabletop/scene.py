@@ -25,6 +25,7 @@ import numpy as np
 
 from envs.tabletop.catalogue import CATALOGUE, RECEPTACLE_WALL, ObjectSpec, Shape, body_name
 from reranker.assets import example_robot_data_dir, robot_file
+from reranker.errors import UnknownNameError
 
 PANDA_URDF = "panda_description/urdf/panda.urdf"
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -61,7 +62,10 @@ PAD_FRICTION = (1.5, 0.02, 0.002)  # sliding, torsional, rolling
 # Sliding friction 0.7 (plastic or wood on wood). At 1.0 a 4.4 cm block pushed at its centre height
 # is exactly at the tipping limit (push height / half-width = 1 / mu).
 OBJECT_FRICTION = (0.7, 0.01, 0.001)
-PHYSICS_TIMESTEP = 0.002  # [s]
+# [s] 4 ms, 5 substeps per 50 Hz control step. Against 2 ms on 400 executions of VLA-like candidates
+# (40 scenes x 4... benchmarks/results/physics_timestep.md) the labels agree on 97.8% (9 flips, 5 one way and
+# 4 the other, all borderline noisy or released plans) and the success rate is 53.8% vs 53.5%, at half the cost.
+PHYSICS_TIMESTEP = 0.004
 WALL_LIFT = 0.002  # [m] receptacle walls stop this far above the table, so only their floor touches it
 
 
@@ -117,8 +121,12 @@ def _add_object(spec: mujoco.MjSpec, obj: ObjectSpec, park_index: int) -> None:
 
 
 def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMESTEP,
-               image_size: tuple[int, int] = (224, 224)) -> mujoco.MjSpec:
-    """Return the ``MjSpec`` of the whole scene (robot, table, every catalogue object parked)."""
+               image_size: tuple[int, int] = (224, 224), objects: tuple[str, ...] | None = None) -> mujoco.MjSpec:
+    """Return the ``MjSpec`` of the scene: robot, table, and the catalogue objects named in ``objects``
+    (default: all), each parked on the floor out of view until the env places it.
+
+    The env compiles one model per episode with just that episode's objects (a step costs ~1.4x less
+    than with all 14 parked in it) and renders from a model with all of them."""
     spec = _panda_spec()
     spec.modelname = "tabletop_panda"
     spec.option.timestep = timestep
@@ -156,7 +164,7 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
         tip.friction = list(PAD_FRICTION)
         tip.condim = 6
         tip.priority = 1
-        tip.solref = [0.004, 1.0]
+        tip.solref = [max(0.004, 2 * timestep), 1.0]  # MuJoCo's safe minimum time constant is 2 steps
         tip.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
     spec.body(EE_BODY).add_site(name="tcp", size=[0.004, 0, 0], rgba=[1, 0, 0, 0])
 
@@ -181,7 +189,7 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
         tendon.wrap_joint(name, 0.5)
     spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=FINGER_JOINTS[0], name2=FINGER_JOINTS[1],
                       data=np.array([0, 1] + [0] * 10, dtype=float),
-                      solref=[0.005, 1.0])
+                      solref=[max(0.005, 2 * timestep), 1.0])
     g = spec.add_actuator(name="act_gripper", target="finger_split", trntype=mujoco.mjtTrn.mjTRN_TENDON)
     g.set_to_position(kp=gains.gripper_kp, kv=20.0)
     g.ctrlrange = [0.0, FINGER_OPEN]
@@ -212,9 +220,44 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
                   pos=list(HEAD_POS), xyaxes=list(_look_at_xyaxes(HEAD_POS, HEAD_TARGET)))
     wb.add_camera(name="overview", mode=mujoco.mjtCamLight.mjCAMLIGHT_FIXED, fovy=50,
                   pos=[1.45, -0.95, 0.85], xyaxes=list(_look_at_xyaxes((1.45, -0.95, 0.85), (0.35, 0.0, 0.1))))
-    for k, obj in enumerate(CATALOGUE):
+    included = [(k, obj) for k, obj in enumerate(CATALOGUE) if objects is None or obj.name in objects]
+    if objects is not None and len(included) != len(set(objects)):
+        unknown = sorted(set(objects) - {o.name for o in CATALOGUE})
+        raise UnknownNameError(f"unknown objects {unknown}; valid: {[o.name for o in CATALOGUE]}")
+    for k, obj in included:
         _add_object(spec, obj, k)
+    _add_event_sensors(spec, [obj for _, obj in included])
     return spec
+
+
+ROBOT_ROOT = "panda_link0"  # every robot body is in its subtree
+FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
+
+
+def event_sensor_names(obj: ObjectSpec) -> tuple[str, str, str]:
+    """Names of an object's sensors: contact with the left finger, with the right finger, its position."""
+    b = body_name(obj)
+    return b + "_touch_left", b + "_touch_right", b + "_pos"
+
+
+def _add_event_sensors(spec: mujoco.MjSpec, objects: list[ObjectSpec]) -> None:
+    """Sensors for what the success predicates track every control step, read from ``sensordata``.
+
+    They measure exactly what ``TabletopEnv._track`` reads from the contact list and ``xpos``:
+    ``robot_table`` counts contacts between the robot's subtree and the table, ``<body>_touch_left`` /
+    ``_touch_right`` contacts between an object and each finger, ``<body>_pos`` its position. With them
+    a whole joint trajectory runs inside ``mujoco.rollout`` and the events are recovered afterwards.
+    """
+    found = [1, 0, 1]  # data = "found" (the number of matching contacts), reduce = none, num = 1
+    spec.add_sensor(name="robot_table", type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_XBODY,
+                    objname=ROBOT_ROOT, reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="table", intprm=found)
+    for obj in objects:
+        left, right, pos = event_sensor_names(obj)
+        for name, finger in ((left, FINGER_BODIES[0]), (right, FINGER_BODIES[1])):
+            spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                            objname=body_name(obj), reftype=mujoco.mjtObj.mjOBJ_BODY, refname=finger, intprm=found)
+        spec.add_sensor(name=pos, type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                        objname=body_name(obj))
 
 
 HEAD_POS = (0.05, 0.55, 1.00)  # [m] in the base frame
