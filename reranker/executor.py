@@ -27,7 +27,7 @@ from enum import Enum
 import numpy as np
 
 from reranker.errors import InvalidInputError
-from reranker.ik import IKConfig, solve_path_ik
+from reranker.ik import IKConfig, batch_kinematics, solve_path_ik
 from reranker.robots import Robot, load_robot
 from reranker.timing import JointLimits, TimingResult, time_parameterize
 from reranker.trajectory import GRIPPER, validate_trajectory
@@ -205,29 +205,32 @@ class Executor:
             report.success, report.failure_reason = False, "infeasible"
             return report
         t0 = time.perf_counter()
-        err_q = err_p = 0.0
         n_settle = int(round(self.config.settle_time / self.config.control_dt))
         steps = len(plan.q) - 1
         limit = self.config.max_tracking_error_m
-        blocked = False
-        for k in range(1, len(plan.q) + n_settle):
-            kk = min(k, steps)
-            env.apply_action(np.append(plan.q[kk], plan.gripper[kk]))
-            if k <= steps:
-                q_meas = env.joint_positions()
-                err_q = max(err_q, float(np.abs(q_meas - plan.q[kk]).max()))
-                # Keep the SE3 objects alive: ``.translation`` is a view into them.
-                T_meas, T_cmd = self.robot.fk(q_meas), self.robot.fk(plan.q[kk])  # = MuJoCo's TCP to 1e-6 m
-                err_p = max(err_p, float(np.linalg.norm(T_meas.translation - T_cmd.translation)))
-                if limit is not None and err_p > limit:  # protective stop: hold where the arm is
-                    blocked = True
-                    report.message = (f"protective stop at sample {k}/{steps}: TCP {1e3 * err_p:.0f} mm from its "
-                                      f"command (limit {1e3 * limit:.0f} mm)")
-                    for _ in range(n_settle):
-                        env.apply_action(np.append(q_meas, plan.gripper[kk]))
-                    break
-            if record_every and k % record_every == 0:
-                report.frames.append(env.render())
+        # The plan's samples, then its last sample held while the scene settles.
+        actions = np.column_stack([plan.q, plan.gripper])[np.minimum(np.arange(1, steps + 1 + n_settle), steps)]
+        saved = env.save_state() if limit is not None else None
+        q_meas = self._run(env, actions, record_every, report)
+        # Tracking error at every sample of the plan (not the settle phase); TCPs by batched forward kinematics
+        # (equal to Pinocchio's and MuJoCo's to 1e-6 m).
+        q_cmd = plan.q[1:]
+        err_joint = np.abs(q_meas[:steps] - q_cmd).max(axis=1)
+        kin = batch_kinematics(self.robot)
+        tcp = kin.ee_transform(kin.transforms(np.vstack([q_meas[:steps], q_cmd])))[:, 3]  # (3, 2 steps)
+        err_tcp = np.linalg.norm(tcp[:, :steps] - tcp[:, steps:], axis=0)
+        over = np.flatnonzero(err_tcp > limit) if limit is not None else np.array([], dtype=int)
+        blocked = len(over) > 0
+        if blocked:  # protective stop at the first sample over the limit: replay up to it, then hold there
+            k = int(over[0])
+            report.message = (f"protective stop at sample {k + 1}/{steps}: TCP {1e3 * err_tcp[k]:.0f} mm from its "
+                              f"command (limit {1e3 * limit:.0f} mm)")
+            env.restore_state(saved)
+            report.frames.clear()
+            hold = np.tile(np.append(q_meas[k], actions[k, 7]), (n_settle, 1))
+            self._run(env, np.vstack([actions[: k + 1], hold]), record_every, report)
+            err_joint, err_tcp = err_joint[: k + 1], err_tcp[: k + 1]
+        err_q, err_p = float(err_joint.max(initial=0.0)), float(err_tcp.max(initial=0.0))
         report.timings["execution"] = time.perf_counter() - t0
         out = env.outcome()
         report.max_tracking_error, report.max_tracking_error_ee = err_q, err_p
@@ -235,3 +238,17 @@ class Executor:
         if blocked:
             report.success, report.failure_reason = False, "blocked"
         return report
+
+    @staticmethod
+    def _run(env, actions: np.ndarray, record_every: int, report: ExecutionReport) -> np.ndarray:
+        """Send ``actions`` (K, 8) to ``env`` (in chunks of ``record_every`` with a frame after each when
+        recording) and return the measured joint positions after every control step, (K, 7)."""
+        if not record_every:
+            return env.apply_actions(actions)
+        q = []
+        for i in range(0, len(actions), record_every):
+            chunk = actions[i: i + record_every]
+            q.append(env.apply_actions(chunk))
+            if len(chunk) == record_every:
+                report.frames.append(env.render())
+        return np.concatenate(q)

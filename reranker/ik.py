@@ -97,7 +97,7 @@ class PathIKResult:
         return int(bad[0]) if bad.size else None
 
 
-def _kinematics(robot: Robot) -> BatchKinematics:
+def batch_kinematics(robot: Robot) -> BatchKinematics:
     kin = getattr(robot, "_batch_kinematics", None)
     if kin is None:
         kin = BatchKinematics(robot.model, robot.ee_frame_id)
@@ -323,7 +323,7 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
     """``solve_batch_ik`` on arrays: ``X (N, T, 8)`` validated, ``q0 (N, nq)``."""
     N, T = X.shape[:2]
     nq = robot.nq
-    kin = _kinematics(robot)
+    kin = batch_kinematics(robot)
     lo, hi = robot.q_lower, robot.q_upper
     sink = _Sink(nq, N * T)
     R_des, p_des = targets_from_trajectories(X)  # (N, T, 3, 3), (N, T, 3)

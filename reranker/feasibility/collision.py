@@ -27,9 +27,9 @@ from reranker.robots import Robot
 
 
 def _shared_kinematics(robot: Robot) -> BatchKinematics:
-    from reranker.ik import _kinematics  # the IK's instance (one per robot)
+    from reranker.ik import batch_kinematics  # the IK's instance (one per robot)
 
-    return _kinematics(robot)
+    return batch_kinematics(robot)
 
 _EPS = 1e-12
 _BLOCK = 1024  # configurations per block of the coarse bounds
