@@ -121,3 +121,35 @@ def test_writer_rejects_existing_root_and_bad_image(tmp_path):
     with pytest.raises(InvalidInputError, match="uint8"):
         w.image_path(np.zeros((8, 8, 3), np.float32))
     Image  # noqa: B018 - PIL is a dependency of the writer
+
+
+def test_fast_episode_save_writes_what_lerobot_writes(tmp_path):
+    """The writer's Arrow fast path produces the same files as LeRobot's own episode save (the parquet
+    schemas differ only in ``datasets``' in-memory fingerprint)."""
+    import pyarrow.parquet as pq
+
+    from reranker.dataset.lerobot_io import PMAPWriter
+
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (16, 16, 3), dtype=np.uint8) for _ in range(3)]
+    episodes = [(images[k // 2], rng.normal(size=8), rng.normal(size=(int(rng.integers(5, 12)), 8)), k % 2,
+                 ("pick up the can", "put the block in the bowl")[k % 3 == 0]) for k in range(6)]
+    roots = {}
+    for fast in (False, True):
+        w = PMAPWriter(tmp_path / str(fast), "local/eq", image_size=(16, 16), fast=fast)
+        for k, (im, state, traj, label, text) in enumerate(episodes):
+            w.add(im, state, traj, label, text, {"k": k}, image_id=k // 2)
+        w.close()
+        roots[fast] = tmp_path / str(fast)
+    for f in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
+        a, b = pq.read_table(roots[False] / f), pq.read_table(roots[True] / f)
+        assert a.schema.equals(b.schema) and a.equals(b), f
+    for f in ("meta/info.json", "meta/stats.json"):
+        assert json.loads((roots[False] / f).read_text()) == json.loads((roots[True] / f).read_text()), f
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/eq", root=roots[True])
+    assert ds.num_episodes == 6 and len(ds) == sum(len(e[2]) for e in episodes)
+    first = ds[int(ds.meta.episodes["dataset_from_index"][3])]
+    assert int(first["label"]) == 1 and first["task"] == episodes[3][4]
+    np.testing.assert_allclose(first["action"].numpy(), episodes[3][2][0].astype(np.float32))

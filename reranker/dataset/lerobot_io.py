@@ -64,49 +64,110 @@ def _frame0_image_stats():
         lrd.compute_episode_stats = original
 
 
-def _embed_images_batched(dataset):
-    """``lerobot.datasets.utils.embed_images`` with one ``map`` call per episode instead of one per frame.
+class _EpisodeTable:
+    """What LeRobot's ``_save_episode_data`` uses of its per-episode ``datasets.Dataset``: the length and
+    ``with_format("arrow")[:]``, here an Arrow table built directly from the episode buffer."""
 
-    LeRobot 0.4.4 maps ``datasets.table.embed_table_storage`` row by row (``batched=False``), which
-    rebuilds the Arrow schema for every frame: ~60% of the write time of a PMAP episode. The function
-    works on a whole table, so batching the map gives the same embedded bytes.
-    """
-    from datasets.table import embed_table_storage
+    def __init__(self, table):
+        self.table = table
 
-    from datasets.fingerprint import generate_random_fingerprint
+    def __len__(self) -> int:
+        return self.table.num_rows
 
-    fmt = dataset.format
-    out = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=None,
-                                           new_fingerprint=generate_random_fingerprint())
-    return out.with_format(**fmt)
+    def with_format(self, *args, **kwargs) -> _EpisodeTable:
+        return self
+
+    def __getitem__(self, key):
+        return self.table
+
+
+class _ArrowEpisodes:
+    """Stands in for the ``datasets`` module inside ``lerobot.datasets.lerobot_dataset`` while PMAP episodes
+    are saved: ``Dataset.from_dict(buffer, features)`` becomes the Arrow table that ``datasets`` would build
+    and ``embed_images`` would embed (same schema, same values, images as PNG bytes + file name: tested
+    equal), without ``datasets``' per-frame encoding, which is most of the write time. Every other
+    attribute is the real module's."""
+
+    def __init__(self, real, cache_size: int = 64):
+        from types import SimpleNamespace
+
+        self._real, self._png, self._cache_size = real, {}, cache_size
+        self.Dataset = SimpleNamespace(from_dict=self._from_dict)
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+    def _bytes(self, path: str) -> bytes:
+        b = self._png.get(path)
+        if b is None:
+            b = self._png[path] = Path(path).read_bytes()
+            if len(self._png) > self._cache_size:  # the blank image stays: it is used in every episode
+                self._png.pop(next(k for k in self._png if k != path and not k.endswith("blank.png")))
+        return b
+
+    def _from_dict(self, mapping: dict, features=None, split=None) -> _EpisodeTable:
+        import datasets
+        import pyarrow as pa
+
+        schema = features.arrow_schema
+        columns = []
+        for name in schema.names:
+            ft, typ, v = features[name], schema.field(name).type, mapping[name]
+            if isinstance(ft, datasets.Image):
+                paths = [str(p) for p in v]
+                columns.append(pa.StructArray.from_arrays(
+                    [pa.array([self._bytes(p) for p in paths], pa.binary()),
+                     pa.array([Path(p).name for p in paths], pa.string())], fields=list(typ)))
+            elif pa.types.is_fixed_size_list(typ):
+                flat = np.asarray(np.stack(v), dtype=typ.value_type.to_pandas_dtype()).reshape(-1)
+                columns.append(pa.FixedSizeListArray.from_arrays(pa.array(flat), type=typ))
+            else:
+                columns.append(pa.array(np.asarray(v).reshape(len(v), -1)[:, 0].astype(typ.to_pandas_dtype())))
+        return _EpisodeTable(pa.Table.from_arrays(columns, schema=schema))
 
 
 @contextmanager
-def _fast_episode_save():
-    """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0, batched embedding,
-    and random fingerprints for the per-episode in-memory ``datasets.Dataset`` objects (hashing their
-    tables only serves ``datasets``' on-disk cache, which an in-memory episode never uses; ~1/3 of the
-    remaining write time)."""
-    import datasets.arrow_dataset as ad
+def _fast_episode_save(enabled: bool = True):
+    """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0, the episode table built
+    directly in Arrow (``_ArrowEpisodes``), and task indices looked up once per episode instead of once per
+    frame. Disabled, LeRobot's own path runs (with the frame-0 image statistics, which define the format)."""
     import lerobot.datasets.lerobot_dataset as lrd
-    from datasets.fingerprint import generate_random_fingerprint
 
-    original, original_fp = lrd.embed_images, ad.generate_fingerprint
-    lrd.embed_images = _embed_images_batched
-    ad.generate_fingerprint = lambda dataset: generate_random_fingerprint()
+    if not enabled:
+        with _frame0_image_stats():
+            yield
+        return
+    original_embed, original_datasets = lrd.embed_images, lrd.datasets
+    original_task_index = lrd.LeRobotDatasetMetadata.get_task_index
+
+    def task_index(meta, task):
+        cache = meta.__dict__.setdefault("_pmap_task_index", {})
+        if task not in cache:
+            i = original_task_index(meta, task)
+            if i is None:
+                return None
+            cache[task] = i
+        return cache[task]
+
+    lrd.embed_images = lambda dataset: dataset  # the table already holds the image bytes
+    lrd.datasets = _ArrowEpisodes(original_datasets)
+    lrd.LeRobotDatasetMetadata.get_task_index = task_index
     try:
         with _frame0_image_stats():
             yield
     finally:
-        lrd.embed_images, ad.generate_fingerprint = original, original_fp
+        lrd.embed_images, lrd.datasets = original_embed, original_datasets
+        lrd.LeRobotDatasetMetadata.get_task_index = original_task_index
 
 
 class PMAPWriter:
     """Write PMAP episodes to a new LeRobotDataset at ``root`` (which must not exist)."""
 
-    def __init__(self, root: str | Path, repo_id: str, *, fps: int = 10, image_size: tuple[int, int] = (224, 224)):
+    def __init__(self, root: str | Path, repo_id: str, *, fps: int = 10, image_size: tuple[int, int] = (224, 224),
+                 fast: bool = True):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+        self.fast = fast  # False: LeRobot's own episode save (the reference the fast path is tested against)
         self.root = Path(root)
         if self.root.exists():
             raise InvalidInputError(f"{self.root} exists; LeRobotDataset.create needs a new directory")
@@ -150,7 +211,7 @@ class PMAPWriter:
 
         datasets.disable_progress_bars()  # one "Map" bar per episode otherwise
         try:
-            with _fast_episode_save():
+            with _fast_episode_save(self.fast):
                 self.ds.save_episode(episode_data=buf)
         finally:
             datasets.enable_progress_bars()
