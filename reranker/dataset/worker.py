@@ -109,7 +109,7 @@ class SceneWorker:
         seed = scene_seed(cfg.base_seed, index)
         kind = SPLIT_KINDS[split]
         env = self.env(kind)
-        env.reset(seed=seed)
+        obs0, _ = env.reset(seed=seed)
         task = env.current_task
         rec = SceneRecord(index, seed, split)
         names = [o.spec.name for o in env.objects]
@@ -119,7 +119,7 @@ class SceneWorker:
             rec.status = REJECTED
             return rec
         t1 = time.perf_counter()
-        image = env.egocentric_image()
+        image = obs0["pixels"]  # the egocentric image of the reset state
         saved = env.save_state()
         obs = Observation.from_env(env, image)
         rng = np.random.default_rng([cfg.base_seed, index, 2])
@@ -147,7 +147,9 @@ class SceneWorker:
         for c, fr in zip(cands, reports, strict=True):
             env.restore_state(saved)
             te = time.perf_counter()
-            er = self.executor.execute(env, c.trajectory)
+            # A feasible plan runs the joint path the checker verified, as the pipeline executes it; an
+            # infeasible one is solved by the executor itself and labelled by what execution does.
+            er = self.executor.execute(env, c.trajectory, q_path=fr.q_path if fr.feasible else None)
             hindsight = []
             # refused (never moved) or stopped by the protective stop: the execution fails whatever the instruction
             refused = er.failure_reason in ("infeasible", "blocked")
