@@ -93,8 +93,8 @@ def main() -> None:
              "Median wall times [ms] over the repeats. *Decision* = feasibility + scoring + Ruckig timing of the winner "
              "(sampling excluded); with the scorer on a second thread, feasibility and scoring overlap, so the "
              "decision is less than their sum. Execution = simulating the winner in MuJoCo (no rendering), once.", "",
-             f"| N | T | sampling | feasibility | scoring | timing | decision (concurrent) | decision (serial) | "
-             f"execution | infeasible | winner succeeded |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| N | T | sampling | feasibility | scoring | timing | decision (concurrent) | decision (serial) | "
+             "execution | infeasible | winner succeeded |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for N, ts, tf, tsc, tt, tdc, tds, te, ok, ninf in rows:
         lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * tf:.1f} | {1e3 * tsc:.1f} | {1e3 * tt:.1f} | "
                      f"**{1e3 * tdc:.1f}** | {1e3 * tds:.1f} | {1e3 * te:.0f} | {ninf} | {ok} |")

@@ -62,9 +62,9 @@ PAD_FRICTION = (1.5, 0.02, 0.002)  # sliding, torsional, rolling
 # Sliding friction 0.7 (plastic or wood on wood). At 1.0 a 4.4 cm block pushed at its centre height
 # is exactly at the tipping limit (push height / half-width = 1 / mu).
 OBJECT_FRICTION = (0.7, 0.01, 0.001)
-# [s] 4 ms, 5 substeps per 50 Hz control step. Against 2 ms on 400 executions of VLA-like candidates
-# (40 scenes x 4... benchmarks/results/physics_timestep.md) the labels agree on 97.8% (9 flips, 5 one way and
-# 4 the other, all borderline noisy or released plans) and the success rate is 53.8% vs 53.5%, at half the cost.
+# [s] 4 ms, 5 substeps per 50 Hz control step. Against 2 ms, the same 400 VLA-like candidates (100 scenes)
+# get the same label 99.2% of the time (3 borderline noisy plans flip to success; success rate 62.5% vs
+# 61.8%) at 2/3 of the execution time (benchmarks/bench_physics_timestep.py, results/physics_timestep.md).
 PHYSICS_TIMESTEP = 0.004
 WALL_LIFT = 0.002  # [m] receptacle walls stop this far above the table, so only their floor touches it
 

@@ -113,6 +113,10 @@ def env_bench(args: argparse.Namespace) -> int:
     for _ in range(n_ctrl):
         env.apply_action(hold)
     ctrl = n_ctrl * env.control_dt / (time.perf_counter() - t)
+    env.reset(seed=0)
+    t = time.perf_counter()
+    env.apply_actions(np.tile(hold, (n_ctrl, 1)))
+    batch = n_ctrl * env.control_dt / (time.perf_counter() - t)
     # Executor: IK + Ruckig of 64-waypoint expert plans.
     executor, expert = Executor(), ScriptedExpert(spacing=0.02)
     ik_t, rk_t, Ts = [], [], []
@@ -132,8 +136,12 @@ def env_bench(args: argparse.Namespace) -> int:
         "| measurement | value |", "|---|---|",
         f"| egocentric frame 224x224 (head camera, shadows) | {1000 * ego:.1f} ms |",
         f"| overview frame 240x320 (render()) | {1000 * over:.1f} ms |",
-        f"| physics only (mj_step, 2 ms steps, 3-6 objects) | {phys:.0f} simulated s / wall s |",
-        f"| control steps (10 substeps + tracking, no rendering) | {ctrl:.0f} simulated s / wall s |",
+        f"| physics only (mj_step, {1e3 * env.physics_dt:g} ms steps, the episode's {len(env.objects)} objects) | "
+        f"{phys:.0f} simulated s / wall s |",
+        f"| control steps one by one (apply_action: {env.n_substeps} substeps + tracking, no rendering) | "
+        f"{ctrl:.0f} simulated s / wall s |",
+        f"| control steps batched (apply_actions: one mujoco.rollout call, as the executor runs plans) | "
+        f"{batch:.0f} simulated s / wall s |",
         f"| IK per 64-waypoint trajectory (median of {len(ik_t)}) | {1000 * np.median(ik_t):.1f} ms |",
         f"| Ruckig timing per 64-waypoint trajectory (median) | {1000 * np.median(rk_t):.1f} ms |",
         f"| IK + Ruckig per 64-waypoint trajectory (median) | {1000 * np.median(np.add(ik_t, rk_t)):.1f} ms |",

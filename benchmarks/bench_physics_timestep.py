@@ -1,0 +1,80 @@
+"""Physics timestep check: execute the same VLA-like candidates at two MuJoCo timesteps and compare the
+labels -> ``benchmarks/results/physics_timestep.md``.
+
+The env runs 5 substeps of 4 ms per 50 Hz control step (``envs/tabletop/scene.py: PHYSICS_TIMESTEP``); this
+script is the evidence that 4 ms gives the same outcomes as 2 ms: per scene, the same candidates (same
+seeds) are executed from the same reset in an env of each timestep, and the success labels compared.
+
+Run: ``.venv/bin/python benchmarks/bench_physics_timestep.py [--scenes 100] [--seed 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+
+def run(physics_dt: float, scenes: range, n: int) -> tuple[list[int], list[str], float]:
+    from envs.tabletop.env import TabletopEnv
+    from policies.candidates import Observation
+    from policies.vla_sampler import SamplerConfig, VLALikeSampler
+    from reranker.executor import Executor
+
+    env, ex, sampler = TabletopEnv(physics_dt=physics_dt), Executor("panda"), VLALikeSampler(SamplerConfig())
+    labels, families, t_exec = [], [], 0.0
+    for seed in scenes:
+        obs, _ = env.reset(seed=seed)
+        o = Observation.from_env(env, obs["pixels"])
+        saved = env.save_state()
+        for c in sampler.sample(o, n, np.random.default_rng([seed, 7])):
+            env.restore_state(saved)
+            t = time.perf_counter()
+            labels.append(int(ex.execute(env, c.trajectory).success))
+            t_exec += time.perf_counter() - t
+            families.append(c.family)
+    env.close()
+    return labels, families, t_exec / max(len(labels), 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=int, default=100)
+    ap.add_argument("--candidates", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0, help="first scene seed")
+    ap.add_argument("--timesteps", type=float, nargs=2, default=(0.002, 0.004), metavar=("REFERENCE", "USED"))
+    ap.add_argument("--out", default="benchmarks/results/physics_timestep.md")
+    args = ap.parse_args(argv)
+    scenes = range(args.seed, args.seed + args.scenes)
+    ref, used = args.timesteps
+    a, fam, t_a = run(ref, scenes, args.candidates)
+    b, _, t_b = run(used, scenes, args.candidates)
+    a, b = np.array(a), np.array(b)
+    flips = Counter((fam[i], f"{a[i]} -> {b[i]}") for i in np.flatnonzero(a != b))
+    lines = ["# Physics timestep: labels at two MuJoCo timesteps", "",
+             f"Command: `.venv/bin/python benchmarks/bench_physics_timestep.py --scenes {args.scenes} "
+             f"--candidates {args.candidates} --seed {args.seed}`",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+             f"load average {os.getloadavg()[0]:.1f} at the end", "",
+             f"{len(a)} executions of VLA-like candidates (default failure rates) in {args.scenes} scenes (seeds "
+             f"{scenes.start}-{scenes.stop - 1}), each from the same reset at both timesteps.", "",
+             "| timestep | success rate | execution time per candidate |", "|---|---|---|",
+             f"| {1e3 * ref:g} ms | {100 * a.mean():.1f}% | {1e3 * t_a:.0f} ms |",
+             f"| {1e3 * used:g} ms | {100 * b.mean():.1f}% | {1e3 * t_b:.0f} ms |", "",
+             f"Label agreement: **{100 * (a == b).mean():.1f}%** ({int((a != b).sum())} of {len(a)} differ: "
+             f"{int(((a == 0) & (b == 1)).sum())} fail -> succeed, {int(((a == 1) & (b == 0)).sum())} succeed -> fail).", ""]
+    if flips:
+        lines += ["| candidate family | change | count |", "|---|---|---|"]
+        lines += [f"| {f} | {c} | {k} |" for (f, c), k in sorted(flips.items())]
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
