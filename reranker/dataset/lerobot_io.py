@@ -35,6 +35,7 @@ STATE_KEY = "observation.state"
 ACTION_KEY = "action"
 LABEL_KEY = "label"
 EPISODES_FILE = "meta/pmap_episodes.jsonl"
+IMAGE_STATS_CACHE = 256  # frame-0 images whose statistics the fast writer keeps
 
 
 def features(image_size: tuple[int, int] = (224, 224)) -> dict:
@@ -48,14 +49,30 @@ def features(image_size: tuple[int, int] = (224, 224)) -> dict:
 
 
 @contextmanager
-def _frame0_image_stats():
+def _frame0_image_stats(memo: dict | None = None):
+    """LeRobot's episode statistics with images reduced to frame 0 (the PMAP format: the later frames are
+    black). With ``memo`` (frame-0 image path -> its statistics), an image shared by several episodes (the
+    candidates of one scene) is reduced once: the statistics of an image depend on its pixels only."""
     import lerobot.datasets.lerobot_dataset as lrd
 
     original = lrd.compute_episode_stats
 
     def stats(episode_data, feats, quantile_list=None):
-        slim = {k: (v[:1] if feats.get(k, {}).get("dtype") in ("image", "video") else v) for k, v in episode_data.items()}
-        return original(slim, feats, quantile_list)
+        images = [k for k in episode_data if feats.get(k, {}).get("dtype") in ("image", "video")]
+        slim = {k: (v[:1] if k in images else v) for k, v in episode_data.items()}
+        if memo is None:
+            return original(slim, feats, quantile_list)
+        key = tuple(str(slim[k][0]) for k in images)
+        cached = memo.get(key)
+        if cached is None:
+            out = original(slim, feats, quantile_list)
+            memo[key] = {k: out[k] for k in images}
+            if len(memo) > IMAGE_STATS_CACHE:
+                memo.pop(next(iter(memo)))
+            return out
+        rest = original({k: v for k, v in slim.items() if k not in images}, feats, quantile_list)
+        return {k: ({s: np.copy(v) for s, v in cached[k].items()} if k in images else rest[k])
+                for k in episode_data if k in images or k in rest}  # LeRobot's key order
 
     lrd.compute_episode_stats = stats
     try:
@@ -127,18 +144,21 @@ class _ArrowEpisodes:
 
 
 @contextmanager
-def _fast_episode_save(enabled: bool = True):
-    """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0, the episode table built
-    directly in Arrow (``_ArrowEpisodes``), and task indices looked up once per episode instead of once per
-    frame. Disabled, LeRobot's own path runs (with the frame-0 image statistics, which define the format)."""
+def _fast_episode_save(writer: PMAPWriter | None = None):
+    """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0 (the format); with a
+    ``writer`` also the fast path: the episode table built directly in Arrow (``_ArrowEpisodes``), task
+    indices looked up once per episode instead of once per frame, a scene image's statistics computed once,
+    and ``meta/info.json`` / ``meta/stats.json`` written when the writer closes instead of after every
+    episode. ``None``: LeRobot's own path (the reference the fast path is tested against)."""
     import lerobot.datasets.lerobot_dataset as lrd
 
-    if not enabled:
+    if writer is None:
         with _frame0_image_stats():
             yield
         return
-    original_embed, original_datasets = lrd.embed_images, lrd.datasets
-    original_task_index = lrd.LeRobotDatasetMetadata.get_task_index
+    originals = (lrd.embed_images, lrd.datasets, lrd.LeRobotDatasetMetadata.get_task_index, lrd.write_info,
+                 lrd.write_stats)
+    original_task_index = originals[2]
 
     def task_index(meta, task):
         cache = meta.__dict__.setdefault("_pmap_task_index", {})
@@ -150,14 +170,15 @@ def _fast_episode_save(enabled: bool = True):
         return cache[task]
 
     lrd.embed_images = lambda dataset: dataset  # the table already holds the image bytes
-    lrd.datasets = _ArrowEpisodes(original_datasets)
+    lrd.datasets = writer._arrow
     lrd.LeRobotDatasetMetadata.get_task_index = task_index
+    lrd.write_info = lrd.write_stats = lambda *args, **kwargs: None  # PMAPWriter.close writes both once
     try:
-        with _frame0_image_stats():
+        with _frame0_image_stats(writer._image_stats):
             yield
     finally:
-        lrd.embed_images, lrd.datasets = original_embed, original_datasets
-        lrd.LeRobotDatasetMetadata.get_task_index = original_task_index
+        (lrd.embed_images, lrd.datasets, lrd.LeRobotDatasetMetadata.get_task_index, lrd.write_info,
+         lrd.write_stats) = originals
 
 
 class PMAPWriter:
@@ -165,9 +186,11 @@ class PMAPWriter:
 
     def __init__(self, root: str | Path, repo_id: str, *, fps: int = 10, image_size: tuple[int, int] = (224, 224),
                  fast: bool = True):
+        import datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.fast = fast  # False: LeRobot's own episode save (the reference the fast path is tested against)
+        self._arrow, self._image_stats = _ArrowEpisodes(datasets), {}
         self.root = Path(root)
         if self.root.exists():
             raise InvalidInputError(f"{self.root} exists; LeRobotDataset.create needs a new directory")
@@ -211,14 +234,20 @@ class PMAPWriter:
 
         datasets.disable_progress_bars()  # one "Map" bar per episode otherwise
         try:
-            with _fast_episode_save(self.fast):
+            with _fast_episode_save(self if self.fast else None):
                 self.ds.save_episode(episode_data=buf)
         finally:
             datasets.enable_progress_bars()
         self.meta.append({"episode_index": len(self.meta), **meta})
 
     def close(self, card: str | None = None) -> None:
+        from lerobot.datasets.utils import write_info, write_stats
+
         self.ds.finalize()
+        if self.fast:  # deferred by the fast episode save
+            write_info(self.ds.meta.info, self.root)
+            if self.ds.meta.stats is not None:
+                write_stats(self.ds.meta.stats, self.root)
         with (self.root / EPISODES_FILE).open("w") as f:
             for m in self.meta:
                 f.write(json.dumps(m, default=_json_default) + "\n")
