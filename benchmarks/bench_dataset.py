@@ -21,14 +21,11 @@ from reranker.dataset.lerobot_io import read_episode_meta
 from reranker.dataset.stats import figures, markdown
 
 
-def timed(cfg: DatasetConfig, out: Path) -> tuple[float, float, dict]:
+def timed(cfg: DatasetConfig, out: Path) -> tuple[float, dict]:
+    """Wall time of a whole run: simulation, selection and writing (which overlaps the simulation)."""
     t0 = time.perf_counter()
-    s = generate(cfg, out, write=False, progress=False)
-    t1 = time.perf_counter()
-    from reranker.dataset.lerobot_io import write_splits
-
-    write_splits(cfg, s["selector"].samples, out, progress=False)
-    return t1 - t0, time.perf_counter() - t1, s
+    s = generate(cfg, out, write=True, progress=False)
+    return time.perf_counter() - t0, s
 
 
 def main(argv=None) -> int:
@@ -44,27 +41,27 @@ def main(argv=None) -> int:
         shutil.rmtree(tmp / d, ignore_errors=True)
     rows = []
     if True:
-        sim, wr, s = timed(cfg, tmp / "local")
+        wall, s = timed(cfg, tmp / "local")
         n = sum(s["samples"].values())
-        rows.append(("local processes", cfg.workers, n, s["simulated"], sim, wr))
+        rows.append(("local processes", cfg.workers, n, s["simulated"], wall))
         eps = [m for split in cfg.splits for m in read_episode_meta(tmp / "local" / split)]
         fig = figures(eps)
         if args.ray_size:
             rcfg = cfg.replace(backend="ray", sizes={"train": args.ray_size})
-            sim_r, wr_r, s_r = timed(rcfg, tmp / "ray")
-            rows.append(("ray (local cluster)", rcfg.workers, sum(s_r["samples"].values()), s_r["simulated"], sim_r, wr_r))
+            wall_r, s_r = timed(rcfg, tmp / "ray")
+            rows.append(("ray (local cluster)", rcfg.workers, sum(s_r["samples"].values()), s_r["simulated"], wall_r))
     shutil.rmtree(tmp, ignore_errors=True)
     lines = ["# Dataset generation", "",
              f"Command: `.venv/bin/python benchmarks/bench_dataset.py --config {args.config} --ray-size {args.ray_size}`",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared with other jobs: "
              f"load average {os.getloadavg()[0]:.1f} at the end), Python {sys.version.split()[0]}", "",
-             f"{cfg.candidates_per_scene} candidates per scene, every candidate executed.", "",
-             "| backend | workers | samples | scenes simulated | simulate [s] | write [s] | samples/s (simulate) | samples/s (total) |",
-             "|---|---|---|---|---|---|---|---|"]
-    for name, w, n, sc, sim, wr in rows:
-        lines.append(f"| {name} | {w} | {n} | {sc} | {sim:.1f} | {wr:.1f} | {n / sim:.2f} | {n / (sim + wr):.2f} |")
+             f"{cfg.candidates_per_scene} candidates per scene, every candidate executed; wall time of the whole "
+             "run (workers' start, simulation, and the LeRobotDataset writing, which overlaps the simulation).", "",
+             "| backend | workers | samples | scenes simulated | wall [s] | samples/s |", "|---|---|---|---|---|---|"]
+    for name, w, n, sc, wall in rows:
+        lines.append(f"| {name} | {w} | {n} | {sc} | {wall:.1f} | {n / wall:.2f} |")
     full = sum(DatasetConfig().sizes.values())
-    rate = rows[0][2] / (rows[0][4] + rows[0][5])
+    rate = rows[0][2] / rows[0][4]
     lines += ["", f"Default size ({full} samples) at the local rate: {full / rate / 60:.0f} min "
               f"(goal: 20 min).", "", markdown(fig, title=f"Figures of the {args.config} run")]
     Path(args.out).write_text("\n".join(lines) + "\n")

@@ -10,7 +10,9 @@
 3. ``select`` walks scenes in index order and takes candidates while their split's label-1 /
    label-0 quota has room: the result depends on the records only, hence resumed, parallel and
    serial runs with the same config give the same dataset.
-4. ``write_splits`` (``lerobot_io``) writes one LeRobotDataset per split.
+4. ``SplitWriters`` (``lerobot_io``) writes one LeRobotDataset per split. Selected samples are final, so
+   they are written while the next round simulates (the writer runs in this process between the
+   workers' results): writing costs no extra wall time when the cores are busy with simulation anyway.
 """
 
 from __future__ import annotations
@@ -219,6 +221,16 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     done: dict[int, SceneRecord] = {}
     cursor = 0
     simulated = 0
+    writers, pending = None, []  # samples selected but not written yet: (split, rec, k, j)
+    if write:
+        from reranker.dataset.lerobot_io import SplitWriters
+
+        writers = SplitWriters(config, out, progress=False)
+
+    def drain() -> None:
+        while pending:
+            writers.add(*pending.pop(0))
+
     with _Backend(config) as be:
         while not sel.done:
             batch = []
@@ -232,26 +244,28 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
             def on_done(rec: SceneRecord) -> None:
                 cache.save(rec)
                 done[rec.index] = rec
+                if writers is not None:  # write the previous round's samples while the workers simulate
+                    drain()
 
             run_scenes(config, todo, on_done, pool=be.pool, serial_worker=be.serial)
             simulated += len(todo)
             if stop:  # interrupted on purpose: the finished scenes are cached, a later call resumes
                 bar.close()
                 return {"complete": False, "simulated": simulated}
-            before = sum(len(v) for v in sel.samples.values())
+            before = {s: len(v) for s, v in sel.samples.items()}
             for i in batch:  # in index order, whatever order they finished in
                 sel.add(done.pop(i) if i in done else cache.load(i))
                 if sel.done:
                     break
-            bar.update(sum(len(v) for v in sel.samples.values()) - before)
+            pending.extend((s, *t) for s in sel.samples for t in sel.samples[s][before[s]:])
+            bar.update(sum(len(v) for v in sel.samples.values()) - sum(before.values()))
             cursor = batch[-1] + 1
     bar.close()
     summary = {"complete": True, "simulated": simulated, "scenes_used": cursor,
                "samples": {s: len(v) for s, v in sel.samples.items()}}
-    if write:
-        from reranker.dataset.lerobot_io import write_splits
-
-        write_splits(config, sel.samples, out)
+    if writers is not None:
+        drain()
+        writers.close()
     summary["selector"] = sel
     return summary
 

@@ -287,27 +287,56 @@ def episode_meta(rec, k: int, j: int | None = None) -> dict:
     }
 
 
+class SplitWriters:
+    """One ``PMAPWriter`` per split under ``<out>/<split>``, fed sample by sample (``add``), so a generation
+    run can write while its workers simulate; ``close`` writes the dataset cards. A split directory left by
+    an interrupted run is replaced."""
+
+    def __init__(self, config, out: str | Path, *, progress: bool = True):
+        self.config, self.out, self.progress = config, Path(out), progress
+        self.writers: dict[str, PMAPWriter] = {}
+        self.bar = None
+
+    def add(self, split: str, rec, k: int, j: int | None) -> None:
+        w = self.writers.get(split)
+        if w is None:
+            root = self.out / split
+            if root.exists():
+                shutil.rmtree(root)  # a half-written split from an interrupted run
+            w = self.writers[split] = PMAPWriter(root, f"{self.config.repo_id_prefix}-{split}", fps=self.config.fps)
+        meta = episode_meta(rec, k, j)
+        w.add(rec.image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
+              image_id=rec.index)
+        if self.progress:
+            if self.bar is None:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=sum(self.config.sizes.values()), desc="written", unit="ep")
+            self.bar.update(1)
+
+    def close(self) -> dict[str, Path]:
+        from reranker.dataset.card import dataset_card
+
+        roots = {}
+        for split in self.config.splits:
+            w = self.writers.get(split)
+            if w is None:
+                continue
+            w.close(dataset_card(self.config, split, w.meta))
+            roots[split] = w.root
+        if self.bar is not None:
+            self.bar.close()
+        (self.out / "README.md").write_text(dataset_card(self.config, None, [m for s in roots for m in _read_meta(roots[s])]))
+        return roots
+
+
 def write_splits(config, samples: dict[str, list], out: str | Path, *, progress: bool = True) -> dict[str, Path]:
-    """Write each split's selected ``(SceneRecord, candidate index)`` pairs to ``<out>/<split>``."""
-    from tqdm import tqdm
-
-    from reranker.dataset.card import dataset_card
-
-    out = Path(out)
-    roots = {}
-    for split, pairs in samples.items():
-        root = out / split
-        if root.exists():
-            shutil.rmtree(root)  # a half-written split from an interrupted run
-        w = PMAPWriter(root, f"{config.repo_id_prefix}-{split}", fps=config.fps)
-        for rec, k, j in tqdm(pairs, desc=f"write {split}", disable=not progress, unit="ep"):
-            meta = episode_meta(rec, k, j)
-            w.add(rec.image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
-                  image_id=rec.index)
-        w.close(dataset_card(config, split, w.meta))
-        roots[split] = root
-    (out / "README.md").write_text(dataset_card(config, None, [m for s in samples for m in _read_meta(out / s)]))
-    return roots
+    """Write each split's selected ``(SceneRecord, candidate index, hindsight index)`` samples to ``<out>/<split>``."""
+    writers = SplitWriters(config, out, progress=progress)
+    for split, triples in samples.items():
+        for rec, k, j in triples:
+            writers.add(split, rec, k, j)
+    return writers.close()
 
 
 def _read_meta(root: Path) -> list[dict]:
