@@ -193,3 +193,24 @@ def test_bad_input(checker, panda):
         FeasibilityChecker("kuka")
     with pytest.raises(InvalidInputError, match="collision_horizon_m"):
         FeasibilityConfig(collision_horizon_m=0.001)
+
+
+def test_batched_scene_distances_equal_coal(panda):
+    """``exact_scene_batch`` (separating box face, certified in numpy) equals coal's distance, pair by pair,
+    on random configurations (over, beside and through the table) and with a rotated box obstacle."""
+    from scipy.spatial.transform import Rotation
+
+    from reranker.feasibility.collision import CollisionModel
+
+    rot = pin.SE3(Rotation.from_euler("xyz", [0.3, -0.2, 0.7]).as_matrix(), np.array([0.45, 0.2, 0.35]))
+    for scene in (StaticScene.table(), StaticScene.table().with_obstacle("box", coal.Box(0.2, 0.1, 0.3), rot)):
+        cm = CollisionModel(panda, scene)
+        rng = np.random.default_rng(0)
+        Q = rng.uniform(panda.model.lowerPositionLimit, panda.model.upperPositionLimit, (400, panda.nq)).T
+        F = cm.kin.transforms(Q, batch_last=True)
+        pairs = np.repeat(np.arange(len(cm.scene_pairs)), Q.shape[1])
+        cols = np.tile(np.arange(Q.shape[1]), len(cm.scene_pairs))
+        got = cm.exact_scene_batch(pairs, cols, F)
+        want = np.array([cm.exact_scene_at(int(p), F, int(b)) for p, b in zip(pairs, cols, strict=True)])
+        assert (want < 0).any() and (want > 0.3).any()  # penetrating and far configurations both present
+        np.testing.assert_allclose(got, want, atol=1e-5)

@@ -180,8 +180,9 @@ class FeasibilityChecker:
         lb_self, lb_scene = cm.lower_bounds_from(F, horizon, body)  # (P, B), (S, B)
         for p, b in zip(*np.nonzero(lb_self < horizon), strict=True):
             lb_self[p, b] = cm.exact_self_at(p, F, b)
-        for s, b in zip(*np.nonzero(lb_scene < horizon), strict=True):
-            lb_scene[s, b] = cm.exact_scene_at(s, F, b)
+        near_s, near_b = np.nonzero(lb_scene < horizon)
+        if near_s.size:
+            lb_scene[near_s, near_b] = cm.exact_scene_batch(near_s, near_b, F)
         return lb_self, lb_scene
 
     def _swept(self, paths: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray, note, body=None,

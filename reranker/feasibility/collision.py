@@ -181,6 +181,9 @@ class CollisionModel:
         self._init_boxes()
         self._init_motion_radii()
         self._init_pairs()
+        self.hulls = [_vertices(shape) for shape in self.shapes]  # (M_g, 3) in the shape frame
+        self._exact_hull = np.array([isinstance(sh, (coal.Box, coal.Convex)) for sh in self.shapes])
+        self._box_obstacle = np.array([isinstance(o.geometry, coal.Box) for o in scene.obstacles], dtype=bool)
         self.req, self.res = coal.DistanceRequest(), coal.DistanceResult()
         self.obstacle_tf = [coal.Transform3s(o.T_base_obstacle.rotation, o.T_base_obstacle.translation)
                             for o in scene.obstacles]
@@ -197,6 +200,12 @@ class CollisionModel:
             normals.append(n)
             offsets.append(c)
         self.box_n = np.array(normals).reshape(-1, 6, 3)
+        # (rotation, translation, lo, hi) of each obstacle's box in its own frame, for exact_scene_batch
+        self._box_frames = []
+        for o in self.scene.obstacles:
+            lo, hi = np.asarray(o.geometry.aabb_local.min_), np.asarray(o.geometry.aabb_local.max_)
+            self._box_frames.append((np.asarray(o.T_base_obstacle.rotation), np.asarray(o.T_base_obstacle.translation),
+                                     lo, hi))
         self.box_c = np.array(offsets).reshape(-1, 6)
 
     def _init_motion_radii(self) -> None:
@@ -363,6 +372,46 @@ class CollisionModel:
         """``exact_scene`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
         g, o = self.scene_pairs[pair]
         return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+
+    def exact_scene_batch(self, pairs: np.ndarray, cols: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """``exact_scene_at`` for many ``(pair, column)`` entries at once, ``(K,)`` [m].
+
+        A robot geometry is a convex polytope (a hull or a box) and the obstacle a box: the box face whose
+        plane separates them best gives ``d = max_f min_v sd_f(v)``, a lower bound on the distance (the box
+        lies behind every face plane), and the distance itself when the vertex attaining it projects inside
+        that face (then that projection is a point of the box at distance ``d``). Every entry certified
+        this way (a hand above the table top) is computed in numpy; the others (penetration, closest
+        feature an edge or corner, another obstacle shape) go to coal one by one.
+        """
+        pairs, cols = np.asarray(pairs, dtype=int), np.asarray(cols, dtype=int)
+        out = np.full(len(pairs), np.nan)
+        g_all, o_all = self.scene_pairs[pairs, 0], self.scene_pairs[pairs, 1]
+        usable = self._exact_hull[g_all] & self._box_obstacle[o_all]
+        for g, o in {(int(a), int(b)) for a, b in zip(g_all[usable], o_all[usable], strict=True)}:
+            R_al, p_al = self.local[g]
+            Ro, po, lo, hi = self._box_frames[o]
+            V = self.hulls[g]  # (M, 3)
+            todo = np.flatnonzero(usable & (g_all == g) & (o_all == o))
+            for sel in np.array_split(todo, int(np.ceil(len(todo) / 1024))):
+                M = F[self.joints[g]][..., cols[sel]].transpose(2, 0, 1)  # (k, 3, 4) aligned joint frames
+                A = Ro.T @ M[:, :, :3] @ R_al  # (k, 3, 3) shape rotation in the box frame
+                t = (M[:, :, :3] @ p_al + M[:, :, 3] - po) @ Ro  # (k, 3) shape origin in the box frame
+                P = np.matmul(V, A.transpose(0, 2, 1)) + t[:, None]  # (k, M, 3) vertices in the box frame
+                i_min, i_max = P.argmin(axis=1), P.argmax(axis=1)  # (k, 3)
+                ar = np.arange(len(sel))[:, None]
+                p_min, p_max = P[ar, i_min, np.arange(3)], P[ar, i_max, np.arange(3)]  # (k, 3)
+                d_face = np.concatenate([p_min - hi, lo - p_max], axis=1)  # (k, 6): faces +x +y +z -x -y -z
+                f = d_face.argmax(axis=1)
+                d = d_face[ar[:, 0], f]
+                v = np.where(f < 3, i_min[ar[:, 0], f % 3], i_max[ar[:, 0], f % 3])
+                x = P[ar[:, 0], v]  # (k, 3) the vertex attaining d
+                within = (x >= lo - 1e-12) & (x <= hi + 1e-12)
+                within[ar[:, 0], f % 3] = True  # only the face's own plane coordinates must be inside
+                ok = (d > 0.0) & within.all(axis=1)
+                out[sel[ok]] = d[ok]
+        for i in np.flatnonzero(np.isnan(out)):
+            out[i] = self.exact_scene_at(int(pairs[i]), F, int(cols[i]))
+        return out
 
     def _tf_at(self, g: int, F: np.ndarray, b: int) -> coal.Transform3s:
         M = F[self.joints[g], :, :, b]  # (3, 4) aligned joint frame
