@@ -126,3 +126,17 @@ def test_hindsight_relabels_share_the_execution_and_keep_the_balance(tmp_path):
         s = ds[i]
         assert s.label == labels[i] and s.metadata["hindsight"] == str(j is not None)
         assert s.instruction == (r.instruction if j is None else r.candidates[k].hindsight[j]["instruction"])
+
+
+def test_round_size_shrinks_near_the_end():
+    """Full rounds while much is missing, about a quarter scene per missing sample near the end, and never
+    fewer than two scenes per worker."""
+    from reranker.dataset.generate import Selector, round_size
+
+    cfg = DatasetConfig(sizes={"train": 1000, "val": 100}, batch_scenes=64, workers=2)
+    sel = Selector(cfg)
+    assert round_size(cfg, sel) == 64
+    sel.want = {"train": [10, 0], "val": [0, 30]}
+    assert round_size(cfg, sel) == 10  # 40 missing samples / 4 per scene
+    sel.want = {"train": [1, 0], "val": [0, 0]}
+    assert round_size(cfg, sel) == 4  # two per worker

@@ -201,6 +201,18 @@ def hindsight_order(config: DatasetConfig, rec: SceneRecord, k: int) -> list[int
     return sorted(pos + neg, key=perm.index)
 
 
+SAMPLES_PER_SCENE = 4  # a generous guess of the samples one scene adds while its split needs both classes
+
+
+def round_size(config: DatasetConfig, selector: Selector) -> int:
+    """Scenes in the next round: ``batch_scenes``, fewer near the end, so that the last rounds do not simulate
+    a full batch for a handful of missing samples (at least two per worker, to keep the workers busy).
+    The dataset does not depend on it (``select`` walks scenes in index order)."""
+    remaining = sum(max(n, 0) for s in selector.want for n in selector.want[s])
+    return int(np.clip(np.ceil(remaining / SAMPLES_PER_SCENE), min(2 * config.workers, config.batch_scenes),
+                       config.batch_scenes))
+
+
 def iter_needed(config: DatasetConfig, selector: Selector, start: int) -> Iterator[int]:
     for i in range(start, MAX_SCENES):
         if selector.needs(scene_split(config, i)):
@@ -234,7 +246,7 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     with _Backend(config) as be:
         while not sel.done:
             batch = []
-            for i in _take(iter_needed(config, sel, cursor), config.batch_scenes):
+            for i in _take(iter_needed(config, sel, cursor), round_size(config, sel)):
                 batch.append(i)
             todo = [i for i in batch if not cache.has(i)]
             stop = max_scenes is not None and len(todo) > max_scenes - simulated
