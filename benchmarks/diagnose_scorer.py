@@ -2,7 +2,7 @@
 p(aligned) per candidate family, within-scene ranking, and (with ``model.grounding``) the pointing error.
 
     .venv/bin/python benchmarks/diagnose_scorer.py [--checkpoint reranker/checkpoints/default]
-        [--data data/pmap_sim_hs --split val --seed 0]
+        [--data data/pmap_sim --split val --seed 0]
 
 A scorer that ignores the image keeps its accuracy when the images are shuffled; one that reads the
 instruction loses accuracy when the instructions are.
@@ -23,7 +23,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default="reranker/checkpoints/default")
-    ap.add_argument("--data", default="data/pmap_sim_hs")
+    ap.add_argument("--data", default="data/pmap_sim")
     ap.add_argument("--split", default="val")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
