@@ -39,6 +39,7 @@ from envs.tabletop import tasks as T
 from envs.tabletop.catalogue import CATALOGUE, Category, ObjectSpec, body_name
 from envs.tabletop.scene import (
     ARM_JOINTS,
+    FINGER_BODIES,
     FINGER_JOINTS,
     FINGER_OPEN,
     PHYSICS_TIMESTEP,
@@ -192,7 +193,6 @@ class TabletopEnv(gym.Env):
         self._scene_models.move_to_end(key)
         self.model, self.data, self._active = m, mujoco.MjData(m), key
         self._qadr = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
-        self._dadr = np.array([m.joint(n).dofadr[0] for n in ARM_JOINTS])
         self._finger_qadr = np.array([m.joint(n).qposadr[0] for n in FINGER_JOINTS])
         self._pos_act = np.array([m.actuator("act_" + n).id for n in ARM_JOINTS])
         self._vel_act = np.array([m.actuator("vel_" + n).id for n in ARM_JOINTS])
@@ -200,8 +200,7 @@ class TabletopEnv(gym.Env):
         present = [o for o in CATALOGUE if o.name in key]
         self._obj_joint = {o.name: self.data.joint(body_name(o) + "_free") for o in present}
         self._obj_body = {o.name: m.body(body_name(o)).id for o in present}
-        self._obj_geoms = {o.name: np.flatnonzero(m.geom_bodyid == self._obj_body[o.name]) for o in present}
-        self._finger_bodies = {m.body("panda_leftfinger").id, m.body("panda_rightfinger").id}
+        self._finger_bodies = {m.body(b).id for b in FINGER_BODIES}
         # sensordata addresses of the tracked events (scene.py: _add_event_sensors)
         self._sens_table = int(m.sensor_adr[m.sensor("robot_table").id])
         self._sens_obj = {o.name: tuple(int(m.sensor_adr[m.sensor(n).id]) for n in event_sensor_names(o))
@@ -359,12 +358,6 @@ class TabletopEnv(gym.Env):
             n = len(self._finger_bodies & other)
             both[k], anyf[k] = n == 2, n > 0
         return both, anyf
-
-    def _target_contacts(self) -> tuple[bool, bool]:
-        """(touches both fingers, touches any finger) for the task's target object."""
-        both, anyf = self._finger_contacts()
-        X = self.current_task.target
-        return bool(both[X]), bool(anyf[X])
 
     def _track(self, sensordata: np.ndarray, gripper_cmd: np.ndarray) -> None:
         """Accumulate the predicates' events for every scene object as if it were the target, from the

@@ -240,8 +240,9 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
         writers = SplitWriters(config, out, progress=False)
 
     def drain() -> None:
-        while pending:
-            writers.add(*pending.pop(0))
+        for sample in pending:
+            writers.add(*sample)
+        pending.clear()
 
     with _Backend(config) as be:
         while not sel.done:

@@ -106,20 +106,23 @@ class _ArrowEpisodes:
     attribute is the real module's."""
 
     def __init__(self, real, cache_size: int = 64):
+        from collections import OrderedDict
         from types import SimpleNamespace
 
-        self._real, self._png, self._cache_size = real, {}, cache_size
+        self._real, self._png, self._cache_size = real, OrderedDict(), cache_size
         self.Dataset = SimpleNamespace(from_dict=self._from_dict)
 
     def __getattr__(self, name):
         return getattr(self._real, name)
 
     def _bytes(self, path: str) -> bytes:
+        """The file's bytes, from a least-recently-used cache (the blank frame is used by every episode)."""
         b = self._png.get(path)
         if b is None:
             b = self._png[path] = Path(path).read_bytes()
-            if len(self._png) > self._cache_size:  # the blank image stays: it is used in every episode
-                self._png.pop(next(k for k in self._png if k != path and not k.endswith("blank.png")))
+            if len(self._png) > self._cache_size:
+                self._png.popitem(last=False)
+        self._png.move_to_end(path)
         return b
 
     def _from_dict(self, mapping: dict, features=None, split=None) -> _EpisodeTable:

@@ -189,23 +189,18 @@ class CollisionModel:
                             for o in scene.obstacles]
 
     def _init_boxes(self) -> None:
-        """Face planes ``n . x <= c`` of each obstacle's bounding box: normals (O, 6, 3), offsets (O, 6)."""
-        normals, offsets = [], []
+        """Each obstacle's bounding box: ``_box_frames`` (rotation, translation, lo, hi) in its own frame
+        (``exact_scene_batch``), and its face planes ``n . x <= c`` in the base frame: normals ``box_n``
+        (O, 6, 3), offsets ``box_c`` (O, 6)."""
+        self._box_frames, normals, offsets = [], [], []
         for o in self.scene.obstacles:
             o.geometry.computeLocalAABB()
             lo, hi = np.asarray(o.geometry.aabb_local.min_), np.asarray(o.geometry.aabb_local.max_)
-            R, p = o.T_base_obstacle.rotation, o.T_base_obstacle.translation
-            n = np.concatenate([R.T, -R.T])  # (6, 3) outward normals in the base frame
-            c = np.concatenate([hi + R.T @ p, -lo - R.T @ p])  # (6,)
-            normals.append(n)
-            offsets.append(c)
+            R, p = np.asarray(o.T_base_obstacle.rotation), np.asarray(o.T_base_obstacle.translation)
+            self._box_frames.append((R, p, lo, hi))
+            normals.append(np.concatenate([R.T, -R.T]))  # (6, 3) outward normals in the base frame
+            offsets.append(np.concatenate([hi + R.T @ p, -lo - R.T @ p]))  # (6,)
         self.box_n = np.array(normals).reshape(-1, 6, 3)
-        # (rotation, translation, lo, hi) of each obstacle's box in its own frame, for exact_scene_batch
-        self._box_frames = []
-        for o in self.scene.obstacles:
-            lo, hi = np.asarray(o.geometry.aabb_local.min_), np.asarray(o.geometry.aabb_local.max_)
-            self._box_frames.append((np.asarray(o.T_base_obstacle.rotation), np.asarray(o.T_base_obstacle.translation),
-                                     lo, hi))
         self.box_c = np.array(offsets).reshape(-1, 6)
 
     def _init_motion_radii(self) -> None:
