@@ -1,11 +1,14 @@
-"""Physics timestep check: execute the same VLA-like candidates at two MuJoCo timesteps and compare the
-labels -> ``benchmarks/results/physics_timestep.md``.
+"""Physics settings check: execute the same VLA-like candidates under two MuJoCo settings (timestep, and
+whether resting objects sleep) and compare the labels -> ``benchmarks/results/physics_timestep.md``,
+``benchmarks/results/physics_sleep.md``.
 
-The env runs 5 substeps of 4 ms per 50 Hz control step (``envs/tabletop/scene.py: PHYSICS_TIMESTEP``); this
-script is the evidence that 4 ms gives the same outcomes as 2 ms: per scene, the same candidates (same
-seeds) are executed from the same reset in an env of each timestep, and the success labels compared.
+The env runs 5 substeps of 4 ms per 50 Hz control step (``envs/tabletop/scene.py: PHYSICS_TIMESTEP``) with
+sleeping objects (``PHYSICS_SLEEP``); this script is the evidence that they give the same outcomes as 2 ms
+without sleeping: per scene, the same candidates (same seeds) are executed from the same reset in an env of
+each setting, and the success labels compared.
 
-Run: ``.venv/bin/python benchmarks/bench_physics_timestep.py [--scenes 100] [--seed 0]``
+Run: ``.venv/bin/python benchmarks/bench_physics_timestep.py --timesteps 0.002 0.004 --sleep 0 0``
+(timestep), ``--timesteps 0.004 0.004 --sleep 0 1 --out benchmarks/results/physics_sleep.md`` (sleep).
 """
 
 from __future__ import annotations
@@ -20,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 
-def run(physics_dt: float, scenes: range, n: int) -> tuple[list[int], list[str], float]:
+def run(physics_dt: float, sleep: bool, scenes: range, n: int) -> tuple[list[int], list[str], float]:
     from envs.tabletop.env import TabletopEnv
     from policies.candidates import Observation
     from policies.vla_sampler import SamplerConfig, VLALikeSampler
     from reranker.executor import Executor
 
-    env, ex, sampler = TabletopEnv(physics_dt=physics_dt), Executor("panda"), VLALikeSampler(SamplerConfig())
+    env, ex, sampler = TabletopEnv(physics_dt=physics_dt, physics_sleep=sleep), Executor("panda"), VLALikeSampler(SamplerConfig())
     labels, families, t_exec = [], [], 0.0
     for seed in scenes:
         obs, _ = env.reset(seed=seed)
@@ -48,24 +51,29 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0, help="first scene seed")
     ap.add_argument("--timesteps", type=float, nargs=2, default=(0.002, 0.004), metavar=("REFERENCE", "USED"))
+    ap.add_argument("--sleep", type=int, nargs=2, default=(0, 0), choices=(0, 1), metavar=("REFERENCE", "USED"),
+                    help="1: resting objects sleep (MuJoCo's mjENBL_SLEEP)")
     ap.add_argument("--out", default="benchmarks/results/physics_timestep.md")
     args = ap.parse_args(argv)
     scenes = range(args.seed, args.seed + args.scenes)
     ref, used = args.timesteps
-    a, fam, t_a = run(ref, scenes, args.candidates)
-    b, _, t_b = run(used, scenes, args.candidates)
+    s_ref, s_used = (bool(v) for v in args.sleep)
+    a, fam, t_a = run(ref, s_ref, scenes, args.candidates)
+    b, _, t_b = run(used, s_used, scenes, args.candidates)
+    name = [f"{1e3 * dt:g} ms{', sleeping objects' if sl else ''}" for dt, sl in ((ref, s_ref), (used, s_used))]
     a, b = np.array(a), np.array(b)
     flips = Counter((fam[i], f"{a[i]} -> {b[i]}") for i in np.flatnonzero(a != b))
-    lines = ["# Physics timestep: labels at two MuJoCo timesteps", "",
+    lines = ["# Physics settings: labels under two MuJoCo settings", "",
              f"Command: `.venv/bin/python benchmarks/bench_physics_timestep.py --scenes {args.scenes} "
-             f"--candidates {args.candidates} --seed {args.seed}`",
+             f"--candidates {args.candidates} --seed {args.seed} --timesteps {ref:g} {used:g} "
+             f"--sleep {args.sleep[0]} {args.sleep[1]} --out {args.out}`",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
              f"load average {os.getloadavg()[0]:.1f} at the end", "",
              f"{len(a)} executions of VLA-like candidates (default failure rates) in {args.scenes} scenes (seeds "
-             f"{scenes.start}-{scenes.stop - 1}), each from the same reset at both timesteps.", "",
-             "| timestep | success rate | execution time per candidate |", "|---|---|---|",
-             f"| {1e3 * ref:g} ms | {100 * a.mean():.1f}% | {1e3 * t_a:.0f} ms |",
-             f"| {1e3 * used:g} ms | {100 * b.mean():.1f}% | {1e3 * t_b:.0f} ms |", "",
+             f"{scenes.start}-{scenes.stop - 1}), each from the same reset under both settings.", "",
+             "| physics | success rate | execution time per candidate |", "|---|---|---|",
+             f"| {name[0]} | {100 * a.mean():.1f}% | {1e3 * t_a:.0f} ms |",
+             f"| {name[1]} | {100 * b.mean():.1f}% | {1e3 * t_b:.0f} ms |", "",
              f"Label agreement: **{100 * (a == b).mean():.1f}%** ({int((a != b).sum())} of {len(a)} differ: "
              f"{int(((a == 0) & (b == 1)).sum())} fail -> succeed, {int(((a == 1) & (b == 0)).sum())} succeed -> fail).", ""]
     if flips:

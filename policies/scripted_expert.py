@@ -88,7 +88,10 @@ class ScriptedExpert:
     def __init__(self, spacing: float = SPACING, robot: str = "panda"):
         self.spacing = spacing
         self.robot = load_robot(robot)
-        self.ik_config = IKConfig(keyframe_stride=1)
+        # The feasibility checker's IK (keyframes every 8 waypoints, the rest in one batch): the plan is
+        # accepted when the path the checker would verify is clean; early exit refuses a yaw at its first
+        # unreachable keyframe.
+        self.ik_config = IKConfig(early_exit=True)
 
     def _yaw_options(self, env) -> list[float]:
         task = env.current_task

@@ -10,7 +10,7 @@
    ``gripper_time`` seconds per full stroke (the Panda hand closes 8 cm in about 0.5 s at its
    0.2 m/s... per finger 0.04 m at 0.1 m/s: ``GRIPPER_TIME`` = 0.5 s).
 
-``execute`` feeds the samples to a ``TabletopEnv`` one control step at a time, lets the scene
+``execute`` feeds the samples to a ``TabletopEnv`` (one ``mujoco.rollout`` call), lets the scene
 settle, and returns an ``ExecutionReport`` with the joint trajectory, its duration [s], the maximum
 tracking error, the IK residuals, whether every sample respects the limits, and the task outcome.
 A trajectory whose IK or timing fails is never sent to the environment; one the arm cannot follow
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from enum import Enum
 
 import numpy as np
@@ -55,8 +56,9 @@ class ExecutorConfig:
     acceleration_scale: float = 0.5
     jerk_scale: float = 0.5
     # Solve every waypoint sequentially from the previous one (stride 1): the executor runs one path and
-    # wants the most continuous joint path; the batched checker may use larger strides for speed.
-    ik: IKConfig = field(default_factory=lambda: IKConfig(keyframe_stride=1))
+    # wants the most continuous joint path; the batched checker may use larger strides for speed. A path
+    # is refused at its first unreachable waypoint, so the IK stops there (early_exit).
+    ik: IKConfig = field(default_factory=lambda: IKConfig(keyframe_stride=1, early_exit=True))
     # Protective stop, like the Franka controller's reflexes: when the measured TCP lags the commanded one
     # by more than this, the arm is pushing against something (a plan driving the hand into the table
     # with a grasped object under it, for instance); the motion stops there and the execution fails
@@ -210,26 +212,38 @@ class Executor:
         limit = self.config.max_tracking_error_m
         # The plan's samples, then its last sample held while the scene settles.
         actions = np.column_stack([plan.q, plan.gripper])[np.minimum(np.arange(1, steps + 1 + n_settle), steps)]
-        saved = env.save_state() if limit is not None else None
-        q_meas = self._run(env, actions, record_every, report)
-        # Tracking error at every sample of the plan (not the settle phase); TCPs by batched forward kinematics
-        # (equal to Pinocchio's and MuJoCo's to 1e-6 m).
-        q_cmd = plan.q[1:]
-        err_joint = np.abs(q_meas[:steps] - q_cmd).max(axis=1)
         kin = batch_kinematics(self.robot)
-        tcp = kin.ee_transform(kin.transforms(np.vstack([q_meas[:steps], q_cmd])))[:, 3]  # (3, 2 steps)
-        err_tcp = np.linalg.norm(tcp[:, :steps] - tcp[:, steps:], axis=0)
-        over = np.flatnonzero(err_tcp > limit) if limit is not None else np.array([], dtype=int)
-        blocked = len(over) > 0
-        if blocked:  # protective stop at the first sample over the limit: replay up to it, then hold there
-            k = int(over[0])
-            report.message = (f"protective stop at sample {k + 1}/{steps}: TCP {1e3 * err_tcp[k]:.0f} mm from its "
+        errors = []  # (joint [rad], TCP [m]) tracking errors of the plan samples run so far
+
+        def protective_stop(q_meas: np.ndarray, start: int) -> int | None:
+            """Tracking errors of the plan samples among ``q_meas`` (control steps ``start`` on; the settle
+            phase is not checked); the index of the first sample over the limit, where the arm stops."""
+            n = min(len(q_meas), steps - start)
+            if n <= 0:
+                return None
+            q_cmd = plan.q[1 + start: 1 + start + n]
+            err_joint = np.abs(q_meas[:n] - q_cmd).max(axis=1)
+            # TCPs by batched forward kinematics (equal to Pinocchio's and MuJoCo's to 1e-6 m)
+            tcp = kin.ee_transform(kin.transforms(np.vstack([q_meas[:n], q_cmd])))[:, 3]  # (3, 2 n)
+            err_tcp = np.linalg.norm(tcp[:, :n] - tcp[:, n:], axis=0)
+            over = np.flatnonzero(err_tcp > limit) if limit is not None else ()
+            k = int(over[0]) if len(over) else None
+            errors.append((err_joint[: None if k is None else k + 1], err_tcp[: None if k is None else k + 1]))
+            return k
+
+        # The motion stops at the first sample over the limit (the env keeps the state reached there, without
+        # simulating the plan twice) and the arm holds where it is while the scene settles.
+        q_meas, k = self._run(env, actions, record_every, report, protective_stop)
+        blocked = k is not None
+        if blocked:
+            e = errors[-1][1][-1]
+            report.message = (f"protective stop at sample {k + 1}/{steps}: TCP {1e3 * e:.0f} mm from its "
                               f"command (limit {1e3 * limit:.0f} mm)")
-            env.restore_state(saved)
-            report.frames.clear()
             hold = np.tile(np.append(q_meas[k], actions[k, 7]), (n_settle, 1))
-            self._run(env, np.vstack([actions[: k + 1], hold]), record_every, report)
-            err_joint, err_tcp = err_joint[: k + 1], err_tcp[: k + 1]
+            if len(hold):
+                self._run(env, hold, record_every, report)
+        err_joint = np.concatenate([e[0] for e in errors]) if errors else np.zeros(0)
+        err_tcp = np.concatenate([e[1] for e in errors]) if errors else np.zeros(0)
         err_q, err_p = float(err_joint.max(initial=0.0)), float(err_tcp.max(initial=0.0))
         report.timings["execution"] = time.perf_counter() - t0
         out = env.outcome()
@@ -240,15 +254,20 @@ class Executor:
         return report
 
     @staticmethod
-    def _run(env, actions: np.ndarray, record_every: int, report: ExecutionReport) -> np.ndarray:
+    def _run(env, actions: np.ndarray, record_every: int, report: ExecutionReport,
+             stop: Callable[[np.ndarray, int], int | None] | None = None) -> tuple[np.ndarray, int | None]:
         """Send ``actions`` (K, 8) to ``env`` (in chunks of ``record_every`` with a frame after each when
-        recording) and return the measured joint positions after every control step, (K, 7)."""
-        if not record_every:
-            return env.apply_actions(actions)
+        recording). ``stop(q, start)`` sees the measured joint positions of the control steps from ``start``
+        on and may end the motion at one of them (``TabletopEnv.apply_actions``). Returns the measured joint
+        positions after every control step run, and the index of the step it stopped at (or None)."""
+        chunk = record_every or len(actions)
         q = []
-        for i in range(0, len(actions), record_every):
-            chunk = actions[i: i + record_every]
-            q.append(env.apply_actions(chunk))
-            if len(chunk) == record_every:
+        for i in range(0, len(actions), chunk):
+            part = actions[i: i + chunk]
+            q.append(env.apply_actions(part, stop=None if stop is None else lambda qm, i=i: stop(qm, i)))
+            cut = len(q[-1]) < len(part)
+            if record_every and (len(part) == record_every or cut):
                 report.frames.append(env.render())
-        return np.concatenate(q)
+            if cut:
+                return np.concatenate(q), i + len(q[-1]) - 1
+        return np.concatenate(q), None

@@ -54,6 +54,10 @@ class IKConfig:
     max_iters: int = 20  # iterations for every other waypoint
     refine_fraction: float = 0.5  # iterate until errors are below this fraction of the tolerances
     keyframe_stride: int = 8  # solve every stride-th waypoint sequentially, the rest in one batch
+    # Stop once every path of the batch has failed at a keyframe (not converged, or with stride 1 a joint
+    # jump over max_joint_jump_rad): the executor refuses such a path anyway, so solving the rest of it is
+    # wasted. The unsolved waypoints then report NOT_CONVERGED with infinite errors.
+    early_exit: bool = False
 
     def __post_init__(self) -> None:
         for key in ("pos_tol_m", "rot_tol_rad", "max_joint_jump_rad", "damping", "max_step_rad", "refine_fraction"):
@@ -334,14 +338,32 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
         keys.append(T - 1)
     col0 = np.arange(N) * T  # sink column of waypoint 0 of each candidate
     q_prev = np.clip(q0, lo, hi).T.copy()  # (nq, N)
+    failed = np.zeros(N, dtype=bool)
     for k, t in enumerate(keys):
         # Warm start from the previous keyframe's solution. (A linear prediction from the last two
         # keyframes saves iterations but carries the joints along the null space while the target
         # stands still, e.g. while the gripper closes: joint 2 drifted 0.7 rad over a dwell.)
         iters = config.max_iters_first if k == 0 else config.max_iters
         _dls(kin, q_prev, R_des[:, :, :, t], p_des[:, :, t], iters, config, lo, hi, sink, col0 + t)
+        if config.early_exit:
+            c = col0 + t
+            failed |= (sink.pos[c] > config.pos_tol_m) | (sink.rot[c] > config.rot_tol_rad)
+            if config.keyframe_stride == 1:
+                failed |= np.abs(sink.q[:, c] - q_prev).max(axis=0) > config.max_joint_jump_rad
+            if failed.all() and k + 1 < len(keys):  # the rest: unsolved, held at the last solution
+                rest = np.asarray(keys[k + 1:])
+                cols = (col0[:, None] + rest).ravel()
+                sink.q[:, cols] = np.repeat(sink.q[:, c], len(rest), axis=1)
+                sink.pos[cols], sink.rot[cols] = np.inf, np.inf
+                break
         q_prev = sink.q[:, col0 + t]
     fill = np.setdiff1d(np.arange(T), keys)
+    if config.early_exit and failed.all() and fill.size and fill[-1] > t:  # after the exit: unsolved too
+        late = fill[fill > t]
+        cols = (col0[:, None] + late).ravel()
+        sink.q[:, cols] = np.repeat(sink.q[:, col0 + t], len(late), axis=1)
+        sink.pos[cols], sink.rot[cols] = np.inf, np.inf
+        fill = fill[fill < t]
     if fill.size:
         keys_a = np.asarray(keys)
         right = np.searchsorted(keys_a, fill)  # keyframe index after each filled waypoint

@@ -215,6 +215,60 @@ def test_batched_control_steps_equal_single_steps():
     env.close()
 
 
+def test_apply_actions_stop_equals_sending_the_prefix():
+    """``stop`` cuts a rollout at step k: the same state and events as sending ``actions[:k + 1]`` only."""
+    import copy
+
+    env = TabletopEnv()
+    actions = _expert_actions(env, seed=5)
+    env.reset(seed=5)
+    saved = env.save_state()
+    k = 140  # mid-grasp: the events so far differ from the whole plan's
+    q_prefix = env.apply_actions(actions[: k + 1])
+    qpos, qvel, trackers = env.data.qpos.copy(), env.data.qvel.copy(), copy.deepcopy(env.object_trackers)
+    steps = env._steps
+    env.restore_state(saved)
+    seen = []
+    q = env.apply_actions(actions, stop=lambda q_all: seen.append(q_all.shape) or k)
+    assert seen == [(len(actions), 7)]
+    np.testing.assert_array_equal(q, q_prefix)
+    np.testing.assert_array_equal(env.data.qpos, qpos)
+    np.testing.assert_array_equal(env.data.qvel, qvel)
+    assert [vars(t) for t in env.object_trackers] == [vars(t) for t in trackers] and env._steps == steps
+    env.restore_state(saved)
+    assert len(env.apply_actions(actions, stop=lambda q_all: None)) == len(actions)
+    with pytest.raises(InvalidInputError, match="stop returned"):
+        env.apply_actions(actions[:3], stop=lambda q_all: 3)
+    env.close()
+
+
+def test_resting_objects_sleep_and_restore_state_is_independent_of_history():
+    """Objects at rest sleep (the arm never does); ``restore_state`` puts the sleeping trees back, so a plan
+    run after a restore matches the same plan run straight after the reset, whatever ran in between."""
+    env = TabletopEnv()
+    actions = _expert_actions(env, seed=5)
+    env.reset(seed=5)
+    m, d = env.model, env.data
+    arm_tree = m.body_treeid[m.body("panda_link1").id]
+    objects = [m.body_treeid[env._obj_body[o.spec.name]] for o in env.objects]
+    assert (d.tree_asleep[objects] >= 0).all() and d.tree_asleep[arm_tree] < 0  # asleep after settling
+    saved = env.save_state()
+    env.apply_actions(actions)
+    first = d.qpos.copy()
+    env.restore_state(saved)
+    env.apply_actions(actions[:250])  # carrying the target: it is awake, the others still asleep
+    assert (d.tree_asleep[objects] < 0).sum() == 1
+    env.restore_state(saved)
+    np.testing.assert_array_equal(d.tree_asleep, saved["tree_asleep"])
+    env.apply_actions(actions)
+    np.testing.assert_array_equal(d.qpos, first)
+    env.close()
+    awake = TabletopEnv(physics_sleep=False)
+    awake.reset(seed=5)
+    assert (awake.data.tree_asleep < 0).all()
+    awake.close()
+
+
 def test_event_sensors_match_the_contact_list():
     """The tracked events come from sensors; at every control step they equal what the contact list says."""
     env = TabletopEnv()

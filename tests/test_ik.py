@@ -64,6 +64,29 @@ def test_unreachable_waypoint_is_reported_where_it_is():
     assert np.all(res.status[:5] == IKStatus.CONVERGED)
 
 
+@pytest.mark.parametrize("stride", [1, 4])
+def test_early_exit_stops_at_the_first_failure_and_changes_no_verdict(stride):
+    """``early_exit``: a reachable path is solved exactly as without it; an unreachable one stops at its first
+    failing keyframe (same waypoint), the rest reported unsolved; in a batch only once every path failed."""
+    robot, rng = load_robot("panda"), np.random.default_rng(4)
+    full, early = IKConfig(keyframe_stride=stride), IKConfig(keyframe_stride=stride, early_exit=True)
+    X = joint_path_trajectory(robot, robot.q_start, robot.q_start + rng.uniform(-0.4, 0.4, 7), 24)
+    a, b = solve_path_ik(robot, X, robot.q_start, config=full), solve_path_ik(robot, X, robot.q_start, config=early)
+    assert a.converged and b.converged
+    np.testing.assert_array_equal(a.q, b.q)
+    bad = X.copy()
+    bad[8, :3] = [1.5, 0.0, 0.5]  # beyond the reach, at a keyframe of both strides
+    a, b = solve_path_ik(robot, bad, robot.q_start, config=full), solve_path_ik(robot, bad, robot.q_start, config=early)
+    assert a.first_failure == b.first_failure == 8
+    np.testing.assert_array_equal(a.q[:8], b.q[:8])
+    assert a.status[9:].all() == IKStatus.CONVERGED and np.isinf(b.pos_err[9:]).all()
+    assert (b.status[9:] == IKStatus.NOT_CONVERGED).all()
+    both = solve_batch_ik(robot, np.stack([bad, X]), robot.q_start, config=early)  # one path still fine
+    assert both[1].converged
+    np.testing.assert_allclose(both[1].q, solve_path_ik(robot, X, robot.q_start, config=full).q, atol=1e-12)
+    assert both[0].first_failure == 8
+
+
 def test_batch_equals_reference_and_single():
     robot, rng = load_robot("panda"), np.random.default_rng(3)
     X = np.stack([joint_path_trajectory(robot, robot.q_start, robot.q_start + rng.uniform(-0.4, 0.4, 7), 10)

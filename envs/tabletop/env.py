@@ -13,7 +13,8 @@ substeps of 4 ms: ``physics_dt``): fast enough for Ruckig-timed trajectories of 
 (joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
 Within a control step the joint target moves linearly from the previous target to the new
 one (first-order hold) and the velocity reference is their difference over ``control_dt``, so
-the servos track a smooth joint trajectory with a small error.
+the servos track a smooth joint trajectory with a small error. Objects at rest sleep (MuJoCo's
+``mjENBL_SLEEP``, ``physics_sleep``) until something awake touches them; the arm never sleeps.
 
 The instruction is ``env.task`` / ``env.task_description`` (read by LeRobot) and ``info["task"]``.
 ``info`` carries ``is_success`` every step, ``task_family``, and, once the episode ends
@@ -26,6 +27,7 @@ from __future__ import annotations
 import copy
 import os
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on the CPU; set before importing mujoco
@@ -42,6 +44,7 @@ from envs.tabletop.scene import (
     FINGER_BODIES,
     FINGER_JOINTS,
     FINGER_OPEN,
+    PHYSICS_SLEEP,
     PHYSICS_TIMESTEP,
     build_spec,
     event_sensor_names,
@@ -62,6 +65,23 @@ STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within th
 SETTLE_STEPS = 50  # physics steps after placing objects, so they rest before the first frame
 
 
+def _update_sleep(m: mujoco.MjModel, d: mujoco.MjData) -> None:
+    """MuJoCo's ``mj_updateSleep`` (public C API, not wrapped by the Python bindings): recompute the awake
+    lists from ``d.tree_asleep`` after it was written, as ``mj_setState`` does for the state vector."""
+    global _MJ_UPDATE_SLEEP
+    if _MJ_UPDATE_SLEEP is None:
+        import ctypes
+        import glob
+
+        lib = ctypes.CDLL(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))[0])
+        _MJ_UPDATE_SLEEP = lib.mj_updateSleep
+        _MJ_UPDATE_SLEEP.argtypes, _MJ_UPDATE_SLEEP.restype = [ctypes.c_void_p, ctypes.c_void_p], None
+    _MJ_UPDATE_SLEEP(m._address, d._address)
+
+
+_MJ_UPDATE_SLEEP = None
+
+
 @dataclass(frozen=True)
 class Outcome:
     success: bool
@@ -79,7 +99,7 @@ class TabletopEnv(gym.Env):
                  render_size: tuple[int, int] = (240, 320), render_mode: str = "rgb_array",
                  template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
                  objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
-                 physics_dt: float = PHYSICS_TIMESTEP):
+                 physics_dt: float = PHYSICS_TIMESTEP, physics_sleep: bool = PHYSICS_SLEEP):
         if task_family is not None and task_family not in T.FAMILIES:
             raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(T.FAMILIES)} or None (any)")
         lo, hi = n_objects
@@ -99,7 +119,7 @@ class TabletopEnv(gym.Env):
 
         if not physics_dt > 0:
             raise InvalidInputError(f"physics_dt must be > 0 s; got {physics_dt}")
-        self._spec_kwargs = dict(timestep=physics_dt, image_size=self.image_size)
+        self._spec_kwargs = dict(timestep=physics_dt, image_size=self.image_size, sleep=bool(physics_sleep))
         # Rendering uses one model with every catalogue object (those not in the episode parked out of
         # view); the physics runs on a model compiled per object set with just the episode's objects
         # (``_use_objects``), since parked free bodies cost every step ~30% for nothing.
@@ -261,12 +281,19 @@ class TabletopEnv(gym.Env):
         self._track(self.data.sensordata[None], np.array([gripper]))
         self._check_physics()
 
-    def apply_actions(self, actions) -> np.ndarray:
+    def apply_actions(self, actions, *, stop: Callable[[np.ndarray], int | None] | None = None) -> np.ndarray:
         """Advance ``K`` control steps under ``actions`` (K, 8) in one ``mujoco.rollout`` call.
 
         The same commands (first-order hold per substep), physics and tracked events as ``K`` calls of
         ``apply_action``, bit for bit (tested), without Python in the physics loop. Returns the arm's
         joint positions after each control step, (K, 7) [rad].
+
+        ``stop(q)``, given those (K, 7) joint positions, may return the index ``k`` of the last control step
+        to keep (``None``: all): the env then ends in the state after step ``k``, with the events of steps
+        ``0..k`` only, exactly as if ``actions[:k + 1]`` had been sent (the solver's warm start and the sleep
+        counters aside: the warm start becomes the forward dynamics' acceleration there, objects moving
+        there are awake), and ``k + 1`` rows are returned. A protective stop
+        uses it to cut a plan where the arm was blocked without simulating it twice.
         """
         from mujoco import rollout
 
@@ -289,11 +316,22 @@ class TabletopEnv(gym.Env):
         state, sensordata = rollout.rollout(m, d, state0[None], ctrl.reshape(1, K * n, -1),
                                             initial_warmstart=d.qacc_warmstart[None].copy())
         ends = np.arange(1, K + 1) * n - 1  # the last physics step of each control step
-        self._q_cmd = q_target[-1].copy()
-        self._steps += K
-        self._track(sensordata[0, ends], gripper)
+        q = state[0, ends][:, 1 + self._qadr]  # state rows: time, then qpos
+        k = K - 1 if stop is None else stop(q)
+        if k is None:
+            k = K - 1
+        if not 0 <= k < K:
+            raise InvalidInputError(f"stop returned {k}; expected None or a control step index in [0, {K})")
+        if k < K - 1:  # back to the state after control step k, which the rollout recorded
+            mujoco.mj_setState(m, d, state[0, ends[k]], FULL_STATE)
+            d.ctrl[:] = ctrl[k, -1]
+            mujoco.mj_forward(m, d)
+            d.qacc_warmstart[:] = d.qacc
+        self._q_cmd = q_target[k].copy()
+        self._steps += k + 1
+        self._track(sensordata[0, ends[: k + 1]], gripper[: k + 1])
         self._check_physics()
-        return state[0, ends][:, 1 + self._qadr]
+        return q[: k + 1]
 
     def _check_physics(self) -> None:
         if not np.isfinite(self.data.qpos).all():
@@ -421,7 +459,7 @@ class TabletopEnv(gym.Env):
         full = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.empty(mujoco.mj_stateSize(self.model, full))
         mujoco.mj_getState(self.model, self.data, state, full)
-        return {"mj": state, "q_cmd": self._q_cmd.copy(), "steps": self._steps,
+        return {"mj": state, "tree_asleep": self.data.tree_asleep.copy(), "q_cmd": self._q_cmd.copy(), "steps": self._steps,
                 "task": self.current_task, "object_trackers": copy.deepcopy(self.object_trackers),
                 "objects": copy.deepcopy(self.objects)}
 
@@ -431,8 +469,18 @@ class TabletopEnv(gym.Env):
         self.current_task = saved["task"]
         self.task = self.task_description = self.current_task.instruction
         self._use_objects(tuple(o.spec.name for o in self.objects))
-        mujoco.mj_setState(self.model, self.data, saved["mj"], mujoco.mjtState.mjSTATE_INTEGRATION)
-        mujoco.mj_forward(self.model, self.data)
+        # MuJoCo's sleep bookkeeping (which trees sleep, in which islands) is not part of its state vector.
+        # From a reset, the state goes back with every tree awake, a forward pass computes every body's pose
+        # (a sleeping body keeps the pose it had when it fell asleep), then the sleeping trees are put back:
+        # otherwise whatever ran before would decide which objects are asleep.
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, saved["mj"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(m, d)
+        if (saved["tree_asleep"] >= 0).any():
+            d.tree_asleep[:] = saved["tree_asleep"]
+            _update_sleep(m, d)
+            mujoco.mj_forward(m, d)
         self._q_cmd = saved["q_cmd"].copy()
         self._steps = saved["steps"]
         self.object_trackers = copy.deepcopy(saved["object_trackers"])

@@ -66,6 +66,10 @@ OBJECT_FRICTION = (0.7, 0.01, 0.001)
 # get the same label 99.2% of the time (3 borderline noisy plans flip to success; success rate 62.5% vs
 # 61.8%) at 2/3 of the execution time (benchmarks/bench_physics_timestep.py, results/physics_timestep.md).
 PHYSICS_TIMESTEP = 0.004
+# MuJoCo's sleeping: an object at rest (speed under ``sleep_tolerance`` for mjMINAWAKE steps) stops being
+# simulated until something awake touches it; the arm, being actuated, never sleeps. Resting objects are
+# most of the contacts, so a step costs ~40% less (benchmarks/bench_physics_timestep.py checks the labels).
+PHYSICS_SLEEP = True
 WALL_LIFT = 0.002  # [m] receptacle walls stop this far above the table, so only their floor touches it
 
 
@@ -121,7 +125,8 @@ def _add_object(spec: mujoco.MjSpec, obj: ObjectSpec, park_index: int) -> None:
 
 
 def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMESTEP,
-               image_size: tuple[int, int] = (224, 224), objects: tuple[str, ...] | None = None) -> mujoco.MjSpec:
+               image_size: tuple[int, int] = (224, 224), objects: tuple[str, ...] | None = None,
+               sleep: bool = PHYSICS_SLEEP) -> mujoco.MjSpec:
     """Return the ``MjSpec`` of the scene: robot, table, and the catalogue objects named in ``objects``
     (default: all), each parked on the floor out of view until the env places it.
 
@@ -133,6 +138,8 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
+    if sleep:
+        spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
     spec.visual.global_.offwidth = max(640, image_size[1])
     spec.visual.global_.offheight = max(480, image_size[0])
     spec.visual.quality.shadowsize = 1024  # the default 4096 costs 140 ms a frame in software EGL; 1024: 26 ms
