@@ -69,39 +69,47 @@ def main() -> None:
         env, image, text, cands, t_sample = scene(args.seed, N, args.T)
         q0 = env.joint_positions()
         res = {}
-        for concurrent in (True, False):
-            rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=concurrent)
+        for mode in ("process", "thread", "serial"):
+            rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=mode == "thread",
+                                     scorer_process=mode == "process")
             rr.select(image, text, cands, q_start=q0)  # warm-up
             runs = []
             for _ in range(args.repeats):
                 t0 = time.perf_counter()
                 r = rr.select(image, text, cands, q_start=q0)
                 runs.append({**r.timings, "decision": time.perf_counter() - t0})
-            res[concurrent] = {k: float(np.median([x.get(k, 0.0) for x in runs])) for k in runs[0]}
+            res[mode] = {k: float(np.median([x.get(k, 0.0) for x in runs])) for k in runs[0]}
         t0 = time.perf_counter()
         rep = rr.executor.execute(env, r.trajectory, q_path=r.feasibility[r.index].q_path) if r.index is not None else None
         t_exec = time.perf_counter() - t0
-        c, s = res[True], res[False]
-        rows.append((N, t_sample, c["feasibility"], c["scoring"], c["timing"], c["decision"], s["decision"], t_exec,
-                     None if rep is None else rep.success, r.n_infeasible))
-        print(f"N={N}: decision {1e3 * c['decision']:.1f} ms concurrent / {1e3 * s['decision']:.1f} ms serial")
+        p, c, s = res["process"], res["thread"], res["serial"]
+        rows.append((N, t_sample, p["feasibility"], p["scoring"], p["timing"], p["decision"], c["decision"],
+                     s["decision"], t_exec, None if rep is None else rep.success, r.n_infeasible))
+        print(f"N={N}: decision {1e3 * p['decision']:.1f} ms scorer process / {1e3 * c['decision']:.1f} ms scorer "
+              f"thread / {1e3 * s['decision']:.1f} ms serial")
+    rr.close()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = ["# Time per decision", "",
              f"`.venv/bin/python benchmarks/bench_decision.py --repeats {args.repeats} --T {args.T} --ns {args.ns}` "
              f"(commit {commit}; checkpoint `{Path(args.checkpoint).name}`; scene seed {args.seed}).",
              f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end of the run.", "",
              "Median wall times [ms] over the repeats. *Decision* = feasibility + scoring + Ruckig timing of the winner "
-             "(sampling excluded); with the scorer on a second thread, feasibility and scoring overlap, so the "
-             "decision is less than their sum. Execution = simulating the winner in MuJoCo (no rendering), once.", "",
-             "| N | T | sampling | feasibility | scoring | timing | decision (concurrent) | decision (serial) | "
-             "execution | infeasible | winner succeeded |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for N, ts, tf, tsc, tt, tdc, tds, te, ok, ninf in rows:
+             "(sampling excluded), in three modes: the scorer in a worker process while the checker runs "
+             "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
+             "time), on a second thread (`concurrent=True`, the default: it shares the interpreter lock with the "
+             "checker), and one after the other. Execution = simulating the winner in MuJoCo (no rendering), once.", "",
+             "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer thread) "
+             "| decision (serial) | execution | infeasible | winner succeeded |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for N, ts, tf, tsc, tt, tdp, tdc, tds, te, ok, ninf in rows:
         lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * tf:.1f} | {1e3 * tsc:.1f} | {1e3 * tt:.1f} | "
-                     f"**{1e3 * tdc:.1f}** | {1e3 * tds:.1f} | {1e3 * te:.0f} | {ninf} | {ok} |")
+                     f"**{1e3 * tdp:.1f}** | {1e3 * tdc:.1f} | {1e3 * tds:.1f} | {1e3 * te:.0f} | {ninf} | {ok} |")
     big = [r for r in rows if r[0] == 64]
     if big:
         lines += ["", f"Target: a decision at N = 64, T = 64 under {1e3 * TARGET_S:.0f} ms: "
-                      f"{'met' if big[0][5] < TARGET_S else 'not met'} ({1e3 * big[0][5]:.1f} ms)."]
+                      f"{'met' if big[0][5] < TARGET_S else 'not met'} with the scorer process ({1e3 * big[0][5]:.1f} "
+                      f"ms), {'met' if big[0][6] < TARGET_S else 'not met'} with the scorer thread "
+                      f"({1e3 * big[0][6]:.1f} ms)."]
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
 

@@ -54,9 +54,11 @@ class IKConfig:
     max_iters: int = 20  # iterations for every other waypoint
     refine_fraction: float = 0.5  # iterate until errors are below this fraction of the tolerances
     keyframe_stride: int = 8  # solve every stride-th waypoint sequentially, the rest in one batch
-    # Stop once every path of the batch has failed at a keyframe (not converged, or with stride 1 a joint
-    # jump over max_joint_jump_rad): the executor refuses such a path anyway, so solving the rest of it is
-    # wasted. The unsolved waypoints then report NOT_CONVERGED with infinite errors.
+    # Stop solving a path at the first keyframe where it fails (not converged, or with stride 1 a joint
+    # jump over max_joint_jump_rad): the path is refused anyway, and the configurations after an
+    # unreachable waypoint mean nothing. Its later waypoints then report NOT_CONVERGED with infinite
+    # errors and hold the last solution; the other paths of the batch are solved as without it. A waypoint
+    # that cannot reach the tolerance in its iterations left at its current rate stops (``_STALL_ERROR``).
     early_exit: bool = False
 
     def __post_init__(self) -> None:
@@ -264,6 +266,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
     pos_goal, rot_goal = cfg.pos_tol_m * cfg.refine_fraction, cfg.rot_tol_rad * cfg.refine_fraction
     live = None  # rows of the current batch not yet stored (None: all)
     lo, hi = lower[:, None], upper[:, None]
+    hist = []  # early_exit: normalised errors of the last two iterations
     for it in range(iters + 1):
         F = kin.transforms(qT, batch_last=True)
         E = kin.ee_transform(F)
@@ -274,6 +277,12 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
         else:
             todo = pos > pos_goal
             todo |= rot > rot_goal
+            if cfg.early_exit:  # a row that cannot reach its target in the iterations left stops
+                err = np.maximum(pos / cfg.pos_tol_m, rot / cfg.rot_tol_rad)
+                if len(hist) == 2:
+                    rate = np.minimum(err / np.maximum(hist[0], 1e-300), 1.0)  # per two iterations
+                    todo &= ~((err > _STALL_ERROR) & (rate > _STALL_RATE) & (err * rate ** ((iters - it) / 2) > 1.0))
+                hist = [hist[-1], err] if hist else [err]
         done = ~todo if live is None else live & ~todo
         if done.any():
             sink.put(cols[done], done, qT, pos, rot)
@@ -284,6 +293,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
         if n_todo < _COMPACT * len(todo):
             idx = np.flatnonzero(todo)
             qT, R_des, p_des, cols, J, e = qT[:, idx], R_des[..., idx], p_des[:, idx], cols[idx], J[..., idx], e[:, idx]
+            hist = [h[idx] for h in hist]
             live = None
         if qT.shape[1] <= _SMALL_BATCH:  # LAPACK per row beats the ~100 numpy calls of the Cholesky
             A = np.einsum("kib,lib->bkl", J, J)  # (b, 6, 6) J J^T
@@ -305,6 +315,13 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
         np.clip(qT, lo, hi, out=qT)
 
 
+# early_exit's stall rule: a row whose error (the larger of pos / pos_tol and rot / rot_tol) is above
+# _STALL_ERROR, shrinks by less than 1 - _STALL_RATE over the last two iterations (a row oscillating out of
+# reach: ~0) and would still be above the tolerance after the iterations left at that rate stops there, not
+# converged. (A rate of 0.6 over two iterations can still accelerate into convergence: one of 2,756 dataset
+# paths did, so such rows go on.)
+_STALL_ERROR = 4.0
+_STALL_RATE = 0.8
 _SMALL_BATCH = 256
 _FILL_BLOCK = 2048
 _COMPACT = 0.75  # compact the batch once fewer than this fraction of its rows is still iterating
@@ -338,34 +355,41 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
         keys.append(T - 1)
     col0 = np.arange(N) * T  # sink column of waypoint 0 of each candidate
     q_prev = np.clip(q0, lo, hi).T.copy()  # (nq, N)
-    failed = np.zeros(N, dtype=bool)
+    live = np.arange(N)  # paths still being solved (all of them unless early_exit drops failed ones)
+    stop_key = np.full(N, len(keys))  # early_exit: index of the keyframe after which a path was dropped
     for k, t in enumerate(keys):
         # Warm start from the previous keyframe's solution. (A linear prediction from the last two
         # keyframes saves iterations but carries the joints along the null space while the target
         # stands still, e.g. while the gripper closes: joint 2 drifted 0.7 rad over a dwell.)
         iters = config.max_iters_first if k == 0 else config.max_iters
-        _dls(kin, q_prev, R_des[:, :, :, t], p_des[:, :, t], iters, config, lo, hi, sink, col0 + t)
+        c = col0[live] + t
+        _dls(kin, q_prev[:, live], R_des[:, :, live, t], p_des[:, live, t], iters, config, lo, hi, sink, c)
         if config.early_exit:
-            c = col0 + t
-            failed |= (sink.pos[c] > config.pos_tol_m) | (sink.rot[c] > config.rot_tol_rad)
+            bad = (sink.pos[c] > config.pos_tol_m) | (sink.rot[c] > config.rot_tol_rad)
             if config.keyframe_stride == 1:
-                failed |= np.abs(sink.q[:, c] - q_prev).max(axis=0) > config.max_joint_jump_rad
-            if failed.all() and k + 1 < len(keys):  # the rest: unsolved, held at the last solution
-                rest = np.asarray(keys[k + 1:])
-                cols = (col0[:, None] + rest).ravel()
-                sink.q[:, cols] = np.repeat(sink.q[:, c], len(rest), axis=1)
-                sink.pos[cols], sink.rot[cols] = np.inf, np.inf
-                break
-        q_prev = sink.q[:, col0 + t]
+                bad |= np.abs(sink.q[:, c] - q_prev[:, live]).max(axis=0) > config.max_joint_jump_rad
+            q_prev[:, live] = sink.q[:, c]
+            if bad.any():  # these paths failed here: the rest of them stays unsolved
+                stop_key[live[bad]] = k
+                live = live[~bad]
+                if not live.size:
+                    break
+        else:
+            q_prev = sink.q[:, c]
     fill = np.setdiff1d(np.arange(T), keys)
-    if config.early_exit and failed.all() and fill.size and fill[-1] > t:  # after the exit: unsolved too
-        late = fill[fill > t]
-        cols = (col0[:, None] + late).ravel()
-        sink.q[:, cols] = np.repeat(sink.q[:, col0 + t], len(late), axis=1)
-        sink.pos[cols], sink.rot[cols] = np.inf, np.inf
-        fill = fill[fill < t]
+    keys_a = np.asarray(keys)
+    if config.early_exit and (stop_key < len(keys)).any():
+        # a dropped path: every waypoint after the keyframe where it failed is unsolved, held at that solution
+        for n in np.flatnonzero(stop_key < len(keys)):
+            t_stop = keys_a[stop_key[n]]
+            rest = np.arange(t_stop + 1, T)
+            cols = col0[n] + rest
+            sink.q[:, cols] = sink.q[:, [col0[n] + t_stop]]
+            sink.pos[cols], sink.rot[cols] = np.inf, np.inf
+        t_last = np.where(stop_key < len(keys), keys_a[np.minimum(stop_key, len(keys) - 1)], T)  # (N,)
+    else:
+        t_last = None
     if fill.size:
-        keys_a = np.asarray(keys)
         right = np.searchsorted(keys_a, fill)  # keyframe index after each filled waypoint
         t0, t1 = keys_a[right - 1], keys_a[right]
         w = (fill - t0) / (t1 - t0)  # (F,)
@@ -375,8 +399,14 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
         F = fill.size
         guess, R_f, p_f = guess.reshape(nq, N * F), R_des[:, :, :, fill].reshape(3, 3, N * F), p_des[:, :, fill].reshape(3, N * F)
         cols = (col0[:, None] + fill).ravel()
-        n_blocks = max(1, round(N * F / _FILL_BLOCK))  # independent rows: blocks that stay in cache
-        for sl in np.array_split(np.arange(N * F), n_blocks):
+        if t_last is not None:  # only the waypoints before each path's failure
+            keep = (fill[None, :] < t_last[:, None]).ravel()
+            guess, R_f, p_f, cols = guess[:, keep], R_f[..., keep], p_f[:, keep], cols[keep]
+        n_rows = len(cols)
+        n_blocks = max(1, round(n_rows / _FILL_BLOCK))  # independent rows: blocks that stay in cache
+        for sl in np.array_split(np.arange(n_rows), n_blocks):
+            if not sl.size:
+                continue
             sl = slice(sl[0], sl[-1] + 1)
             _dls(kin, guess[:, sl], R_f[..., sl], p_f[:, sl], config.max_iters, config, lo, hi, sink, cols[sl])
     q = sink.q.T.reshape(N, T, nq)

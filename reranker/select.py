@@ -55,6 +55,12 @@ class SelectConfig:
     # Pinocchio/coal checks and the network overlap on two cores (the scorer then scores every candidate,
     # including those the checker rejects; the ranking is the same).
     concurrent: bool = True
+    # Score in a worker process instead (``reranker.scorer.service.ScorerProcess``, started on the first
+    # decision; needs a checkpoint on disk, i.e. ``Reranker.from_pretrained``): no interpreter lock shared
+    # with the checker, so the two really overlap: at N = 64 the decision drops to about the checker's time
+    # plus the winner's timing (benchmarks/results/decision.md). A script using it needs the usual
+    # ``if __name__ == "__main__":`` guard of multiprocessing.
+    scorer_process: bool = False
     # Consensus term (not in the paper): ``consensus_weight * log density`` with density = mean over the other
     # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
     # ``CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
@@ -146,6 +152,9 @@ class Reranker:
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
         self._executor_pool = None  # the one-thread pool of concurrent scoring, created on first use
+        self._scorer_path: Path | None = None  # the checkpoint on disk (from_pretrained), for scorer_process
+        self._device = "cpu"
+        self._service = None  # the ScorerProcess, started on the first decision that asks for it
 
     @classmethod
     def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
@@ -167,7 +176,29 @@ class Reranker:
             import dataclasses
 
             cfg = dataclasses.replace(cfg, temperature=float(json.loads(cal.read_text())["temperature"]))
-        return cls(scorer, robot=robot, scene=scene, config=cfg)
+        rr = cls(scorer, robot=robot, scene=scene, config=cfg)
+        rr._scorer_path, rr._device = path, device
+        return rr
+
+    def _scorer_service(self):
+        """The scorer's worker process (``SelectConfig.scorer_process``), started on first use."""
+        if self._service is None or not self._service.alive:
+            if self._scorer_path is None:
+                raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
+                                        "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
+            from reranker.scorer.service import ScorerProcess
+
+            self._service = ScorerProcess(self._scorer_path, device=self._device)
+        return self._service
+
+    def close(self) -> None:
+        """Stop the scorer's worker process and thread, if any were started."""
+        if self._service is not None:
+            self._service.close()
+            self._service = None
+        if self._executor_pool is not None:
+            self._executor_pool.shutdown(wait=False)
+            self._executor_pool = None
 
     def _pool(self):
         """The one-thread pool that scores while the checker runs (created on first use)."""
@@ -192,7 +223,14 @@ class Reranker:
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
-        if cfg.feasibility and cfg.concurrent:
+        if cfg.feasibility and cfg.scorer_process:
+            service = self._scorer_service()
+            service.submit(small, text, cands)
+            reports = self.checker.check(cands, q0)
+            timings["feasibility"] = time.perf_counter() - t0
+            p_raw = service.result()
+            timings["scoring"] = service.last_seconds
+        elif cfg.feasibility and cfg.concurrent:
             scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
             reports = self.checker.check(cands, q0)
             timings["feasibility"] = time.perf_counter() - t0

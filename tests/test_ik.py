@@ -78,7 +78,10 @@ def test_early_exit_stops_at_the_first_failure_and_changes_no_verdict(stride):
     bad[8, :3] = [1.5, 0.0, 0.5]  # beyond the reach, at a keyframe of both strides
     a, b = solve_path_ik(robot, bad, robot.q_start, config=full), solve_path_ik(robot, bad, robot.q_start, config=early)
     assert a.first_failure == b.first_failure == 8
-    np.testing.assert_array_equal(a.q[:8], b.q[:8])
+    # up to the last keyframe before it the same solution; the waypoints after that keyframe are filled
+    # from the failing keyframe's (unreachable, so stopped earlier) solution, and converge just the same
+    np.testing.assert_array_equal(a.q[:9 - stride], b.q[:9 - stride])
+    np.testing.assert_array_equal(a.status[:8], b.status[:8])
     assert a.status[9:].all() == IKStatus.CONVERGED and np.isinf(b.pos_err[9:]).all()
     assert (b.status[9:] == IKStatus.NOT_CONVERGED).all()
     both = solve_batch_ik(robot, np.stack([bad, X]), robot.q_start, config=early)  # one path still fine

@@ -109,6 +109,30 @@ def test_concurrent_scoring_gives_the_same_decision_as_serial(checkpoint, decisi
     assert a.timings["feasibility_and_scoring"] <= a.timings["feasibility"] + a.timings["scoring"] + 0.05
 
 
+def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoint, decision, tmp_path):
+    """``scorer_process``: the scorer in a spawned worker; the same decision as in-process scoring, a clear
+    error for a scorer without a checkpoint on disk or a corrupt one, and the worker stops on close()."""
+    from reranker.scorer.service import ScorerProcess
+
+    image, text, cands = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, concurrent=False))
+    ref = rr.select(image, text, cands)
+    rr.config = SelectConfig(threshold=0.0, scorer_process=True)
+    a = rr.select(image, text, cands)
+    b = rr.select(image, text, cands)  # the same worker, a second request
+    service = rr._service
+    assert service.alive and a.index == b.index == ref.index and a.timings["scoring"] > 0
+    np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in ref.scores], rtol=1e-6)
+    rr.close()
+    assert not service.alive
+    bare = Reranker(rr.scorer, config=SelectConfig(scorer_process=True))
+    with pytest.raises(InvalidInputError, match="from_pretrained"):
+        bare.select(image, text, cands)
+    (tmp_path / "model.safetensors").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="could not load"):
+        ScorerProcess(tmp_path)
+
+
 def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
     from reranker.select import consensus_log_density
 

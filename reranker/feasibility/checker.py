@@ -14,7 +14,7 @@ import contextlib
 import numpy as np
 
 from reranker.feasibility.collision import CollisionModel
-from reranker.feasibility.common import interior_points_batch, joint_limit_distance, timing_reasons
+from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, Reason, make_report
 from reranker.feasibility.scene import StaticScene
@@ -224,21 +224,59 @@ class FeasibilityChecker:
                 if len(d):
                     unsafe[segs] |= (d[:, col_start] + d[:, col_end] <= rho @ sub).any(axis=0)
         todo = np.flatnonzero(unsafe)
-        if not todo.size:
-            return
-        Qin, owner = interior_points_batch(cm, paths, todo, T, cfg)
-        if not len(Qin):
-            return
-        owner_seg = todo[owner]  # (M,) the segment of each interior configuration
-        d_self_in, d_scene_in = self._distances(cm.kin.transforms(Qin), cfg.collision_margin_m)
-        hit_self = (d_self_in < cfg.collision_margin_m).any(axis=0)
-        hit_scene = (d_scene_in < cfg.collision_margin_m).any(axis=0)
-        for b in np.flatnonzero(hit_self | hit_scene):
-            n, s = divmod(int(owner_seg[b]), T)
-            if hit_self[b]:
-                note(n, Reason.SELF_COLLISION, s)
-            if hit_scene[b]:
-                note(n, Reason.SCENE_COLLISION, s)
+        if todo.size:
+            self._sample_segments(paths, todo, d_self, d_scene, note)
+
+    def _sample_segments(self, paths: np.ndarray, todo: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray,
+                         note) -> None:
+        """Collisions inside the segments ``todo`` (k = n T + s), decided on the configurations of
+        ``interior_points`` (no robot point moves more than ``swept_resolution_m`` between two of them), by
+        bisection: a stretch between two configurations whose distances are known is skipped when the motion
+        bound certifies every distance inside it above the margin (``d_a + d_b - L > 2 margin`` per pair, L the
+        pair's motion bound over the stretch: a distance changes at most as fast as the points move), and
+        split at its middle interior configuration otherwise. Every interior configuration closer than the
+        margin lies in stretches that are never certified, so it is reached: the same verdicts and reasons
+        as checking all of them (tested against the reference), with far fewer distance queries.
+        """
+        cm, cfg = self.collision, self.config
+        N, T1, nq = paths.shape
+        T = T1 - 1
+        margin = cfg.collision_margin_m
+        n, s = np.divmod(todo, T)
+        a, step = paths[n, s], paths[n, s + 1] - paths[n, s]  # (K, nq)
+        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / cfg.swept_resolution_m).astype(np.int64)  # (K,)
+        adq = np.abs(step).T  # (nq, K)
+        L = [rho @ adq for rho in (cm.rho_self, cm.rho_scene)]  # per pair over the whole segment, (P, K), (S, K)
+        col_end, col_start = todo + 1, np.where(s == 0, 0, todo)
+        # stretches (segment k, from interior index i0 to i1 out of pieces[k]) with the distances at both ends
+        k = np.arange(len(todo))
+        i0, i1 = np.zeros(len(todo), dtype=np.int64), pieces.copy()
+        d0 = [d[:, col_start] for d in (d_self, d_scene)]
+        d1 = [d[:, col_end] for d in (d_self, d_scene)]
+        while k.size:
+            frac = (i1 - i0) / np.maximum(pieces[k], 1)
+            done = (i1 - i0) <= 1  # no interior configuration left inside
+            for lo, hi, Lp in zip(d0, d1, L, strict=True):
+                done |= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0)  # certified clear
+            keep = ~done
+            if not keep.any():
+                return
+            k, i0, i1 = k[keep], i0[keep], i1[keep]
+            d0, d1 = [d[:, keep] for d in d0], [d[:, keep] for d in d1]
+            mid = (i0 + i1) // 2
+            Q = a[k] + (mid / pieces[k])[:, None] * step[k]
+            dm = self._distances(cm.kin.transforms(Q), margin)
+            hit_self, hit_scene = ((d < margin).any(axis=0) for d in dm)
+            for j in np.flatnonzero(hit_self | hit_scene):
+                nn, ss = divmod(int(todo[k[j]]), T)
+                if hit_self[j]:
+                    note(nn, Reason.SELF_COLLISION, ss)
+                if hit_scene[j]:
+                    note(nn, Reason.SCENE_COLLISION, ss)
+            # both halves go on: [i0, mid] and [mid, i1]
+            k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
+            d0 = [np.concatenate([x, y], axis=1) for x, y in zip(d0, dm, strict=True)]
+            d1 = [np.concatenate([y, x], axis=1) for x, y in zip(d1, dm, strict=True)]
 
 
 def _manipulability(J: np.ndarray) -> np.ndarray:

@@ -16,8 +16,9 @@ class FeasibilityConfig:
     capsule bound is below it.
     """
 
-    # --- IK
-    ik: IKConfig = field(default_factory=IKConfig)
+    # --- IK (a path stops being solved at its first unreachable keyframe: it is infeasible there, and the
+    # configurations after it would mean nothing; its reasons are those found up to that waypoint)
+    ik: IKConfig = field(default_factory=lambda: IKConfig(early_exit=True))
     # --- joint limits
     joint_limit_margin_rad: float = 0.02  # closer than this to a limit fails [rad]
     # --- collisions
