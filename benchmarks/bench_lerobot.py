@@ -13,7 +13,7 @@ Usage::
 
     OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py \\
         --base outputs/lerobot/diffusion_pickup/checkpoints/last/pretrained_model [--scorer CKPT] \\
-        [--episodes 20 --seed 0 --n 16 --episode-length 400]
+        [--episodes 20 --seed 0 --n 16 --episode-length 400] [--chunk-steps K]
 
 Without ``--scorer`` an untrained tiny scorer (configs/scorer/tiny.yaml, seed 0) is built and the
 results are labelled as such.
@@ -35,9 +35,22 @@ REPO = Path(__file__).resolve().parent.parent
 OUT = REPO / "benchmarks" / "results" / "lerobot.md"
 
 
-def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
-                  episode_length: int, task: str, hold_steps: int) -> dict:
+def make_vector_env(env_cfg):
+    """One ``TabletopEnv`` in a ``SyncVectorEnv`` as ``lerobot.envs.factory.make_env`` builds it.
+
+    ``autoreset_mode=SAME_STEP`` matters: LeRobot's ``rollout`` reads success only from
+    ``info["final_info"]["is_success"]``, which Gymnasium >= 1.0 vector envs write in SAME_STEP mode
+    only; with the default (NEXT_STEP) every success, even the episode-ending one, reads as a failure.
+    """
     import gymnasium as gym
+
+    return gym.vector.SyncVectorEnv(
+        [lambda: gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
+                  episode_length: int, task: str, hold_steps: int, chunk_steps: int | None = None) -> dict:
     import torch
     from lerobot.envs.factory import make_env_pre_post_processors
     from lerobot.scripts.lerobot_eval import rollout
@@ -49,11 +62,12 @@ def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain:
 
     env_cfg = TabletopEnvConfig(task=task, episode_length=episode_length)
     cfg = RerankedConfig(base_policy_path=base, scorer_path=scorer, num_candidates=n, feasibility=feasibility,
-                         abstain=abstain, device="cpu", seed=seed, abstain_hold_steps=hold_steps)
+                         abstain=abstain, device="cpu", seed=seed, abstain_hold_steps=hold_steps,
+                         chunk_steps=chunk_steps)
     policy = RerankedPolicy(cfg)
     pre, post = make_reranked_pre_post_processors(cfg)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
-    env = gym.vector.SyncVectorEnv([lambda: gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs)])
+    env = make_vector_env(env_cfg)
     successes, steps, t0 = [], [], time.perf_counter()
     for ep in range(episodes):
         torch.manual_seed(seed + ep)
@@ -80,6 +94,8 @@ def main() -> int:
     ap.add_argument("--episode-length", type=int, default=400)
     ap.add_argument("--task", default="TabletopPanda-PickUp-v0")
     ap.add_argument("--hold-steps", type=int, default=25, help="env steps held after an abstention")
+    ap.add_argument("--chunk-steps", type=int, default=None,
+                    help="waypoints executed per decision (default: the base policy's n_action_steps)")
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (threshold 0.5)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
@@ -95,7 +111,7 @@ def main() -> int:
         scorer = str(d / "ckpt") if (d / "ckpt" / "model.safetensors").is_file() else str(make_tiny_scorer(d))
         label = "UNTRAINED tiny scorer (configs/scorer/tiny.yaml, seed 0): its ranking is uninformative"
     common = dict(episodes=args.episodes, seed=args.seed, episode_length=args.episode_length, task=args.task,
-                  hold_steps=args.hold_steps)
+                  hold_steps=args.hold_steps, chunk_steps=args.chunk_steps)
     print("base (N = 1, no filter, no abstention)")
     base = run_condition(args.base, scorer, n=1, feasibility=False, abstain=False, **common)
     print(f"reranked (N = {args.n})")
@@ -124,6 +140,7 @@ def write(args, scorer, label, base, rr) -> None:
            + (f" --scorer {args.scorer}" if args.scorer else "")
            + f" --episodes {args.episodes} --seed {args.seed} --n {args.n} --episode-length {args.episode_length}"
            + f" --hold-steps {args.hold_steps}"
+           + (f" --chunk-steps {args.chunk_steps}" if args.chunk_steps else "")
            + (" --abstain" if args.abstain else ""))
     lines = [
         "# LeRobot policy alone vs reranked",

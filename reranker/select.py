@@ -218,18 +218,23 @@ class Reranker:
                time_winner: bool = True) -> SelectionResult:
         cfg = self.config
         image, text = validate_image(image), validate_text(text)
-        cands = as_batch(candidates)
+        from reranker.feasibility.checker import _valid_stack
+
+        X = _valid_stack(candidates)  # the common case, validated at once: one (N, T, 8) array
+        cands = as_batch(candidates) if X is None else X
         q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
+        distances = None  # consensus_distances, when the scorer process computed them
         if cfg.feasibility and cfg.scorer_process:
             service = self._scorer_service()
-            service.submit(small, text, cands)
+            service.submit(small, text, cands, consensus=cfg.consensus_weight > 0)
             reports = self.checker.check(cands, q0)
             timings["feasibility"] = time.perf_counter() - t0
             p_raw = service.result()
             timings["scoring"] = service.last_seconds
+            distances = service.last_distances
         elif cfg.feasibility and cfg.concurrent:
             scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
             reports = self.checker.check(cands, q0)
@@ -242,7 +247,7 @@ class Reranker:
         timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
         p_cal = calibrate(p_raw, cfg.temperature)
         feasible_mask = np.array([True if rep is None else bool(rep.feasible) for rep in reports])
-        log_density = consensus_log_density(cands, feasible_mask, cfg.consensus_bandwidth_m) \
+        log_density = consensus_log_density(cands, feasible_mask, cfg.consensus_bandwidth_m, distances) \
             if cfg.consensus_weight > 0 else None
         scores = []
         for i, (p, pr, rep) in enumerate(zip(p_cal, p_raw, reports, strict=True)):
@@ -283,20 +288,30 @@ CONSENSUS_WAYPOINTS = 32
 GRIPPER_DISTANCE_M = 0.05  # [m] per unit of mean gripper-command mismatch
 
 
-def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float) -> np.ndarray:
-    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,); 0 for
-    all when fewer than two are feasible; floored at log(1e-3)."""
+def consensus_distances(cands, columns: np.ndarray | None = None) -> np.ndarray:
+    """(N, C) distances [m] of the consensus term between every candidate and the candidates ``columns``
+    (default: all): mean waypoint distance after resampling both to ``CONSENSUS_WAYPOINTS``, plus
+    ``GRIPPER_DISTANCE_M`` per unit of mean gripper mismatch."""
     from reranker.trajectory import resample_position_gripper
 
+    PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
+    P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
+    cols = slice(None) if columns is None else columns
+    d = np.linalg.norm(P[:, None] - P[None, cols], axis=-1).mean(-1)  # (N, C) mean waypoint distance [m]
+    return d + GRIPPER_DISTANCE_M * np.abs(G[:, None] - G[None, cols]).mean(-1)
+
+
+def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float,
+                          distances: np.ndarray | None = None) -> np.ndarray:
+    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,); 0 for
+    all when fewer than two are feasible; floored at log(1e-3). ``distances``: ``consensus_distances(cands)``
+    if already computed (the scorer process computes it while the checker runs)."""
     N = len(cands)
     out = np.zeros(N)
     idx = np.flatnonzero(feasible)
     if len(idx) < 2:
         return out
-    PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
-    P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
-    d = np.linalg.norm(P[:, None] - P[None, idx], axis=-1).mean(-1)  # (N, F) mean waypoint distance [m]
-    d = d + GRIPPER_DISTANCE_M * np.abs(G[:, None] - G[None, idx]).mean(-1)
+    d = consensus_distances(cands, idx) if distances is None else distances[:, idx]
     k = np.exp(-0.5 * (d / bandwidth) ** 2)
     self_col = idx[None, :] == np.arange(N)[:, None]  # (N, F) a candidate is not its own neighbour
     k[self_col] = 0.0

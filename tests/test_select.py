@@ -123,6 +123,8 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
     service = rr._service
     assert service.alive and a.index == b.index == ref.index and a.timings["scoring"] > 0
     np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in ref.scores], rtol=1e-6)
+    # the consensus term from the distances the worker computed equals the one computed here
+    assert [s.terms.get("consensus") for s in a.scores] == [s.terms.get("consensus") for s in ref.scores]
     rr.close()
     assert not service.alive
     bare = Reranker(rr.scorer, config=SelectConfig(scorer_process=True))

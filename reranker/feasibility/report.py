@@ -1,4 +1,8 @@
-"""What the feasibility filter says about one candidate: a verdict, every reason, the margins."""
+"""What the feasibility filter says about one candidate: a verdict, every reason, the margins.
+
+Every reason is reported for the waypoints that were solved: a path whose IK fails at a waypoint is not
+solved past it (``IKConfig.early_exit``), so its reasons are ``ik_failed`` and whatever fails before it.
+"""
 
 from __future__ import annotations
 

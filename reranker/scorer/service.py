@@ -5,7 +5,8 @@ whose thousands of small numpy calls and the network's hundreds of small torch c
 at N = 64 the two overlapped by only ~10% (``benchmarks/results/decision.md``). In a process of its own
 the scorer runs truly in parallel. ``ScorerProcess(path)`` starts a ``spawn`` worker that loads the
 checkpoint at ``path`` once; ``submit(image, text, candidates)`` sends one request and ``result()`` waits
-for its probabilities (uncalibrated, as ``PMAPScorer.score`` returns them).
+for its probabilities (uncalibrated, as ``PMAPScorer.score`` returns them); it can also compute the
+consensus term's candidate distances (``select.consensus_distances``), which need no feasibility verdict.
 
 As with any ``multiprocessing`` code, a script that uses it must guard its entry point with
 ``if __name__ == "__main__":`` (the worker imports the main module).
@@ -29,6 +30,7 @@ def _worker(conn, path: str, device: str, threads: int) -> None:
     import torch
 
     from reranker.scorer.model import PMAPScorer
+    from reranker.select import consensus_distances
 
     torch.set_num_threads(threads)
     try:
@@ -45,9 +47,12 @@ def _worker(conn, path: str, device: str, threads: int) -> None:
         if msg is None:
             return
         try:
+            image, text, candidates, consensus = msg
             t0 = time.perf_counter()
-            p = scorer.score(*msg)
-            conn.send(("ok", (p, time.perf_counter() - t0)))
+            p = scorer.score(image, text, candidates)
+            seconds = time.perf_counter() - t0
+            d = consensus_distances(candidates) if consensus else None
+            conn.send(("ok", (p, seconds, d)))
         except Exception as e:
             conn.send(("error", f"{type(e).__name__}: {e}"))
 
@@ -66,7 +71,8 @@ class ScorerProcess:
         self._proc.start()
         child.close()
         self._pending = False
-        self.last_seconds = float("nan")  # the worker's own time for the last request [s]
+        self.last_seconds = float("nan")  # the worker's own scoring time for the last request [s]
+        self.last_distances: np.ndarray | None = None  # consensus_distances of the last request, if asked
         status, info = self._recv(START_TIMEOUT_S, "start")
         if status != "ready":
             self.close()
@@ -84,12 +90,14 @@ class ScorerProcess:
             self.close()
             raise RuntimeError(f"the scorer process died ({what}); exit code {self._proc.exitcode}") from None
 
-    def submit(self, image: np.ndarray, text: str, candidates) -> None:
+    def submit(self, image: np.ndarray, text: str, candidates, *, consensus: bool = False) -> None:
+        """Send one request; ``consensus``: also compute ``select.consensus_distances`` of the candidates
+        (``last_distances`` after ``result``)."""
         if self._pending:
             raise RuntimeError("ScorerProcess.submit: the previous request has no result() yet")
         if not self._proc.is_alive():
             raise RuntimeError(f"the scorer process is not running (exit code {self._proc.exitcode})")
-        self._conn.send((image, text, candidates))
+        self._conn.send((image, text, candidates, bool(consensus)))
         self._pending = True
 
     def result(self, timeout: float = RESULT_TIMEOUT_S) -> np.ndarray:
@@ -99,7 +107,7 @@ class ScorerProcess:
         status, value = self._recv(timeout, "score")
         if status != "ok":
             raise RuntimeError(f"the scorer process failed: {value}")
-        p, self.last_seconds = value
+        p, self.last_seconds, self.last_distances = value
         return np.asarray(p)
 
     def score(self, image: np.ndarray, text: str, candidates) -> np.ndarray:

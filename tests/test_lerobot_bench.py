@@ -1,0 +1,62 @@
+"""benchmarks/bench_lerobot.py counts a success when LeRobot's ``rollout`` sees one.
+
+LeRobot's ``rollout`` reads success only from ``info["final_info"]["is_success"]``, which a Gymnasium
+>= 1.0 vector env writes only with ``autoreset_mode=SAME_STEP`` (what ``lerobot.envs.factory.make_env``
+uses). The benchmark built its ``SyncVectorEnv`` with the default (NEXT_STEP), so every episode read
+as a failure, even one the env ended by succeeding: the expert's own waypoints replayed through the
+``reranked`` plugin "succeeded 0/2" on its training seeds while ending at step ~190 of 400.
+"""
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import bench_lerobot  # noqa: E402
+
+
+class _HoldStill(nn.Module):
+    """Commands the measured joints, gripper open: a stand-in policy for ``rollout``."""
+
+    def reset(self):
+        pass
+
+    def select_action(self, batch):
+        state = batch["observation.state"]
+        return torch.cat([state[:, :7], torch.zeros_like(state[:, :1])], dim=1)
+
+
+def _rollout(vec_env, succeed_at: int) -> dict:
+    from lerobot.scripts.lerobot_eval import rollout
+
+    env = vec_env.envs[0]
+    env._evaluate = lambda timed_out=False: (env._steps >= succeed_at, None)  # the task "succeeds" at that step
+    same = lambda x: x  # noqa: E731
+    return rollout(vec_env, _HoldStill(), same, same, same, same, seeds=[0])
+
+
+def test_an_episode_ending_success_is_counted():
+    from envs.lerobot_env import TabletopEnvConfig
+
+    cfg = TabletopEnvConfig(episode_length=20, image_height=32, image_width=32)
+    vec = bench_lerobot.make_vector_env(cfg)
+    try:
+        data = _rollout(vec, succeed_at=3)
+    finally:
+        vec.close()
+    assert data["done"].shape[1] == 3  # terminated on success
+    assert bool(data["success"][0].any())
+
+    # what the benchmark did before: the same episode ends at step 3 and reads as a failure
+    plain = gym.vector.SyncVectorEnv([lambda: gym.make(cfg.gym_id, disable_env_checker=True, **cfg.gym_kwargs)])
+    try:
+        data = _rollout(plain, succeed_at=3)
+    finally:
+        plain.close()
+    assert data["done"].shape[1] == 3 and not bool(np.asarray(data["success"]).any())
