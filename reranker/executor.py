@@ -21,8 +21,8 @@ stopped where it is, as a real arm's protective stop would, and fails with ``"bl
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np

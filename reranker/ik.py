@@ -368,14 +368,12 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
             bad = (sink.pos[c] > config.pos_tol_m) | (sink.rot[c] > config.rot_tol_rad)
             if config.keyframe_stride == 1:
                 bad |= np.abs(sink.q[:, c] - q_prev[:, live]).max(axis=0) > config.max_joint_jump_rad
-            q_prev[:, live] = sink.q[:, c]
-            if bad.any():  # these paths failed here: the rest of them stays unsolved
-                stop_key[live[bad]] = k
-                live = live[~bad]
-                if not live.size:
-                    break
-        else:
-            q_prev = sink.q[:, c]
+        q_prev[:, live] = sink.q[:, c]
+        if config.early_exit and bad.any():  # these paths failed here: the rest of them stays unsolved
+            stop_key[live[bad]] = k
+            live = live[~bad]
+            if not live.size:
+                break
     fill = np.setdiff1d(np.arange(T), keys)
     keys_a = np.asarray(keys)
     if config.early_exit and (stop_key < len(keys)).any():

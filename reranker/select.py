@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from reranker.errors import CheckpointError, InvalidInputError
-from reranker.trajectory import as_batch
+from reranker.trajectory import as_batch, valid_stack
 
 MAX_TEXT_CHARS = 1000
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "default"
@@ -218,9 +218,7 @@ class Reranker:
                time_winner: bool = True) -> SelectionResult:
         cfg = self.config
         image, text = validate_image(image), validate_text(text)
-        from reranker.feasibility.checker import _valid_stack
-
-        X = _valid_stack(candidates)  # the common case, validated at once: one (N, T, 8) array
+        X = valid_stack(candidates)  # the common case, validated at once: one (N, T, 8) array
         cands = as_batch(candidates) if X is None else X
         q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
         timings = {}

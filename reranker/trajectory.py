@@ -132,6 +132,37 @@ def as_batch(candidates, *, name: str = "candidates") -> list[np.ndarray]:
     return out
 
 
+def valid_stack(candidates) -> np.ndarray | None:
+    """``as_batch`` for the common case, vectorised: an ``(N, T, 8)`` array or a sequence of equal-shape
+    ``(T, 8)`` arrays that passes every check of ``validate_trajectory`` comes back as one float64
+    ``(N, T, 8)`` array with renormalised quaternions; anything else (or any failure) gives None, and
+    ``as_batch`` then validates it one trajectory at a time (and raises its errors)."""
+    if isinstance(candidates, np.ndarray):
+        if candidates.ndim != 3:
+            return None
+        arr = candidates
+    elif isinstance(candidates, (list, tuple)) and candidates and all(isinstance(c, np.ndarray) for c in candidates):
+        if len({c.shape for c in candidates}) != 1:
+            return None
+        arr = candidates
+    else:
+        return None
+    try:
+        X = np.array(arr, dtype=np.float64)  # a copy
+    except (TypeError, ValueError):
+        return None
+    if X.ndim != 3 or X.shape[0] < 1 or X.shape[2] != J or not 2 <= X.shape[1] <= MAX_WAYPOINTS:
+        return None
+    if not np.isfinite(X).all():
+        return None
+    norms = np.linalg.norm(X[..., QUAT], axis=-1)  # (N, T)
+    g = X[..., GRIPPER]
+    if (np.abs(norms - 1.0) > UNIT_QUAT_TOL).any() or (g < 0.0).any() or (g > 1.0).any():
+        return None
+    X[..., QUAT] /= norms[..., None]
+    return X
+
+
 def resample(trajectory, T: int) -> np.ndarray:
     """``trajectory`` (T0, 8) re-sampled to exactly ``T`` waypoints at uniform steps of its index.
 

@@ -317,9 +317,8 @@ class TabletopEnv(gym.Env):
                                             initial_warmstart=d.qacc_warmstart[None].copy())
         ends = np.arange(1, K + 1) * n - 1  # the last physics step of each control step
         q = state[0, ends][:, 1 + self._qadr]  # state rows: time, then qpos
-        k = K - 1 if stop is None else stop(q)
-        if k is None:
-            k = K - 1
+        k = None if stop is None else stop(q)
+        k = K - 1 if k is None else k
         if not 0 <= k < K:
             raise InvalidInputError(f"stop returned {k}; expected None or a control step index in [0, {K})")
         if k < K - 1:  # back to the state after control step k, which the rollout recorded

@@ -21,8 +21,7 @@ from reranker.feasibility.scene import StaticScene
 from reranker.ik import IKStatus, _cholesky_pivots, _solve_batch
 from reranker.robots import Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
-from reranker.trajectory import GRIPPER, MAX_WAYPOINTS, QUAT, UNIT_QUAT_TOL, as_batch
-from reranker.trajectory import J as TRAJ_DIM
+from reranker.trajectory import as_batch, valid_stack
 
 _BLAS = None  # threadpoolctl's view of the loaded BLAS libraries, made on first use
 
@@ -45,37 +44,6 @@ def _single_threaded_blas():
     return _BLAS.limit(limits=1) if _BLAS else contextlib.nullcontext()
 
 
-def _valid_stack(candidates) -> np.ndarray | None:
-    """``as_batch`` for the common case, vectorised: an ``(N, T, 8)`` array or a sequence of equal-shape
-    ``(T, 8)`` arrays that passes every check of ``validate_trajectory`` comes back as one float64
-    ``(N, T, 8)`` array with renormalised quaternions; anything else (or any failure) gives None, and
-    ``as_batch`` then validates it one trajectory at a time (and raises its errors)."""
-    if isinstance(candidates, np.ndarray):
-        if candidates.ndim != 3:
-            return None
-        arr = candidates
-    elif isinstance(candidates, (list, tuple)) and candidates and all(isinstance(c, np.ndarray) for c in candidates):
-        if len({c.shape for c in candidates}) != 1:
-            return None
-        arr = candidates
-    else:
-        return None
-    try:
-        X = np.array(arr, dtype=np.float64)  # a copy
-    except (TypeError, ValueError):
-        return None
-    if X.ndim != 3 or X.shape[0] < 1 or X.shape[2] != TRAJ_DIM or not 2 <= X.shape[1] <= MAX_WAYPOINTS:
-        return None
-    if not np.isfinite(X).all():
-        return None
-    norms = np.linalg.norm(X[..., QUAT], axis=-1)  # (N, T)
-    g = X[..., GRIPPER]
-    if (np.abs(norms - 1.0) > UNIT_QUAT_TOL).any() or (g < 0.0).any() or (g > 1.0).any():
-        return None
-    X[..., QUAT] /= norms[..., None]
-    return X
-
-
 class FeasibilityChecker:
     """``FeasibilityChecker(robot, scene, config).check(candidates, q_start) -> list[FeasibilityReport]``."""
 
@@ -92,7 +60,7 @@ class FeasibilityChecker:
         Raises:
             InvalidTrajectoryError: empty batch, wrong shape, NaN...; InvalidInputError: bad ``q_start``.
         """
-        X = _valid_stack(candidates)
+        X = valid_stack(candidates)
         if X is None:  # sequences of different lengths, EETrajectory objects, or invalid input (raises)
             X = as_batch(candidates)
         q0 = self.robot.validate_q(self.robot.q_start if q_start is None else q_start, name="q_start")
@@ -194,7 +162,7 @@ class FeasibilityChecker:
         distance there is its body pair's bound) is first tested per body pair against the largest
         motion bound of its pairs; only the segments that test cannot certify get the per-pair test.
         """
-        cm, cfg = self.collision, self.config
+        cm = self.collision
         N, T1, nq = paths.shape
         T = T1 - 1
         adq = np.abs(np.diff(paths, axis=1).reshape(N * T, nq)).T  # (nq, N T) segment (n, s): path[n, s] -> [n, s+1]

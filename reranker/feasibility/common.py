@@ -25,21 +25,6 @@ def interior_points(cm: CollisionModel, path: np.ndarray, s: int, config: Feasib
     return path[s] + w * (path[s + 1] - path[s])
 
 
-def interior_points_batch(cm: CollisionModel, paths: np.ndarray, segs: np.ndarray, T: int,
-                          config: FeasibilityConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``interior_points`` of many segments at once: segment ``k = n T + s`` is ``paths[n, s] -> paths[n, s+1]``
-    of ``paths (N, T+1, nq)``. Returns the stacked configurations ``(M, nq)`` and, per row, its index into
-    ``segs``; the same configurations, in the same order, as calling ``interior_points`` segment by segment."""
-    n, s = np.divmod(segs, T)
-    a, b = paths[n, s], paths[n, s + 1]  # (K, nq)
-    pieces = np.ceil(cm.motion_bounds(b - a).max(axis=0) / config.swept_resolution_m).astype(np.int64)  # (K,)
-    m = np.maximum(pieces - 1, 0)  # interior configurations per segment
-    owner = np.repeat(np.arange(len(segs)), m)
-    j = np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + 1  # 1 .. pieces - 1 within each segment
-    w = j / pieces[owner]
-    return a[owner] + w[:, None] * (b - a)[owner], owner
-
-
 def joint_limit_distance(robot: Robot, q: np.ndarray) -> np.ndarray:
     """``min_j min(q_j - lower_j, upper_j - q_j)`` per configuration ``q (..., nq)`` [rad]."""
     return np.minimum(q - robot.q_lower, robot.q_upper - q).min(axis=-1)

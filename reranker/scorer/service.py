@@ -110,10 +110,6 @@ class ScorerProcess:
         p, self.last_seconds, self.last_distances = value
         return np.asarray(p)
 
-    def score(self, image: np.ndarray, text: str, candidates) -> np.ndarray:
-        self.submit(image, text, candidates)
-        return self.result()
-
     @property
     def alive(self) -> bool:
         return self._proc.is_alive()
