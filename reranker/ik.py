@@ -7,11 +7,13 @@ For each waypoint with desired placement ``oMdes`` the solver iterates (Pinocchi
     dq  = J^T (J J^T + lambda I)^-1 err               J = frame Jacobian in LOCAL, (6, nq)
     q  <- clip(integrate(q, alpha dq), q_lower, q_upper)   alpha caps |dq|_inf at max_step_rad
 
-For 1-DoF joints ``pin.integrate(q, v) = q + v``, which is what the batch applies. The batch
-works batch-last (``(.., B)`` arrays) and in world axes: the step is the same with the error rotated
-into the world and the world-aligned Jacobian (``_world_errors``); ``J J^T + lambda I`` is solved by
-LAPACK for small batches and by a batch-last 6x6 Cholesky for large ones. Rows stop as soon as they
-converge (zero steps while most rows still iterate, a compacted batch once few do).
+For 1-DoF joints ``pin.integrate(q, v) = q + v``, which is what the solver applies. It works in
+world axes: the step is the same with the error rotated into the world and the world-aligned Jacobian
+(``diag(R, R) e``; ``J_l^T (J_l J_l^T + lambda I)^-1 e = J_w^T (J_w J_w^T + lambda I)^-1 e_w``), and
+``J J^T + lambda I`` is solved by a 6x6 Cholesky factorisation. The iterations of each row run in a
+compiled kernel (``reranker.ik_kernel``, numba): the numpy form of the same loop paid about a hundred
+numpy calls per iteration whatever the batch, half of a 64-candidate feasibility check. Rows stop as
+soon as they converge.
 
 Warm start along the path: keyframes every ``keyframe_stride`` waypoints are solved in order
 (each from the previous keyframe's solution), then the waypoints between
@@ -29,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from reranker.errors import InvalidInputError
-from reranker.kinematics import NEAR_PI, SMALL_ANGLE, BatchKinematics, log3, log6, rotation_angle
+from reranker.kinematics import BatchKinematics
 from reranker.robots import Robot
 from reranker.trajectory import POS, QUAT, validate_trajectory
 
@@ -122,126 +124,6 @@ def targets_from_trajectories(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, X[..., POS].copy()
 
 
-def _pose_errors(kin, q, R_des, p_des):
-    """Errors at ``q (B, nq)``: pos [m] (B,), rot [rad] (B,), body error (B, 6), LOCAL Jacobian (B, 6, nq).
-
-    The straightforward batch-first form (kept for reference and tests); the solver uses ``_world_errors``.
-    """
-    R, p, J = kin.ee_pose_and_jacobian(q)  # (B,3,3) (B,3) (B,6,nq) world-aligned
-    Rt = np.swapaxes(R, 1, 2)
-    dp = p_des - p  # (B, 3)
-    R_err = Rt @ R_des  # (B, 3, 3) = R^T R_des
-    err = log6(R_err, np.einsum("bij,bj->bi", Rt, dp))  # (B, 6) log6(oMf^-1 oMdes)
-    J_local = np.concatenate([Rt @ J[:, :3], Rt @ J[:, 3:]], axis=1)  # (B, 6, nq)
-    return np.linalg.norm(dp, axis=1), rotation_angle(R_err), err, J_local
-
-
-_ROT1, _ROT2 = [1, 2, 0], [2, 0, 1]  # (a x b) = a[_ROT1] b[_ROT2] - a[_ROT2] b[_ROT1] on axis 0
-
-
-def _world_errors(E, R_des, p_des):
-    """Pose error of the ee at ``E = [R | p] (3,4,B)`` towards ``R_des (3,3,B), p_des (3,B)``, batch-last.
-
-    Returns pos [m] (B,), rot [rad] (B,) and ``e_w (6, B)``: the body error ``log6(oMf^-1 oMdes)``
-    rotated into the world axes, ``e_w = diag(R, R) e``. With ``w_w = R w = log3(R_des R^T)`` and
-    ``V(R w) = R V(w) R^T``, ``e_w = (V(w_w)^-1 dp, w_w)``, ``dp = p_des - p``. The DLS step is the same
-    in either axes: for ``J_l = diag(R^T, R^T) J_w``,
-    ``J_l^T (J_l J_l^T + lambda I)^-1 e = J_w^T (J_w J_w^T + lambda I)^-1 e_w``.
-    """
-    R, p = E[:, :3], E[:, 3]
-    B = p.shape[1]
-    dp = p_des - p  # (3, B)
-    pos = np.sqrt(np.einsum("ib,ib->b", dp, dp))
-    M = np.einsum("ikb,jkb->ijb", R_des, R)  # (3, 3, B) R_des R^T
-    cos = M[0, 0] + M[1, 1]
-    cos += M[2, 2]
-    cos -= 1.0
-    cos *= 0.5
-    np.clip(cos, -1.0, 1.0, out=cos)
-    theta = np.arccos(cos)  # (B,) angle of R^T R_des
-    e = np.empty((6, B))
-    w = e[3:]
-    np.subtract(M[_ROT2, _ROT1], M[_ROT1, _ROT2], out=w)  # vee(M - M^T)
-    s = np.sin(theta)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = theta / (2.0 * s)  # log3: w = theta / (2 sin theta) vee(M - M^T)
-        t2 = theta * theta
-        # V^-1 = I - [w]/2 + c [w]^2, c = (1 - theta sin / (2 (1 - cos))) / theta^2 (-> 1/12 + theta^2/720 + ...)
-        c = (1.0 - theta * s / (2.0 * (1.0 - cos))) / t2
-    small = theta < SMALL_ANGLE
-    if small.any():
-        scale[small] = 0.5 + t2[small] / 12.0
-    w *= scale
-    near_pi = theta > np.pi - NEAR_PI
-    if near_pi.any():  # the axis from the symmetric part of R_des R^T (``log3``), rare
-        w[:, near_pi] = log3(M[..., near_pi].transpose(2, 0, 1)).T
-    taylor = theta < 1e-2
-    if taylor.any():
-        t2s = t2[taylor]
-        c[taylor] = 1.0 / 12.0 + t2s * (1.0 / 720.0 + t2s / 30240.0)
-    # v = dp - w x dp / 2 + c w x (w x dp),  w x (w x dp) = w (w . dp) - theta^2 dp
-    wxp = w[_ROT1] * dp[_ROT2]
-    wxp -= w[_ROT2] * dp[_ROT1]
-    wxp *= -0.5
-    v = e[:3]
-    np.multiply(dp, 1.0 - c * np.einsum("ib,ib->b", w, w), out=v)
-    v += wxp
-    v += (c * np.einsum("ib,ib->b", w, dp)) * w
-    return pos, theta, e
-
-
-def _cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Batch-last Cholesky ``A = L L^T`` of ``A (n, n, B)``: ``L (n, n, B)``, pivots ``d = L_jj^2 (n, B)``
-    and ``1 / L_jj (n, B)``. A pivot <= 0 (not positive definite) leaves NaN / inf in its column."""
-    n, B = A.shape[0], A.shape[-1]
-    L = np.zeros((n, n, B))
-    d = np.empty((n, B))
-    inv = np.empty((n, B))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for j in range(n):
-            if j:
-                np.subtract(A[j, j], np.einsum("kb,kb->b", L[j, :j], L[j, :j]), out=d[j])
-            else:
-                d[0] = A[0, 0]
-            np.sqrt(d[j], out=inv[j])
-            np.divide(1.0, inv[j], out=inv[j])
-            if j + 1 < n:
-                col = A[j + 1:, j] - np.einsum("ikb,kb->ib", L[j + 1:, :j], L[j, :j]) if j else A[1:, 0]
-                np.multiply(col, inv[j], out=L[j + 1:, j])
-    return L, d, inv
-
-
-def _cholesky_pivots(A: np.ndarray) -> np.ndarray:
-    """Squared Cholesky pivots ``(n, B)`` of ``A (n, n, B)``: ``det A = prod``; all > 0 iff A is PD."""
-    return _cholesky(A)[1]
-
-
-def _solve_spd6(A: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """``A^-1 e`` for symmetric positive definite ``A (n, n, B)``, ``e (n, B)``: batch-last Cholesky.
-
-    Rows whose factorisation breaks down (a pivot <= 0, e.g. a tiny damping at a singularity) go to
-    ``np.linalg.solve``.
-    """
-    n, B = e.shape
-    L, d, inv_d = _cholesky(A)
-    y = np.empty((n, B))
-    with np.errstate(invalid="ignore"):
-        for j in range(n):  # L y = e
-            if j:
-                np.subtract(e[j], np.einsum("kb,kb->b", L[j, :j], y[:j]), out=y[j])
-            else:
-                y[0] = e[0]
-            y[j] *= inv_d[j]
-        for j in range(n - 1, -1, -1):  # L^T x = y
-            if j + 1 < n:
-                y[j] -= np.einsum("kb,kb->b", L[j + 1:, j], y[j + 1:])
-            y[j] *= inv_d[j]
-    bad = ~(d > 0).all(axis=0)
-    if bad.any():
-        y[:, bad] = np.linalg.solve(A[..., bad].transpose(2, 0, 1), e[:, bad].T[..., None])[..., 0].T
-    return y
-
-
 class _Sink:
     """Where each row's final state goes: columns of batch-last arrays."""
 
@@ -249,70 +131,35 @@ class _Sink:
         self.q = np.empty((nq, M))
         self.pos, self.rot = np.empty(M), np.empty(M)
 
-    def put(self, cols, rows, q, pos, rot) -> None:
-        """Store ``rows`` of the batch (an index array or a mask) in columns ``cols``."""
-        self.q[:, cols], self.pos[cols], self.rot[cols] = q[:, rows], pos[rows], rot[rows]
+
+def _kernel_model(kin):
+    """The constant arrays of ``ik_kernel.dls_rows`` for ``kin`` (cached on it)."""
+    arrays = getattr(kin, "_kernel_arrays", None)
+    if arrays is None:
+        H = np.ascontiguousarray(np.stack([h.T for h in kin._HT]))  # (nj, 4, 4) [[C_i, t_i], [0, 1]]
+        arrays = (np.asarray(kin.parents, dtype=np.int64), H, np.asarray(kin.prismatic, dtype=np.bool_),
+                  int(kin.ee_joint), np.ascontiguousarray(kin._H_ee_T.T), np.ascontiguousarray(kin.support[kin.ee_joint]))
+        kin._kernel_arrays = arrays
+    return arrays
 
 
 def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink, cols) -> None:
     """Iterate damped least squares on a batch-last batch ``qT (nq, B)`` towards ``R_des (3,3,B)``,
     ``p_des (3,B)``; every row's final q and errors go to ``sink`` columns ``cols (B,)``.
 
-    A row stops as soon as its errors are below ``refine_fraction`` of the tolerances. While most rows
-    are still active, the stopped ones only get a zero step (their state is what the sink holds);
-    once fewer than ``_COMPACT`` are active, the batch is compacted to them.
+    Each row stops as soon as its errors are below ``refine_fraction`` of the tolerances (or, with
+    ``early_exit``, when it stalls). The iterations run in ``reranker.ik_kernel.dls_rows``, compiled.
     """
-    qT = qT.copy()
-    pos_goal, rot_goal = cfg.pos_tol_m * cfg.refine_fraction, cfg.rot_tol_rad * cfg.refine_fraction
-    live = None  # rows of the current batch not yet stored (None: all)
-    lo, hi = lower[:, None], upper[:, None]
-    hist = []  # early_exit: normalised errors of the last two iterations
-    for it in range(iters + 1):
-        F = kin.transforms(qT, batch_last=True)
-        E = kin.ee_transform(F)
-        J = kin.ee_jacobian_world(F[:, :, :3], F[:, :, 3], E[:, 3])
-        pos, rot, e = _world_errors(E, R_des, p_des)
-        if it == iters:
-            todo = np.zeros(len(pos), dtype=bool)
-        else:
-            todo = pos > pos_goal
-            todo |= rot > rot_goal
-            if cfg.early_exit:  # a row that cannot reach its target in the iterations left stops
-                err = np.maximum(pos / cfg.pos_tol_m, rot / cfg.rot_tol_rad)
-                if len(hist) == 2:
-                    rate = np.minimum(err / np.maximum(hist[0], 1e-300), 1.0)  # per two iterations
-                    todo &= ~((err > _STALL_ERROR) & (rate > _STALL_RATE) & (err * rate ** ((iters - it) / 2) > 1.0))
-                hist = [hist[-1], err] if hist else [err]
-        done = ~todo if live is None else live & ~todo
-        if done.any():
-            sink.put(cols[done], done, qT, pos, rot)
-        n_todo = int(np.count_nonzero(todo))
-        if not n_todo:
-            return
-        live = todo
-        if n_todo < _COMPACT * len(todo):
-            idx = np.flatnonzero(todo)
-            qT, R_des, p_des, cols, J, e = qT[:, idx], R_des[..., idx], p_des[:, idx], cols[idx], J[..., idx], e[:, idx]
-            hist = [h[idx] for h in hist]
-            live = None
-        if qT.shape[1] <= _SMALL_BATCH:  # LAPACK per row beats the ~100 numpy calls of the Cholesky
-            A = np.einsum("kib,lib->bkl", J, J)  # (b, 6, 6) J J^T
-            A[:, _DIAG6[0], _DIAG6[1]] += cfg.damping
-            y = np.linalg.solve(A, e.T[..., None])[..., 0].T
-        else:
-            A = np.einsum("kib,lib->klb", J, J)  # (6, 6, b)
-            A[_DIAG6] += cfg.damping
-            y = _solve_spd6(A, e)
-        dq = np.einsum("kib,kb->ib", J, y)  # (nq, b)
-        scale = np.abs(dq).max(axis=0)
-        np.maximum(scale, 1e-12, out=scale)
-        np.divide(cfg.max_step_rad, scale, out=scale)
-        np.minimum(scale, 1.0, out=scale)
-        if live is not None:
-            scale *= live  # stopped rows keep their q
-        dq *= scale
-        qT += dq
-        np.clip(qT, lo, hi, out=qT)
+    from reranker.ik_kernel import dls_rows
+
+    B = qT.shape[1]
+    out_q, out_pos, out_rot = np.empty((qT.shape[0], B)), np.empty(B), np.empty(B)
+    dls_rows(np.ascontiguousarray(qT, dtype=np.float64), np.ascontiguousarray(R_des, dtype=np.float64),
+             np.ascontiguousarray(p_des, dtype=np.float64), int(iters), cfg.pos_tol_m, cfg.rot_tol_rad,
+             cfg.refine_fraction, cfg.damping, cfg.max_step_rad, np.ascontiguousarray(lower, dtype=np.float64),
+             np.ascontiguousarray(upper, dtype=np.float64), bool(cfg.early_exit), _STALL_ERROR, _STALL_RATE,
+             *_kernel_model(kin), out_q, out_pos, out_rot)
+    sink.q[:, cols], sink.pos[cols], sink.rot[cols] = out_q, out_pos, out_rot
 
 
 # early_exit's stall rule: a row whose error (the larger of pos / pos_tol and rot / rot_tol) is above
@@ -322,10 +169,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
 # paths did, so such rows go on.)
 _STALL_ERROR = 4.0
 _STALL_RATE = 0.8
-_SMALL_BATCH = 256
 _FILL_BLOCK = 2048
-_COMPACT = 0.75  # compact the batch once fewer than this fraction of its rows is still iterating
-_DIAG6 = (np.arange(6), np.arange(6))
 
 
 @dataclass(frozen=True)

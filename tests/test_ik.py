@@ -33,6 +33,36 @@ def test_batch_kinematics_matches_pinocchio(name):
         np.testing.assert_allclose(log6(R[b:b + 1], p[b:b + 1])[0], pin.log6(oMf).vector, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_compiled_kernel_kinematics_and_pose_error_match_pinocchio(name):
+    from reranker.ik import _kernel_model
+    from reranker.ik_kernel import _fk_jacobian, _pose_error
+
+    robot = load_robot(name)
+    kin = BatchKinematics(robot.model, robot.ee_frame_id)
+    arrays = _kernel_model(kin)
+    rng = np.random.default_rng(3)
+    F = np.zeros((kin.nj + 1, 3, 4))
+    F[0, :, :3] = np.eye(3)
+    R, p, J, e = np.empty((3, 3)), np.empty(3), np.empty((6, robot.nq)), np.empty(6)
+    for k, q in enumerate(rng.uniform(robot.q_lower, robot.q_upper, (10, robot.nq))):
+        _fk_jacobian(q, *arrays, F, R, p, J)
+        oMf = robot.fk(q)
+        np.testing.assert_allclose(R, oMf.rotation, atol=1e-12)
+        np.testing.assert_allclose(p, oMf.translation, atol=1e-12)
+        J_pin = pin.computeFrameJacobian(robot.model, robot.data, q, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        np.testing.assert_allclose(J, J_pin, atol=1e-11)
+        # the error is log6(oMf^-1 oMdes) in world axes, also for rotations near pi
+        angle = np.pi - 1e-6 if k % 2 else rng.uniform(0.0, 3.0)
+        axis = rng.normal(size=3)
+        oMdes = pin.SE3(oMf.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)), oMf.translation + rng.normal(0, 0.1, 3))
+        pos, rot = _pose_error(R, p, oMdes.rotation, oMdes.translation, e)
+        body = pin.log6(oMf.actInv(oMdes)).vector
+        np.testing.assert_allclose(e, np.r_[oMf.rotation @ body[:3], oMf.rotation @ body[3:]], atol=1e-5 if k % 2 else 1e-9)
+        assert pos == pytest.approx(np.linalg.norm(oMdes.translation - oMf.translation), abs=1e-12)
+        assert rot == pytest.approx(np.linalg.norm(body[3:]), abs=1e-9)
+
+
 def test_log6_near_pi():
     R = pin.exp3(np.array([0.0, np.pi - 1e-6, 0.0]))[None]
     np.testing.assert_allclose(log6(R, np.array([[0.1, 0.2, 0.3]])), pin.log6(pin.SE3(R[0], np.array([0.1, 0.2, 0.3]))).vector[None], atol=1e-5)

@@ -18,7 +18,7 @@ from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, Reason, make_report
 from reranker.feasibility.scene import StaticScene
-from reranker.ik import IKStatus, _cholesky_pivots, _solve_batch
+from reranker.ik import IKStatus, _solve_batch
 from reranker.robots import Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
 from reranker.trajectory import as_batch, valid_stack
@@ -245,6 +245,32 @@ class FeasibilityChecker:
             k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
             d0 = [np.concatenate([x, y], axis=1) for x, y in zip(d0, dm, strict=True)]
             d1 = [np.concatenate([y, x], axis=1) for x, y in zip(d1, dm, strict=True)]
+
+
+def _cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batch-last Cholesky ``A = L L^T`` of ``A (n, n, B)``: ``L (n, n, B)``, pivots ``d = L_jj^2 (n, B)``
+    and ``1 / L_jj (n, B)``. A pivot <= 0 (not positive definite) leaves NaN / inf in its column."""
+    n, B = A.shape[0], A.shape[-1]
+    L = np.zeros((n, n, B))
+    d = np.empty((n, B))
+    inv = np.empty((n, B))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(n):
+            if j:
+                np.subtract(A[j, j], np.einsum("kb,kb->b", L[j, :j], L[j, :j]), out=d[j])
+            else:
+                d[0] = A[0, 0]
+            np.sqrt(d[j], out=inv[j])
+            np.divide(1.0, inv[j], out=inv[j])
+            if j + 1 < n:
+                col = A[j + 1:, j] - np.einsum("ikb,kb->ib", L[j + 1:, :j], L[j, :j]) if j else A[1:, 0]
+                np.multiply(col, inv[j], out=L[j + 1:, j])
+    return L, d, inv
+
+
+def _cholesky_pivots(A: np.ndarray) -> np.ndarray:
+    """Squared Cholesky pivots ``(n, B)`` of ``A (n, n, B)``: ``det A = prod``; all > 0 iff A is PD."""
+    return _cholesky(A)[1]
 
 
 def _manipulability(J: np.ndarray) -> np.ndarray:
