@@ -151,6 +151,19 @@ class _StraightSegment:
         s, sd, sdd = (x[0] for x in self.traj.at_time(t))
         return self.q_a + self.u * s, self.u * sd, self.u * sdd
 
+    def at_times(self, times: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``at_time`` at every time of ``times``: q, qd, qdd ``(K, nq)`` (the same numbers, one Ruckig call a time)."""
+        s = np.array([self.traj.at_time(t) for t in times])[:, :, 0]  # (K, 3): s, sd, sdd
+        return self.q_a + self.u * s[:, :1], self.u * s[:, 1:2], self.u * s[:, 2:]
+
+
+def _at_times(segment, times: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples ``(K, nq)`` of a chain segment (a ``_StraightSegment`` or an n-DoF Ruckig ``Trajectory``)."""
+    if isinstance(segment, _StraightSegment):
+        return segment.at_times(times)
+    r = np.array([segment.at_time(t) for t in times])  # (K, 3, nq)
+    return r[:, 0], r[:, 1], r[:, 2]
+
 
 def _chain(q: np.ndarray, v: np.ndarray, lim: JointLimits):
     """Ruckig segment per waypoint pair; return (segment Trajectory list, Result)."""
@@ -185,8 +198,11 @@ def _sample(q: np.ndarray, segments, dt: float):
     t = np.append(t, total) if (len(t) == 0 or total - t[-1] > 1e-9) else t
     seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1)
     Q, QD, QDD = (np.empty((len(t), q.shape[1])) for _ in range(3))
-    for k, (tk, i) in enumerate(zip(t, seg, strict=True)):
-        Q[k], QD[k], QDD[k] = segments[i].at_time(min(tk - starts[i], durations[i]))
+    local = np.minimum(t - starts[seg], durations[seg])  # time into each sample's segment
+    bounds = np.searchsorted(seg, np.arange(len(segments) + 1))  # seg is sorted: one slice per segment
+    for i in np.flatnonzero(np.diff(bounds)):
+        a, b = bounds[i], bounds[i + 1]
+        Q[a:b], QD[a:b], QDD[a:b] = _at_times(segments[i], local[a:b].tolist())
     # distance of each sample from its chord q_i -> q_{i+1}
     a, b = q[seg], q[seg + 1]
     ab = b - a
