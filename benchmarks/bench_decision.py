@@ -6,9 +6,10 @@ Inputs are real: a seeded ``TabletopPanda-v0`` scene, its egocentric image and i
 candidates from the VLA-like sampler (its default failure rates), each resampled to exactly T waypoints
 (``reranker.trajectory.resample``). A decision = feasibility (Pinocchio + coal) + scoring (PMAP) +
 Ruckig timing of the winner; candidate sampling is timed separately and excluded, as the issue's
-target states. Reported: median over ``--repeats`` decisions (after one warm-up) with the scorer on a
-second thread while the checker runs (``SelectConfig.concurrent``, the default) and one after the
-other; execution of the winner in MuJoCo (simulated, with no rendering) is measured once per N.
+target states. Reported: per scene the median over ``--repeats`` decisions (after one warm-up), then the
+median and the worst over ``--scenes`` scenes, with the scorer in a worker process, on a second thread
+while the checker runs (``SelectConfig.concurrent``, the default) and one after the other; execution of
+the winner in MuJoCo (simulated, with no rendering) is measured once per N.
 """
 
 from __future__ import annotations
@@ -60,56 +61,75 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--T", type=int, default=64)
     ap.add_argument("--ns", default="1,4,16,64")
-    ap.add_argument("--seed", type=int, default=1_000_003)
+    ap.add_argument("--seed", type=int, default=1_000_003, help="first scene seed")
+    ap.add_argument("--scenes", type=int, default=5, help="scenes per N (seeds --seed, --seed + 1, ...)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     rr = Reranker.from_pretrained(args.checkpoint)
+    modes = ("process", "thread", "serial")
     rows = []
     for N in [int(n) for n in args.ns.split(",")]:
-        env, image, text, cands, t_sample = scene(args.seed, N, args.T)
-        q0 = env.joint_positions()
-        res = {}
-        for mode in ("process", "thread", "serial"):
-            rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=mode == "thread",
-                                     scorer_process=mode == "process")
-            rr.select(image, text, cands, q_start=q0)  # warm-up
-            runs = []
-            for _ in range(args.repeats):
+        per_scene = []  # per scene: {mode: median timings}, sampling time, execution time, success, n_infeasible
+        for k in range(args.scenes):
+            env, image, text, cands, t_sample = scene(args.seed + k, N, args.T)
+            q0 = env.joint_positions()
+            res = {}
+            for mode in modes:
+                rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=mode == "thread",
+                                         scorer_process=mode == "process")
+                rr.select(image, text, cands, q_start=q0)  # warm-up
+                runs = []
+                for _ in range(args.repeats):
+                    t0 = time.perf_counter()
+                    r = rr.select(image, text, cands, q_start=q0)
+                    runs.append({**r.timings, "decision": time.perf_counter() - t0})
+                res[mode] = {key: float(np.median([x.get(key, 0.0) for x in runs])) for key in runs[0]}
+            t_exec, ok = float("nan"), None
+            if k == 0 and r.index is not None:
                 t0 = time.perf_counter()
-                r = rr.select(image, text, cands, q_start=q0)
-                runs.append({**r.timings, "decision": time.perf_counter() - t0})
-            res[mode] = {k: float(np.median([x.get(k, 0.0) for x in runs])) for k in runs[0]}
-        t0 = time.perf_counter()
-        rep = rr.executor.execute(env, r.trajectory, q_path=r.feasibility[r.index].q_path) if r.index is not None else None
-        t_exec = time.perf_counter() - t0
-        p, c, s = res["process"], res["thread"], res["serial"]
-        rows.append((N, t_sample, p["feasibility"], p["scoring"], p["timing"], p["decision"], c["decision"],
-                     s["decision"], t_exec, None if rep is None else rep.success, r.n_infeasible))
-        print(f"N={N}: decision {1e3 * p['decision']:.1f} ms scorer process / {1e3 * c['decision']:.1f} ms scorer "
-              f"thread / {1e3 * s['decision']:.1f} ms serial")
+                ok = rr.executor.execute(env, r.trajectory, q_path=r.feasibility[r.index].q_path).success
+                t_exec = time.perf_counter() - t0
+            per_scene.append((res, t_sample, t_exec, ok, r.n_infeasible))
+        med = {m: {key: float(np.median([sc[0][m].get(key, 0.0) for sc in per_scene])) for key in per_scene[0][0][m]}
+               for m in modes}
+        worst = {m: max(sc[0][m]["decision"] for sc in per_scene) for m in modes}
+        rows.append((N, float(np.median([sc[1] for sc in per_scene])), med, worst, per_scene[0][2], per_scene[0][3],
+                     int(np.median([sc[4] for sc in per_scene]))))
+        print(f"N={N}: decision {1e3 * med['process']['decision']:.1f} ms scorer process / "
+              f"{1e3 * med['thread']['decision']:.1f} ms scorer thread / {1e3 * med['serial']['decision']:.1f} ms serial "
+              f"(median of {args.scenes} scenes; worst {1e3 * worst['process']:.1f} / {1e3 * worst['thread']:.1f} / "
+              f"{1e3 * worst['serial']:.1f})")
     rr.close()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    seeds = f"{args.seed}" + (f"-{args.seed + args.scenes - 1}" if args.scenes > 1 else "")
     lines = ["# Time per decision", "",
-             f"`.venv/bin/python benchmarks/bench_decision.py --repeats {args.repeats} --T {args.T} --ns {args.ns}` "
-             f"(commit {commit}; checkpoint `{Path(args.checkpoint).name}`; scene seed {args.seed}).",
+             f"`.venv/bin/python benchmarks/bench_decision.py --repeats {args.repeats} --T {args.T} --ns {args.ns} "
+             f"--scenes {args.scenes}` (commit {commit}; checkpoint `{Path(args.checkpoint).name}`; scene seeds {seeds}).",
              f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end of the run.", "",
-             "Median wall times [ms] over the repeats. *Decision* = feasibility + scoring + Ruckig timing of the winner "
+             "Wall times [ms]: the median over the repeats in each scene, then the median over the scenes (the worst "
+             "scene in brackets). *Decision* = feasibility + scoring + Ruckig timing of the winner "
              "(sampling excluded), in three modes: the scorer in a worker process while the checker runs "
              "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
-             "time), on a second thread (`concurrent=True`, the default: it shares the interpreter lock with the "
-             "checker), and one after the other. Execution = simulating the winner in MuJoCo (no rendering), once.", "",
+             "time), on a second thread (`concurrent=True`, the default), and one after the other. Execution = "
+             "simulating the winner of the first scene in MuJoCo (no rendering), once.", "",
              "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer thread) "
              "| decision (serial) | execution | infeasible | winner succeeded |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for N, ts, tf, tsc, tt, tdp, tdc, tds, te, ok, ninf in rows:
-        lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * tf:.1f} | {1e3 * tsc:.1f} | {1e3 * tt:.1f} | "
-                     f"**{1e3 * tdp:.1f}** | {1e3 * tdc:.1f} | {1e3 * tds:.1f} | {1e3 * te:.0f} | {ninf} | {ok} |")
+    for N, ts, med, worst, te, ok, ninf in rows:
+        p = med["process"]
+        lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * p['feasibility']:.1f} | {1e3 * p['scoring']:.1f} | "
+                     f"{1e3 * p['timing']:.1f} | **{1e3 * p['decision']:.1f}** ({1e3 * worst['process']:.1f}) | "
+                     f"{1e3 * med['thread']['decision']:.1f} ({1e3 * worst['thread']:.1f}) | "
+                     f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | {ok} |")
     big = [r for r in rows if r[0] == 64]
     if big:
-        lines += ["", f"Target: a decision at N = 64, T = 64 under {1e3 * TARGET_S:.0f} ms: "
-                      f"{'met' if big[0][5] < TARGET_S else 'not met'} with the scorer process ({1e3 * big[0][5]:.1f} "
-                      f"ms), {'met' if big[0][6] < TARGET_S else 'not met'} with the scorer thread "
-                      f"({1e3 * big[0][6]:.1f} ms)."]
+        _, _, med, worst, *_ = big[0]
+        verdict = []
+        for m, label in (("process", "the scorer process"), ("thread", "the scorer thread (the default)")):
+            d = med[m]["decision"]
+            verdict.append(f"{'met' if d < TARGET_S else 'not met'} with {label} ({1e3 * d:.1f} ms median, "
+                           f"{1e3 * worst[m]:.1f} ms in the worst scene)")
+        lines += ["", f"Target: a decision at N = 64, T = 64 under {1e3 * TARGET_S:.0f} ms: " + "; ".join(verdict) + "."]
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
 
