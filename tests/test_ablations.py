@@ -49,12 +49,16 @@ def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path,
 
 
 def test_every_model_ablation_config_loads_and_has_a_table_row():
+    from pathlib import Path
+
     from reranker.commands.model_ablations import FULL, TABLE, VARIANTS, _name
     from reranker.scorer.config import load_config
 
-    full = load_config(FULL)
-    files = sorted(VARIANTS.glob("*.yaml"))
-    assert {_name(p) for p in files} | {"full"} == set(TABLE)
-    for p in files:  # each variant differs from the full model in the model section only
-        cfg = load_config(p)
-        assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train and cfg.encoders == full.encoders
+    # the default-size set (the default) and the development set
+    for full_path, variants in ((FULL, VARIANTS), (Path("configs/scorer/dev_hs.yaml"), Path("configs/scorer/dev_ablations"))):
+        full = load_config(full_path)
+        files = sorted(variants.glob("*.yaml"))
+        assert {_name(p, full_path) for p in files} | {_name(full_path, full_path)} == set(TABLE)
+        for p in files:  # each variant differs from the full model in the model section only
+            cfg = load_config(p)
+            assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train and cfg.encoders == full.encoders

@@ -1,14 +1,16 @@
 """``reranker model-ablations``: the paper's model ablations (Tables 3-5) as accuracy and as success rate.
 
-Every variant config (default: ``configs/scorer/dev_ablations/*.yaml`` plus the full model
-``configs/scorer/dev_hs.yaml``) is trained on the same data with the same seed (resumable: a
-variant whose run folder holds ``eval.json`` is not retrained), evaluated on the test splits
+Every variant config (default: ``configs/scorer/ablations/*.yaml`` plus the full model
+``configs/scorer/shipped.yaml``, all on the default-size dataset ``data/pmap_sim``; the 5,000-sample
+development set is ``--full configs/scorer/dev_hs.yaml --variants configs/scorer/dev_ablations``) is
+trained on the same data with the same seed (resumable: a variant whose run folder holds ``eval.json``
+is not retrained), evaluated on the test splits
 (accuracy, ROC-AUC, within-scene pairwise accuracy), and then every best checkpoint drives the
 pipeline (feasibility + scorer, ``reranker`` strategy) on the same seeded evaluation episodes
 (``reranker.ablations.run_study`` with one arm per checkpoint). Writes ``<out>/models.md`` (one
 table: accuracy and success rate side by side), ``<out>/models.csv`` and the study's plot.
 
-    reranker model-ablations --episodes 40
+    reranker model-ablations --episodes 20
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ import csv
 import json
 from pathlib import Path
 
-FULL = Path("configs/scorer/dev_hs.yaml")
-VARIANTS = Path("configs/scorer/dev_ablations")
+FULL = Path("configs/scorer/shipped.yaml")
+VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
     "full": ("3-5", "S4 + transformer, trj-img then txt-it (full PMAP)"),
     "mtf_s4_only": ("3", "MTF: S4 only"),
@@ -33,8 +35,10 @@ TABLE = {  # variant file stem -> (paper table, row label)
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model-ablations", help="train the paper's model ablations; accuracy and pipeline success rate")
+    p.add_argument("--full", type=Path, default=FULL, help="the full model's config (the row 'full')")
+    p.add_argument("--variants", type=Path, default=VARIANTS, help="folder of the variant configs (*.yaml)")
     p.add_argument("--configs", type=Path, nargs="*", default=None,
-                   help=f"variant configs (default: {FULL} and {VARIANTS}/*.yaml)")
+                   help="explicit configs instead (default: --full and --variants/*.yaml)")
     p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"))
     p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"))
     p.add_argument("--episodes", type=int, default=40, help="pipeline episodes per variant")
@@ -46,8 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _name(path: Path) -> str:
-    return "full" if path.resolve() == FULL.resolve() else path.stem
+def _name(path: Path, full: Path = FULL) -> str:
+    return "full" if path.resolve() == Path(full).resolve() else path.stem
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,13 +64,13 @@ def run(args: argparse.Namespace) -> int:
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
 
-    configs = args.configs or [FULL, *sorted(VARIANTS.glob("*.yaml"))]
+    configs = args.configs or [args.full, *sorted(Path(args.variants).glob("*.yaml"))]
     missing = [str(c) for c in configs if not Path(c).is_file()]
     if missing:
         raise SystemExit(f"missing variant configs: {missing}")
     rows, checkpoints, splits_cache = [], {}, {}
     for path in configs:
-        name = _name(Path(path))
+        name = _name(Path(path), args.full)
         cfg = load_config(path)
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
                                                                  epochs=args.epochs or cfg.train.epochs))
@@ -88,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                 (run_dir / "done").write_text("trained\n")
             ev = {"config": str(path), "best_val_accuracy": best_val, "best_dir": str(best_dir)}
             for s in EVAL_SPLITS:
-                ev[s] = evaluate_checkpoint(res.best_dir, splits[s], family_key="candidate_family")
+                ev[s] = evaluate_checkpoint(best_dir, splits[s], family_key="candidate_family")
             result.write_text(json.dumps(ev, indent=2))
         checkpoints[name] = ev["best_dir"]
         rows.append((name, ev))
@@ -97,8 +101,10 @@ def run(args: argparse.Namespace) -> int:
                         consensus_weight=args.consensus_weight)
     table = {t["checkpoint"]: t for t in summarize(run_study(study, args.out), study)}
     args.out.mkdir(parents=True, exist_ok=True)
-    lines = ["# Model ablations (paper Tables 3-5) on the development data", "",
+    roots = sorted({str(load_config(c).data.options.get("root", load_config(c).data.source)) for c in configs})
+    lines = [f"# Model ablations (paper Tables 3-5) on {', '.join(f'`{r}`' for r in roots)}", "",
              f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
+             + (f" --full {args.full} --variants {args.variants}" if (args.full, args.variants) != (FULL, VARIANTS) else "")
              + (f" --epochs {args.epochs}" if args.epochs else "")
              + (f" --consensus-weight {args.consensus_weight:g}" if args.consensus_weight != 1.0 else "") + "`: every variant "
              f"trained with seed {args.seed}" + (f" for {args.epochs} epochs" if args.epochs else "") + " on the same data; accuracy on the test splits; success rate of the "
