@@ -75,3 +75,61 @@ def test_grounding_model_points_and_trains_a_step():
     loss = torch.nn.functional.cross_entropy(logits, b.labels) + grounding_loss(plog, model.img_table_xy, xy, known)
     loss.backward()
     assert torch.isfinite(loss) and model.point_q.weight.grad.abs().sum() > 0
+
+
+def test_point_tokens_inverts_token_table_xy_and_marks_points_outside():
+    from reranker.scorer.spatial import point_tokens
+
+    sp = SpatialConfig()
+    xy = token_table_xy(sp.camera_pos, sp.camera_target, sp.fovy_deg, 8, 8, sp.plane_z)
+    pts = np.c_[xy, np.full(len(xy), sp.plane_z)]  # the point each token centre looks at
+    assert (point_tokens(pts, sp.camera_pos, sp.camera_target, sp.fovy_deg, 8, 8) == np.arange(64)).all()
+    behind = np.asarray(sp.camera_pos) - (np.asarray(sp.camera_target) - np.asarray(sp.camera_pos))
+    far_left = [0.5, 5.0, 0.0]  # far off to the side, outside the field of view
+    assert (point_tokens(np.array([behind, far_left]), sp.camera_pos, sp.camera_target, sp.fovy_deg, 8, 8) == -1).all()
+
+
+def test_identity_targets_and_heads_learn_from_object_positions():
+    import dataclasses
+
+    from reranker.scorer.config import IdentityConfig, load_config
+    from reranker.scorer.data import SyntheticAlignmentDataset, collate
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec, grid_shape
+    from reranker.scorer.spatial import point_tokens
+    from reranker.scorer.train import identity_loss, identity_targets
+
+    from .test_scorer_helpers import TINY
+
+    sp = SpatialConfig()
+    xy = token_table_xy(sp.camera_pos, sp.camera_target, sp.fovy_deg, 4, 4, sp.plane_z)
+    meta = [{"objects_xyz": f"apple={xy[5, 0]},{xy[5, 1]},{sp.plane_z};bowl={xy[10, 0]},{xy[10, 1]},{sp.plane_z};"
+                            "lime=0.5,5.0,0.0",  # the lime is out of view
+             "target": "apple", "reference": "bowl"},
+            {"target": "apple"}]  # no object positions recorded: nothing to learn from
+    names = {"apple": 0, "bowl": 1, "lime": 2}
+    tok, txt = identity_targets(meta, names, sp, 4, 4, 1.0)
+    assert tok[0, 5] == 0 and tok[0, 10] == 1 and (tok[0, [i for i in range(16) if i not in (5, 10)]] == 3).all()
+    assert (tok[1] == -100).all() and txt.tolist() == [[0, 1], [0, -100]]
+    assert point_tokens(np.array([[0.5, 5.0, 0.0]]), sp.camera_pos, sp.camera_target, sp.fovy_deg, 4, 4)[0] == -1
+
+    cfg = load_config(TINY)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, identity=IdentityConfig(enabled=True, max_objects=3)))
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex))
+    ds = SyntheticAlignmentDataset(2, seed=0, image_size=tuple(cfg.encoders.image_size))
+    b = collate([ds[i] for i in range(2)], cfg.encoders.image_size)
+    txt_tokens, m = ex.text(["pick up the apple", "pick up the apple"])
+    rows, cols = grid_shape(cfg.encoders, model.spec.n_image_tokens)
+    tok, txt = identity_targets(meta, names, sp, rows, cols, 1.0)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(30):
+        logits, aux = model(ex.image(b.images), txt_tokens, m, b.trajectories, b.lengths, with_aux=True)
+        assert aux["identity_image"].shape == (2, rows * cols, 4) and aux["identity_text"].shape == (2, 2, 3)
+        loss = identity_loss(aux, tok, txt)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.1 * losses[0]
+    assert model(ex.image(b.images), txt_tokens, m, b.trajectories, b.lengths).shape == (2, 2)  # plain forward

@@ -83,6 +83,8 @@ class PMAPLeRobotDataset:
         for key in ("target", "reference"):  # where the instruction's objects are (grounding supervision)
             if m.get(key) in pos:
                 meta[f"{key}_xy"] = f"{pos[m[key]][0]:.5f},{pos[m[key]][1]:.5f}"
+        if pos:  # every object of the scene, "name=x,y,z;..." [m] (identity supervision)
+            meta["objects_xyz"] = ";".join(f"{name}={p[0]:.5f},{p[1]:.5f},{p[2]:.5f}" for name, p in pos.items())
         return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
 
 

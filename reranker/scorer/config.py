@@ -189,6 +189,26 @@ class GroundingConfig:
 
 
 @dataclass
+class IdentityConfig:
+    """Object-identity supervision (``model.py``; not in the paper; simulated data only). Two linear heads
+    are trained beside the classifier: one reads each image token and names the object whose centre
+    projects into it (or none), the other reads the instruction's tokens and names its target and
+    reference objects. Training data records every object's name and position
+    (``metadata['objects_xyz']``); the projection is the camera model of ``spatial`` (whether or not
+    ``spatial.enabled``). Without them the CNN, trained from the binary label alone, learnt no object
+    identity: shuffling the images changed the scorer's accuracy by 0.1 point. The heads are unused at
+    inference."""
+
+    enabled: bool = False
+    weight: float = 1.0  # of the sum of the two cross-entropies, next to the classifier's
+    max_objects: int = 32  # classes of the heads (object names, in order of appearance in training)
+
+    def __post_init__(self) -> None:
+        _check(self.weight >= 0, f"identity.weight must be >= 0; got {self.weight}")
+        _check(self.max_objects >= 1, f"identity.max_objects must be >= 1; got {self.max_objects}")
+
+
+@dataclass
 class ModelConfig:
     """The PMAP network: widths shared by MTF and TCI, plus the module configs."""
 
@@ -201,6 +221,7 @@ class ModelConfig:
     tci: TCIConfig = field(default_factory=TCIConfig)
     spatial: SpatialConfig = field(default_factory=SpatialConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    identity: IdentityConfig = field(default_factory=IdentityConfig)
 
     def __post_init__(self) -> None:
         _check(not self.grounding.enabled or self.spatial.enabled,

@@ -132,6 +132,10 @@ class PMAPModel(nn.Module):
             self.point_q = nn.Linear(d, 2 * d)
             self.point_k = nn.Linear(d, d)
             self.point_type = nn.Parameter(torch.zeros(2, d))
+        idc = cfg.model.identity
+        if idc.enabled:  # object names per image token (+ none) and of the instruction's two objects
+            self.identity_img = nn.Linear(d, idc.max_objects + 1)
+            self.identity_txt = nn.Linear(d, 2 * idc.max_objects)
         init_weights(self, g)
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
@@ -158,6 +162,11 @@ class PMAPModel(nn.Module):
             h = h + self.spatial_proj(self._fourier(self.img_table_xy))  # (P, d') broadcast over B
         h_img = self.img_norm(h)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
+        identity = None
+        if self.cfg.model.identity.enabled:
+            C = self.cfg.model.identity.max_objects
+            identity = (self.identity_img(h_img),  # (B, P, C + 1)
+                        self.identity_txt(masked_mean(h_txt, txt_mask)).view(h_txt.shape[0], 2, C))  # (B, 2, C)
         pointer = None
         if self.cfg.model.grounding.enabled:
             pointer, pointer_logits = self.point(h_img, h_txt, txt_mask)  # (B, 2, 2) [m], (B, 2, P)
@@ -167,6 +176,8 @@ class PMAPModel(nn.Module):
         ctx = self.tci.prepare(h_img, h_txt, txt_mask)
         ctx.pointer = pointer
         ctx.pointer_logits = None if pointer is None else pointer_logits
+        if identity is not None:
+            ctx.identity_image, ctx.identity_text = identity
         return ctx
 
     def point(self, h_img: torch.Tensor, h_txt: torch.Tensor, txt_mask: torch.Tensor):
@@ -195,12 +206,20 @@ class PMAPModel(nn.Module):
         sp = self.cfg.model.spatial
         return fourier_features(xy, sp.n_freq, sp.min_wavelength_m, sp.max_wavelength_m)
 
-    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_pointer: bool = False):
-        """Training: one context per sample; all batch sizes B. Returns logits (B, 2), or with ``with_pointer``
-        the tuple of ``forward_with_pointer`` (so a DDP-wrapped model can be asked for both)."""
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_pointer: bool = False, with_aux: bool = False):
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2); with ``with_pointer``
+        the tuple of ``forward_with_pointer``; with ``with_aux`` (logits, aux): ``aux`` holds the enabled
+        auxiliary outputs (``pointer``, ``pointer_logits``, ``identity_image``, ``identity_text``), so a
+        DDP-wrapped model can be asked for all of them."""
         if with_pointer:
             return self.forward_with_pointer(image, txt_tokens, txt_mask, x_trj, lengths)
-        return self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
+        ctx = self.encode_context(image, txt_tokens, txt_mask)
+        logits = self.score_candidates(ctx, x_trj, lengths)
+        if not with_aux:
+            return logits
+        aux = {k: getattr(ctx, k) for k in ("pointer", "pointer_logits", "identity_image", "identity_text")
+               if getattr(ctx, k) is not None}
+        return logits, aux
 
     def forward_with_pointer(self, image, txt_tokens, txt_mask, x_trj, lengths):
         """``forward``, the grounding points (B, 2, 2) [m] and their logits over the image tokens (B, 2, P)

@@ -26,12 +26,7 @@ def token_table_xy(pos, target, fovy_deg: float, rows: int, cols: int, plane_z: 
     """``(rows cols, 2)`` base-frame ``(x, y)`` [m] where each token centre's ray meets ``z = plane_z``
     (row-major, like the CNN's flattened grid). ``aspect`` = W / H of the image. Rays that miss the plane
     (pointing up) are clamped to 10 m away along the ray's horizontal direction."""
-    c = np.asarray(pos, dtype=np.float64)
-    f = np.asarray(target, dtype=np.float64) - c
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
+    c, f, r, u = _camera_axes(pos, target)
     H = 1.0
     W = aspect
     F = 0.5 * H / np.tan(0.5 * np.deg2rad(fovy_deg))
@@ -41,6 +36,32 @@ def token_table_xy(pos, target, fovy_deg: float, rows: int, cols: int, plane_z: 
     far = 10.0 / np.maximum(np.linalg.norm(d[:, :2], axis=1), 1e-9)
     t = np.minimum(t, far)
     return (c[None, :2] + t[:, None] * d[:, :2]).astype(np.float32)
+
+
+def _camera_axes(pos, target):
+    c = np.asarray(pos, dtype=np.float64)
+    f = np.asarray(target, dtype=np.float64) - c
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    return c, f, r, np.cross(r, f)
+
+
+def point_tokens(points, pos, target, fovy_deg: float, rows: int, cols: int, aspect: float = 1.0) -> np.ndarray:
+    """Index (row-major, like ``token_table_xy``) of the image token each base-frame point ``(K, 3)`` [m]
+    projects into, ``(K,)`` int; -1 for points behind the camera or outside the image. The inverse of
+    ``token_table_xy``: the point on a token centre's ray projects into that token."""
+    c, f, r, u = _camera_axes(pos, target)
+    d = np.asarray(points, dtype=np.float64).reshape(-1, 3) - c
+    z = d @ f
+    F = 0.5 / np.tan(0.5 * np.deg2rad(fovy_deg))  # focal length in units of the image height
+    with np.errstate(divide="ignore", invalid="ignore"):
+        col = (aspect / 2 + F * (d @ r) / z) / aspect  # in [0, 1) inside the image
+        row = 0.5 - F * (d @ u) / z
+    inside = (z > 1e-9) & (col >= 0) & (col < 1) & (row >= 0) & (row < 1)
+    idx = np.full(len(d), -1, dtype=np.int64)
+    idx[inside] = (row[inside] * rows).astype(np.int64) * cols + (col[inside] * cols).astype(np.int64)
+    return idx
 
 
 def fourier_features(xy: torch.Tensor, n_freq: int, min_wavelength: float, max_wavelength: float) -> torch.Tensor:

@@ -45,6 +45,8 @@ class TCIContext:
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
     pointer: torch.Tensor | None = None  # (B_c, 2, 2) grounding points [m] (model.grounding), else None
     pointer_logits: torch.Tensor | None = None  # (B_c, 2, P) their logits over the image tokens
+    identity_image: torch.Tensor | None = None  # (B_c, P, C + 1) object logits per image token (model.identity)
+    identity_text: torch.Tensor | None = None  # (B_c, 2, C) target and reference object logits of the text
 
     @property
     def batch_size(self) -> int:

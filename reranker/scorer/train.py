@@ -88,6 +88,60 @@ def grounding_loss(pointer_logits: torch.Tensor, token_xy: torch.Tensor, xy: tor
     return F.cross_entropy(pointer_logits[known], nearest[known])
 
 
+def object_names(ds) -> list[str]:
+    """Sorted names of every object in the samples of ``ds`` (``metadata['objects_xyz']``): the classes of
+    the identity heads. Reads a PMAP dataset's episode metadata directly, other datasets sample by sample."""
+    meta = getattr(ds, "meta", None)
+    if meta is not None:
+        return sorted({o["name"] for m in meta for o in m.get("objects", [])})
+    from reranker.scorer.data import as_sample
+
+    names = set()
+    for i in range(len(ds)):
+        v = as_sample(ds[i]).metadata.get("objects_xyz")
+        if v:
+            names.update(item.split("=")[0] for item in v.split(";"))
+    return sorted(names)
+
+
+def identity_targets(metadata, names: dict[str, int], spatial, rows: int, cols: int, aspect: float):
+    """Targets of the identity heads: per image token the index of the object whose centre projects into it,
+    or ``len(names)`` for none, ``(B, P)``; the instruction's target and reference object ``(B, 2)``. -100
+    (ignored) where a sample records no objects, for objects not in ``names`` and for absent references."""
+    from reranker.scorer.spatial import point_tokens
+
+    B, P, C = len(metadata), rows * cols, len(names)
+    tok = torch.full((B, P), -100, dtype=torch.long)
+    txt = torch.full((B, 2), -100, dtype=torch.long)
+    for i, m in enumerate(metadata):
+        for j, key in enumerate(("target", "reference")):
+            if m.get(key) in names:
+                txt[i, j] = names[m[key]]
+        v = m.get("objects_xyz")
+        if not v:
+            continue
+        items = [item.split("=") for item in v.split(";")]
+        xyz = np.array([[float(a) for a in p.split(",")] for _, p in items])
+        where = point_tokens(xyz, spatial.camera_pos, spatial.camera_target, spatial.fovy_deg, rows, cols, aspect)
+        tok[i] = C
+        for (name, _), t in zip(items, where, strict=True):
+            if t >= 0:
+                tok[i, t] = names.get(name, -100)
+    return tok, txt
+
+
+def identity_loss(aux, tok: torch.Tensor, txt: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the image-token head against ``tok (B, P)`` plus that of the text head against
+    ``txt (B, 2)`` (``identity_targets``); a term with no target counts 0."""
+    img, text = aux["identity_image"], aux["identity_text"]  # (B, P, C + 1), (B, 2, C)
+    loss = img.new_zeros(())
+    if (tok >= 0).any():
+        loss = loss + F.cross_entropy(img.reshape(-1, img.shape[-1]), tok.reshape(-1), ignore_index=-100)
+    if (txt >= 0).any():
+        loss = loss + F.cross_entropy(text.reshape(-1, text.shape[-1]), txt.reshape(-1), ignore_index=-100)
+    return loss
+
+
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
     from accelerate.utils import gather_object
 
@@ -133,6 +187,17 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
+        idc = cfg.model.identity
+        if idc.enabled:
+            from reranker.scorer.model import grid_shape
+
+            names = {n: k for k, n in enumerate(object_names(train_ds))}
+            if len(names) > idc.max_objects:
+                raise InvalidInputError(f"the training data has {len(names)} object names; model.identity.max_objects "
+                                        f"is {idc.max_objects}")
+            grid = grid_shape(cfg.encoders, spec.n_image_tokens)
+            aspect = cfg.encoders.image_size[1] / cfg.encoders.image_size[0]
+            log_(f"identity heads: {len(names)} object names, {grid[0]} x {grid[1]} image tokens")
         n_local = len(train_ds) // world
         total_steps = t.epochs * -(-n_local // (t.batch_size // world))
         model, optimizer = accelerator.prepare(model, optimizer)
@@ -150,11 +215,12 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
                 img = extractor.image(batch.images)
                 dev = accelerator.device
                 inputs = (img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev))
-                if cfg.model.grounding.enabled:
-                    logits, _, pointer_logits = model(*inputs, with_pointer=True)
-                else:
-                    logits, pointer_logits = model(*inputs), None
+                logits, aux = model(*inputs, with_aux=True)
+                pointer_logits = aux.get("pointer_logits")
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
+                if idc.enabled:
+                    tok, txt_ids = identity_targets(batch.metadata, names, cfg.model.spatial, *grid, aspect)
+                    loss = loss + idc.weight * identity_loss(aux, tok.to(dev), txt_ids.to(dev))
                 if pointer_logits is not None:
                     xy, known = grounding_targets(batch.metadata)  # (B, 2, 2) [m], (B, 2)
                     if known.any():
