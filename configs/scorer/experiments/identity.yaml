@@ -11,7 +11,8 @@
 # head the instruction's target 71% (referring expressions name attributes, not objects); mean p(aligned)
 # of wrong-object grasps 0.48 (0.59 for the shipped model). Shuffling the images still leaves the accuracy
 # at 0.779 (mean |dp| 0.13). Pipeline, N = 16, 40 episodes, no consensus term: PMAP alone 60.0% (42.5%),
-# feasibility + PMAP 62.5% (52.5%); a random candidate gets 47.5%, the filter alone 67.5%.
+# feasibility + PMAP 62.5% (52.5%); on the same episodes the first candidate gets 60.0%, a random one 47.5%,
+# the filter alone 70.0% and the oracle 97.5%: the identity heads help the scorer, not yet the filter.
 base: ../shipped.yaml
 model:
   spatial: {enabled: true}
