@@ -27,8 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-_SMALL_ANGLE = 1e-6  # = reranker.kinematics.SMALL_ANGLE
-_NEAR_PI = 1e-4  # = reranker.kinematics.NEAR_PI
+from reranker.kinematics import NEAR_PI, SMALL_ANGLE  # compile-time constants of the kernel
 
 
 @njit(cache=True, nogil=True)
@@ -89,11 +88,11 @@ def _pose_error(R, p, R_des, p_des, e):
     w0, w1, w2 = M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]  # vee(M - M^T)
     s = np.sin(theta)
     t2 = theta * theta
-    if theta < _SMALL_ANGLE:
+    if theta < SMALL_ANGLE:
         scale = 0.5 + t2 / 12.0
     else:
         scale = theta / (2.0 * s)
-    if theta > np.pi - _NEAR_PI:  # the axis from the symmetric part (reranker.kinematics.log3)
+    if theta > np.pi - NEAR_PI:  # the axis from the symmetric part (reranker.kinematics.log3)
         k = 0
         for i in range(1, 3):
             if M[i, i] > M[k, k]:

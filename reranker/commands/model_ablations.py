@@ -68,10 +68,11 @@ def run(args: argparse.Namespace) -> int:
     missing = [str(c) for c in configs if not Path(c).is_file()]
     if missing:
         raise SystemExit(f"missing variant configs: {missing}")
-    rows, checkpoints, splits_cache = [], {}, {}
+    rows, checkpoints, splits_cache, roots = [], {}, {}, set()
     for path in configs:
         name = _name(Path(path), args.full)
         cfg = load_config(path)
+        roots.add(str(cfg.data.options.get("root", cfg.data.source)))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
                                                                  epochs=args.epochs or cfg.train.epochs))
         key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.encoders.image_size))
@@ -101,8 +102,7 @@ def run(args: argparse.Namespace) -> int:
                         consensus_weight=args.consensus_weight)
     table = {t["checkpoint"]: t for t in summarize(run_study(study, args.out), study)}
     args.out.mkdir(parents=True, exist_ok=True)
-    roots = sorted({str(load_config(c).data.options.get("root", load_config(c).data.source)) for c in configs})
-    lines = [f"# Model ablations (paper Tables 3-5) on {', '.join(f'`{r}`' for r in roots)}", "",
+    lines = [f"# Model ablations (paper Tables 3-5) on {', '.join(f'`{r}`' for r in sorted(roots))}", "",
              f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
              + (f" --full {args.full} --variants {args.variants}" if (args.full, args.variants) != (FULL, VARIANTS) else "")
              + (f" --epochs {args.epochs}" if args.epochs else "")

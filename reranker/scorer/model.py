@@ -206,13 +206,10 @@ class PMAPModel(nn.Module):
         sp = self.cfg.model.spatial
         return fourier_features(xy, sp.n_freq, sp.min_wavelength_m, sp.max_wavelength_m)
 
-    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_pointer: bool = False, with_aux: bool = False):
-        """Training: one context per sample; all batch sizes B. Returns logits (B, 2); with ``with_pointer``
-        the tuple of ``forward_with_pointer``; with ``with_aux`` (logits, aux): ``aux`` holds the enabled
-        auxiliary outputs (``pointer``, ``pointer_logits``, ``identity_image``, ``identity_text``), so a
-        DDP-wrapped model can be asked for all of them."""
-        if with_pointer:
-            return self.forward_with_pointer(image, txt_tokens, txt_mask, x_trj, lengths)
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_aux: bool = False):
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2); with ``with_aux``
+        (logits, aux): ``aux`` holds the enabled auxiliary outputs (``pointer``, ``pointer_logits``,
+        ``identity_image``, ``identity_text``), so a DDP-wrapped model can be asked for all of them."""
         ctx = self.encode_context(image, txt_tokens, txt_mask)
         logits = self.score_candidates(ctx, x_trj, lengths)
         if not with_aux:

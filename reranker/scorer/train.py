@@ -88,6 +88,13 @@ def grounding_loss(pointer_logits: torch.Tensor, token_xy: torch.Tensor, xy: tor
     return F.cross_entropy(pointer_logits[known], nearest[known])
 
 
+def parse_objects(value: str | None) -> list[tuple[str, list[float]]]:
+    """``metadata['objects_xyz']`` ("name=x,y,z;...", written by ``reranker.dataset.pmap``) -> [(name, xyz)]."""
+    if not value:
+        return []
+    return [(name, [float(a) for a in xyz.split(",")]) for name, xyz in (item.split("=") for item in value.split(";"))]
+
+
 def object_names(ds) -> list[str]:
     """Sorted names of every object in the samples of ``ds`` (``metadata['objects_xyz']``): the classes of
     the identity heads. Reads a PMAP dataset's episode metadata directly, other datasets sample by sample."""
@@ -96,12 +103,7 @@ def object_names(ds) -> list[str]:
         return sorted({o["name"] for m in meta for o in m.get("objects", [])})
     from reranker.scorer.data import as_sample
 
-    names = set()
-    for i in range(len(ds)):
-        v = as_sample(ds[i]).metadata.get("objects_xyz")
-        if v:
-            names.update(item.split("=")[0] for item in v.split(";"))
-    return sorted(names)
+    return sorted({name for i in range(len(ds)) for name, _ in parse_objects(as_sample(ds[i]).metadata.get("objects_xyz"))})
 
 
 def identity_targets(metadata, names: dict[str, int], spatial, rows: int, cols: int, aspect: float):
@@ -117,11 +119,10 @@ def identity_targets(metadata, names: dict[str, int], spatial, rows: int, cols: 
         for j, key in enumerate(("target", "reference")):
             if m.get(key) in names:
                 txt[i, j] = names[m[key]]
-        v = m.get("objects_xyz")
-        if not v:
+        items = parse_objects(m.get("objects_xyz"))
+        if not items:
             continue
-        items = [item.split("=") for item in v.split(";")]
-        xyz = np.array([[float(a) for a in p.split(",")] for _, p in items])
+        xyz = np.array([p for _, p in items])
         where = point_tokens(xyz, spatial.camera_pos, spatial.camera_target, spatial.fovy_deg, rows, cols, aspect)
         tok[i] = C
         for (name, _), t in zip(items, where, strict=True):
