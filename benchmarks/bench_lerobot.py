@@ -35,17 +35,46 @@ REPO = Path(__file__).resolve().parent.parent
 OUT = REPO / "benchmarks" / "results" / "lerobot.md"
 
 
+def picked_objects(env) -> list[str]:
+    """The objects of the scene that the pick-up predicate counts as picked up now (hindsight: as if each
+    had been the instruction's target), so a failure can be told apart: nothing picked, or another object."""
+    from envs.tabletop import tasks as T
+
+    u = env.unwrapped
+    picks = [t for t in T.all_tasks(u.objects, np.random.default_rng(0)) if t.family == "pick_up"]
+    return [u.objects[t.target].spec.name for t in picks if u.outcome_for(t).success]
+
+
 def make_vector_env(env_cfg):
     """One ``TabletopEnv`` in a ``SyncVectorEnv`` as ``lerobot.envs.factory.make_env`` builds it.
 
     ``autoreset_mode=SAME_STEP`` matters: LeRobot's ``rollout`` reads success only from
     ``info["final_info"]["is_success"]``, which Gymnasium >= 1.0 vector envs write in SAME_STEP mode
     only; with the default (NEXT_STEP) every success, even the episode-ending one, reads as a failure.
+    The env is wrapped so that ``envs[0].picked`` holds ``picked_objects`` at the last episode's end
+    (the vector env resets it in the same step, so it is read before).
     """
     import gymnasium as gym
 
+    class RecordPicked(gym.Wrapper):
+        picked: list[str] = []
+
+        @property
+        def task(self):  # LeRobot's rollout reads the instruction from envs[0] (Gymnasium wrappers forward nothing)
+            return self.env.unwrapped.task
+
+        @property
+        def task_description(self):
+            return self.env.unwrapped.task_description
+
+        def step(self, action):
+            out = super().step(action)
+            if out[2] or out[3]:
+                self.picked = picked_objects(self.env)
+            return out
+
     return gym.vector.SyncVectorEnv(
-        [lambda: gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs)],
+        [lambda: RecordPicked(gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs))],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
@@ -68,18 +97,20 @@ def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain:
     pre, post = make_reranked_pre_post_processors(cfg)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
     env = make_vector_env(env_cfg)
-    successes, steps, t0 = [], [], time.perf_counter()
+    successes, steps, picked, t0 = [], [], [], time.perf_counter()
     for ep in range(episodes):
         torch.manual_seed(seed + ep)
         data = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed + ep])
         successes.append(bool(data["success"][0].any()))
         steps.append(int(data["done"].shape[1]))
-        print(f"  N={n} episode {ep} (seed {seed + ep}): success={successes[-1]} steps={steps[-1]}", flush=True)
+        picked.append(bool(env.envs[0].picked))
+        print(f"  N={n} episode {ep} (seed {seed + ep}): success={successes[-1]} steps={steps[-1]} "
+              f"picked={env.envs[0].picked}", flush=True)
     env.close()
     d = policy.decisions
     sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
                                                                           "timing", "total")}
-    return {"n": n, "successes": successes, "steps": steps, "decisions": len(d),
+    return {"n": n, "successes": successes, "steps": steps, "picked": picked, "decisions": len(d),
             "abstentions": sum(x.abstained for x in d), "reasons": sorted({x.reason for x in d if x.reason}),
             "seconds": sec, "wall": time.perf_counter() - t0}
 
@@ -131,9 +162,11 @@ def _cpu_name() -> str:
 
 
 def write(args, scorer, label, base, rr) -> None:
-    def rate(r):
-        s = r["successes"]
-        return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)})"
+    from reranker.ablations import wilson_interval
+
+    def rate(s):
+        lo, hi = wilson_interval(sum(s), len(s))
+        return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)}; {100 * lo:.0f}-{100 * hi:.0f})"
 
     extra = rr["seconds"]["total"] - base["seconds"]["total"]
     cmd = (f"OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --base {args.base}"
@@ -148,7 +181,7 @@ def write(args, scorer, label, base, rr) -> None:
         f"Command: `{cmd}`",
         "",
         f"Machine: {_cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch on 1 thread, "
-        f"no GPU; load average {os.getloadavg()[0]:.1f} at the end (other jobs shared the cores: times are inflated).",
+        f"no GPU; load average {os.getloadavg()[0]:.1f} at the end.",
         "",
         f"Task: `{args.task}`, seeds {args.seed}..{args.seed + args.episodes - 1} (the demonstrations used seeds "
         f">= 1000), at most {args.episode_length} env steps (50 Hz), an episode ends at its first success.",
@@ -157,13 +190,18 @@ def write(args, scorer, label, base, rr) -> None:
         f"An abstention (or a winner whose IK / timing fails) holds the robot still for {args.hold_steps} steps, "
         "then the policy decides again.",
         "",
-        "| condition | success | decisions | abstentions | time per decision [s] (sample / feasibility / scoring / timing) |",
-        "|---|---|---|---|---|",
+        "Success: the instruction's object picked up (Wilson 95% interval). Picked any: some object of the scene "
+        "picked up at the episode's end (the base policy does not read the instruction; with 3-6 objects, "
+        "the instruction names one of them).",
+        "",
+        "| condition | success | picked any object | decisions | abstentions | time per decision [s] "
+        "(sample / feasibility / scoring / timing) |",
+        "|---|---|---|---|---|---|",
     ]
     for name, r in (("base policy alone (N = 1)", base), (f"reranked (N = {rr['n']}, feasibility on, "
                                                            f"abstention {'on' if args.abstain else 'off'})", rr)):
         s = r["seconds"]
-        lines.append(f"| {name} | {rate(r)} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
+        lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
                      f"{s['total']:.2f} ({s['sample']:.2f} / {s['feasibility']:.2f} / {s['scoring']:.3f} / "
                      f"{s['timing']:.3f}) |")
     lines += ["", f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]

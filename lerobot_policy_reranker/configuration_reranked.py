@@ -32,8 +32,10 @@ class RerankedConfigError(RerankerError):
 class RerankedConfig(PreTrainedConfig):
     """A saved LeRobot policy proposes ``num_candidates`` trajectories; the reranker executes the best.
 
-    The base policy's action must be joint waypoints (joint targets [rad] + gripper in [0, 1]) at its
-    planning rate, one every ``planning_stride`` env steps (``reranker.lerobot_data.record``).
+    The base policy's action must be a waypoint at its planning rate, one every ``planning_stride`` env
+    steps (``reranker.lerobot_data.record``): joint targets [rad] + gripper in [0, 1], or an end-effector
+    pose (xyz + 6D rotation + gripper, ``reranker.lerobot_data.actions``). The wrapper's own action is
+    always the env's: joint targets + gripper at the env's rate.
     """
 
     # --- the base policy (candidate source)

@@ -1,10 +1,13 @@
 """Any LeRobot ``PreTrainedPolicy`` as a candidate source (``policies.candidates.CandidateSource``).
 
-The base policy's action is a joint-space waypoint (7 joint targets [rad] + gripper in [0, 1]) at
-its own planning rate (``reranker.lerobot_data.record``: 5 Hz). One sampled action chunk
-``a_1 .. a_H`` becomes one candidate end-effector trajectory (``chunk_to_trajectory``):
+The base policy's action is a waypoint at its own planning rate (``reranker.lerobot_data.record``:
+5 Hz), either joint-space (``joint``: 7 joint targets [rad] + gripper in [0, 1]) or end-effector
+(``ee``: xyz [m] + 6D rotation + gripper, ``reranker.lerobot_data.actions``); the action's length
+says which. One sampled action chunk ``a_1 .. a_H`` becomes one candidate end-effector trajectory
+(``chunk_to_trajectory``):
 
-    x_0 = (FK(q_now), g_1),   x_h = (FK(a_h[:7]), g_h),   g_h = 1 if a_h[7] >= 0.5 else 0
+    x_0 = (FK(q_now), g_1),   x_h = (FK(a_h[:7]), g_h)  or  (a_h[:3], quat(a_h[3:9]), g_h),
+    g_h = 1 if the sampled gripper >= 0.5 else 0
 
 so the reranker checks and ranks end-effector trajectories (T = H + 1, starting where the robot is),
 and the executor re-times the winner with Ruckig. The gripper is snapped to open / closed because
@@ -35,6 +38,7 @@ import torch
 
 from policies.candidates import Candidate, Observation, PerturbationConfig, PerturbationSource, check_n
 from reranker.errors import InvalidInputError
+from reranker.lerobot_data.actions import EE_DIM, action_space_of, ee_to_xyzquat
 from reranker.robots import load_robot
 
 OBS_STATE = "observation.state"
@@ -76,16 +80,23 @@ def snap_gripper(g: np.ndarray) -> np.ndarray:
 
 
 def chunk_to_trajectory(robot, chunk: np.ndarray, q_now: np.ndarray) -> np.ndarray:
-    """(H, 8) joint waypoints [rad] + gripper -> (H + 1, 8) end-effector trajectory from ``q_now``."""
+    """(H, nq + 1) joint waypoints [rad] + gripper, or (H, 10) end-effector waypoints, -> the (H + 1, 8)
+    end-effector trajectory from ``q_now``."""
     chunk = np.asarray(chunk, dtype=np.float64)
     nq = robot.nq
-    if chunk.ndim != 2 or chunk.shape[1] != nq + 1:
-        raise InvalidInputError(f"an action chunk must be (H, {nq + 1}) = joint targets + gripper; got {chunk.shape}")
-    q = np.vstack([np.asarray(q_now, dtype=np.float64)[:nq], chunk[:, :nq]])  # (H + 1, nq)
-    g = snap_gripper(chunk[:, nq])  # (H,)
-    x = np.empty((len(q), 8))
-    for t, qt in enumerate(q):
-        x[t, :7] = robot.fk_xyzquat(qt)
+    if chunk.ndim != 2 or chunk.shape[1] not in (nq + 1, EE_DIM):
+        raise InvalidInputError(f"an action chunk must be (H, {nq + 1}) = joint targets + gripper or (H, {EE_DIM}) "
+                                f"= end-effector xyz + 6D rotation + gripper; got {chunk.shape}")
+    if not np.all(np.isfinite(chunk)):
+        raise InvalidInputError("the action chunk has non-finite values")
+    x = np.empty((len(chunk) + 1, 8))
+    x[0, :7] = robot.fk_xyzquat(np.asarray(q_now, dtype=np.float64)[:nq])
+    if action_space_of(chunk.shape[1], nq) == "ee":
+        x[1:, :7] = ee_to_xyzquat(chunk)
+    else:
+        for t, qt in enumerate(chunk[:, :nq]):
+            x[t + 1, :7] = robot.fk_xyzquat(qt)
+    g = snap_gripper(chunk[:, -1])  # (H,)
     x[:, 7] = np.concatenate([g[:1], g])
     return x
 
@@ -133,9 +144,12 @@ class LeRobotSource:
         self.robot = load_robot(robot)
         cfg = policy.config
         action = cfg.output_features.get("action")
-        if action is None or tuple(action.shape) != (self.robot.nq + 1,):
-            raise InvalidInputError(f"the base policy's action must be ({self.robot.nq + 1},) = joint targets + gripper "
-                                    f"for robot '{self.robot.name}'; got {None if action is None else action.shape}")
+        if action is None or len(action.shape) != 1:
+            raise InvalidInputError(f"the base policy has no vector action feature; got {action}")
+        try:
+            self.action_space = action_space_of(int(action.shape[0]), self.robot.nq)
+        except InvalidInputError as e:
+            raise InvalidInputError(f"the base policy's action does not fit robot '{self.robot.name}': {e}") from None
         self.deterministic = sampling == "perturb" or (sampling == "auto" and cfg.type in DETERMINISTIC_TYPES)
         self.perturbation = perturbation or PerturbationConfig()
         self.chunk_steps = chunk_steps or getattr(cfg, "n_action_steps", None)
@@ -177,7 +191,7 @@ class LeRobotSource:
     # ------------------------------------------------------------------ the policy call
     @torch.no_grad()
     def chunks(self, frames: Sequence[dict[str, torch.Tensor]], n: int, rng: np.random.Generator) -> np.ndarray:
-        """(n, H, 8) un-normalised action chunks for the observation window ``frames`` (oldest first)."""
+        """(n, H, A) un-normalised action chunks for the observation window ``frames`` (oldest first)."""
         policy = self.policy
         normed = [self._normalise(f) for f in frames]
         batch = {key: v.expand(n, *v.shape[1:]) for key, v in normed[-1].items()}  # (n, ...)
@@ -197,7 +211,7 @@ class LeRobotSource:
                     populate_queues(policy._queues, step, exclude_keys=["action"])
                 if self.image_keys:
                     batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.image_keys], dim=-4)
-            actions = policy.predict_action_chunk(batch)  # (n, H', 8), normalised
+            actions = policy.predict_action_chunk(batch)  # (n, H', A), normalised
         if self.chunk_steps:
             actions = actions[:, : self.chunk_steps]
         actions = self.postprocessor(actions)

@@ -35,8 +35,11 @@ class _HoldStill(nn.Module):
 def _rollout(vec_env, succeed_at: int) -> dict:
     from lerobot.scripts.lerobot_eval import rollout
 
-    env = vec_env.envs[0]
-    env._evaluate = lambda timed_out=False: (env._steps >= succeed_at, None)  # the task "succeeds" at that step
+    from envs.tabletop.tasks import FailureReason
+
+    env = vec_env.envs[0].unwrapped
+    reason = next(iter(FailureReason))  # any: reported only when an episode times out
+    env._evaluate = lambda timed_out=False: (env._steps >= succeed_at, reason)  # the task "succeeds" at that step
     same = lambda x: x  # noqa: E731
     return rollout(vec_env, _HoldStill(), same, same, same, same, seeds=[0])
 
@@ -60,3 +63,27 @@ def test_an_episode_ending_success_is_counted():
     finally:
         plain.close()
     assert data["done"].shape[1] == 3 and not bool(np.asarray(data["success"]).any())
+
+
+def test_picked_objects_names_what_the_gripper_lifted():
+    """The bench's 'picked any object' column: empty at reset, the target after the expert's pick-up, and
+    recorded by the wrapper at the episode's end (before the vector env resets it)."""
+    from envs.lerobot_env import TabletopEnvConfig
+    from policies.scripted_expert import ScriptedExpert
+    from reranker.executor import Executor
+
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=3)
+    u = env.unwrapped
+    assert bench_lerobot.picked_objects(env) == []
+    report = Executor().execute(env, ScriptedExpert().plan(env).data)
+    assert report.success
+    assert bench_lerobot.picked_objects(env) == [u.objects[u.current_task.target].spec.name]
+    env.close()
+
+    vec = bench_lerobot.make_vector_env(TabletopEnvConfig(episode_length=3, image_height=32, image_width=32))
+    try:
+        _rollout(vec, succeed_at=99)  # times out at step 3 with nothing lifted
+        assert vec.envs[0].picked == [] and vec.envs[0].task == vec.envs[0].unwrapped.task
+    finally:
+        vec.close()

@@ -145,3 +145,86 @@ def test_recorder_low_dim_obs_matches_the_env(scene):
     ours = low_dim_obs(env)
     for k in ("agent_pos", "environment_state"):
         np.testing.assert_array_equal(ours[k], ref[k])
+
+
+def test_end_effector_actions_round_trip_and_become_the_trajectory():
+    from reranker.errors import InvalidInputError
+    from reranker.lerobot_data.actions import (EE_DIM, action_space_of, ee_action, ee_to_xyzquat,
+                                               matrix_from_rot6d, rot6d)
+
+    robot = load_robot("panda")
+    rng = np.random.default_rng(3)
+    q_now = np.asarray(robot.q_start)
+    qs = q_now + rng.normal(0, 0.2, (5, 7))
+    chunk = np.stack([ee_action(robot, q, g) for q, g in zip(qs, [0.0, 0.3, 0.6, 1.0, 0.8], strict=True)])
+    assert chunk.shape == (5, EE_DIM)
+    for q, a in zip(qs, chunk, strict=True):
+        T = robot.fk(q)
+        np.testing.assert_allclose(a[:3], T.translation, atol=1e-12)
+        np.testing.assert_allclose(matrix_from_rot6d(a[3:9]), T.rotation, atol=1e-12)
+    # a noisy 6D rotation (what a policy samples) maps to the nearest rotation with the same first column
+    noisy = rot6d(robot.fk(qs[0]).rotation) + rng.normal(0, 0.05, 6)
+    R = matrix_from_rot6d(noisy)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[:, 0], noisy[:3] / np.linalg.norm(noisy[:3]), atol=1e-12)
+    # the candidate: where the robot is, then the waypoints' poses (same rotation as FK up to the quaternion sign)
+    x = chunk_to_trajectory(robot, chunk, q_now)
+    assert x.shape == (6, 8)
+    np.testing.assert_allclose(x[0, :7], robot.fk_xyzquat(q_now), atol=1e-12)
+    for h in range(5):
+        ref = robot.fk_xyzquat(qs[h])
+        np.testing.assert_allclose(x[h + 1, :3], ref[:3], atol=1e-12)
+        assert abs(np.dot(x[h + 1, 3:7], ref[3:7])) == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_array_equal(x[:, 7], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_allclose(ee_to_xyzquat(chunk), x[1:, :7], atol=1e-12)
+    # the action's length names its representation; anything else is refused with both valid lengths
+    assert action_space_of(8, 7) == "joint" and action_space_of(10, 7) == "ee" and action_space_of(10, 6) == "ee"
+    with pytest.raises(InvalidInputError, match=r"\(8,\).*\(10,\)"):
+        action_space_of(9, 7)
+    with pytest.raises(InvalidInputError, match=r"\(H, 8\).*\(H, 10\)"):
+        chunk_to_trajectory(robot, np.zeros((4, 9)), q_now)
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        chunk_to_trajectory(robot, np.full((4, 10), np.nan), q_now)
+    with pytest.raises(InvalidInputError, match="not a rotation"):
+        chunk_to_trajectory(robot, np.zeros((4, 10)), q_now)
+
+
+def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_ones(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from reranker.errors import InvalidInputError
+    from reranker.lerobot_data.actions import EE_NAMES, ee_action
+    from reranker.lerobot_data.record import record
+
+    robot = load_robot("panda")
+    for space in ("joint", "ee"):
+        record(tmp_path / space, episodes=1, seed=5, action_space=space, log=None)
+    joint = LeRobotDataset("local/j", root=tmp_path / "joint")
+    ee = LeRobotDataset("local/e", root=tmp_path / "ee")
+    assert ee.meta.features["action"]["shape"] == (10,) and ee.meta.features["action"]["names"] == EE_NAMES
+    assert joint.num_frames == ee.num_frames > 10
+    for i in range(joint.num_frames):
+        a, b = joint[i], ee[i]
+        assert torch.equal(a["observation.state"], b["observation.state"])
+        assert torch.equal(a["observation.environment_state"], b["observation.environment_state"])
+        q = a["action"].double().numpy()
+        np.testing.assert_allclose(b["action"].double().numpy(), ee_action(robot, q[:7], q[7]), atol=1e-6)
+    with pytest.raises(InvalidInputError, match="action space 'cartesian'"):
+        record(tmp_path / "bad", episodes=1, action_space="cartesian", log=None)
+    # two recordings (e.g. one per core) merge into one dataset with both episodes, frames and tasks intact
+    from reranker.lerobot_data.record import merge
+
+    record(tmp_path / "ee6", episodes=1, seed=6, log=None)
+    assert merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged") == 2
+    both = LeRobotDataset("local/m", root=tmp_path / "merged")
+    other = LeRobotDataset("local/e6", root=tmp_path / "ee6")
+    assert both.num_frames == ee.num_frames + other.num_frames
+    first, last = both[0], both[both.num_frames - 1]
+    assert torch.equal(first["action"], ee[0]["action"]) and first["task"] == ee[0]["task"]
+    assert torch.equal(last["action"], other[other.num_frames - 1]["action"])
+    assert last["task"] == other[0]["task"] and int(last["episode_index"]) == 1
+    with pytest.raises(InvalidInputError, match="exists"):
+        merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged")
+    with pytest.raises(InvalidInputError, match="no meta/info.json"):
+        merge([tmp_path / "ee", tmp_path / "nothing"], tmp_path / "m2")

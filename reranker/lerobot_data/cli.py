@@ -17,10 +17,11 @@ def save_reranked(out: str | Path, **fields) -> Path:
 
     cfg = RerankedConfig(**fields)
     policy = RerankedPolicy(cfg)
-    # The wrapper's features are the base's inputs plus the image the scorer reads, and the base's action.
+    # The wrapper's features are the base's inputs plus the image the scorer reads; its action is the env's
+    # (joint targets + gripper), whatever the base policy's action representation (joint or end-effector).
     cfg.input_features = {**policy.base.config.input_features}
     cfg.input_features.setdefault("observation.image", PolicyFeature(FeatureType.VISUAL, (3, 224, 224)))
-    cfg.output_features = dict(policy.base.config.output_features)
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (policy.source.robot.nq + 1,))}
     out = Path(out)
     policy.save_pretrained(out)
     pre, post = make_reranked_pre_post_processors(cfg)
@@ -33,9 +34,18 @@ def _record(args) -> int:
     from reranker.lerobot_data.record import record
 
     stats = record(args.root, episodes=args.episodes, family=None if args.family == "any" else args.family,
-                   seed=args.seed, stride=args.stride, images=args.images, overwrite=args.overwrite)
+                   seed=args.seed, stride=args.stride, images=args.images, action_space=args.action_space,
+                   overwrite=args.overwrite)
     print(f"{stats.episodes} episodes, {stats.frames} frames in {stats.seconds:.1f} s "
           f"({stats.expert_failures} expert failures skipped) -> {args.root}")
+    return 0
+
+
+def _merge(args) -> int:
+    from reranker.lerobot_data.record import merge
+
+    n = merge(args.roots, args.out, overwrite=args.overwrite)
+    print(f"{n} episodes from {len(args.roots)} datasets -> {args.out}")
     return 0
 
 
@@ -57,8 +67,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1000, help="first env seed (then +1 per episode)")
     p.add_argument("--stride", type=int, default=10, help="env steps per dataset frame (10: 5 Hz)")
     p.add_argument("--images", action="store_true", help="also store the head camera (observation.image)")
+    p.add_argument("--action-space", default="ee", choices=["joint", "ee"],
+                   help="actions as joint waypoints (8,) or end-effector waypoints (10,) = xyz + 6D rotation + gripper")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_record)
+
+    p = subparsers.add_parser("lerobot-merge", help="concatenate recorded datasets (e.g. one per core) into one")
+    p.add_argument("--roots", nargs="+", required=True, help="the recorded dataset folders")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_merge)
 
     p = subparsers.add_parser("lerobot-wrap", help="save a `reranked` LeRobot policy around a saved base policy")
     p.add_argument("--base", required=True, help="the base policy's pretrained_model folder")

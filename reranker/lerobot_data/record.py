@@ -9,13 +9,16 @@ at a lower *planning rate*, one frame every ``stride`` control steps (default 10
 
 - frame ``i`` is taken after ``s_i = i * stride`` control steps: ``observation.state`` (8,) =
   ``agent_pos``, ``observation.environment_state`` (48,), optionally ``observation.image``;
-- its ``action`` (8,) is the joint target the plan commands one planning period later,
-  ``(q_cmd[s_i + stride], gripper[s_i + stride])``: a *waypoint* of the executed joint trajectory.
+- its ``action`` is the waypoint the plan commands one planning period later,
+  ``(q_cmd[s_i + stride], gripper[s_i + stride])``: a *waypoint* of the executed joint trajectory,
+  stored as the joint targets (``action_space="joint"``, (8,)) or as their forward kinematics, the
+  end-effector pose (``action_space="ee"``, the default, (10,) = xyz + 6D rotation + gripper; see
+  ``reranker.lerobot_data.actions`` for why a small policy needs it).
 
 A policy trained on these frames with an action chunk of ``H`` steps predicts the next ``H``
-waypoints, ``H * stride * 0.02`` s of motion (H = 24 at 5 Hz: 4.8 s, most of a pick-up). A
-chunk becomes a candidate end-effector trajectory by forward kinematics of its joint waypoints
-(``policies.lerobot_source.chunk_to_trajectory``): the reranker checks and ranks end-effector
+waypoints, ``H * stride * 0.02`` s of motion (H = 28 at 5 Hz: 5.6 s, a whole pick-up). A
+chunk becomes a candidate end-effector trajectory (end-effector waypoints are one; joint waypoints
+go through forward kinematics: ``policies.lerobot_source.chunk_to_trajectory``): the reranker checks and ranks end-effector
 trajectories, and the winner is re-timed by Ruckig into 50 Hz joint targets for the env. Frames
 continue for ``SETTLE_TIME`` after the plan ends (the targets then repeat), so a policy also learns
 to stop. Only episodes in which the expert succeeded are kept.
@@ -31,18 +34,20 @@ from pathlib import Path
 import numpy as np
 
 from reranker.errors import InvalidInputError
+from reranker.lerobot_data.actions import ACTION_SPACES, action_names, ee_action
 
 STATE_NAMES = [f"joint_{i}" for i in range(1, 8)] + ["gripper"]
 DEFAULT_STRIDE = 10  # control steps per dataset frame: 50 Hz / 10 = 5 Hz
 CONTROL_HZ = 50
 
 
-def dataset_features(image_size: tuple[int, int] | None) -> dict:
+def dataset_features(image_size: tuple[int, int] | None, action_space: str = "joint") -> dict:
     """LeRobot feature spec; ``image_size`` (H, W) adds ``observation.image`` as an ``image`` feature."""
+    names = action_names(action_space, STATE_NAMES)
     feats = {
         "observation.state": {"dtype": "float32", "shape": (8,), "names": STATE_NAMES},
         "observation.environment_state": {"dtype": "float32", "shape": (48,), "names": None},
-        "action": {"dtype": "float32", "shape": (8,), "names": STATE_NAMES},
+        "action": {"dtype": "float32", "shape": (len(names),), "names": names},
     }
     if image_size is not None:
         feats["observation.image"] = {"dtype": "image", "shape": (*image_size, 3),
@@ -76,7 +81,8 @@ def low_dim_obs(env) -> dict[str, np.ndarray]:
     return {"agent_pos": agent, "environment_state": env_state}
 
 
-def episode_frames(env, expert, executor, seed: int, stride: int, images: bool) -> list[dict] | None:
+def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
+                   action_space: str = "joint") -> list[dict] | None:
     """The frames of one expert episode from ``env.reset(seed=seed)``; None if the expert fails."""
     env.reset(seed=seed)
     u = env.unwrapped
@@ -92,9 +98,13 @@ def episode_frames(env, expert, executor, seed: int, stride: int, images: bool) 
         if s % stride == 0:
             k = min(s + stride, K - 1)
             obs = low_dim_obs(env)
+            if action_space == "ee":
+                action = ee_action(executor.robot, plan.q[k], plan.gripper[k])
+            else:
+                action = np.append(plan.q[k], plan.gripper[k])
             frame = {"observation.state": obs["agent_pos"],
                      "observation.environment_state": obs["environment_state"],
-                     "action": np.append(plan.q[k], plan.gripper[k]).astype(np.float32),
+                     "action": action.astype(np.float32),
                      "task": task}
             if images:
                 frame["observation.image"] = u.egocentric_image()
@@ -108,7 +118,8 @@ def episode_frames(env, expert, executor, seed: int, stride: int, images: bool) 
 
 def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", seed: int = 0,
            stride: int = DEFAULT_STRIDE, images: bool = False, repo_id: str = "local/tabletop_expert",
-           n_objects: tuple[int, int] = (3, 6), overwrite: bool = False, log=print) -> RecordStats:
+           n_objects: tuple[int, int] = (3, 6), action_space: str = "ee", overwrite: bool = False,
+           log=print) -> RecordStats:
     """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``."""
     import gymnasium as gym
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -119,6 +130,8 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
 
     if episodes < 1 or stride < 1:
         raise InvalidInputError(f"episodes and stride must be >= 1; got episodes={episodes}, stride={stride}")
+    if action_space not in ACTION_SPACES:
+        raise InvalidInputError(f"unknown action space {action_space!r}; valid: {list(ACTION_SPACES)}")
     if CONTROL_HZ % stride:
         raise InvalidInputError(f"stride must divide the control rate {CONTROL_HZ} Hz; got {stride}")
     root = Path(root)
@@ -128,12 +141,12 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
         shutil.rmtree(root)
     env = gym.make(envs.FAMILY_IDS[family], n_objects=n_objects)
     image_size = tuple(env.unwrapped.image_size) if images else None
-    ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride, features=dataset_features(image_size),
+    ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride, features=dataset_features(image_size, action_space),
                                root=root, use_videos=False, image_writer_threads=0)
     expert, executor = ScriptedExpert(), Executor()
     stats, t0, s = RecordStats(), time.perf_counter(), seed
     while stats.episodes < episodes:
-        frames = episode_frames(env, expert, executor, s, stride, images)
+        frames = episode_frames(env, expert, executor, s, stride, images, action_space)
         s += 1
         if frames is None:
             stats.expert_failures += 1
@@ -151,3 +164,26 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
     env.close()
     stats.seconds = time.perf_counter() - t0
     return stats
+
+
+def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tabletop_expert",
+          overwrite: bool = False) -> int:
+    """Concatenate recorded datasets (``record`` runs over disjoint seeds, e.g. one per core) into ``out``
+    with LeRobot's ``aggregate_datasets``; returns the number of episodes. The sources must share features
+    and fps (LeRobot checks)."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    roots = [Path(r) for r in roots]
+    if len(roots) < 2:
+        raise InvalidInputError(f"merge needs at least two datasets; got {len(roots)}")
+    missing = [str(r) for r in roots if not (r / "meta" / "info.json").is_file()]
+    if missing:
+        raise InvalidInputError(f"not a LeRobot dataset (no meta/info.json): {missing}")
+    out = Path(out)
+    if out.exists():
+        if not overwrite:
+            raise InvalidInputError(f"{out} exists; pass overwrite=True (--overwrite) to replace it")
+        shutil.rmtree(out)
+    aggregate_datasets([f"{repo_id}_{k}" for k in range(len(roots))], repo_id, roots=roots, aggr_root=out)
+    return LeRobotDatasetMetadata(repo_id, root=out).total_episodes
