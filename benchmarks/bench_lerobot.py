@@ -67,10 +67,13 @@ def make_vector_env(env_cfg):
         def task_description(self):
             return self.env.unwrapped.task_description
 
+        target: int | None = None
+
         def step(self, action):
             out = super().step(action)
             if out[2] or out[3]:
                 self.picked = picked_objects(self.env)
+                self.target = self.env.unwrapped.current_task.target
             return out
 
     return gym.vector.SyncVectorEnv(
@@ -79,7 +82,8 @@ def make_vector_env(env_cfg):
 
 
 def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
-                  episode_length: int, task: str, hold_steps: int, chunk_steps: int | None = None) -> dict:
+                  episode_length: int, task: str, hold_steps: int, chunk_steps: int | None = None,
+                  consensus_weight: float = 1.0) -> dict:
     import torch
     from lerobot.envs.factory import make_env_pre_post_processors
     from lerobot.scripts.lerobot_eval import rollout
@@ -92,25 +96,30 @@ def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain:
     env_cfg = TabletopEnvConfig(task=task, episode_length=episode_length)
     cfg = RerankedConfig(base_policy_path=base, scorer_path=scorer, num_candidates=n, feasibility=feasibility,
                          abstain=abstain, device="cpu", seed=seed, abstain_hold_steps=hold_steps,
-                         chunk_steps=chunk_steps)
+                         chunk_steps=chunk_steps, consensus_weight=consensus_weight)
     policy = RerankedPolicy(cfg)
     pre, post = make_reranked_pre_post_processors(cfg)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
     env = make_vector_env(env_cfg)
-    successes, steps, picked, t0 = [], [], [], time.perf_counter()
+    successes, steps, picked, on_target, t0 = [], [], [], [], time.perf_counter()
     for ep in range(episodes):
         torch.manual_seed(seed + ep)
+        first = len(policy.decisions)
         data = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed + ep])
         successes.append(bool(data["success"][0].any()))
         steps.append(int(data["done"].shape[1]))
         picked.append(bool(env.envs[0].picked))
+        # target-first bases: was each executed winner proposed for the instruction's object?
+        on_target += [x.winner_object == env.envs[0].target for x in policy.decisions[first:]
+                      if x.winner_object is not None]
         print(f"  N={n} episode {ep} (seed {seed + ep}): success={successes[-1]} steps={steps[-1]} "
               f"picked={env.envs[0].picked}", flush=True)
     env.close()
     d = policy.decisions
     sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
                                                                           "timing", "total")}
-    return {"n": n, "successes": successes, "steps": steps, "picked": picked, "decisions": len(d),
+    return {"n": n, "consensus_weight": consensus_weight, "successes": successes, "steps": steps, "picked": picked,
+            "on_target": on_target, "decisions": len(d),
             "abstentions": sum(x.abstained for x in d), "reasons": sorted({x.reason for x in d if x.reason}),
             "seconds": sec, "wall": time.perf_counter() - t0}
 
@@ -128,6 +137,8 @@ def main() -> int:
     ap.add_argument("--chunk-steps", type=int, default=None,
                     help="waypoints executed per decision (default: the base policy's n_action_steps)")
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (threshold 0.5)")
+    ap.add_argument("--pmap-only", action="store_true",
+                    help="also run the reranked policy with the consensus term off (PMAP scores alone)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
     import torch
@@ -147,7 +158,12 @@ def main() -> int:
     base = run_condition(args.base, scorer, n=1, feasibility=False, abstain=False, **common)
     print(f"reranked (N = {args.n})")
     rr = run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain, **common)
-    write(args, scorer, label, base, rr)
+    runs = [base, rr]
+    if args.pmap_only:
+        print(f"reranked (N = {args.n}, PMAP alone)")
+        runs.append(run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain,
+                                  consensus_weight=0.0, **common))
+    write(args, scorer, label, runs)
     return 0
 
 
@@ -161,20 +177,21 @@ def _cpu_name() -> str:
     return platform.machine()
 
 
-def write(args, scorer, label, base, rr) -> None:
+def write(args, scorer, label, runs) -> None:
     from reranker.ablations import wilson_interval
 
     def rate(s):
         lo, hi = wilson_interval(sum(s), len(s))
         return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)}; {100 * lo:.0f}-{100 * hi:.0f})"
 
+    base, rr = runs[0], runs[1]
     extra = rr["seconds"]["total"] - base["seconds"]["total"]
     cmd = (f"OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --base {args.base}"
            + (f" --scorer {args.scorer}" if args.scorer else "")
            + f" --episodes {args.episodes} --seed {args.seed} --n {args.n} --episode-length {args.episode_length}"
            + f" --hold-steps {args.hold_steps}"
            + (f" --chunk-steps {args.chunk_steps}" if args.chunk_steps else "")
-           + (" --abstain" if args.abstain else ""))
+           + (" --abstain" if args.abstain else "") + (" --pmap-only" if args.pmap_only else ""))
     lines = [
         "# LeRobot policy alone vs reranked",
         "",
@@ -192,16 +209,22 @@ def write(args, scorer, label, base, rr) -> None:
         "",
         "Success: the instruction's object picked up (Wilson 95% interval). Picked any: some object of the scene "
         "picked up at the episode's end (the base policy does not read the instruction; with 3-6 objects, "
-        "the instruction names one of them).",
+        "the instruction names one of them). Winner for the instruction's object: of the executed decisions, "
+        "the share whose winner the (target-first) base proposed for the object the instruction names.",
         "",
-        "| condition | success | picked any object | decisions | abstentions | time per decision [s] "
-        "(sample / feasibility / scoring / timing) |",
-        "|---|---|---|---|---|---|",
+        "| condition | success | picked any object | winner for the instruction's object | decisions | abstentions "
+        "| time per decision [s] (sample / feasibility / scoring / timing) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for name, r in (("base policy alone (N = 1)", base), (f"reranked (N = {rr['n']}, feasibility on, "
-                                                           f"abstention {'on' if args.abstain else 'off'})", rr)):
+    for r in runs:
+        if r["n"] == 1:
+            name = "base policy alone (N = 1)"
+        else:
+            terms = "PMAP + consensus" if r["consensus_weight"] > 0 else "PMAP alone"
+            name = (f"reranked (N = {r['n']}, feasibility on, {terms}, abstention {'on' if args.abstain else 'off'})")
         s = r["seconds"]
-        lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
+        tgt = rate(r["on_target"]) if r["on_target"] else "-"
+        lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
                      f"{s['total']:.2f} ({s['sample']:.2f} / {s['feasibility']:.2f} / {s['scoring']:.3f} / "
                      f"{s['timing']:.3f}) |")
     lines += ["", f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]

@@ -44,6 +44,9 @@ class RerankedConfig(PreTrainedConfig):
     sampling: str = "auto"  # "auto": ACT perturbed, others sampled; "stochastic"; "perturb"
     planning_stride: int = 10  # env control steps per base-policy frame (50 Hz env / 5 Hz planning)
     chunk_steps: int | None = None  # waypoints per candidate; None: the base's n_action_steps
+    # a base trained with the instruction's object in slot 0 of environment_state proposes for every object
+    # (policies/lerobot_source.py); None: as recorded in the base's reranker_source.json (else False)
+    target_first: bool | None = None
     perturb_pos_sigma_m: float = 0.01  # [m] Gaussian perturbation for deterministic bases
     perturb_rot_sigma_rad: float = 0.05  # [rad]
     seed: int = 0  # of the candidate generator (np.random.default_rng), created at construction
@@ -54,6 +57,7 @@ class RerankedConfig(PreTrainedConfig):
     feasibility: bool = True  # run the Pinocchio feasibility filter
     abstain: bool = True  # abstain when the best calibrated p(aligned) < threshold
     threshold: float = 0.5
+    consensus_weight: float = 1.0  # SelectConfig.consensus_weight: 0 ranks by PMAP alone
     abstain_hold_steps: int = 10  # env steps the robot holds still after an abstention before resampling
 
     # --- LeRobot bookkeeping (the base policy normalises its own inputs; this wrapper sees raw units)
@@ -90,6 +94,8 @@ class RerankedConfig(PreTrainedConfig):
             raise RerankedConfigError(f"reranked: sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
         if not 0.0 <= self.threshold <= 1.0:
             raise RerankedConfigError(f"reranked: threshold must be in [0, 1]; got {self.threshold!r}")
+        if not self.consensus_weight >= 0:
+            raise RerankedConfigError(f"reranked: consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:
             raise RerankedConfigError(f"reranked: perturbation sigmas must be >= 0; got {self.perturb_pos_sigma_m}, "
                              f"{self.perturb_rot_sigma_rad}")

@@ -22,6 +22,13 @@ Sampling (``LeRobotSource.sample_history``):
 - **deterministic** policies (ACT at inference: its latent is zero) give one chunk, whose
   trajectory goes through ``PerturbationSource`` (Gaussian perturbation around the plan).
 
+Target-first policies (``target_first``; recorded with ``record(..., target_first=True)``, the
+default) were shown the instruction's object in the first slot of ``environment_state``: they pick up
+*the object in slot 0* and never read the instruction. The source then proposes for every object of
+the scene: row i of the batch gets object ``o_i`` moved to slot 0, the objects dealt to the N rows in
+a seeded random order, each object ``N // k`` or ``N // k + 1`` times (k objects). Which object the
+instruction means is the reranker's to find out. ``Candidate.info["object"]`` is the scene index.
+
 The observation is normalised by the base policy's own saved preprocessor and the chunk is
 un-normalised by its saved postprocessor; the caller deals in physical units only.
 """
@@ -120,6 +127,46 @@ def observation_to_frame(observation: Observation, needs_env_state: bool) -> dic
     return frame
 
 
+def source_info(path: str | Path) -> dict:
+    """How a base policy saved at ``path`` reads ``environment_state``: ``reranker_source.json`` in the
+    policy folder, else beside the dataset its ``train_config.json`` names (lerobot-train saves one in
+    every checkpoint), else ``{}`` (scene order)."""
+    import json
+
+    from reranker.lerobot_data.record import SOURCE_INFO, read_source_info
+
+    path = Path(path)
+    if (path / SOURCE_INFO).is_file():
+        return read_source_info(path)
+    train_cfg = path / "train_config.json"
+    if train_cfg.is_file():
+        root = (json.loads(train_cfg.read_text()).get("dataset") or {}).get("root")
+        if root and (Path(root) / SOURCE_INFO).is_file():
+            return read_source_info(root)
+    return {}
+
+
+def deal_objects(environment_state: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) scene indices of the objects present in ``environment_state`` (presence flag = a slot's last
+    float), dealt in a random order: each object ``n // k`` or ``n // k + 1`` times."""
+    from envs.tabletop.env import MAX_OBJECTS, SLOT
+
+    present = np.flatnonzero(np.asarray(environment_state).reshape(MAX_OBJECTS, SLOT)[:, -1] > 0.5)
+    if len(present) == 0:
+        raise InvalidInputError("environment_state has no object (every presence flag is 0): nothing to propose for")
+    order = rng.permutation(present)
+    return order[np.arange(n) % len(order)]
+
+
+def target_first_rows(frame: dict[str, torch.Tensor], objects: np.ndarray) -> dict[str, torch.Tensor]:
+    """``frame`` ((1, ...) tensors) as len(objects) rows, row i with object ``objects[i]`` in slot 0."""
+    from reranker.lerobot_data.record import object_first
+
+    env = frame[OBS_ENV_STATE][0].cpu().numpy()
+    rows = torch.as_tensor(np.stack([object_first(env, int(k)) for k in objects]), dtype=frame[OBS_ENV_STATE].dtype)
+    return {**frame, OBS_ENV_STATE: rows.to(frame[OBS_ENV_STATE].device)}
+
+
 class _FixedPlan:
     """A ``PlanSource`` that returns one precomputed trajectory (the deterministic policy's plan)."""
 
@@ -137,7 +184,8 @@ class LeRobotSource:
     """
 
     def __init__(self, policy, preprocessor, postprocessor, *, robot="panda", sampling: str = "auto",
-                 perturbation: PerturbationConfig | None = None, chunk_steps: int | None = None):
+                 perturbation: PerturbationConfig | None = None, chunk_steps: int | None = None,
+                 target_first: bool = False):
         if sampling not in SAMPLING_MODES:
             raise InvalidInputError(f"sampling must be one of {SAMPLING_MODES}; got {sampling!r}")
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
@@ -156,10 +204,17 @@ class LeRobotSource:
         self.n_obs_steps = int(getattr(cfg, "n_obs_steps", 1) or 1)
         self.needs_env_state = cfg.env_state_feature is not None
         self.image_keys = list(cfg.image_features)
+        if target_first and not self.needs_env_state:
+            raise InvalidInputError("target_first needs a base policy that reads observation.environment_state")
+        self.target_first = bool(target_first)
 
     @classmethod
-    def from_pretrained(cls, path: str | Path, *, device: str = "cpu", **kwargs) -> LeRobotSource:
-        return cls(*load_base_policy(path, device), **kwargs)
+    def from_pretrained(cls, path: str | Path, *, device: str = "cpu", target_first: bool | None = None,
+                        **kwargs) -> LeRobotSource:
+        """``target_first=None``: as the policy was trained (``source_info(path)``)."""
+        if target_first is None:
+            target_first = source_info(path).get("target_first", False)
+        return cls(*load_base_policy(path, device), target_first=target_first, **kwargs)
 
     # ------------------------------------------------------------------ the CandidateSource interface
     def sample(self, observation: Observation, n: int, rng: np.random.Generator) -> list[Candidate]:
@@ -180,12 +235,21 @@ class LeRobotSource:
         q_now = history[-1][OBS_STATE][0, : self.robot.nq].double().cpu().numpy()
         k = self.n_obs_steps
         frames = [history[0]] * max(0, k - len(history)) + list(history[-k:])
+        rows = 1 if self.deterministic else n
+        objects = None
+        if self.target_first:
+            objects = deal_objects(frames[-1][OBS_ENV_STATE][0].cpu().numpy(), rows, rng)
+            frames = [target_first_rows(f, objects) for f in frames]
         if self.deterministic:
             nominal = chunk_to_trajectory(self.robot, self.chunks(frames, 1, rng)[0], q_now)
             source = PerturbationSource(_FixedPlan(nominal), self.perturbation)
-            return source.sample(observation, n, rng)
-        chunks = self.chunks(frames, n, rng)  # (n, H, 8)
-        return [Candidate(chunk_to_trajectory(self.robot, c, q_now), "sampled", {"sample": i})
+            cands = source.sample(observation, n, rng)
+            if objects is not None:
+                cands = [Candidate(c.trajectory, c.family, {**c.info, "object": int(objects[0])}) for c in cands]
+            return cands
+        chunks = self.chunks(frames, n, rng)  # (n, H, A)
+        return [Candidate(chunk_to_trajectory(self.robot, c, q_now), "sampled",
+                          {"sample": i} if objects is None else {"sample": i, "object": int(objects[i])})
                 for i, c in enumerate(chunks)]
 
     # ------------------------------------------------------------------ the policy call
@@ -194,7 +258,7 @@ class LeRobotSource:
         """(n, H, A) un-normalised action chunks for the observation window ``frames`` (oldest first)."""
         policy = self.policy
         normed = [self._normalise(f) for f in frames]
-        batch = {key: v.expand(n, *v.shape[1:]) for key, v in normed[-1].items()}  # (n, ...)
+        batch = {key: v.expand(n, *v.shape[1:]) for key, v in normed[-1].items()}  # (n, ...): (1, ...) or (n, ...)
         seed = int(rng.integers(0, 2**63 - 1))
         device = next(policy.parameters()).device
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):

@@ -52,6 +52,7 @@ def _parse(args):
     ({"num_candidates": 0}, "num_candidates must be an integer >= 1; got 0"),
     ({"robot": "kuka"}, r"unknown robot 'kuka'; valid: \['panda'"),
     ({"scorer_path": "/nonexistent"}, "has no model.safetensors"),
+    ({"consensus_weight": -1.0}, "consensus_weight must be >= 0"),
 ])
 def test_bad_config_fails_at_config_time_with_the_reason(paths, change, message):
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
@@ -125,6 +126,17 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
         np.testing.assert_allclose(a[0, :7].numpy(), q0, atol=1e-6)  # held where the robot was
         obs, *_ = env.step(a[0].numpy())
     assert len(policy.decisions) == 2 and all(d.abstained for d in policy.decisions)
+    assert all(d.objects == () and d.winner_object is None for d in policy.decisions)  # a scene-order base
+
+    # a target-first base: every decision records the object each candidate was proposed for
+    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=6,
+                                           target_first=True, abstain=False, device="cpu"))
+    obs, _ = env.reset(seed=1)
+    policy.select_action(_batch(env, obs))
+    d = policy.decisions[-1]
+    n_objects = len(env.unwrapped.objects)
+    assert sorted(set(d.objects)) == list(range(n_objects)) and len(d.objects) == 6
+    assert d.abstained or d.winner_object == d.objects[d.winner]
 
     # no filter, no abstention: the single candidate is timed and its joint targets are queued
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=1,

@@ -202,6 +202,15 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
         record(tmp_path / space, episodes=1, seed=5, action_space=space, log=None)
     joint = LeRobotDataset("local/j", root=tmp_path / "joint")
     ee = LeRobotDataset("local/e", root=tmp_path / "ee")
+    # target first (the default): slot 0 of environment_state is the instruction's object
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=5)
+    u = env.unwrapped
+    target = u.objects[u.current_task.target].spec.name
+    np.testing.assert_allclose(ee[0]["observation.environment_state"][:3].numpy(), u.data.xpos[u._obj_body[target]],
+                               atol=1e-6)
+    assert ee[0]["task"] == u.current_task.instruction
+    env.close()
     assert ee.meta.features["action"]["shape"] == (10,) and ee.meta.features["action"]["names"] == EE_NAMES
     assert joint.num_frames == ee.num_frames > 10
     for i in range(joint.num_frames):
@@ -217,6 +226,9 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
 
     record(tmp_path / "ee6", episodes=1, seed=6, log=None)
     assert merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged") == 2
+    from reranker.lerobot_data.record import read_source_info
+
+    assert read_source_info(tmp_path / "merged") == {"target_first": True}  # the layout travels with the data
     both = LeRobotDataset("local/m", root=tmp_path / "merged")
     other = LeRobotDataset("local/e6", root=tmp_path / "ee6")
     assert both.num_frames == ee.num_frames + other.num_frames
@@ -228,3 +240,55 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
         merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged")
     with pytest.raises(InvalidInputError, match="no meta/info.json"):
         merge([tmp_path / "ee", tmp_path / "nothing"], tmp_path / "m2")
+
+
+def test_target_first_layout_and_the_objects_dealt_to_the_rows(base_dir, scene, tmp_path):
+    """A target-first base is shown the object to pick in slot 0; the source deals every object of the
+    scene to the N rows (seeded), so the candidates cover them all and say which one each is for."""
+    import json
+
+    from policies.lerobot_source import deal_objects, source_info
+    from reranker.errors import InvalidInputError
+    from reranker.lerobot_data.record import object_first, write_source_info
+
+    env, obs, info = scene
+    es = obs["environment_state"]
+    slots = es.reshape(6, 8)
+    k = int((slots[:, 7] > 0.5).sum())
+    assert k >= 3
+    moved = object_first(es, 2).reshape(6, 8)
+    np.testing.assert_array_equal(moved[0], slots[2])
+    np.testing.assert_array_equal(moved[1:], np.delete(slots, 2, axis=0))
+    with pytest.raises(InvalidInputError, match="0..5"):
+        object_first(es, 6)
+
+    dealt = deal_objects(es, 16, np.random.default_rng(0))
+    counts = np.bincount(dealt, minlength=k)
+    assert set(dealt) == set(range(k)) and counts.max() - counts.min() <= 1
+    np.testing.assert_array_equal(dealt, deal_objects(es, 16, np.random.default_rng(0)))
+    assert deal_objects(es, 1, np.random.default_rng(1))[0] in range(k)
+    with pytest.raises(InvalidInputError, match="no object"):
+        deal_objects(np.zeros(48), 4, np.random.default_rng(0))
+
+    src = LeRobotSource.from_pretrained(base_dir, target_first=True)
+    o = LeRobotObservation(obs["pixels"], obs["agent_pos"], info["task"], None, es)
+    cands = src.sample(o, 8, np.random.default_rng(3))
+    assert sorted({c.info["object"] for c in cands}) == list(range(k))
+    assert [c.info["object"] for c in cands] == list(deal_objects(es, 8, np.random.default_rng(3)))
+    plain = LeRobotSource.from_pretrained(base_dir)
+    assert plain.target_first is False and "object" not in plain.sample(o, 2, np.random.default_rng(3))[0].info
+
+    # how a saved base was trained: its own reranker_source.json, else its training dataset's
+    assert source_info(base_dir) == {}
+    data = tmp_path / "data"
+    data.mkdir()
+    write_source_info(data, target_first=True)
+    pol = tmp_path / "pol"
+    pol.mkdir()
+    (pol / "train_config.json").write_text(json.dumps({"dataset": {"root": str(data)}}))
+    assert source_info(pol) == {"target_first": True}
+    write_source_info(pol, target_first=False)
+    assert source_info(pol) == {"target_first": False}
+    (pol / "reranker_source.json").write_text("{not json")
+    with pytest.raises(InvalidInputError, match="not valid JSON"):
+        source_info(pol)

@@ -35,7 +35,7 @@ def _record(args) -> int:
 
     stats = record(args.root, episodes=args.episodes, family=None if args.family == "any" else args.family,
                    seed=args.seed, stride=args.stride, images=args.images, action_space=args.action_space,
-                   overwrite=args.overwrite)
+                   target_first=not args.scene_order, overwrite=args.overwrite)
     print(f"{stats.episodes} episodes, {stats.frames} frames in {stats.seconds:.1f} s "
           f"({stats.expert_failures} expert failures skipped) -> {args.root}")
     return 0
@@ -69,6 +69,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--images", action="store_true", help="also store the head camera (observation.image)")
     p.add_argument("--action-space", default="ee", choices=["joint", "ee"],
                    help="actions as joint waypoints (8,) or end-effector waypoints (10,) = xyz + 6D rotation + gripper")
+    p.add_argument("--scene-order", action="store_true",
+                   help="keep environment_state in scene order (default: the instruction's object first, so a "
+                        "policy learns to pick up the object in slot 0; its candidate source then proposes "
+                        "one candidate per object)")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_record)
 

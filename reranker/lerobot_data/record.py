@@ -81,9 +81,28 @@ def low_dim_obs(env) -> dict[str, np.ndarray]:
     return {"agent_pos": agent, "environment_state": env_state}
 
 
+def object_first(environment_state: np.ndarray, k: int) -> np.ndarray:
+    """``environment_state`` (..., MAX_OBJECTS * SLOT) with object ``k``'s slot moved to the front, the
+    others after it in scene order: the layout of a policy told which object to act on, not why."""
+    from envs.tabletop.env import MAX_OBJECTS, SLOT
+
+    x = np.asarray(environment_state)
+    if x.shape[-1] != MAX_OBJECTS * SLOT:
+        raise InvalidInputError(f"environment_state must end in {MAX_OBJECTS * SLOT}; got {x.shape}")
+    if not 0 <= k < MAX_OBJECTS:
+        raise InvalidInputError(f"object index must be in 0..{MAX_OBJECTS - 1}; got {k}")
+    slots = x.reshape(*x.shape[:-1], MAX_OBJECTS, SLOT)
+    order = [k] + [j for j in range(MAX_OBJECTS) if j != k]
+    return slots[..., order, :].reshape(x.shape)
+
+
 def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
-                   action_space: str = "joint") -> list[dict] | None:
-    """The frames of one expert episode from ``env.reset(seed=seed)``; None if the expert fails."""
+                   action_space: str = "joint", target_first: bool = False) -> list[dict] | None:
+    """The frames of one expert episode from ``env.reset(seed=seed)``; None if the expert fails.
+
+    ``target_first``: the instruction's object is put in the first slot of ``environment_state``
+    (``object_first``), so a policy learns to pick up *the object in slot 0*, not a guess among them.
+    """
     env.reset(seed=seed)
     u = env.unwrapped
     task = u.current_task.instruction
@@ -102,8 +121,11 @@ def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
                 action = ee_action(executor.robot, plan.q[k], plan.gripper[k])
             else:
                 action = np.append(plan.q[k], plan.gripper[k])
+            env_state = obs["environment_state"]
+            if target_first:
+                env_state = object_first(env_state, u.current_task.target)
             frame = {"observation.state": obs["agent_pos"],
-                     "observation.environment_state": obs["environment_state"],
+                     "observation.environment_state": env_state,
                      "action": action.astype(np.float32),
                      "task": task}
             if images:
@@ -118,8 +140,8 @@ def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
 
 def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", seed: int = 0,
            stride: int = DEFAULT_STRIDE, images: bool = False, repo_id: str = "local/tabletop_expert",
-           n_objects: tuple[int, int] = (3, 6), action_space: str = "ee", overwrite: bool = False,
-           log=print) -> RecordStats:
+           n_objects: tuple[int, int] = (3, 6), action_space: str = "ee", target_first: bool = True,
+           overwrite: bool = False, log=print) -> RecordStats:
     """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``."""
     import gymnasium as gym
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -146,7 +168,7 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
     expert, executor = ScriptedExpert(), Executor()
     stats, t0, s = RecordStats(), time.perf_counter(), seed
     while stats.episodes < episodes:
-        frames = episode_frames(env, expert, executor, s, stride, images, action_space)
+        frames = episode_frames(env, expert, executor, s, stride, images, action_space, target_first)
         s += 1
         if frames is None:
             stats.expert_failures += 1
@@ -161,9 +183,37 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
         if log and stats.episodes % 10 == 0:
             log(f"recorded {stats.episodes}/{episodes} episodes, {stats.frames} frames")
     ds.finalize()
+    write_source_info(root, target_first=target_first)
     env.close()
     stats.seconds = time.perf_counter() - t0
     return stats
+
+
+SOURCE_INFO = "reranker_source.json"  # beside a dataset's meta/ or in a policy's pretrained_model folder
+
+
+def write_source_info(folder: str | Path, *, target_first: bool) -> Path:
+    """Record how ``environment_state`` is laid out, for the candidate source of a policy trained on it."""
+    import json
+
+    path = Path(folder) / SOURCE_INFO
+    path.write_text(json.dumps({"target_first": bool(target_first)}) + "\n")
+    return path
+
+
+def read_source_info(folder: str | Path) -> dict:
+    import json
+
+    path = Path(folder) / SOURCE_INFO
+    if not path.is_file():
+        return {}
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InvalidInputError(f"{path} is not valid JSON ({e}); expected e.g. {{\"target_first\": true}}") from None
+    if not isinstance(info, dict) or not isinstance(info.get("target_first", False), bool):
+        raise InvalidInputError(f"{path} must hold {{\"target_first\": true|false}}; got {info!r}")
+    return info
 
 
 def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tabletop_expert",
@@ -185,5 +235,9 @@ def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tab
         if not overwrite:
             raise InvalidInputError(f"{out} exists; pass overwrite=True (--overwrite) to replace it")
         shutil.rmtree(out)
+    layouts = {read_source_info(r).get("target_first", False) for r in roots}
+    if len(layouts) > 1:
+        raise InvalidInputError("the datasets disagree on target_first (reranker_source.json); record them alike")
     aggregate_datasets([f"{repo_id}_{k}" for k in range(len(roots))], repo_id, roots=roots, aggr_root=out)
+    write_source_info(out, target_first=layouts.pop())
     return LeRobotDatasetMetadata(repo_id, root=out).total_episodes
