@@ -23,8 +23,8 @@ SHIPPED = REPO / "reranker" / "lerobot_data" / "checkpoints" / "diffusion_pickup
 
 
 def _policy_flags(text: str) -> dict[str, str]:
-    """``--policy.<name>=<value>`` flags of the lerobot-train command (the exec line and its continuations)."""
-    cmd = text[text.index("exec .venv/bin/lerobot-train"):]
+    """``--policy.<name>=<value>`` flags of the lerobot-train command (the command and its continuation lines)."""
+    cmd = text[text.index(".venv/bin/lerobot-train \\"):]
     return {m.group(1): m.group(2).strip("'\"") for m in re.finditer(r"--policy\.(\w+)=(\S+)", cmd)}
 
 
@@ -74,3 +74,16 @@ def test_the_shipped_checkpoint_normalises_every_input_and_output(key):
     assert torch.isfinite(lo).all() and torch.isfinite(hi).all() and (hi >= lo).all()
     assert json.loads((SHIPPED / "config.json").read_text())["normalization_mapping"] == {
         "VISUAL": "MEAN_STD", "STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX"}
+
+
+def test_the_shipped_checkpoint_is_a_target_first_end_effector_policy():
+    """What the candidate source reads from the folder: the action (end-effector waypoints, (10,)) and the
+    environment_state layout (reranker_source.json, copied by train_base.sh from the dataset)."""
+    from policies.lerobot_source import source_info
+    from reranker.lerobot_data.actions import EE_DIM
+
+    cfg = json.loads((SHIPPED / "config.json").read_text())
+    assert cfg["output_features"]["action"]["shape"] == [EE_DIM]
+    assert cfg["input_features"]["observation.environment_state"]["shape"] == [48]
+    assert source_info(SHIPPED) == {"target_first": True}
+    assert "reranker_source.json" in SCRIPT.read_text()

@@ -81,6 +81,16 @@ def low_dim_obs(env) -> dict[str, np.ndarray]:
     return {"agent_pos": agent, "environment_state": env_state}
 
 
+def _fresh(folder: str | Path, overwrite: bool) -> Path:
+    """``folder`` as a Path that does not exist (removed first when ``overwrite``)."""
+    folder = Path(folder)
+    if folder.exists():
+        if not overwrite:
+            raise InvalidInputError(f"{folder} exists; pass overwrite=True (--overwrite) to replace it")
+        shutil.rmtree(folder)
+    return folder
+
+
 def object_first(environment_state: np.ndarray, k: int) -> np.ndarray:
     """``environment_state`` (..., MAX_OBJECTS * SLOT) with object ``k``'s slot moved to the front, the
     others after it in scene order: the layout of a policy told which object to act on, not why."""
@@ -156,11 +166,7 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
         raise InvalidInputError(f"unknown action space {action_space!r}; valid: {list(ACTION_SPACES)}")
     if CONTROL_HZ % stride:
         raise InvalidInputError(f"stride must divide the control rate {CONTROL_HZ} Hz; got {stride}")
-    root = Path(root)
-    if root.exists():
-        if not overwrite:
-            raise InvalidInputError(f"{root} exists; pass overwrite=True (--overwrite) to replace it")
-        shutil.rmtree(root)
+    root = _fresh(root, overwrite)
     env = gym.make(envs.FAMILY_IDS[family], n_objects=n_objects)
     image_size = tuple(env.unwrapped.image_size) if images else None
     ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride, features=dataset_features(image_size, action_space),
@@ -230,11 +236,7 @@ def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tab
     missing = [str(r) for r in roots if not (r / "meta" / "info.json").is_file()]
     if missing:
         raise InvalidInputError(f"not a LeRobot dataset (no meta/info.json): {missing}")
-    out = Path(out)
-    if out.exists():
-        if not overwrite:
-            raise InvalidInputError(f"{out} exists; pass overwrite=True (--overwrite) to replace it")
-        shutil.rmtree(out)
+    out = _fresh(out, overwrite)
     layouts = {read_source_info(r).get("target_first", False) for r in roots}
     if len(layouts) > 1:
         raise InvalidInputError("the datasets disagree on target_first (reranker_source.json); record them alike")

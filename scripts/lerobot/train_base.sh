@@ -1,54 +1,60 @@
 #!/usr/bin/env bash
 # Train the base candidate source: a small state-only LeRobot DiffusionPolicy on the scripted-expert
-# pick-up demonstrations (5 Hz joint waypoints, see reranker/lerobot_data/record.py), offline, on the CPU.
+# pick-up demonstrations (5 Hz end-effector waypoints, see reranker/lerobot_data/record.py and
+# reranker/lerobot_data/actions.py), offline, on the CPU.
 #
-#   bash scripts/lerobot/train_base.sh [DATASET_ROOT] [OUTPUT_DIR] [STEPS]
+#   bash scripts/lerobot/train_base.sh [DATASET_ROOT] [OUTPUT_DIR] [STEPS] [extra lerobot-train flags]
 #
-# Record the dataset first:  .venv/bin/reranker lerobot-record --root outputs/lerobot/pickup_expert --episodes 300
-# Choices for minutes of CPU training: a 16-frame horizon (12 waypoints = 2.4 s are executed per decision),
-# x0 ("sample") prediction, lr 3e-4 with a 100-step warm-up; epsilon prediction with a 32-frame horizon
-# was still emitting noise-shaped chunks after 2000 steps (loss 0.17).
-# --policy.drop_n_last_frames=0: LeRobot's Diffusion default (7, = horizon - n_action_steps - n_obs_steps + 1
-# for ITS defaults 16 / 8 / 2) never samples the last 7 frames of an episode as the current frame: 1.4 s of
-# a ~27-frame demonstration, the lift and the settle frames, so the policy was never conditioned on a
-# lifted object. Padding at an episode's end repeats the last action (= holding still, which is what the
-# expert does), so every frame is kept (tests/test_lerobot_train.py).
-# The loss is an MSE in MIN_MAX-normalised units: joint 7 spans 4.6 rad, so loss 0.004 still meant a
-# 0.12 rad mean max-joint open-loop error on the training frames (0.05 rad at loss 0.001).
-# The shipped checkpoint reranker/lerobot_data/checkpoints/diffusion_pickup was made in three runs. First this
-# command with the LeRobot default drop_n_last_frames=7 (2500 steps, 12 min here) resumed to 5000 steps
-# (another 13 min, final loss 0.004):
-#   .venv/bin/lerobot-train --config_path=outputs/lerobot/diffusion_pickup/checkpoints/last/pretrained_model/train_config.json \
-#     --resume=true --steps=5000 --save_freq=1250
-# then fine-tuned from it with every frame kept, 5000 steps (17 min, loss 0.001):
-#   .venv/bin/lerobot-train --policy.path=outputs/lerobot/diffusion_pickup/checkpoints/last/pretrained_model \
-#     --dataset.repo_id=local/tabletop_expert --dataset.root=outputs/lerobot/pickup_expert \
-#     --policy.device=cpu --policy.push_to_hub=false --policy.drop_n_last_frames=0 \
-#     --policy.optimizer_lr=2e-4 --policy.scheduler_warmup_steps=100 --batch_size=32 --steps=5000 \
-#     --save_freq=1250 --log_freq=100 --num_workers=1 --eval_freq=0 --wandb.enable=false --seed=1 \
-#     --output_dir=outputs/lerobot/diffusion_pickup_ft
-# and the same from that with --policy.optimizer_lr=1e-4 --policy.scheduler_warmup_steps=50 --steps=3000
-# --save_freq=1500 --seed=2 --output_dir=outputs/lerobot/diffusion_pickup_ft2 (10 min, final loss 0.001): its
-# last checkpoint is the shipped one. Against the first run's: the open-loop error on the training frames
-# halves (0.12 -> 0.05 rad mean max-joint error) and, alone (N = 1), it succeeds on 6/10 of its training
-# seeds 1000-1009 (was 0/10), but it is still 0/10 on the unseen test seeds 0-9, alone and reranked
-# (N = 16): 300 scenes are too few to generalise from object poses to accurate joint waypoints.
-# The policy is not conditioned on the instruction: it sees the joints and every object's pose, so on
-# scenes with several graspable objects its samples go to different objects.
+# Record the dataset first (4,000 scenes, ~10 min on 2 cores: one recording per core, then merged):
+#   .venv/bin/reranker lerobot-record --root outputs/lerobot/ee/part_a --episodes 2000 --seed 1000
+#   .venv/bin/reranker lerobot-record --root outputs/lerobot/ee/part_b --episodes 2000 --seed 10000
+#   .venv/bin/reranker lerobot-merge --roots outputs/lerobot/ee/part_a outputs/lerobot/ee/part_b --out outputs/lerobot/ee/pickup
+#
+# The shipped checkpoint reranker/lerobot_data/checkpoints/diffusion_pickup is this script's last checkpoint with
+# its defaults (14,000 steps at batch 32, 61 min on 2 cores, ~4 epochs, final loss 0.002).
+#
+# Choices:
+# - Actions are end-effector waypoints (xyz + 6D rotation + gripper), not joint waypoints: the grasp
+#   point is the object's position plus an offset, which a small network learns from object poses;
+#   a joint waypoint is that composed with the arm's inverse kinematics. The previous base policy
+#   (joint waypoints, 300 scenes, horizon 16) succeeded on 6/10 of its training scenes and 0/10 unseen ones.
+# - Target first: each frame's environment_state has the instruction's object in slot 0 (the recorder's
+#   default; reranker_source.json says so). The policy learns "pick up the object in slot 0" and never
+#   reads the instruction; at a decision the candidate source deals the scene's objects to the N samples,
+#   so the candidates go for every object and the reranker has to find the one the instruction names.
+#   In scene order (--scene-order) the target is a hidden choice among 3-6 slots: the same network,
+#   trained 6,000 steps on the same 4,000 scenes, put its grasps a median 7.7 cm from every object,
+#   the same on seen and unseen scenes (it had learnt the marginal, not to read the object poses).
+# - A 32-frame horizon, 28 frames executed (5.6 s at 5 Hz): one decision is a whole pick-up (the
+#   demonstrations are 24-31 frames), so every candidate is a complete trajectory, the kind the PMAP
+#   scorer and the feasibility filter were built to judge.
+# - x0 ("sample") prediction and DDIM with 10 steps; epsilon prediction was still emitting noise-shaped
+#   chunks after 2000 steps here.
+# - --policy.drop_n_last_frames=0: LeRobot's Diffusion default (7, = horizon - n_action_steps - n_obs_steps + 1
+#   for ITS defaults 16 / 8 / 2) never samples the last 7 frames of an episode as the current frame,
+#   1.4 s of a ~27-frame demonstration (the lift and the settle). Padding at an episode's end repeats the
+#   last action (= holding still, which is what the expert does), so every frame is kept
+#   (tests/test_lerobot_train.py).
+# - MIN_MAX normalisation of the state, the object poses and the action.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-DATA=${1:-outputs/lerobot/pickup_expert}
-OUT=${2:-outputs/lerobot/diffusion_pickup}
-STEPS=${3:-2500}
+DATA=${1:-outputs/lerobot/ee/pickup}
+OUT=${2:-outputs/lerobot/diffusion_pickup_ee}
+STEPS=${3:-14000}
 export HF_HUB_OFFLINE=1
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}  # more threads than free cores makes torch spin, 10-20x slower here
-exec .venv/bin/lerobot-train \
+.venv/bin/lerobot-train \
   --dataset.repo_id=local/tabletop_expert --dataset.root="$DATA" \
   --policy.type=diffusion --policy.device=cpu --policy.push_to_hub=false \
-  --policy.n_obs_steps=2 --policy.horizon=16 --policy.n_action_steps=12 --policy.drop_n_last_frames=0 \
-  --policy.down_dims="[32,64]" --policy.diffusion_step_embed_dim=32 \
+  --policy.n_obs_steps=2 --policy.horizon=32 --policy.n_action_steps=28 --policy.drop_n_last_frames=0 \
+  --policy.down_dims="[64,128]" --policy.diffusion_step_embed_dim=64 \
   --policy.noise_scheduler_type=DDIM --policy.num_inference_steps=10 --policy.prediction_type=sample \
-  --policy.optimizer_lr=3e-4 --policy.scheduler_warmup_steps=100 \
+  --policy.optimizer_lr=3e-4 --policy.scheduler_warmup_steps=200 \
   --policy.normalization_mapping='{"VISUAL": "MEAN_STD", "STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX"}' \
-  --batch_size=32 --steps="$STEPS" --save_freq=1250 --log_freq=100 --num_workers=1 \
+  --batch_size=32 --steps="$STEPS" --save_freq=2000 --log_freq=100 --num_workers=1 \
   --eval_freq=0 --wandb.enable=false --seed=0 --output_dir="$OUT" "${@:4}"
+# How the policy reads environment_state (target first or scene order) travels with each checkpoint, so the
+# candidate source knows it after the dataset is gone (policies/lerobot_source.py: source_info).
+if [ -f "$DATA/reranker_source.json" ]; then
+  for d in "$OUT"/checkpoints/*/pretrained_model; do cp "$DATA/reranker_source.json" "$d/"; done
+fi
