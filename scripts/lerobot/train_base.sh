@@ -24,7 +24,8 @@
 #   so the candidates go for every object and the reranker has to find the one the instruction names.
 #   In scene order (--scene-order) the target is a hidden choice among 3-6 slots: the same network,
 #   trained 6,000 steps on the same 4,000 scenes, put its grasps a median 7.7 cm from every object,
-#   the same on seen and unseen scenes (it had learnt the marginal, not to read the object poses).
+#   the same on seen and unseen scenes (it had learnt the marginal, not to read the object poses; an
+#   exploratory run, stopped there and not kept).
 # - A 32-frame horizon, 28 frames executed (5.6 s at 5 Hz): one decision is a whole pick-up (the
 #   demonstrations are 24-31 frames), so every candidate is a complete trajectory, the kind the PMAP
 #   scorer and the feasibility filter were built to judge.
