@@ -29,10 +29,10 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=8, help="candidates per scene")
     args = ap.parse_args()
 
+    import bench_lerobot
     import gymnasium as gym
     import torch
 
-    import bench_lerobot
     import envs  # noqa: F401
     from envs.tabletop import tasks as T
     from policies.lerobot_source import LeRobotObservation, LeRobotSource

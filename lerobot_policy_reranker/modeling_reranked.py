@@ -33,7 +33,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 
 from lerobot_policy_reranker.configuration_reranked import RerankedConfig
 from policies.candidates import PerturbationConfig
-from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, source_info
+from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +48,12 @@ class Decision:
     n_feasible: int
     duration: float  # [s] of the queued motion (the Ruckig-timed plan, or the hold)
     seconds: dict[str, float] = field(default_factory=dict)  # wall time per stage [s]
-    winner_object: int | None = None  # scene index of the object the winner was proposed for (target-first bases)
     objects: tuple[int, ...] = ()  # the object of every candidate (target-first bases), in candidate order
+
+    @property
+    def winner_object(self) -> int | None:
+        """Scene index of the object the winner was proposed for (target-first bases), else None."""
+        return self.objects[self.winner] if self.objects and self.winner is not None else None
 
 
 class RerankedPolicy(PreTrainedPolicy):
@@ -74,8 +78,7 @@ class RerankedPolicy(PreTrainedPolicy):
             self.base, base_pre, base_post, robot=config.robot, sampling=config.sampling,
             perturbation=PerturbationConfig(config.perturb_pos_sigma_m, config.perturb_rot_sigma_rad),
             chunk_steps=config.chunk_steps,
-            target_first=(source_info(config.base_policy_path).get("target_first", False)
-                          if config.target_first is None else config.target_first))
+            target_first=trained_target_first(config.base_policy_path, config.target_first))
         nq = self.source.robot.nq
         action = (config.output_features or {}).get("action")
         if action is not None and tuple(action.shape) != (nq + 1,):
@@ -176,6 +179,7 @@ class RerankedPolicy(PreTrainedPolicy):
                                    q_start=state[:nq])
         seconds = {"sample": t1 - t0, **res.timings, "total": time.perf_counter() - t0}
         n_feasible = sum(s.feasible for s in res.scores)
+        objects = tuple(int(c.info["object"]) for c in cands if "object" in c.info)
         dt = 1.0 / 50.0
         if res.abstained or res.plan is None or len(res.plan.q) < 2:
             reason = res.abstain_reason.value if res.abstain_reason is not None else "empty_plan"
@@ -183,14 +187,12 @@ class RerankedPolicy(PreTrainedPolicy):
             if hold is None:
                 hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
             n = self.config.abstain_hold_steps
-            self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds, None,
-                                           tuple(int(c.info["object"]) for c in cands if "object" in c.info)))
+            self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds, objects))
             log.warning("reranked: env %d step %d abstained (%s, %d/%d feasible): holding still for %d steps",
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
-        objects = tuple(int(c.info["object"]) for c in cands if "object" in c.info)
         self.decisions.append(Decision(b, self._steps[b], False, None, res.index, n_feasible, plan.duration, seconds,
-                                       objects[res.index] if objects else None, objects))
+                                       objects))
         return list(torch.as_tensor(targets, dtype=torch.float32, device=batch[OBS_STATE].device))

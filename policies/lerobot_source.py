@@ -146,6 +146,11 @@ def source_info(path: str | Path) -> dict:
     return {}
 
 
+def trained_target_first(path: str | Path, override: bool | None = None) -> bool:
+    """``override``, or when None whether the policy at ``path`` was trained target first (``source_info``)."""
+    return source_info(path).get("target_first", False) if override is None else bool(override)
+
+
 def deal_objects(environment_state: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """(n,) scene indices of the objects present in ``environment_state`` (presence flag = a slot's last
     float), dealt in a random order: each object ``n // k`` or ``n // k + 1`` times."""
@@ -211,10 +216,8 @@ class LeRobotSource:
     @classmethod
     def from_pretrained(cls, path: str | Path, *, device: str = "cpu", target_first: bool | None = None,
                         **kwargs) -> LeRobotSource:
-        """``target_first=None``: as the policy was trained (``source_info(path)``)."""
-        if target_first is None:
-            target_first = source_info(path).get("target_first", False)
-        return cls(*load_base_policy(path, device), target_first=target_first, **kwargs)
+        """``target_first=None``: as the policy was trained (``trained_target_first``)."""
+        return cls(*load_base_policy(path, device), target_first=trained_target_first(path, target_first), **kwargs)
 
     # ------------------------------------------------------------------ the CandidateSource interface
     def sample(self, observation: Observation, n: int, rng: np.random.Generator) -> list[Candidate]:

@@ -149,8 +149,14 @@ def test_recorder_low_dim_obs_matches_the_env(scene):
 
 def test_end_effector_actions_round_trip_and_become_the_trajectory():
     from reranker.errors import InvalidInputError
-    from reranker.lerobot_data.actions import (EE_DIM, action_space_of, ee_action, ee_to_xyzquat,
-                                               matrix_from_rot6d, rot6d)
+    from reranker.lerobot_data.actions import (
+        EE_DIM,
+        action_space_of,
+        ee_action,
+        ee_to_xyzquat,
+        matrix_from_rot6d,
+        rot6d,
+    )
 
     robot = load_robot("panda")
     rng = np.random.default_rng(3)

@@ -20,7 +20,7 @@ would make them ambiguous; ``action_space_of`` refuses it).
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
+from scipy.spatial.transform import Rotation
 
 from reranker.errors import InvalidInputError
 
@@ -83,9 +83,5 @@ def ee_to_xyzquat(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != EE_DIM:
         raise InvalidInputError(f"end-effector waypoints must be (H, {EE_DIM}); got {a.shape}")
-    R = matrix_from_rot6d(a[:, 3:9])
-    out = np.empty((len(a), 7))
-    out[:, :3] = a[:, :3]
-    for t in range(len(a)):
-        out[t, 3:] = pin.Quaternion(R[t]).coeffs()  # (x, y, z, w)
-    return out
+    quat = Rotation.from_matrix(matrix_from_rot6d(a[:, 3:9])).as_quat()  # (x, y, z, w), the trajectory's order
+    return np.concatenate([a[:, :3], quat], axis=1)
