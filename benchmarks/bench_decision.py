@@ -54,7 +54,7 @@ def scene(seed: int, N: int, T: int):
 
 
 def main() -> None:
-    from reranker.select import DEFAULT_CHECKPOINT, Reranker, SelectConfig
+    from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))

@@ -64,7 +64,7 @@ class RerankedPolicy(PreTrainedPolicy):
         """``kwargs`` (``dataset_stats``, ``dataset_meta`` from ``make_policy``) are unused: the base
         policy brings its own normalisation stats."""
         super().__init__(config)
-        from reranker.select import Reranker, SelectConfig
+        from reranker.decision import Reranker, SelectConfig
 
         self.config = config
         device = config.device or "cpu"

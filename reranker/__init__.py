@@ -9,7 +9,8 @@ import os
 # imported, so every package of the project sets it before any of its modules imports mujoco.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from reranker.decision import Reranker, SelectConfig, SelectionResult, select  # noqa: E402
 from reranker.trajectory import EETrajectory, validate_trajectory  # noqa: E402
 
-__all__ = ["EETrajectory", "validate_trajectory"]
+__all__ = ["EETrajectory", "Reranker", "SelectConfig", "SelectionResult", "select", "validate_trajectory"]
 __version__ = "0.1.0"

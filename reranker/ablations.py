@@ -87,8 +87,8 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -
 
     import envs  # noqa: F401
     from policies.vla_sampler import VLALikeSampler
+    from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
     from reranker.pipeline import Pipeline
-    from reranker.select import DEFAULT_CHECKPOINT, Reranker, SelectConfig
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

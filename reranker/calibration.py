@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from reranker.select import CALIBRATION_FILE, calibrate
+from reranker.decision import CALIBRATION_FILE, calibrate
 
 LOG_T_BOUNDS = (-3.0, 3.0)  # T in [0.05, 20]
 

@@ -7,7 +7,7 @@ Strategies (the selection-strategy study of the ablation scripts):
 - ``feasibility``: a random candidate among the feasible ones;
 - ``consensus``: the feasible candidate closest to the others (``select.consensus_log_density``), no scorer;
 - ``scorer``: the highest scorer probability, no feasibility filter;
-- ``reranker``: feasibility filter + scorer (``reranker.select``), with abstention;
+- ``reranker``: feasibility filter + scorer (``reranker.select`` (``reranker.decision``)), with abstention;
 - ``oracle``: executes every candidate from the same initial state and succeeds when any does
   (the ceiling at this N).
 
@@ -53,7 +53,7 @@ class Decision:
     result: EpisodeResult
     candidates: list  # policies.candidates.Candidate
     image: np.ndarray  # (H, W, 3) uint8 pre-manipulation egocentric image
-    selection: object | None = None  # reranker.select.SelectionResult
+    selection: object | None = None  # reranker.decision.SelectionResult
     report: object | None = None  # reranker.executor.ExecutionReport of the executed candidate
 
 
@@ -109,7 +109,7 @@ class Pipeline:
             ok = [i for i, r in enumerate(reports) if r.feasible]
             chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
         elif strategy == "consensus":
-            from reranker.select import consensus_log_density
+            from reranker.decision import consensus_log_density
 
             ok = np.array([r.feasible for r in reports])
             if ok.any():

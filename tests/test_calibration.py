@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from reranker.calibration import fit_temperature, nll
+from reranker.decision import calibrate
 from reranker.scorer.evaluate import expected_calibration_error
-from reranker.select import calibrate
 
 
 def test_temperature_scaling_recovers_an_overconfident_model():

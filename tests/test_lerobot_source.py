@@ -48,7 +48,7 @@ def make_tiny_base(d: Path) -> Path:
 
 
 def make_tiny_scorer(d: Path) -> Path:
-    """An untrained tiny PMAP scorer checkpoint (configs/scorer/tiny.yaml), as tests/test_select.py builds."""
+    """An untrained tiny PMAP scorer checkpoint (configs/scorer/tiny.yaml), as tests/test_decision.py builds."""
     from reranker.scorer.checkpoint import save_checkpoint
     from reranker.scorer.config import load_config
     from reranker.scorer.model import PMAPModel, build_extractor, feature_spec

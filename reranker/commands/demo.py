@@ -41,8 +41,8 @@ def run_pipeline(args: argparse.Namespace) -> int:
 
     import envs  # noqa: F401
     from policies.vla_sampler import VLALikeSampler
+    from reranker.decision import DEFAULT_CHECKPOINT, Reranker
     from reranker.pipeline import Pipeline
-    from reranker.select import DEFAULT_CHECKPOINT, Reranker
     from reranker.viz import draw_candidates
 
     args.out.mkdir(parents=True, exist_ok=True)

@@ -4,7 +4,7 @@ For each seed: train on the dataset's ``train`` split with model selection on ``
 ``test``, ``test_unseen_templates`` and ``test_unseen_objects``; report mean ± std over seeds (the
 paper's Table 2 layout) with the confusion matrix. The first seed's best model is calibrated by
 temperature scaling on ``val`` and copied, with a model card, to ``--ship`` (default
-``reranker/checkpoints/default``, the model ``reranker.select`` loads). Runs are resumable: a seed
+``reranker/checkpoints/default``, the model ``reranker.select`` (``reranker.decision``) loads). Runs are resumable: a seed
 whose run folder holds a finished model is not retrained.
 """
 
@@ -43,11 +43,11 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from reranker.calibration import calibrate_checkpoint
+    from reranker.decision import DEFAULT_CHECKPOINT
     from reranker.scorer.config import load_config
     from reranker.scorer.data import load_split
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
-    from reranker.select import DEFAULT_CHECKPOINT
 
     base = load_config(args.config)
     size = base.encoders.image_size

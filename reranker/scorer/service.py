@@ -29,8 +29,8 @@ RESULT_TIMEOUT_S = 120.0
 def _worker(conn, path: str, device: str, threads: int) -> None:
     import torch
 
+    from reranker.decision import consensus_distances
     from reranker.scorer.model import PMAPScorer
-    from reranker.select import consensus_distances
 
     torch.set_num_threads(threads)
     try:

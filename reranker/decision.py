@@ -1,4 +1,6 @@
-"""``reranker.select(image, text, candidates)``: pick the best of N candidate trajectories.
+"""The decision: ``reranker.select(image, text, candidates)`` picks the best of N candidate trajectories.
+
+``reranker.select`` and ``reranker.Reranker`` (exported by the package) live here.
 
 The decision, for one image and one instruction:
 

@@ -1,4 +1,4 @@
-"""``reranker.select``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention, bad input."""
+"""``reranker.select`` / ``reranker.decision``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention, bad input."""
 
 import gymnasium as gym
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 import envs  # noqa: F401
 from policies.scripted_expert import ScriptedExpert, topdown_quat
+from reranker.decision import AbstainReason, Reranker, SelectConfig, calibrate
 from reranker.errors import CheckpointError, InvalidInputError, InvalidTrajectoryError
-from reranker.select import AbstainReason, Reranker, SelectConfig, calibrate
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
 
 
 def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
-    from reranker.select import consensus_log_density
+    from reranker.decision import consensus_log_density
 
     image, text, cands = decision
     good = cands[1]
