@@ -15,8 +15,13 @@ The decision, for one image and one instruction:
    then the lower index;
 4. **abstention**: when no candidate is feasible, or the best calibrated probability is below
    ``threshold``, the result abstains with the reason and no trajectory;
-5. **timing**: only the winner is time-parameterised with Ruckig (``Executor.plan``). A winner whose
-   timing fails is dropped and the next one is tried, so nothing that failed a check is returned.
+5. **timing**: only the winner is time-parameterised with Ruckig (``Executor.plan``, which refuses a plan
+   breaking a position, velocity, acceleration or jerk limit), and its timed samples, what the robot will be
+   commanded, are checked again for collisions and position limits (``FeasibilityChecker.check_joint_path``:
+   every sample and the straight segment between consecutive ones). Ruckig's blended corners may cut below the
+   checked path (a low grasp over the table); such a plan is retimed from rest at every waypoint, exactly on
+   the checked segments, and checked again. A winner whose timing or timed plan fails is dropped
+   (``SelectionResult.dropped`` says why) and the next one is tried, so nothing that failed a check is returned.
 """
 
 from __future__ import annotations
@@ -108,6 +113,8 @@ class SelectionResult:
     plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
     feasibility: list = field(default_factory=list)  # FeasibilityReport per candidate (None when skipped)
     timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
+    dropped: dict[int, str] = field(default_factory=dict)  # candidates dropped at the timing stage -> why
+    retimed: bool = False  # the winner's blended plan failed its check; the plan rests at every waypoint
 
     @property
     def n_infeasible(self) -> int:
@@ -222,7 +229,7 @@ class Reranker:
         image, text = validate_image(image), validate_text(text)
         X = valid_stack(candidates)  # the common case, validated at once: one (N, T, 8) array
         cands = as_batch(candidates) if X is None else X
-        q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
+        q0 = self.robot.q_start if q_start is None else self.robot.validate_q_start(q_start)
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
@@ -270,18 +277,48 @@ class Reranker:
             return result
         t3 = time.perf_counter()
         for i in feasible_order:
-            plan = None
+            plan, retimed = None, False
             if time_winner:
-                plan, _ = self.executor.plan(cands[i], q0, q_path=None if reports[i] is None else reports[i].q_path)
+                plan, retimed, why = self._checked_plan(cands[i], q0, reports[i])
                 if plan is None:
+                    result.dropped[i] = why
                     continue
-            result.index, result.trajectory, result.plan = i, cands[i], plan
+            result.index, result.trajectory, result.plan, result.retimed = i, cands[i], plan, retimed
             result.abstained, result.abstain_reason = False, None
             break
         else:
             result.abstain_reason = AbstainReason.TIMING_FAILED
         timings["timing"] = time.perf_counter() - t3
         return result
+
+    def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+        return checked_plan(self.executor, self.checker, trajectory, q0, report)
+
+
+def checked_plan(executor, checker, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+    """Stage 5 for one candidate: (its timed plan or None, whether it was retimed on the path, why not).
+
+    The plan crosses the checker's joint path ``report.q_path`` and keeps every limit (``Executor.plan``); its
+    samples must pass ``checker.check_joint_path``, first as blended, then timed from rest to rest at every
+    waypoint (``max_deviation_rad=0``). With the filter off (``report`` None) the plan is not checked.
+    """
+    q_path = None if report is None else report.q_path
+    plan, rep = executor.plan(trajectory, q0, q_path=q_path)
+    if plan is None:
+        return None, False, rep.message
+    if report is None:
+        return plan, False, ""
+    verdict = checker.check_joint_path(plan.q)
+    if verdict.feasible:
+        return plan, False, ""
+    blended = _path_failure(verdict)
+    plan, rep = executor.plan(trajectory, q0, q_path=q_path, max_deviation_rad=0.0)
+    if plan is None:
+        return None, True, f"blended plan: {blended}; rest-to-rest plan: {rep.message}"
+    verdict = checker.check_joint_path(plan.q)
+    if verdict.feasible:
+        return plan, True, ""
+    return None, True, f"blended plan: {blended}; rest-to-rest plan: {_path_failure(verdict)}"
 
 
 CONSENSUS_WAYPOINTS = 32
@@ -317,6 +354,12 @@ def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float,
     k[self_col] = 0.0
     dens = k.sum(1) / np.maximum((~self_col).sum(1), 1)
     return np.log(np.maximum(dens, 1e-3))
+
+
+def _path_failure(verdict) -> str:
+    """What a failed ``PathReport`` says, e.g. ``scene_collision at sample 212 (distance 0.0012 m)``."""
+    where = ", ".join(f"{r.value} at sample {k}" for r, k in verdict.reason_samples.items())
+    return f"{where} (closest distance {verdict.collision_distance:.4f} m)"
 
 
 def _timed(fn, *args):

@@ -10,6 +10,11 @@
    ``gripper_time`` seconds per full stroke (the Panda hand closes 8 cm in about 0.5 s at its
    0.2 m/s... per finger 0.04 m at 0.1 m/s: ``GRIPPER_TIME`` = 0.5 s).
 
+A plan is only returned when every sample keeps the limits it was timed for (``check_plan_limits``:
+positions within the URDF limits, velocities, accelerations and jerks within the scaled limits, both as
+Ruckig reports them and as the samples' finite differences show them); otherwise ``plan`` refuses it
+(``TIMING_FAILED``), as it refuses a failed Ruckig call.
+
 ``execute`` feeds the samples to a ``TabletopEnv`` (one ``mujoco.rollout`` call), lets the scene
 settle, and returns an ``ExecutionReport`` with the joint trajectory, its duration [s], the maximum
 tracking error, the IK residuals, whether every sample respects the limits, and the task outcome.
@@ -23,19 +28,20 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, IntEnum
 
 import numpy as np
 
 from reranker.errors import InvalidInputError
 from reranker.ik import IKConfig, batch_kinematics, solve_path_ik
-from reranker.robots import Robot, load_robot
-from reranker.timing import JointLimits, TimingResult, time_parameterize
+from reranker.robots import Q_LIMIT_TOL_RAD, Robot, load_robot
+from reranker.timing import LIMIT_TOL, JointLimits, TimingResult, time_parameterize
 from reranker.trajectory import GRIPPER, validate_trajectory
 
 GRIPPER_TIME = 0.5  # [s] for a full open-close stroke
 SETTLE_TIME = 0.5  # [s] held after the last sample, so released objects come to rest
 GRIPPER_EVENT = 1e-3  # a gripper change larger than this between waypoints starts a gripper interval
+PLAN_START_TOL_RAD = 1e-6  # a given plan must start this close to the robot's joint positions [rad]
 
 
 class ExecStatus(str, Enum):
@@ -51,10 +57,17 @@ class ExecutorConfig:
     settle_time: float = SETTLE_TIME
     max_duration: float = 30.0  # [s] a plan longer than this is refused
     # Fractions of the robot's velocity / acceleration / jerk limits used for timing (MoveIt's
-    # "scaling factors"): full acceleration makes the PD servos dip ~1 cm at the end of fast descents.
-    velocity_scale: float = 1.0
+    # "scaling factors"): full acceleration makes the PD servos dip ~1 cm at the end of fast descents, and
+    # the servos overshoot a commanded cruise velocity by up to 12.6% (joint 7; measured in MuJoCo at every
+    # physics step, benchmarks/results/plan_safety.md), so plans at the full velocity limit drove joints 10.7%
+    # past it: at 0.85 the measured velocities stay below 96% of the limits.
+    velocity_scale: float = 0.85
     acceleration_scale: float = 0.5
     jerk_scale: float = 0.5
+    # Largest distance [rad] (2-norm) of a timed sample from the joint-linear path it times (Ruckig blends
+    # the corners); 0: rest at every waypoint, exactly on the path. ``Reranker.select`` checks the timed
+    # samples for collisions and retimes with 0 where the blended corners fail.
+    max_deviation_rad: float = 0.02
     # Solve every waypoint sequentially from the previous one (stride 1): the executor runs one path and
     # wants the most continuous joint path; the batched checker may use larger strides for speed. A path
     # is refused at its first unreachable waypoint, so the IK stops there (early_exit).
@@ -72,22 +85,88 @@ class ExecutorConfig:
         for name in ("velocity_scale", "acceleration_scale", "jerk_scale"):
             if not 0 < getattr(self, name) <= 1:
                 raise InvalidInputError(f"ExecutorConfig.{name} must be in (0, 1]; got {getattr(self, name)}")
-        if self.settle_time < 0:
-            raise InvalidInputError(f"ExecutorConfig.settle_time must be >= 0; got {self.settle_time}")
+        if self.settle_time < 0 or self.max_deviation_rad < 0:
+            raise InvalidInputError(f"ExecutorConfig.settle_time and max_deviation_rad must be >= 0; got "
+                                    f"{self.settle_time}, {self.max_deviation_rad}")
         if self.max_tracking_error_m is not None and not self.max_tracking_error_m > 0:
             raise InvalidInputError(f"ExecutorConfig.max_tracking_error_m must be > 0 or None; got {self.max_tracking_error_m}")
 
 
 @dataclass
 class JointPlan:
-    """A timed joint trajectory sampled every ``dt``: ``q`` (K, 7) [rad], ``gripper`` (K,) in [0, 1]."""
+    """A timed joint trajectory sampled every ``dt``: ``t`` (K,) [s], ``q`` (K, nq) [rad], ``qd`` [rad/s] and
+    ``qdd`` [rad/s^2] (K, nq) as Ruckig gives them, ``gripper`` (K,) in [0, 1]; ``limits_ok``: it passed
+    ``check_plan_limits`` (always, for a plan ``Executor.plan`` returns)."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
+    qdd: np.ndarray
     gripper: np.ndarray
     duration: float
     limits_ok: bool
+
+
+class PlanLimit(IntEnum):
+    """The first limit a timed plan breaks (``check_plan_limits``)."""
+
+    OK = 0
+    POSITION = 1  # a sample outside the URDF position limits (+- Q_LIMIT_TOL_RAD)
+    VELOCITY = 2
+    ACCELERATION = 3
+    JERK = 4
+
+
+@dataclass(frozen=True)
+class LimitCheck:
+    """``check_plan_limits``' verdict: the broken limit, where (sample, joint), the value and the limit
+    [rad, rad/s, rad/s^2 or rad/s^3]."""
+
+    status: PlanLimit
+    sample: int | None = None
+    joint: int | None = None
+    value: float = float("nan")
+    limit: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == PlanLimit.OK
+
+    def message(self) -> str:
+        unit = {PlanLimit.POSITION: "rad", PlanLimit.VELOCITY: "rad/s", PlanLimit.ACCELERATION: "rad/s^2",
+                PlanLimit.JERK: "rad/s^3"}.get(self.status, "")
+        return (f"timed plan breaks the {self.status.name.lower()} limit of joint {self.joint} at sample "
+                f"{self.sample}: {self.value:.6g} {unit} (limit {self.limit:.6g} {unit})") if not self.ok else "ok"
+
+
+def check_plan_limits(plan: JointPlan, robot: Robot, limits: JointLimits, dt: float) -> LimitCheck:
+    """Does every sample of ``plan`` keep the limits? The first break, in the order position, velocity,
+    acceleration, jerk.
+
+    position: ``q_lower - tol <= q <= q_upper + tol`` (``tol = Q_LIMIT_TOL_RAD``: the start may lie that far out);
+    velocity: ``|qd| <= v`` and ``|q[k+1] - q[k]| / dt <= v``; acceleration: ``|qdd| <= a`` and
+    ``|qd[k+1] - qd[k]| / dt <= a``; jerk: ``|qdd[k+1] - qdd[k]| / dt <= j``, with ``v, a, j`` from ``limits``
+    (relative tolerance ``LIMIT_TOL``). A difference quotient over a sample interval is at most the largest
+    derivative inside it (mean-value theorem), so the quotients check the motion between the samples too,
+    independently of what Ruckig reports.
+    """
+    q, qd, qdd = plan.q, plan.qd, plan.qdd
+    lo, hi = robot.q_lower - Q_LIMIT_TOL_RAD, robot.q_upper + Q_LIMIT_TOL_RAD
+    out = (q < lo) | (q > hi)
+    if out.any():
+        k, j = (int(x) for x in np.argwhere(out)[0])
+        return LimitCheck(PlanLimit.POSITION, k, j, float(q[k, j]), float(lo[j] if q[k, j] < lo[j] else hi[j]))
+    tol = 1.0 + LIMIT_TOL
+    checks = ((PlanLimit.VELOCITY, limits.v_max, (np.abs(qd), np.abs(np.diff(q, axis=0)) / dt), 1e-9),
+              (PlanLimit.ACCELERATION, limits.a_max, (np.abs(qdd), np.abs(np.diff(qd, axis=0)) / dt), 1e-9),
+              (PlanLimit.JERK, limits.j_max, (np.abs(np.diff(qdd, axis=0)) / dt,), 1e-6))
+    for status, lim, values, atol in checks:
+        for v in values:
+            bad = v > lim * tol + atol
+            if bad.any():
+                k, j = (int(x) for x in np.argwhere(bad)[0])
+                return LimitCheck(status, k, j, float(v[k, j]), float(lim[j]))
+    return LimitCheck(PlanLimit.OK)
 
 
 @dataclass
@@ -116,17 +195,24 @@ class Executor:
         self.limits = JointLimits(self.robot.v_max * config.velocity_scale, self.robot.a_max * config.acceleration_scale,
                                   self.robot.j_max * config.jerk_scale)
 
-    def plan(self, trajectory: np.ndarray, q_start: np.ndarray, *,
-             q_path: np.ndarray | None = None) -> tuple[JointPlan | None, ExecutionReport]:
-        """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails.
+    def plan(self, trajectory: np.ndarray, q_start: np.ndarray, *, q_path: np.ndarray | None = None,
+             max_deviation_rad: float | None = None) -> tuple[JointPlan | None, ExecutionReport]:
+        """IK + timing of ``trajectory`` from ``q_start``; the plan is ``None`` when either fails or the timed
+        samples break a limit (``check_plan_limits``; the report says which).
 
         ``q_path`` (T, nq): a joint path already solved and verified for this trajectory (the
-        feasibility checker's ``FeasibilityReport.q_path``); it is timed as is, so the robot executes
-        exactly the path that was checked.
+        feasibility checker's ``FeasibilityReport.q_path``); it is timed as is, so the robot crosses
+        exactly the configurations that were checked, and strays at most ``max_deviation_rad`` [rad] from
+        the straight segments between them (default ``ExecutorConfig.max_deviation_rad``; 0: not at all).
+
+        Raises:
+            InvalidTrajectoryError: a bad trajectory; InvalidInputError: ``q_start`` not a finite (nq,) vector
+            within the position limits (``Robot.validate_q_start``), a bad ``q_path``.
         """
         x = validate_trajectory(trajectory)
         cfg = self.config
-        q0 = self.robot.validate_q(q_start, name="q_start")
+        q0 = self.robot.validate_q_start(q_start)
+        max_dev = cfg.max_deviation_rad if max_deviation_rad is None else float(max_deviation_rad)
         t0 = time.perf_counter()
         if q_path is None:
             ik = solve_path_ik(self.robot, x, q0, config=cfg.ik)
@@ -153,56 +239,68 @@ class Executor:
         q_path = np.vstack([q0, q_ik])  # (T + 1, nq)
         g = np.concatenate([x[:1, GRIPPER], x[:, GRIPPER]])  # (T + 1,)
         dt = cfg.control_dt
-        qs, qds, gs = [q_path[:1]], [np.zeros((1, q_path.shape[1]))], [g[:1]]
-        limits_ok = True
+        nq = q_path.shape[1]
+        qs, qds, qdds, gs = [q_path[:1]], [np.zeros((1, nq))], [np.zeros((1, nq))], [g[:1]]
         i = 0
         T = len(q_path)
         while i < T - 1:
             if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold
-                seg = time_parameterize(q_path[i: i + 2], self.limits, dt=dt)
+                seg = time_parameterize(q_path[i: i + 2], self.limits, dt=dt, max_deviation_rad=max_dev)
                 if seg.result != TimingResult.OK:
                     report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                     return None, report
                 n_hold = int(np.ceil(abs(g[i + 1] - g[i]) * cfg.gripper_time / dt))
-                q_seg = np.concatenate([seg.q[1:], np.repeat(seg.q[-1:], n_hold, axis=0)])
-                qd_seg = np.concatenate([seg.qd[1:], np.zeros((n_hold, seg.q.shape[1]))])
-                ramp = np.linspace(g[i], g[i + 1], len(q_seg) + 1)[1:]
-                qs.append(q_seg), qds.append(qd_seg), gs.append(ramp)
-                limits_ok &= seg.limits_ok
+                still = np.zeros((n_hold, nq))
+                qs.append(np.concatenate([seg.q[1:], np.repeat(seg.q[-1:], n_hold, axis=0)]))
+                qds.append(np.concatenate([seg.qd[1:], still])), qdds.append(np.concatenate([seg.qdd[1:], still]))
+                gs.append(np.linspace(g[i], g[i + 1], len(qs[-1]) + 1)[1:])
                 i += 1
                 continue
             j = i + 1
             while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:
                 j += 1
-            seg = time_parameterize(q_path[i: j + 1], self.limits, dt=dt)
+            seg = time_parameterize(q_path[i: j + 1], self.limits, dt=dt, max_deviation_rad=max_dev)
             if seg.result != TimingResult.OK:
                 report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                 return None, report
-            qs.append(seg.q[1:]), qds.append(seg.qd[1:]), gs.append(np.full(len(seg.q) - 1, g[j]))
-            limits_ok &= seg.limits_ok
+            qs.append(seg.q[1:]), qds.append(seg.qd[1:]), qdds.append(seg.qdd[1:])
+            gs.append(np.full(len(seg.q) - 1, g[j]))
             i = j
         q = np.concatenate(qs)
-        plan = JointPlan(np.arange(len(q)) * dt, q, np.concatenate(qds), np.concatenate(gs), (len(q) - 1) * dt,
-                         bool(limits_ok))
+        plan = JointPlan(np.arange(len(q)) * dt, q, np.concatenate(qds), np.concatenate(qdds), np.concatenate(gs),
+                         (len(q) - 1) * dt, False)
         report.timings["timing"] = time.perf_counter() - t1
         if plan.duration > cfg.max_duration:
             report.status = ExecStatus.TIMING_FAILED
             report.message = f"timed trajectory lasts {plan.duration:.2f} s > max_duration {cfg.max_duration} s"
             return None, report
+        # the limits it was timed for, from the robot and the scales (not from self.limits)
+        scaled = JointLimits(self.robot.v_max * cfg.velocity_scale, self.robot.a_max * cfg.acceleration_scale,
+                             self.robot.j_max * cfg.jerk_scale)
+        verdict = check_plan_limits(plan, self.robot, scaled, dt)
+        if not verdict.ok:
+            report.status, report.message = ExecStatus.TIMING_FAILED, verdict.message()
+            return None, report
+        plan.limits_ok = True
         report.plan, report.duration, report.limits_ok = plan, plan.duration, plan.limits_ok
         return plan, report
 
-    def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0,
-                q_path: np.ndarray | None = None) -> ExecutionReport:
+    def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0, q_path: np.ndarray | None = None,
+                plan: JointPlan | None = None) -> ExecutionReport:
         """Plan ``trajectory`` from the env's current joint positions and run it.
 
-        ``q_path``: see ``plan``. ``record_every`` > 0 renders ``env.render()`` every that many control steps into
-        ``report.frames`` (for videos); 0 renders nothing, which is several times faster.
+        ``q_path``: see ``plan``. ``plan``: run this timed plan instead of planning (``SelectionResult.plan``: the
+        plan ``Reranker.select`` checked); it must start where the robot is (within ``PLAN_START_TOL_RAD``), and
+        its limits are checked again. ``record_every`` > 0 renders ``env.render()`` every that many control
+        steps into ``report.frames`` (for videos); 0 renders nothing, which is several times faster.
         """
         env = env.unwrapped
         if abs(env.control_dt - self.config.control_dt) > 1e-12:
             raise InvalidInputError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
-        plan, report = self.plan(trajectory, env.joint_positions(), q_path=q_path)
+        if plan is None:
+            plan, report = self.plan(trajectory, env.joint_positions(), q_path=q_path)
+        else:
+            report = self._given_plan(plan, trajectory, env.joint_positions())
         if plan is None:  # never sent to the robot
             report.success, report.failure_reason = False, "infeasible"
             return report
@@ -251,6 +349,26 @@ class Executor:
         report.success, report.failure_reason = out.success, out.failure_reason.value
         if blocked:
             report.success, report.failure_reason = False, "blocked"
+        return report
+
+    def _given_plan(self, plan: JointPlan, trajectory: np.ndarray, q_now: np.ndarray) -> ExecutionReport:
+        """The report of executing an already timed ``plan`` from ``q_now``; refuse one that starts elsewhere or
+        breaks a limit (``InvalidInputError``: the caller handed the robot something it did not plan)."""
+        x = validate_trajectory(trajectory)
+        cfg = self.config
+        gap = float(np.abs(np.asarray(plan.q[0]) - q_now).max())
+        if gap > PLAN_START_TOL_RAD:
+            raise InvalidInputError(f"plan starts {gap:.3g} rad from the robot's joint positions (at most "
+                                    f"{PLAN_START_TOL_RAD} rad): plan from env.joint_positions()")
+        scaled = JointLimits(self.robot.v_max * cfg.velocity_scale, self.robot.a_max * cfg.acceleration_scale,
+                             self.robot.j_max * cfg.jerk_scale)
+        verdict = check_plan_limits(plan, self.robot, scaled, cfg.control_dt)
+        if not verdict.ok:
+            raise InvalidInputError(f"refusing to execute the given plan: {verdict.message()}")
+        unknown = np.full(len(x), np.nan)
+        report = ExecutionReport(ExecStatus.EXECUTED, unknown, unknown.copy(), plan=plan, duration=plan.duration,
+                                 limits_ok=True)
+        report.timings["ik"] = report.timings["timing"] = 0.0
         return report
 
     @staticmethod

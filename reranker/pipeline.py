@@ -12,7 +12,8 @@ Strategies (the selection-strategy study of the ablation scripts):
   (the ceiling at this N).
 
 A strategy that picks a trajectory which fails IK or timing executes nothing and fails
-(``failure_reason = "infeasible"``); an abstention executes nothing and fails (``"abstained"``).
+(``failure_reason = "infeasible"``); an abstention executes nothing and fails (``"abstained"``). The
+``reranker`` executes the plan ``select`` timed and checked (``SelectionResult.plan``), as it stands.
 """
 
 from __future__ import annotations
@@ -91,7 +92,9 @@ class Pipeline:
         q0 = u.joint_positions()
         sel, reports = None, None
         if strategy in ("scorer", "reranker"):
-            sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0, time_winner=False)
+            # the reranker times (and checks) its winner; the scorer alone executes its pick unchecked
+            sel = self.reranker.select(obs["pixels"], info["task"], trajs, q_start=q0,
+                                       time_winner=strategy == "reranker")
             timings.update({k: sel.timings[k] for k in ("feasibility", "scoring") if k in sel.timings})
             reports = sel.feasibility
         elif strategy in ("feasibility", "consensus"):  # the filter alone: no scoring
@@ -133,8 +136,10 @@ class Pipeline:
             q_path = None
             if strategy in ("reranker", "feasibility", "consensus") and reports[chosen] is not None:
                 q_path = reports[chosen].q_path  # execute exactly the joint path the checker verified
-            report = self.executor.execute(env, trajs[chosen], record_every=record_every, q_path=q_path)
-            timings["timing"] = report.timings.get("timing", 0.0) + report.timings.get("ik", 0.0)
+            plan = sel.plan if strategy == "reranker" else None  # the plan select checked, executed as it is
+            report = self.executor.execute(env, trajs[chosen], record_every=record_every, q_path=q_path, plan=plan)
+            timings["timing"] = (sel.timings["timing"] if plan is not None else
+                                 report.timings.get("timing", 0.0) + report.timings.get("ik", 0.0))
             timings["execution"] = time.perf_counter() - t1 - timings["timing"]
             success, reason = report.success, report.failure_reason
         res = EpisodeResult(seed, strategy, info["task_family"], info["task"], n, n_infeasible, chosen,

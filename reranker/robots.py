@@ -27,6 +27,9 @@ _CONFIG_DIRS = (
     Path(__file__).resolve().parent.parent / "configs" / "robots",
     Path(__file__).resolve().parent / "configs" / "robots",
 )
+# A start configuration may lie this far past a URDF position limit [rad] (encoder noise, a simulator's
+# soft joint limits); anything further is refused. The planned motion itself never leaves the limits.
+Q_LIMIT_TOL_RAD = 1e-3
 _SUPPORTED_JOINTS = {"RX", "RY", "RZ", "RevoluteUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"}
 
 
@@ -182,8 +185,17 @@ class Robot:
         return self.config.name
 
     def validate_q(self, q: np.ndarray, *, name: str = "q") -> np.ndarray:
-        """Return ``q`` as a float64 ``(nq,)`` array; raise ``InvalidInputError`` on size or NaN."""
-        arr = np.asarray(q, dtype=np.float64)
+        """Return ``q`` as a float64 ``(nq,)`` array [rad]; raise ``InvalidInputError`` unless it is a real,
+        finite vector of the right length (strings, complex and boolean arrays are refused, not cast)."""
+        try:
+            raw = np.asarray(q)
+        except (TypeError, ValueError, RuntimeError) as e:  # ragged lists, tensors that require grad
+            raise InvalidInputError(f"{name} must be a real array of {self.nq} joint positions [rad] for robot "
+                                    f"'{self.name}'; got {type(q).__name__}: {e}") from e
+        if raw.dtype.kind not in "iuf":
+            raise InvalidInputError(f"{name} must be a real array of {self.nq} joint positions [rad] for robot "
+                                    f"'{self.name}'; got {type(q).__name__} of dtype {raw.dtype}")
+        arr = raw.astype(np.float64)
         if arr.shape != (self.nq,):
             raise InvalidInputError(
                 f"{name} must have shape ({self.nq},) for robot '{self.name}' (joints {list(self.config.arm_joints)}); "
@@ -191,6 +203,23 @@ class Robot:
             )
         if not np.all(np.isfinite(arr)):
             raise InvalidInputError(f"{name} has non-finite values: {arr.tolist()}")
+        return arr
+
+    def validate_q_start(self, q: np.ndarray, *, name: str = "q_start") -> np.ndarray:
+        """``validate_q``, and within the URDF position limits up to ``Q_LIMIT_TOL_RAD``.
+
+        A start configuration is where the robot *is*: the planner never leaves the limits, so one past them by
+        more than a sensor's noise is a wrong input (degrees for radians, another robot's joint order, a
+        stale reading), and is refused with the joint, its value and its range.
+        """
+        arr = self.validate_q(q, name=name)
+        below, above = arr < self.q_lower - Q_LIMIT_TOL_RAD, arr > self.q_upper + Q_LIMIT_TOL_RAD
+        if below.any() or above.any():
+            j = int(np.flatnonzero(below | above)[0])
+            raise InvalidInputError(
+                f"{name}[{j}] ({self.config.arm_joints[j]}) = {arr[j]:.6g} rad is outside the joint's limits "
+                f"[{self.q_lower[j]:.6g}, {self.q_upper[j]:.6g}] rad (tolerance {Q_LIMIT_TOL_RAD} rad) of robot "
+                f"'{self.name}'; joint positions are in radians, in the order {list(self.config.arm_joints)}")
         return arr
 
     def fk(self, q: np.ndarray) -> pin.SE3:

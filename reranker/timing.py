@@ -224,6 +224,10 @@ def time_parameterize(q_path: np.ndarray, robot_or_limits, *, dt: float, max_dur
                       max_deviation_rad: float = 0.02) -> TimedPath:
     """Time ``q_path (T, nq)`` [rad] within the robot's v/a/j limits; sample every ``dt`` [s].
 
+    ``max_deviation_rad``: the largest distance [rad] (2-norm) a sample may stray from its joint-linear segment;
+    0 times the straight segments from rest to rest (on the path exactly, as long as ``duration_bounds``' upper
+    bound).
+
     Raises:
         InvalidInputError: ``q_path`` not ``(T >= 2, nq)`` finite, limits of another size, ``dt <= 0``.
     """
@@ -235,8 +239,10 @@ def time_parameterize(q_path: np.ndarray, robot_or_limits, *, dt: float, max_dur
         raise InvalidInputError("q_path has non-finite values")
     if not dt > 0:
         raise InvalidInputError(f"dt must be positive [s]; got {dt}")
+    if not max_deviation_rad >= 0:
+        raise InvalidInputError(f"max_deviation_rad must be >= 0 [rad]; got {max_deviation_rad}")
     upper = float(duration_bounds(q, lim)[1])
-    for kappa in KAPPA_TRIES:
+    for kappa in KAPPA_TRIES if max_deviation_rad > 0 else (0.0,):
         segments, res = _chain(q, _waypoint_velocities(q, lim, kappa), lim)
         if res != Result.Finished:
             if kappa == 0.0:

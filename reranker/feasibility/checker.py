@@ -13,13 +13,14 @@ import contextlib
 
 import numpy as np
 
+from reranker.errors import InvalidInputError
 from reranker.feasibility.collision import CollisionModel
 from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
-from reranker.feasibility.report import FeasibilityReport, Margins, Reason, make_report
+from reranker.feasibility.report import FeasibilityReport, Margins, PathReport, Reason, make_report
 from reranker.feasibility.scene import StaticScene
 from reranker.ik import IKStatus, _solve_batch
-from reranker.robots import Robot, load_robot
+from reranker.robots import Q_LIMIT_TOL_RAD, Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
 from reranker.trajectory import as_batch, valid_stack
 
@@ -58,12 +59,13 @@ class FeasibilityChecker:
         """Check a batch: a sequence of ``(T, 8)`` trajectories (or ``(N, T, 8)``) from ``q_start (nq,)``.
 
         Raises:
-            InvalidTrajectoryError: empty batch, wrong shape, NaN...; InvalidInputError: bad ``q_start``.
+            InvalidTrajectoryError: empty batch, wrong shape, NaN...; InvalidInputError: ``q_start`` not a finite
+            (nq,) vector within the position limits (``Robot.validate_q_start``).
         """
         X = valid_stack(candidates)
         if X is None:  # sequences of different lengths, EETrajectory objects, or invalid input (raises)
             X = as_batch(candidates)
-        q0 = self.robot.validate_q(self.robot.q_start if q_start is None else q_start, name="q_start")
+        q0 = self.robot.validate_q_start(self.robot.q_start if q_start is None else q_start)
         if isinstance(X, np.ndarray):
             with _single_threaded_blas():
                 return self._check_equal_length(X, q0)
@@ -74,6 +76,43 @@ class FeasibilityChecker:
                 for i, rep in zip(idx, self._check_equal_length(np.stack([X[i] for i in idx]), q0), strict=True):
                     reports[i] = rep
         return reports
+
+    def check_joint_path(self, q_path: np.ndarray) -> PathReport:
+        """Check a joint path ``(K, nq)`` [rad] commanded as it stands: each configuration, and the straight
+        segment between consecutive ones (a timed plan's samples, which the controller interpolates linearly),
+        for self and scene collisions closer than ``collision_margin_m`` (with the same swept test as
+        ``check``), and the URDF position limits (``Q_LIMIT_TOL_RAD``).
+
+        Raises:
+            InvalidInputError: ``q_path`` not a finite ``(K >= 1, nq)`` array.
+        """
+        Q = np.asarray(q_path, dtype=np.float64)
+        if Q.ndim != 2 or len(Q) < 1 or Q.shape[1] != self.robot.nq or not np.isfinite(Q).all():
+            raise InvalidInputError(f"q_path must be a finite (K >= 1, {self.robot.nq}) array [rad]; got shape "
+                                    f"{Q.shape}")
+        cfg, cm, robot = self.config, self.collision, self.robot
+        found: dict[Reason, int] = {}
+
+        def note(reason: Reason, k: int) -> None:
+            found[reason] = min(k, found.get(reason, k))
+
+        out = ((Q < robot.q_lower - Q_LIMIT_TOL_RAD) | (Q > robot.q_upper + Q_LIMIT_TOL_RAD)).any(axis=1)
+        if out.any():
+            note(Reason.JOINT_LIMIT, int(np.argmax(out)))
+        with _single_threaded_blas():
+            F = cm.kin.transforms(Q.T, batch_last=True)  # (nj+1, 3, 4, K)
+            body = cm.body_bounds(F)
+            d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, K), (S, K)
+            for reason, d in ((Reason.SELF_COLLISION, d_self), (Reason.SCENE_COLLISION, d_scene)):
+                hit = (d < cfg.collision_margin_m).any(axis=0)
+                if hit.any():
+                    note(reason, int(np.argmax(hit)))
+            if len(Q) > 1:  # segment s: Q[s] -> Q[s + 1], reported at its end sample
+                self._swept(Q[None], d_self, d_scene, lambda n, reason, s: note(reason, s + 1), body,
+                            cfg.collision_horizon_m)
+        d_min = min(float(d_self.min(initial=np.inf)), float(d_scene.min(initial=np.inf)), cfg.collision_horizon_m)
+        reasons = tuple(r for r in Reason if r in found)
+        return PathReport(not reasons, reasons, {r: found[r] for r in reasons}, d_min)
 
     def _check_equal_length(self, X: np.ndarray, q0: np.ndarray) -> list[FeasibilityReport]:
         cfg, robot, cm = self.config, self.robot, self.collision

@@ -73,3 +73,22 @@ def make_report(reason_waypoints: dict[Reason, int], **fields) -> FeasibilityRep
     first = min(reason_waypoints.values()) if reason_waypoints else None
     return FeasibilityReport(feasible=not reasons, reasons=reasons, first_failing_waypoint=first,
                              reason_waypoints={r: reason_waypoints[r] for r in reasons}, **fields)
+
+
+@dataclass(frozen=True)
+class PathReport:
+    """The verdict on a joint path that is commanded as it stands (a timed plan's samples): every configuration
+    and the straight joint segment between consecutive ones (``FeasibilityChecker.check_joint_path``).
+
+    Attributes:
+        feasible: no reason applies.
+        reasons: ``SELF_COLLISION``, ``SCENE_COLLISION``, ``JOINT_LIMIT`` (outside the URDF limits by more than
+            ``Q_LIMIT_TOL_RAD``), in ``Reason`` order.
+        reason_samples: first sample per reason (a contact inside a segment at the segment's end sample).
+        collision_distance: closest distance [m] over the samples, saturated at the collision horizon.
+    """
+
+    feasible: bool
+    reasons: tuple[Reason, ...]
+    reason_samples: dict[Reason, int]
+    collision_distance: float
