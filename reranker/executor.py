@@ -58,9 +58,9 @@ class ExecutorConfig:
     max_duration: float = 30.0  # [s] a plan longer than this is refused
     # Fractions of the robot's velocity / acceleration / jerk limits used for timing (MoveIt's
     # "scaling factors"): full acceleration makes the PD servos dip ~1 cm at the end of fast descents, and
-    # the servos overshoot a commanded cruise velocity by up to 12.6% (joint 7; measured in MuJoCo at every
-    # physics step, benchmarks/results/plan_safety.md), so plans at the full velocity limit drove joints 10.7%
-    # past it: at 0.85 the measured velocities stay below 96% of the limits.
+    # the servos overshoot a commanded cruise velocity by up to 13% (joint 7, measured in MuJoCo after every
+    # control step: benchmarks/results/plan_safety.md), so a plan at the full velocity limit drove joint 7 10%
+    # past it; at 0.85 the measured velocities stay below 96% of the limits.
     velocity_scale: float = 0.85
     acceleration_scale: float = 0.5
     jerk_scale: float = 0.5
