@@ -29,7 +29,7 @@ def decision():
 
 def test_select_picks_a_feasible_candidate_and_times_it(checkpoint, decision):
     image, text, cands = decision
-    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, temperature=2.0))
     res = rr.select(image, text, cands)
     assert not res.abstained and res.index in (1, 3)
     assert res.n_infeasible == 2
@@ -39,9 +39,12 @@ def test_select_picks_a_feasible_candidate_and_times_it(checkpoint, decision):
     assert res.plan is not None and res.plan.limits_ok and res.plan.duration > 1.0
     # identical candidates 1 and 3 tie: the lower index wins
     assert res.index == 1
+    p_raw = rr.scorer.score(rr._resize(image), text, cands)  # the scorer on the image it was given
     for s in res.scores:
         assert s.total == pytest.approx(sum(s.terms.values())) or (s.total == -np.inf and not s.feasible)
-        assert 0.0 < s.p_aligned < 1.0
+        assert s.p_raw == pytest.approx(p_raw[s.index], abs=1e-6)
+        assert s.p_aligned == pytest.approx(calibrate(p_raw[s.index], 2.0), abs=1e-9)
+        assert abs(s.p_aligned - 0.5) < abs(s.p_raw - 0.5) or s.p_raw == pytest.approx(0.5)  # T = 2 pulls to 0.5
     assert set(res.timings) >= {"feasibility", "scoring", "timing"}
 
 

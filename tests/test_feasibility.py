@@ -12,7 +12,6 @@ from reranker.feasibility import (
     Reason,
     StaticScene,
     TableConfig,
-    check_one_reference,
 )
 from reranker.robots import load_robot
 
@@ -137,6 +136,11 @@ def test_branch_flip_bound(panda):
 
 
 def test_batched_equals_reference(checker, panda):
+    """The planted candidates above, batched, against the independent reference on the same joint paths (the
+    generated and sampler candidates: tests/test_feasibility_reference.py)."""
+    from reranker.feasibility import ReferenceChecker
+    from reranker.feasibility.reference import compare_reports
+
     far = along(panda, panda.q_start, panda.q_start + 0.1)
     far[4, :3] = [1.4, 0.0, 0.4]
     groups = [
@@ -149,22 +153,15 @@ def test_batched_equals_reference(checker, panda):
         ]),
         (Q_SELF_FREE, [along(panda, Q_SELF_FREE, Q_SELF), along(panda, Q_SELF_FREE, Q_SELF_FREE + 0.05)]),
     ]
+    reference = ReferenceChecker(panda, checker.scene, checker.config)
+    seen = set()
     for q0, batch in groups:
-        fast = checker.check(batch, q0)
-        for X, rep in zip(batch, fast, strict=True):
-            ref = check_one_reference(panda, checker.collision, X, q0, checker.config)
-            if Reason.IK_FAILED in ref.reasons:  # past an IK failure the joint paths are arbitrary
-                assert rep.reason_waypoints[Reason.IK_FAILED] == ref.reason_waypoints[Reason.IK_FAILED]
-                continue
-            assert rep.reasons == ref.reasons and rep.reason_waypoints == ref.reason_waypoints
+        for X, rep in zip(batch, checker.check(batch, q0), strict=True):
+            ref = reference.check(X, q0, q_path=rep.q_path)
+            assert not compare_reports(rep, ref, margin=checker.config.collision_margin_m)
             assert rep.first_failing_waypoint == ref.first_failing_waypoint
-            if Reason.NEAR_SINGULAR in ref.reasons:  # ill-conditioned IK: the joint paths may differ
-                continue
-            np.testing.assert_allclose(rep.q_path, ref.q_path, atol=0.05)
-            assert rep.margins.collision_distance == pytest.approx(ref.margins.collision_distance, abs=2e-3)
-            assert rep.margins.manipulability == pytest.approx(ref.margins.manipulability, rel=0.05, abs=1e-4)
-            assert rep.margins.joint_limit_distance == pytest.approx(ref.margins.joint_limit_distance, abs=0.02)
-            assert rep.duration_bounds_s == pytest.approx(ref.duration_bounds_s, rel=0.05)
+            seen.update(rep.reasons)
+    assert seen >= {Reason.IK_FAILED, Reason.SCENE_COLLISION, Reason.SELF_COLLISION, Reason.NEAR_SINGULAR}
 
 
 def test_ur5_through_the_same_checker():

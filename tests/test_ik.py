@@ -112,7 +112,7 @@ def test_early_exit_stops_at_the_first_failure_and_changes_no_verdict(stride):
     # from the failing keyframe's (unreachable, so stopped earlier) solution, and converge just the same
     np.testing.assert_array_equal(a.q[:9 - stride], b.q[:9 - stride])
     np.testing.assert_array_equal(a.status[:8], b.status[:8])
-    assert a.status[9:].all() == IKStatus.CONVERGED and np.isinf(b.pos_err[9:]).all()
+    assert (a.status[9:] == IKStatus.CONVERGED).all() and np.isinf(b.pos_err[9:]).all()
     assert (b.status[9:] == IKStatus.NOT_CONVERGED).all()
     both = solve_batch_ik(robot, np.stack([bad, X]), robot.q_start, config=early)  # one path still fine
     assert both[1].converged

@@ -47,6 +47,9 @@ def test_lerobot_train_then_lerobot_eval_of_the_reranked_policy(tmp_path):
               "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={out}", "--seed=0"], cwd=repo)
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
-    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    # 20 steps (0.4 s) of an untrained policy cannot pick anything up (a pick-up takes seconds): the env's
+    # success signal must say so to LeRobot, episode by episode
+    successes = [s for task in info["per_task"] for s in task["metrics"]["successes"]]
+    assert successes == [False, False] and info["overall"]["pc_success"] == 0.0
     assert len(list((out / "videos").rglob("*.mp4"))) == 2  # render() feeds LeRobot's videos
     assert "Overall Aggregated Metrics" in p.stdout

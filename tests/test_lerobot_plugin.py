@@ -1,5 +1,7 @@
 """The ``reranked`` LeRobot plugin: discovery, config-time errors, the env config, select_action."""
 
+from pathlib import Path
+
 import draccus
 import gymnasium as gym
 import numpy as np
@@ -7,6 +9,8 @@ import pytest
 import torch
 
 from tests.test_lerobot_source import make_tiny_base, make_tiny_scorer
+
+SHIPPED_BASE = Path(__file__).resolve().parent.parent / "reranker" / "lerobot_data" / "checkpoints" / "diffusion_pickup"
 
 
 @pytest.fixture(scope="module")
@@ -128,24 +132,25 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     assert len(policy.decisions) == 2 and all(d.abstained for d in policy.decisions)
     assert all(d.objects == () and d.winner_object is None for d in policy.decisions)  # a scene-order base
 
-    # a target-first base: every decision records the object each candidate was proposed for
-    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=6,
-                                           target_first=True, abstain=False, device="cpu"))
+    # a target-first base (the shipped one: its proposals are feasible, an untrained one's are not), every
+    # decision records the object each candidate was proposed for, and the winner's
+    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),
+                                           num_candidates=6, target_first=True, abstain=False, device="cpu"))
     obs, _ = env.reset(seed=1)
     policy.select_action(_batch(env, obs))
     d = policy.decisions[-1]
     n_objects = len(env.unwrapped.objects)
     assert sorted(set(d.objects)) == list(range(n_objects)) and len(d.objects) == 6
-    assert d.abstained or d.winner_object == d.objects[d.winner]
+    assert not d.abstained and d.winner_object == d.objects[d.winner], d.reason
 
     # no filter, no abstention: the single candidate is timed and its joint targets are queued
-    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=1,
-                                           feasibility=False, abstain=False, device="cpu"))
+    policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),
+                                           num_candidates=1, feasibility=False, abstain=False, device="cpu"))
     obs, _ = env.reset(seed=1)
     a = policy.select_action(_batch(env, obs))
     d = policy.decisions[-1]
-    if not d.abstained:  # a random base may still produce a path whose IK/timing fails: then it holds
-        assert d.winner == 0 and len(policy._queues[0]) == round(d.duration / 0.02) - 1
+    assert not d.abstained and d.winner == 0, d.reason
+    assert len(policy._queues[0]) == round(d.duration / 0.02) - 1
     assert torch.isfinite(a).all()
     policy.reset()
     assert policy._queues == [] and policy._history == []

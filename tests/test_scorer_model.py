@@ -81,10 +81,21 @@ def test_training_forward_equals_shared_context_scoring(data) -> None:
 
 
 def test_context_is_reused(data) -> None:
+    """One context serves several candidate sets, each scored as the training forward scores it (an independent
+    path: the full model on the expanded image and text), and another instruction's context scores otherwise."""
     scorer = _scorer(_cfg())
     ctx = scorer.context(data[0].image, data[0].instruction)
-    a = scorer.score_with_context(ctx, [data[1].trajectory, data[2].trajectory])
-    np.testing.assert_allclose(a, scorer.score(data[0].image, data[0].instruction, [data[1].trajectory, data[2].trajectory]))
+    b = collate([data[0]], (32, 32))
+    for subset in ([1, 2], [3], [4, 2, 1]):
+        got = scorer.score_with_context(ctx, [data[i].trajectory for i in subset])
+        trj = collate([data[i] for i in subset], (32, 32))
+        txt, txt_mask = scorer.extractor.text([data[0].instruction] * len(subset))
+        with torch.no_grad():
+            logits = scorer.model(b.images.expand(len(subset), -1, -1, -1), txt, txt_mask, trj.trajectories,
+                                  trj.lengths)
+        np.testing.assert_allclose(got, torch.softmax(logits, -1)[:, 1].numpy(), atol=2e-6)
+    other = scorer.score_with_context(scorer.context(data[0].image, data[5].instruction), [data[1].trajectory])
+    assert abs(other[0] - scorer.score_with_context(ctx, [data[1].trajectory])[0]) > 1e-5
 
 
 def test_shapes_and_token_counts(data) -> None:
