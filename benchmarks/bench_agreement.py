@@ -1,25 +1,31 @@
-"""Feasibility checker vs executed outcome on every candidate a dataset run executed (issue 3 / 5).
+"""Feasibility checker vs executed outcome: every candidate is checked, then executed in MuJoCo.
 
-    .venv/bin/python benchmarks/bench_agreement.py --scenes data/pmap_sim_hs/.work/scenes
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_agreement.py --scenes 240 --per-scene 16
 
-Re-checks each stored candidate with today's checker (``FeasibilityConfig()``) from its stored start
-configuration and compares with its stored execution, with the executor's protective stop applied to the
-stored maximum TCP tracking error (an execution whose error exceeded ``ExecutorConfig.max_tracking_error_m``
-counts as a "blocked" failure). Disagreements:
+In env scenes ``0 .. scenes-1`` (every task family) the VLA-like sampler proposes ``per-scene`` candidates (the
+dataset's source). Each is checked from the reset state, then executed from that same state
+(``save_state`` / ``restore_state``): a candidate the checker accepts runs the plan ``Reranker.select`` would
+hand the robot (``decision.checked_plan``: the checked path, its timed samples checked, retimed if needed); one it
+rejects runs the executor's own plan, as an unfiltered policy would. Everything counted is observed in the
+execution, nothing is inferred:
 
 - infeasible but succeeded: the checker rejects a plan that executed successfully (a false alarm);
-- feasible but kinematic failure: the checker accepts a plan whose execution the executor refused or that
-  touched the table (``collision``): a miss;
-- feasible but stopped: the protective stop halted an accepted plan; the arm pressed against something,
-  and since the checker leaves the manipulated objects out of its collision scene on purpose (grasping
-  touches them), these are listed apart.
+- feasible but kinematic failure: the checker accepts a plan that the robot touched the table with
+  (``collision``, MuJoCo's contact sensor) or that could not be timed: a miss;
+- feasible but stopped: the executor's protective stop halted an accepted plan (``blocked``: the arm pushed
+  against something, an object under the hand: the checker leaves the manipulated objects out on purpose,
+  since grasping touches them).
+
+Candidates whose blended plan failed its timed-sample check (and were retimed) are also executed with the
+blended plan, to show what that check changes. Writes ``benchmarks/results/agreement.md``.
 """
 
 from __future__ import annotations
 
 import argparse
-import glob
-import pickle
+import os
+import platform
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -28,49 +34,94 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results" / "agreement.md"
 
 
+def cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").is_file() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def _outcome(report) -> str:
+    """``success``, or the env's failure reason (``collision``: the robot touched the table), ``blocked`` (the
+    protective stop) or ``infeasible`` (the executor could not plan it)."""
+    return "success" if report.success else report.failure_reason
+
+
 def main() -> None:
-    from reranker.executor import ExecutorConfig
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+    from policies.candidates import Observation
+    from policies.vla_sampler import VLALikeSampler
+    from reranker.decision import checked_plan
+    from reranker.executor import Executor
     from reranker.feasibility import FeasibilityChecker
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", default="data/pmap_sim_hs/.work/scenes")
+    ap.add_argument("--scenes", type=int, default=240)
+    ap.add_argument("--per-scene", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
-    limit = ExecutorConfig().max_tracking_error_m
     checker = FeasibilityChecker("panda")
-    rows = []
-    for f in sorted(glob.glob(f"{args.scenes}/*.pkl")):
-        rec = pickle.load(open(f, "rb"))
-        if not rec.candidates:
-            continue
-        reports = checker.check([c.trajectory.astype(np.float64) for c in rec.candidates], rec.q_start[:7])
-        for c, r in zip(rec.candidates, reports, strict=True):
-            blocked = c.exec_status == "executed" and c.max_tracking_error_ee_m > limit
-            reason = "blocked" if blocked else c.failure_reason
-            rows.append((c.family, bool(r.feasible), bool(c.label) and not blocked, reason,
-                         tuple(x.value for x in r.reasons), bool(c.feasible), bool(c.label)))
+    executor = Executor(checker.robot)
+    env = gym.make("TabletopPanda-v0").unwrapped
+    sampler = VLALikeSampler()
+    rows = []  # (family, feasible, outcome, reasons)
+    retimed = []  # (family, outcome of the checked plan, outcome of the blended plan)
+    t0 = time.perf_counter()
+    for seed in range(args.scenes):
+        obs, _ = env.reset(seed=seed)
+        saved = env.save_state()
+        q0 = env.joint_positions()
+        cands = sampler.sample(Observation.from_env(env, obs["pixels"]), args.per_scene,
+                               np.random.default_rng([args.seed, seed]))
+        for c, rep in zip(cands, checker.check([c.trajectory for c in cands], q0), strict=True):
+            env.restore_state(saved)
+            if rep.feasible:
+                plan, was_retimed, _ = checked_plan(executor, checker, c.trajectory, q0, rep)
+                if plan is None:  # dropped by the timing stage: never sent to the robot
+                    rows.append((c.family, True, "not_timed", ()))
+                    continue
+                r = executor.execute(env, c.trajectory, plan=plan)
+                if was_retimed:
+                    env.restore_state(saved)
+                    blended = executor.execute(env, c.trajectory, q_path=rep.q_path)
+                    retimed.append((c.family, _outcome(r), _outcome(blended)))
+            else:
+                r = executor.execute(env, c.trajectory)
+            rows.append((c.family, bool(rep.feasible), _outcome(r), tuple(x.value for x in rep.reasons)))
+    env.close()
+    minutes = (time.perf_counter() - t0) / 60
     n = len(rows)
-    old_fa = sum(1 for _, _, _, _, _, fo, lo in rows if not fo and lo)
-    old_miss = sum(1 for fam, _, _, rs, _, fo, _ in rows if fo and rs in ("infeasible", "collision"))
-    fa = [r for r in rows if not r[1] and r[2]]
-    miss = [r for r in rows if r[1] and r[3] in ("infeasible", "collision")]
-    stopped = [r for r in rows if r[1] and r[3] == "blocked"]
-    blocked = sum(r[3] == "blocked" for r in rows)
+    fa = [r for r in rows if not r[1] and r[2] == "success"]
+    miss = [r for r in rows if r[1] and r[2] in ("collision", "infeasible", "not_timed")]
+    stopped = [r for r in rows if r[1] and r[2] == "blocked"]
+    ok = [r for r in rows if r[1] and r[2] == "success"]
     lines = ["# Feasibility checker vs execution", "",
-             f"`.venv/bin/python benchmarks/bench_agreement.py --scenes {args.scenes}`: {n} executed candidates; "
-             f"today's checker re-run on each, the protective stop ({1e3 * limit:.0f} mm) applied to the stored "
-             f"tracking errors ({blocked} executions would be stopped).", "",
-             "| | checker at generation time (2 mm, manipulability 0.01, no stop) | today's checker and executor |",
-             "|---|---|---|",
-             f"| infeasible but succeeded (false alarm) | {old_fa} | {len(fa)} |",
-             f"| feasible but kinematic failure (miss) | {old_miss} | {len(miss)} |",
-             f"| feasible but stopped by the protective stop (object contact) | - | {len(stopped)} |", "",
-             "Remaining false alarms by family and reason: "
-             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[4]) for r in fa).most_common()) or "none") + ".",
-             "", "Remaining misses by family and outcome: "
-             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[3]) for r in miss).most_common()) or "none") + ".",
-             "", "Stopped, by family (label at generation time): "
-             + ", ".join(f"{k}: {v}" for k, v in Counter((r[0], int(r[6])) for r in stopped).most_common()) + "."]
+             f"Command: `PYTHONPATH=. .venv/bin/python benchmarks/bench_agreement.py --scenes {args.scenes} "
+             f"--per-scene {args.per_scene} --seed {args.seed}`  ",
+             f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
+             f"{minutes:.1f} min (other jobs shared the cores).", "",
+             f"{n} VLA-like sampler candidates in {args.scenes} scenes, each checked and then executed in MuJoCo from the "
+             f"same reset state ({sum(r[1] for r in rows)} accepted, {sum(not r[1] for r in rows)} rejected); every "
+             "count is an observed execution outcome.", "",
+             "| | count |", "|---|---|",
+             f"| accepted and succeeded | {len(ok)} |",
+             f"| infeasible but succeeded (false alarm) | {len(fa)} |",
+             f"| feasible but kinematic failure (miss: table contact in MuJoCo, or not timed) | {len(miss)} |",
+             f"| feasible but stopped by the protective stop (object contact) | {len(stopped)} |",
+             f"| accepted, executed, other task failure (wrong object, missed grasp...) | "
+             f"{sum(r[1] for r in rows) - len(ok) - len(miss) - len(stopped)} |", "",
+             "False alarms by family and reason: "
+             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[3]) for r in fa).most_common()) or "none") + ".", "",
+             "Misses by family and outcome: "
+             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[2]) for r in miss).most_common()) or "none") + ".", "",
+             "Stopped, by family: "
+             + (", ".join(f"{k}: {v}" for k, v in Counter(r[0] for r in stopped).most_common()) or "none") + ".", "",
+             f"Accepted candidates whose blended plan failed its timed-sample check and were retimed: {len(retimed)}; "
+             "outcome of the retimed plan vs the blended one: "
+             + (", ".join(f"{k}: {v}" for k, v in Counter((r[1], r[2]) for r in retimed).most_common()) or "none") + "."]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

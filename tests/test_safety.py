@@ -265,3 +265,21 @@ def test_q_start_just_past_a_limit_is_accepted_within_the_stated_tolerance(panda
     q[6] = panda.q_upper[6] + 5e-3  # 5 mrad past: refused
     with pytest.raises(InvalidInputError, match=r"q_start\[6\] \(panda_joint7\).*tolerance 0.001 rad"):
         checker.check([x], q)
+
+
+def test_execute_runs_a_given_plan_only_from_where_it_starts_and_within_its_limits(panda):
+    env = gym.make("TabletopPanda-PickUp-v0").unwrapped
+    env.reset(seed=2)
+    x = ScriptedExpert().plan(env).data
+    ex = Executor(panda)
+    plan, _ = ex.plan(x, env.joint_positions())
+    saved = env.save_state()
+    report = ex.execute(env, x, plan=plan)
+    assert report.status is ExecStatus.EXECUTED and report.plan is plan and report.success
+    with pytest.raises(InvalidInputError, match="plan starts .* from the robot's joint positions"):
+        ex.execute(env, x, plan=plan)  # the arm is now where the plan ended
+    env.restore_state(saved)
+    fast = dataclasses.replace(plan, qd=plan.qd * 3.0)  # peaks near 0.4 of the limit: now past it
+    with pytest.raises(InvalidInputError, match="refusing to execute the given plan: .*velocity limit"):
+        ex.execute(env, x, plan=fast)
+    env.close()

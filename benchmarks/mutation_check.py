@@ -1,0 +1,228 @@
+"""Targeted mutation check: each listed mutant breaks one safety rule, and the default test run must notice.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/mutation_check.py [--only M03 M07] [--list]
+
+The tree (tracked and untracked, not ignored) is copied once to a temporary folder; per mutant, one or more
+exact snippets of ``reranker/`` are replaced (each must occur exactly once), the test files that should kill
+it run there (``pytest -x``, the default markers: slow tests included), and the file is restored. A mutant is
+*killed* when a test fails (or errors). The test files of every mutant first run unmutated: they must pass, or
+the check stops. Writes ``benchmarks/results/mutation.md`` (kill rate, the killing test of each mutant).
+
+Scope: the modules issue 20 names (``decision.py`` (formerly ``select.py``), ``feasibility/``, ``timing.py``,
+``executor.py``, ``ik.py``) and ``robots.py``'s start-configuration check. The mutants are the ones the issue lists
+(the executor planning at 4x the acceleration and jerk limits, a swept-motion bound 10x too small, the
+feasibility filter removed from the winner choice) and others judged critical (sign flips in margins, an
+off-by-one first failing waypoint, no abstention threshold, swapped quaternion order, the timed plan unchecked,
+no limit refusal, no start-configuration check...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results" / "mutation.md"
+SAFETY, REFERENCE, FEAS = "tests/test_safety.py", "tests/test_feasibility_reference.py", "tests/test_feasibility.py"
+DECISION, EXECUTOR, TIMING, IK = "tests/test_decision.py", "tests/test_executor.py", "tests/test_timing.py", "tests/test_ik.py"
+GOLDEN = "tests/test_shipped_model.py"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    what: str
+    file: str
+    edits: tuple[tuple[str, str], ...]  # (exact original, replacement)
+    tests: tuple[str, ...]
+
+
+MUTANTS = (
+    # --- the issue's mutants
+    Mutant("M01", "executor plans at 4x the acceleration and jerk limits", "reranker/executor.py",
+           (("self.robot.a_max * config.acceleration_scale,\n                                  self.robot.j_max * config.jerk_scale)",
+             "self.robot.a_max * config.acceleration_scale * 4,\n                                  self.robot.j_max * config.jerk_scale * 4)"),),
+           (SAFETY, EXECUTOR)),
+    Mutant("M02", "swept-motion bound 10x too small", "reranker/feasibility/collision.py",
+           (("self.rho[g, k - 1] = chain + self.reach[g]", "self.rho[g, k - 1] = 0.1 * (chain + self.reach[g])"),),
+           (REFERENCE, FEAS, SAFETY)),
+    Mutant("M03", "feasibility filter removed from the winner choice", "reranker/decision.py",
+           (('"feasibility": 0.0 if feasible else float("-inf")', '"feasibility": 0.0'),
+            ("feasible_order = [i for i in order if scores[i].feasible]", "feasible_order = list(order)")),
+           (SAFETY, DECISION)),
+    # --- the timed plan
+    Mutant("M04", "the winner's timed samples are not checked", "reranker/decision.py",
+           (("    verdict = checker.check_joint_path(plan.q)\n    if verdict.feasible:\n        return plan, False, \"\"",
+             "    verdict = checker.check_joint_path(plan.q)\n    if True:\n        return plan, False, \"\""),),
+           (SAFETY,)),
+    Mutant("M05", "check_joint_path skips the segments between samples", "reranker/feasibility/checker.py",
+           (("            if len(Q) > 1:  # segment s", "            if False:  # segment s"),), (REFERENCE, SAFETY)),
+    Mutant("M06", "check_joint_path checks the samples against 0 instead of the margin", "reranker/feasibility/checker.py",
+           (("                hit = (d < cfg.collision_margin_m).any(axis=0)", "                hit = (d < 0.0).any(axis=0)"),),
+           (SAFETY, REFERENCE)),
+    Mutant("M07", "Executor.plan returns a plan that breaks a limit", "reranker/executor.py",
+           (("        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if not verdict.ok:",
+             "        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if False:"),), (SAFETY, EXECUTOR)),
+    Mutant("M08", "check_plan_limits ignores accelerations", "reranker/executor.py",
+           (("    for status, lim, values, atol in checks:", "    for status, lim, values, atol in checks[::2]:"),),
+           (SAFETY,)),
+    Mutant("M09", "Executor.execute runs a given plan from anywhere", "reranker/executor.py",
+           (("        if gap > PLAN_START_TOL_RAD:", "        if False:"),), (SAFETY,)),
+    Mutant("M10", "Executor.plan ignores the checked joint path", "reranker/executor.py",
+           (("        if q_path is None:\n            ik = solve_path_ik", "        if True:\n            ik = solve_path_ik"),),
+           (SAFETY, DECISION)),
+    Mutant("M11", "the velocity scale back to 1.0", "reranker/executor.py",
+           (("    velocity_scale: float = 0.85", "    velocity_scale: float = 1.0"),), (SAFETY,)),
+    Mutant("M12", "the timing stage stops at the first failed winner", "reranker/decision.py",
+           (("                    result.dropped[i] = why\n                    continue", "                    result.dropped[i] = why\n                    break"),),
+           (SAFETY, DECISION)),
+    Mutant("M13", "timing ignores its deviation bound", "reranker/timing.py",
+           (("        if kappa > 0.0 and dev > max_deviation_rad:", "        if False:"),), (TIMING, SAFETY)),
+    Mutant("M14", "duration upper bound halved", "reranker/timing.py",
+           (("    upper = rest_to_rest_duration(L, v, a, j).sum(axis=-1)", "    upper = 0.5 * rest_to_rest_duration(L, v, a, j).sum(axis=-1)"),),
+           (TIMING, REFERENCE)),
+    # --- the checker's rules and margins
+    Mutant("M15", "sign flip in the joint-limit margin", "reranker/feasibility/common.py",
+           (("    return np.minimum(q - robot.q_lower, robot.q_upper - q).min(axis=-1)",
+             "    return np.minimum(robot.q_lower - q, robot.q_upper - q).min(axis=-1)"),), (FEAS, REFERENCE)),
+    Mutant("M16", "sign flip in the collision margin", "reranker/feasibility/checker.py",
+           (("        coll_scene = (d_scene < cfg.collision_margin_m).any(axis=0)",
+             "        coll_scene = (d_scene < -cfg.collision_margin_m).any(axis=0)"),), (FEAS, REFERENCE)),
+    Mutant("M17", "off-by-one first failing waypoint", "reranker/feasibility/checker.py",
+           (("                note(int(n), reason, int(np.argmax(bad[n])))", "                note(int(n), reason, int(np.argmax(bad[n])) + 1)"),),
+           (FEAS, REFERENCE)),
+    Mutant("M18", "off-by-one waypoint of a configuration's collision", "reranker/feasibility/checker.py",
+           (("            n, t = (0, 0) if b == 0 else divmod(b - 1, T)", "            n, t = (0, 0) if b == 0 else divmod(b, T)"),),
+           (FEAS, REFERENCE)),
+    Mutant("M19", "self-collisions at the waypoints ignored", "reranker/feasibility/checker.py",
+           (("        coll_self = (d_self < cfg.collision_margin_m).any(axis=0)  # (B,)",
+             "        coll_self = np.zeros(d_self.shape[1], dtype=bool)  # (B,)"),), (FEAS, REFERENCE)),
+    Mutant("M20", "manipulability comparison flipped", "reranker/feasibility/checker.py",
+           (("        note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)",
+             "        note_first(Reason.NEAR_SINGULAR, w > cfg.min_manipulability)"),), (FEAS, REFERENCE)),
+    Mutant("M21", "branch-flip bound doubled", "reranker/feasibility/checker.py",
+           (("        note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)",
+             "        note_first(Reason.IK_JUMP, ik.steps > 2 * cfg.ik.max_joint_jump_rad)"),), (FEAS, REFERENCE)),
+    Mutant("M22", "swept checks sample 10x more coarsely", "reranker/feasibility/checker.py",
+           (("        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / cfg.swept_resolution_m).astype(np.int64)",
+             "        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / (10 * cfg.swept_resolution_m)).astype(np.int64)"),),
+           (REFERENCE, FEAS)),
+    Mutant("M23", "table contacts found inside segments dropped", "reranker/feasibility/checker.py",
+           (("                if hit_scene[j]:\n                    note(nn, Reason.SCENE_COLLISION, ss)",
+             "                if False:\n                    note(nn, Reason.SCENE_COLLISION, ss)"),),
+           (REFERENCE, FEAS, SAFETY)),
+    # --- IK and inputs
+    Mutant("M24", "quaternion order swapped (w first)", "reranker/ik.py",
+           (("    qx, qy, qz, qw = (X[..., QUAT][..., k] for k in range(4))", "    qw, qx, qy, qz = (X[..., QUAT][..., k] for k in range(4))"),),
+           (IK, FEAS)),
+    Mutant("M25", "IK accepts a 1 cm position error", "reranker/ik.py",
+           (("    ok = (pos_err <= config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))",
+             "    ok = (pos_err <= 10 * config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))"),),
+           (IK, REFERENCE)),
+    Mutant("M26", "q_start outside the limits accepted", "reranker/robots.py",
+           (("        if below.any() or above.any():", "        if False:"),), (SAFETY,)),
+    # --- the decision
+    Mutant("M27", "abstention threshold dropped", "reranker/decision.py",
+           (("        if cfg.abstain and scores[feasible_order[0]].p_aligned < cfg.threshold:", "        if False:"),),
+           (DECISION,)),
+    Mutant("M28", "calibration multiplies by the temperature", "reranker/decision.py",
+           (("    return 1.0 / (1.0 + np.exp(-np.log(p / (1 - p)) / temperature))",
+             "    return 1.0 / (1.0 + np.exp(-np.log(p / (1 - p)) * temperature))"),), (DECISION, GOLDEN)),
+    Mutant("M29", "ties go to the smaller collision margin", "reranker/decision.py",
+           (("    return (-q, -margin, s.index)", "    return (-q, margin, s.index)"),), (DECISION, GOLDEN)),
+    Mutant("M30", "the consensus term's sign flipped", "reranker/decision.py",
+           (('terms["consensus"] = float(cfg.consensus_weight * log_density[i])',
+             'terms["consensus"] = float(-cfg.consensus_weight * log_density[i])'),), (DECISION, GOLDEN)),
+)
+
+
+def copy_tree(dst: Path) -> None:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split("\n")
+    for f in filter(None, files):
+        src = ROOT / f
+        if src.is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / f)
+
+
+def run_tests(tree: Path, tests: tuple[str, ...], timeout: float) -> tuple[bool, str, float]:
+    """(passed, first failing test or error line, seconds)."""
+    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONDONTWRITEBYTECODE="1")
+    t = time.perf_counter()
+    try:
+        p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
+                            *tests], cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, f"timeout after {timeout:.0f} s", time.perf_counter() - t
+    out = p.stdout + p.stderr
+    first = next((ln for ln in out.splitlines() if ln.startswith(("FAILED", "ERROR"))), "")
+    return p.returncode == 0, first.split(" - ")[0], time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", default=None, help="mutant ids")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per test run [s]")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args()
+    mutants = [m for m in MUTANTS if args.only is None or m.id in args.only]
+    if args.list:
+        for m in mutants:
+            print(f"{m.id}  {m.what}  ({m.file}; {', '.join(m.tests)})")
+        return
+    t0 = time.perf_counter()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="mutants_") as tmp:
+        tree = Path(tmp)
+        copy_tree(tree)
+        for m in mutants:  # every snippet exactly once, before anything runs
+            text = (tree / m.file).read_text()
+            for old, _ in m.edits:
+                if text.count(old) != 1:
+                    raise SystemExit(f"{m.id}: snippet found {text.count(old)} times in {m.file}: {old[:60]!r}")
+        for tests in sorted({m.tests for m in mutants}):
+            ok, first, sec = run_tests(tree, tests, args.timeout)
+            print(f"baseline {' '.join(tests)}: {'pass' if ok else 'FAIL ' + first} ({sec:.0f} s)", flush=True)
+            if not ok:
+                raise SystemExit(f"the unmutated tests fail ({first}): fix them first")
+        for m in mutants:
+            path = tree / m.file
+            original = path.read_text()
+            mutated = original
+            for old, new in m.edits:
+                mutated = mutated.replace(old, new)
+            path.write_text(mutated)
+            try:
+                passed, first, sec = run_tests(tree, m.tests, args.timeout)
+            finally:
+                path.write_text(original)
+            rows.append((m, not passed, first, sec))
+            print(f"{m.id} {'killed' if not passed else 'SURVIVED'} by {first or '-'} ({sec:.0f} s): {m.what}", flush=True)
+    killed = sum(r[1] for r in rows)
+    lines = ["# Mutation check (targeted mutants)", "",
+             "Command: `PYTHONPATH=. .venv/bin/python benchmarks/mutation_check.py`  ",
+             f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+             f"{(time.perf_counter() - t0) / 60:.0f} min (one test run at a time).", "",
+             f"**{killed} of {len(rows)} mutants killed ({100 * killed / max(len(rows), 1):.0f}%)** by the default test run "
+             "of the files listed (slow tests included). Each mutant replaces exact snippets of one module "
+             "(`benchmarks/mutation_check.py` lists them); the unmutated test files pass first.", "",
+             "| id | mutant | module | killed by | s |", "|---|---|---|---|---|"]
+    for m, k, first, sec in rows:
+        lines.append(f"| {m.id} | {m.what} | `{m.file}` | {first.removeprefix('FAILED ').removeprefix('ERROR ') if k else '**survived**'} "
+                     f"| {sec:.0f} |")
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
