@@ -196,12 +196,18 @@ class FeasibilityChecker:
                horizon: float | None = None) -> None:
         """Collisions between configurations: sample the segments the motion bound cannot certify.
 
-        With the coarse ``body`` bounds (``CollisionModel.body_bounds``) of the same columns, a segment
-        whose two end configurations are clear of ``horizon`` for every body pair (so every pair's
-        distance there is its body pair's bound) is first tested per body pair against the largest
-        motion bound of its pairs; only the segments that test cannot certify get the per-pair test.
+        A pair's distance along a segment whose points move at most ``mu`` (its motion bound) is at least
+        ``(d_a + d_b - mu) / 2``; the segment is certified for the pair when that exceeds the margin,
+        ``d_a + d_b - mu > 2 margin``, as in the bisection of ``_sample_segments``. (Certifying at
+        ``d_a + d_b > mu``, contact-free only, passed self-contacts 2.8 mm deep into the 5 mm margin between
+        clear waypoints: benchmarks/results/reference.md.) With the coarse ``body`` bounds
+        (``CollisionModel.body_bounds``) of the same columns, a segment whose two end configurations are clear
+        of ``horizon`` for every body pair (so every pair's distance there is its body pair's bound) is first
+        tested per body pair against the largest motion bound of its pairs; only the segments that test cannot
+        certify get the per-pair test.
         """
         cm = self.collision
+        two_margins = 2.0 * self.config.collision_margin_m
         N, T1, nq = paths.shape
         T = T1 - 1
         adq = np.abs(np.diff(paths, axis=1).reshape(N * T, nq)).T  # (nq, N T) segment (n, s): path[n, s] -> [n, s+1]
@@ -219,7 +225,7 @@ class FeasibilityChecker:
             for d, rho in zip(body, (cm.rho_body_self, cm.rho_body_scene), strict=True):
                 if len(d):
                     clean &= (d >= horizon).all(axis=0)
-                    ok &= (ends(d) > rho @ adq).all(axis=0)
+                    ok &= (ends(d) - rho @ adq > two_margins).all(axis=0)
             ok &= ends(clean[None].astype(float))[0] == 2.0  # both ends clean
             segs = np.flatnonzero(~ok)
         unsafe = np.zeros(N * T, dtype=bool)
@@ -229,7 +235,7 @@ class FeasibilityChecker:
             sub = adq[:, segs]
             for d, rho in ((d_self, cm.rho_self), (d_scene, cm.rho_scene)):
                 if len(d):
-                    unsafe[segs] |= (d[:, col_start] + d[:, col_end] <= rho @ sub).any(axis=0)
+                    unsafe[segs] |= (d[:, col_start] + d[:, col_end] - rho @ sub <= two_margins).any(axis=0)
         todo = np.flatnonzero(unsafe)
         if todo.size:
             self._sample_segments(paths, todo, d_self, d_scene, note)
@@ -241,7 +247,11 @@ class FeasibilityChecker:
         bisection: a stretch between two configurations whose distances are known is skipped when the motion
         bound certifies every distance inside it above the margin (``d_a + d_b - L > 2 margin`` per pair, L the
         pair's motion bound over the stretch: a distance changes at most as fast as the points move), and
-        split at its middle interior configuration otherwise. Every interior configuration closer than the
+        split at its middle interior configuration otherwise. A stretch is certified when every self pair
+        *and* every scene pair is (one kind certified is not enough: certifying on either let self-contacts
+        2.8 mm deep into the margin pass between grid configurations, benchmarks/results/reference.md), or
+        when the kind that is not is already settled for its candidate (a contact at or before this segment:
+        no later one moves that reason's first waypoint). Every interior configuration closer than the
         margin lies in stretches that are never certified, so it is reached: the same verdicts and reasons
         as checking all of them (tested against the reference), with far fewer distance queries.
         """
@@ -255,6 +265,14 @@ class FeasibilityChecker:
         adq = np.abs(step).T  # (nq, K)
         L = [rho @ adq for rho in (cm.rho_self, cm.rho_scene)]  # per pair over the whole segment, (P, K), (S, K)
         col_end, col_start = todo + 1, np.where(s == 0, 0, todo)
+        # per kind (self, scene), the first waypoint each candidate is already known to fail at: a stretch of a
+        # later segment cannot move that reason's first waypoint, so it needs no more work for that kind
+        first = []
+        for d in (d_self, d_scene):
+            hit = (d < margin).any(axis=0) if len(d) else np.zeros(d.shape[1], dtype=bool)  # (1 + N T,)
+            at = hit[1:].reshape(N, T)
+            f = np.where(at.any(axis=1), np.argmax(at, axis=1), T)
+            first.append(np.zeros(N, dtype=np.int64) if hit[0] else f)
         # stretches (segment k, from interior index i0 to i1 out of pieces[k]) with the distances at both ends
         k = np.arange(len(todo))
         i0, i1 = np.zeros(len(todo), dtype=np.int64), pieces.copy()
@@ -262,9 +280,10 @@ class FeasibilityChecker:
         d1 = [d[:, col_end] for d in (d_self, d_scene)]
         while k.size:
             frac = (i1 - i0) / np.maximum(pieces[k], 1)
-            done = (i1 - i0) <= 1  # no interior configuration left inside
-            for lo, hi, Lp in zip(d0, d1, L, strict=True):
-                done |= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0)  # certified clear
+            clear = np.ones(len(k), dtype=bool)  # every self pair and every scene pair certified (or settled)
+            for lo, hi, Lp, f in zip(d0, d1, L, first, strict=True):
+                clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])
+            done = clear | ((i1 - i0) <= 1)  # or no interior configuration left inside
             keep = ~done
             if not keep.any():
                 return
@@ -276,10 +295,11 @@ class FeasibilityChecker:
             hit_self, hit_scene = ((d < margin).any(axis=0) for d in dm)
             for j in np.flatnonzero(hit_self | hit_scene):
                 nn, ss = divmod(int(todo[k[j]]), T)
-                if hit_self[j]:
-                    note(nn, Reason.SELF_COLLISION, ss)
-                if hit_scene[j]:
-                    note(nn, Reason.SCENE_COLLISION, ss)
+                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),
+                                       (hit_scene, Reason.SCENE_COLLISION, first[1])):
+                    if hit[j]:
+                        note(nn, reason, ss)
+                        f[nn] = min(f[nn], ss)
             # both halves go on: [i0, mid] and [mid, i1]
             k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
             d0 = [np.concatenate([x, y], axis=1) for x, y in zip(d0, dm, strict=True)]
