@@ -55,7 +55,9 @@ class SelectConfig:
 
     threshold: float = 0.5  # abstain when the best calibrated p(aligned) is below this
     abstain: bool = True  # False: always return the best feasible candidate
-    feasibility: bool = True  # False: skip the filter (an ablation); infeasible winners then fail timing
+    # False: skip the filter and the timed plan's collision check (an ablation: the plan then keeps its limits
+    # only, and an unreachable winner fails timing)
+    feasibility: bool = True
     temperature: float = 1.0  # calibration; overwritten by the checkpoint's calibration.json
     tie_tolerance: float = 1e-6  # totals closer than this are ties
     # Score on a second thread while the checker runs: torch releases the GIL inside its kernels, so the

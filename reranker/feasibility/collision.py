@@ -10,9 +10,9 @@ lower bound on the exact one and is computed for all configurations at once:
 
 so coal only runs where a bound is below the collision horizon. Between two configurations
 joined by a joint-linear segment, a point of geometry g moves at most
-``mu_g = sum_j |dq_j| rho_jg`` (rho_jg: bound on its distance from joint j's axis), and the
-segment is free for a pair whose distances at the ends satisfy ``d_a + d_b > mu_g + mu_h``
-(Schwarzer, Saha, Latombe 2005).
+``mu_g = sum_j |dq_j| rho_jg`` (rho_jg: bound on its distance from joint j's axis), so a pair's
+distance inside the segment is at least ``(d_a + d_b - mu_g - mu_h) / 2`` (Schwarzer, Saha, Latombe
+2005): the segment keeps the margin for the pair when ``d_a + d_b - mu_g - mu_h > 2 margin``.
 """
 
 from __future__ import annotations
