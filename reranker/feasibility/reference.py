@@ -51,8 +51,9 @@ from reranker.timing import JointLimits, TimingResult, time_parameterize
 
 DENSE_STEP_RAD = 1e-3  # largest joint step [rad] between two checked configurations of a segment
 # The checker decides a segment on configurations at most swept_resolution_m (1 cm) of robot motion apart; a
-# contact between two of them can be missed when it is this shallow below the margin [m]. Measured on 400
-# adversarial dips (benchmarks/results/reference.md): the deepest miss was 0.34 mm.
+# contact between two of them can be missed when it is this shallow below the margin [m]. On 400 adversarial
+# segments (benchmarks/results/reference.md) the deepest miss was under 0.001 mm (1.3 mm before the checker
+# certified a stretch only when both its self and its scene pairs were clear).
 SWEPT_SLACK_M = 5e-4
 _COLLISIONS = (Reason.SELF_COLLISION, Reason.SCENE_COLLISION)
 
