@@ -2,16 +2,11 @@
 
 Importing this package registers ``TabletopPanda-v0`` (any task family) and one id per family,
 e.g. ``TabletopPanda-PickPlace-v0``, so that ``gymnasium.make(id)`` builds them. MuJoCo is
-imported only when an environment is made.
+imported only when an environment is made
+(``envs.tabletop``, which also chooses MuJoCo's rendering backend).
 """
 
-import os
-
-# Headless rendering on the CPU (Mesa's software EGL). MuJoCo reads this when it is first imported,
-# so it is set here, before any of this package's modules import mujoco.
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import gymnasium  # noqa: E402
+import gymnasium
 
 _ENTRY = "envs.tabletop.env:TabletopEnv"
 _MAX_STEPS = 600  # = envs.tabletop.env.MAX_EPISODE_STEPS (kept literal so registering imports no MuJoCo)

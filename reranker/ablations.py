@@ -64,7 +64,10 @@ class StudyConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> StudyConfig:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        """A file, or the name of a shipped study (``configs/ablations/strategy.yaml``, ``reranker.resources``)."""
+        from reranker.resources import config_path
+
+        data = yaml.safe_load(config_path(path).read_text()) or {}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:

@@ -1,6 +1,7 @@
 """Robot configs (YAML under ``configs/robots``) and the Pinocchio/coal robot they build.
 
-A robot is a config, not code: ``load_robot("panda")`` reads ``configs/robots/panda.yaml``,
+A robot is a config, not code: ``load_robot("panda")`` reads ``configs/robots/panda.yaml`` (package data,
+``reranker.resources``),
 builds the URDF model, locks every joint that is not an arm joint at its stated position
 (``pin.buildReducedModel``), adds the end-effector frame if the URDF lacks it, and builds the
 collision ``pin.GeometryModel`` (coal) with the SRDF's disabled pairs removed.
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -21,12 +21,9 @@ import yaml
 
 from reranker.assets import example_robot_data_dir, robot_file
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.resources import CONFIGS
 
-# configs/ sits next to the package in the repository (editable install) or inside it (wheel).
-_CONFIG_DIRS = (
-    Path(__file__).resolve().parent.parent / "configs" / "robots",
-    Path(__file__).resolve().parent / "configs" / "robots",
-)
+_CONFIG_DIR = CONFIGS / "robots"  # package data (reranker.resources)
 _SUPPORTED_JOINTS = {"RX", "RY", "RZ", "RevoluteUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"}
 
 
@@ -86,23 +83,18 @@ class RobotConfig:
 
 def available_robots() -> list[str]:
     """Names of the robot configs shipped under ``configs/robots``."""
-    names: set[str] = set()
-    for d in _CONFIG_DIRS:
-        if d.is_dir():
-            names.update(p.stem for p in d.glob("*.yaml"))
-    return sorted(names)
+    return sorted(p.stem for p in _CONFIG_DIR.glob("*.yaml"))
 
 
 def load_robot_config(name: str) -> RobotConfig:
     """Read ``configs/robots/<name>.yaml``; raise ``UnknownNameError`` listing the valid names."""
-    for d in _CONFIG_DIRS:
-        path = d / f"{name}.yaml"
-        if path.is_file():
-            raw = yaml.safe_load(path.read_text())
-            try:
-                return RobotConfig(**raw)
-            except TypeError as e:
-                raise InvalidInputError(f"robot config {path} has unknown or missing keys: {e}") from e
+    path = _CONFIG_DIR / f"{name}.yaml"
+    if path.is_file():
+        raw = yaml.safe_load(path.read_text())
+        try:
+            return RobotConfig(**raw)
+        except TypeError as e:
+            raise InvalidInputError(f"robot config {path} has unknown or missing keys: {e}") from e
     raise UnknownNameError(f"unknown robot '{name}'; valid names: {available_robots()}")
 
 

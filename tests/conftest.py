@@ -1,12 +1,14 @@
-"""Test-wide settings: headless MuJoCo rendering and no network for Hugging Face libraries."""
+"""Test-wide settings: no network for Hugging Face libraries. MuJoCo's rendering backend is the library's
+own choice (``envs.tabletop``, imported here before any test module imports mujoco); the tests do not set it."""
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before any test module imports mujoco
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 import pytest  # noqa: E402
+
+import envs.tabletop  # noqa: E402, F401
 
 
 @pytest.fixture(scope="session")

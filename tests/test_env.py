@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import envs  # noqa: F401  (registers the ids and sets MUJOCO_GL before mujoco is imported)
+import envs  # noqa: F401  (registers the ids)
 from envs.tabletop import tasks as T
 from envs.tabletop.catalogue import CATALOGUE, get_object
 from envs.tabletop.env import HOME_Q, MAX_OBJECTS, SLOT, TabletopEnv

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
+import envs  # noqa: F401  (registers the ids)
 from envs.tabletop.tasks import FAMILIES
 from policies.scripted_expert import ScriptedExpert, topdown_quat
 from reranker.errors import InvalidTrajectoryError

@@ -30,8 +30,6 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on the CPU; set before importing mujoco
-
 import gymnasium as gym
 import mujoco
 import numpy as np

@@ -77,7 +77,7 @@ def run_expert(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import imageio.v2 as imageio
 
-    import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
+    import envs  # noqa: F401  (registers the ids)
     from envs.tabletop.tasks import FAMILIES
     from policies.scripted_expert import ScriptedExpert
     from reranker.executor import Executor

@@ -151,9 +151,10 @@ class DatasetConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> DatasetConfig:
-        path = Path(path)
-        if not path.is_file():
-            raise InvalidInputError(f"dataset config {path} does not exist")
+        """A file, or the name of a shipped config (``configs/dataset/default.yaml``, ``reranker.resources``)."""
+        from reranker.resources import config_path
+
+        path = config_path(path)
         return cls.from_dict(yaml.safe_load(path.read_text()) or {})
 
     def to_dict(self) -> dict:

@@ -1,25 +1,26 @@
-"""``reranker feasibility-bench``: run the feasibility benchmark (benchmarks/bench_feasibility.py)."""
+"""``reranker feasibility-bench``: time the batched feasibility checker (``reranker.feasibility.bench``)."""
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 from pathlib import Path
 
-_BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_feasibility.py"
+from reranker.reports import default_report, write_report
 
 
 def _run(args: argparse.Namespace) -> int:
-    spec = importlib.util.spec_from_file_location("bench_feasibility", _BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    print(module.run_benchmark(args.repeats, args.seed, write=not args.no_write))
+    from reranker.feasibility.bench import run_benchmark
+
+    text = run_benchmark(args.repeats, args.seed)
+    print(text)
+    print(f"wrote {write_report(args.report, text)}")
     return 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("feasibility-bench", help="time the batched feasibility checker (N, T scaling)")
-    p.add_argument("--repeats", type=int, default=5, help="timed repeats per size (median reported)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random candidates")
-    p.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/feasibility.md")
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats per (N, T) size; the median is reported")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random candidate joint paths")
+    p.add_argument("--report", type=Path, default=default_report("feasibility"),
+                   help="Markdown report file (benchmarks/results/feasibility.md updates the tracked figures)")
     p.set_defaults(func=_run)

@@ -110,8 +110,7 @@ def bench_config(cfg: ScorerConfig, repeats: int) -> list[dict[str, float]]:
 
 def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = None, repeats: int = 30,
          threads: tuple[int, ...] = (1, 2)) -> int:
-    root = Path(__file__).resolve().parents[2]
-    configs = [config] if config else [str(root / "configs/scorer/default.yaml"), str(root / "configs/scorer/slim.yaml")]
+    configs = [config] if config else ["configs/scorer/default.yaml", "configs/scorer/slim.yaml"]  # shipped
     n_threads = torch.get_num_threads()
     load = os.getloadavg()[0]
     lines = [
@@ -131,7 +130,7 @@ def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = 
             rate = matmul_rate()
             lines += [f"## {nt} thread(s): measured GEMM rate **{rate:.1f} GFLOP/s**", ""]
             for path in configs:
-                lines += _config_section(root, path, bench_config(load_config(path), repeats), rate)
+                lines += _config_section(path, bench_config(load_config(path), repeats), rate)
     finally:
         torch.set_num_threads(n_threads)
     lines += NOTES
@@ -142,9 +141,9 @@ def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = 
     return 0
 
 
-def _config_section(root: Path, path: str, rows: list[dict[str, float]], rate: float) -> list[str]:
+def _config_section(path: str, rows: list[dict[str, float]], rate: float) -> list[str]:
     m = load_config(path).model
-    name = Path(path).relative_to(root) if Path(path).is_relative_to(root) else path
+    name = path
     lines = [
         f"### `{name}`: d' = {m.d_model}, d_ff = {m.d_ff}, heads = {m.n_heads}, L = {m.mtf.segment_length}, "
         f"N = {m.mtf.s4.n_blocks} S4 blocks, M = {m.mtf.n_layers} layers", "",

@@ -353,8 +353,11 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
 
 
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ScorerConfig:
-    """Read a YAML config (following ``base:``), apply nested ``overrides``, validate, return it."""
-    data = _read_yaml(Path(path))
+    """Read a YAML config (following ``base:``), apply nested ``overrides``, validate, return it. ``path``: a
+    file, or the name of a shipped config (``configs/scorer/tiny.yaml``, ``reranker.resources``)."""
+    from reranker.resources import config_path
+
+    data = _read_yaml(config_path(path))
     if overrides:
         data = _deep_merge(data, overrides)
     return from_dict(ScorerConfig, data)
