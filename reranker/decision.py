@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reranker.errors import CheckpointError, InvalidInputError
+from reranker.errors import InvalidInputError
 from reranker.trajectory import as_batch, valid_stack
 
 MAX_TEXT_CHARS = 1000
@@ -160,18 +160,20 @@ class Reranker:
 
     @classmethod
     def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
-                        config: SelectConfig | None = None, device: str = "cpu") -> Reranker:
-        """A reranker on the scorer checkpoint at ``path`` (default: the model shipped with the project)."""
+                        config: SelectConfig | None = None, device: str = "cpu", revision: str | None = None,
+                        cache_dir: str | Path | None = None) -> Reranker:
+        """A reranker on the scorer checkpoint ``path`` (default: the model shipped with the project): a
+        checkpoint folder, its ``model.safetensors``, or a Hub repo id in the local Hub cache (``reranker.hub``;
+        nothing is downloaded)."""
         import json
 
+        from reranker.hub import resolve_pretrained
+        from reranker.scorer.hub import MODEL_FILE, TRAIN_HINT
         from reranker.scorer.model import PMAPScorer
 
-        path = Path(path)
-        if not (path / "model.safetensors").is_file():
-            raise CheckpointError(
-                f"no scorer checkpoint at {path} (expected model.safetensors there); train one with "
-                "`reranker train --config configs/scorer/default.yaml` or pass from_pretrained(path)")
-        scorer = PMAPScorer.from_checkpoint(path, device=device)
+        path = resolve_pretrained(path, required=MODEL_FILE, what="scorer checkpoint", revision=revision,
+                                  cache_dir=cache_dir, hint=TRAIN_HINT)
+        scorer = PMAPScorer.from_pretrained(path, device=device)
         cfg = config or SelectConfig()
         cal = path / CALIBRATION_FILE
         if cal.is_file() and cfg.temperature == SelectConfig.temperature:  # an explicit temperature wins

@@ -85,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
     data_card = Path(str(base.data.options.get("root", ""))) / "README.md"
     if data_card.is_file():  # the dataset card travels with the model
         shutil.copy(data_card, ship / "DATASET.md")
-    (ship / "README.md").write_text(_card_markdown(card))
+    from reranker.hub import card as model_card
+    from reranker.scorer.hub import TAGS, USAGE
+
+    (ship / "README.md").write_text(model_card(_card_markdown(card) + "\n" + USAGE.format(ref=str(ship)), tags=TAGS))
     print((ship / "README.md").read_text())
     return 0
 

@@ -35,6 +35,7 @@ from reranker.scorer.encoders import (
     build_frozen_image_encoder,
     build_text_encoder,
 )
+from reranker.scorer.hub import ScorerHubMixin
 from reranker.scorer.layers import masked_mean
 from reranker.scorer.mtf import MTF
 from reranker.scorer.spatial import fourier_features, segment_features, token_table_xy
@@ -248,8 +249,10 @@ def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None) -> F
     return FeatureExtractor(build_text_encoder(cfg.encoders), build_frozen_image_encoder(cfg.encoders), cache)
 
 
-class PMAPScorer:
-    """Scores N candidate trajectories for one (image, instruction): the public inference API."""
+class PMAPScorer(ScorerHubMixin):
+    """Scores N candidate trajectories for one (image, instruction): the public inference API.
+
+    ``from_pretrained`` / ``save_pretrained`` / ``push_to_hub``: Hugging Face conventions (``reranker.scorer.hub``)."""
 
     def __init__(self, model: PMAPModel, extractor: FeatureExtractor, device: str | torch.device = "cpu") -> None:
         self.model = model.to(device).eval()
