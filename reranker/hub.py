@@ -45,15 +45,15 @@ def _resolve(name_or_path, required: str, what: str, revision: str | None, cache
             return path
         inside = sorted(str(p.parent) for p in path.glob(f"*/{required}"))[:3]
         hint = f"; the folders inside it that do: {inside}" if inside else ""
-        raise CheckpointError(f"{what}: {path} has no {required}; pass the folder that holds it{hint}")
+        raise CheckpointError(f"no {what} at {path}: the folder has no {required}; pass the folder that holds it{hint}")
     if path.is_file():
         if path.name == required:
             return path.parent
-        raise CheckpointError(f"{what}: {path} is a file; pass the folder that holds {required}"
+        raise CheckpointError(f"no {what} at {path}: it is a file; pass the folder that holds {required}"
                               + (f" ({path.parent} does)" if (path.parent / required).is_file() else ""))
     text = str(name_or_path)
     if not REPO_ID.match(text):
-        raise CheckpointError(f"{what}: {text!r} is neither a folder nor a file, nor a Hub repo id (owner/name)")
+        raise CheckpointError(f"no {what} at {text!r}: no such folder or file, and not a Hub repo id (owner/name)")
     from huggingface_hub import constants, snapshot_download
     from huggingface_hub.errors import LocalEntryNotFoundError
 
@@ -62,12 +62,12 @@ def _resolve(name_or_path, required: str, what: str, revision: str | None, cache
     except LocalEntryNotFoundError:
         cache = cache_dir or constants.HF_HUB_CACHE
         raise CheckpointError(
-            f"{what}: no folder {text!r} here, and the Hub repo {text!r} (revision {revision or 'main'}) is not in "
+            f"no {what} at {text!r}: no such folder here, and the Hub repo {text!r} (revision {revision or 'main'}) is not in "
             f"the local Hub cache {cache}; nothing is downloaded at run time: fetch it once with "
             f"`hf download {text}`" + (f" --revision {revision}" if revision else "") + ", or pass a local folder"
         ) from None
     if not (folder / required).is_file():
-        raise CheckpointError(f"{what}: the cached snapshot {folder} of {text!r} has no {required}")
+        raise CheckpointError(f"no {what} at {text!r}: its cached snapshot {folder} has no {required}")
     return folder
 
 
