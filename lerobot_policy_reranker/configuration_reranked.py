@@ -1,7 +1,19 @@
 """``RerankedConfig``: the LeRobot policy type ``reranked`` (a base policy + the trajectory reranker).
 
-Every field is a ``--policy.<field>=...`` flag of ``lerobot-eval``. Bad values fail here, when the
-config is parsed, with the offending value in the message, not inside the rollout.
+Every field is a ``--policy.<field>=...`` flag of ``lerobot-eval`` (its comment is the flag's help).
+Bad values fail here, when the config is parsed, with the offending value in the message, not inside
+the rollout. Under a LeRobot command (``lerobot-eval``, ``lerobot-train``, ...) the failure is one line on
+stderr and exit status 2, as argparse reports a bad flag (draccus would otherwise print a 60-line
+traceback around the message); from Python it is a ``RerankedConfigError``.
+
+Paths (``base_policy_path``, ``scorer_path``): a folder, or a Hub repo id already in the local Hub cache
+(nothing is downloaded). A relative path is looked up first in the folder of the saved ``reranked``
+policy being loaded (``lerobot-eval --policy.path=DIR``, ``RerankedPolicy.from_pretrained(DIR)``), then in
+the current directory: a folder written by ``reranker lerobot-wrap`` names its base and scorer
+``base`` and ``scorer``, inside it, so it can be moved or pushed to the Hub.
+
+The defaults are those of the README's ``lerobot-eval`` command and of ``benchmarks/bench_lerobot.py``
+(the same thing): abstention off, 25 hold steps, N = 16.
 
 This module imports no heavy dependency at import time: LeRobot imports it (through the package
 ``__init__``) whenever it discovers plugins, for every ``lerobot-train`` / ``lerobot-eval`` run.
@@ -9,6 +21,9 @@ This module imports no heavy dependency at import time: LeRobot imports it (thro
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +34,7 @@ from lerobot.optim.optimizers import AdamConfig
 from reranker.errors import RerankerError
 
 SAMPLING_MODES = ("auto", "stochastic", "perturb")  # = policies.lerobot_source.SAMPLING_MODES
+BASE_DIR, SCORER_DIR = "base", "scorer"  # inside a saved reranked policy (reranker lerobot-wrap)
 
 
 class RerankedConfigError(RerankerError):
@@ -27,83 +43,135 @@ class RerankedConfigError(RerankerError):
     message, while any other exception's message reaches the user."""
 
 
+def config_error(error: RerankerError) -> BaseException:
+    """``error`` itself in Python code; under a LeRobot command, a ``SystemExit`` that prints it as one line
+    (``lerobot-eval: error: ...``, exit status 2) instead of draccus' traceback. ``raise config_error(E(...))``."""
+    command = Path(sys.argv[0]).name.replace("_", "-") if sys.argv and sys.argv[0] else ""
+    if command.startswith("lerobot-"):
+        print(f"{command.removesuffix('.py')}: error: {error}", file=sys.stderr)
+        return SystemExit(2)
+    return error
+
+
+_SAVED_POLICY_DIR: contextvars.ContextVar[Path | None] = contextvars.ContextVar("reranked_saved_dir", default=None)
+
+
+@contextlib.contextmanager
+def loading_saved_policy(folder: str | Path):
+    """While a saved ``reranked`` policy's config is parsed: its relative paths are relative to ``folder``."""
+    token = _SAVED_POLICY_DIR.set(Path(folder))
+    try:
+        yield
+    finally:
+        _SAVED_POLICY_DIR.reset(token)
+
+
+def _saved_policy_dir() -> Path | None:
+    """The folder of the saved policy being loaded: set by ``loading_saved_policy``, else the
+    ``--policy.path`` of the LeRobot command running (as LeRobot itself reads it from ``sys.argv``)."""
+    folder = _SAVED_POLICY_DIR.get()
+    if folder is not None:
+        return folder
+    from lerobot.configs.parser import get_path_arg
+
+    path = get_path_arg("policy")
+    if not path:
+        return None
+    from reranker.hub import resolve_pretrained
+
+    try:
+        return resolve_pretrained(path, required="config.json", what="saved policy")
+    except RerankerError:
+        return None  # LeRobot reports a bad --policy.path itself
+
+
+def resolve_folder(name: str, value: str, required: str, what: str) -> str:
+    """The absolute folder ``value`` names (see the module docstring), holding ``required``."""
+    from reranker.hub import resolve_pretrained
+
+    path = Path(value).expanduser()
+    saved = _saved_policy_dir()
+    inside_saved = saved is not None and not path.is_absolute()
+    if inside_saved and (saved / path / required).is_file():
+        return str((saved / path).resolve())
+    try:
+        return str(resolve_pretrained(value, required=required, what=what).resolve())
+    except RerankerError as e:
+        nested = path / "pretrained_model"
+        hint = (f"; did you mean {nested}?" if (nested / required).is_file()
+                else f"; nor is it inside the saved policy's folder {saved}" if inside_saved else "")
+        raise config_error(RerankedConfigError(f"reranked: --policy.{name}={value!r}: {e}{hint}")) from None
+
+
 @PreTrainedConfig.register_subclass("reranked")
 @dataclass
 class RerankedConfig(PreTrainedConfig):
-    """A saved LeRobot policy proposes ``num_candidates`` trajectories; the reranker executes the best.
-
-    The base policy's action must be a waypoint at its planning rate, one every ``planning_stride`` env
-    steps (``reranker.lerobot_data.record``): joint targets [rad] + gripper in [0, 1], or an end-effector
-    pose (xyz + 6D rotation + gripper, ``reranker.lerobot_data.actions``). The wrapper's own action is
-    always the env's: joint targets + gripper at the env's rate.
-    """
+    """A saved LeRobot policy proposes num_candidates trajectories; the reranker (feasibility filter, PMAP
+    scorer, consensus term) picks one and Ruckig times it. Wrap a base once with `reranker lerobot-wrap`."""
 
     # --- the base policy (candidate source)
-    base_policy_path: str | None = None  # a saved LeRobot policy folder (…/pretrained_model)
-    num_candidates: int = 16  # N samples per decision
-    sampling: str = "auto"  # "auto": ACT perturbed, others sampled; "stochastic"; "perturb"
+    base_policy_path: str | None = None  # required: a saved LeRobot policy folder (…/pretrained_model) or a cached Hub repo id
+    num_candidates: int = 16  # N, candidate trajectories sampled from the base policy per decision
+    sampling: str = "auto"  # auto (ACT is deterministic: perturbed; others: sampled), stochastic or perturb
     planning_stride: int = 10  # env control steps per base-policy frame (50 Hz env / 5 Hz planning)
-    chunk_steps: int | None = None  # waypoints per candidate; None: the base's n_action_steps
+    chunk_steps: int | None = None  # waypoints of a chunk per candidate; None: the base's n_action_steps
     # a base trained with the instruction's object in slot 0 of environment_state proposes for every object
     # (policies/lerobot_source.py); None: as recorded in the base's reranker_source.json (else False)
-    target_first: bool | None = None
-    perturb_pos_sigma_m: float = 0.01  # [m] Gaussian perturbation for deterministic bases
-    perturb_rot_sigma_rad: float = 0.05  # [rad]
-    seed: int = 0  # of the candidate generator (np.random.default_rng), created at construction
+    target_first: bool | None = None  # propose for every object (a target-first base); None: as the base was trained
+    perturb_pos_sigma_m: float = 0.01  # [m] position noise of the perturbation wrapper (deterministic bases)
+    perturb_rot_sigma_rad: float = 0.05  # [rad] rotation noise of the perturbation wrapper
+    seed: int = 0  # of the candidate generator (np.random.default_rng), created once per policy
 
     # --- the reranker
-    scorer_path: str | None = None  # a PMAP scorer checkpoint folder (model.safetensors)
-    robot: str = "panda"  # a robot config in configs/robots
-    feasibility: bool = True  # run the Pinocchio feasibility filter
-    abstain: bool = True  # abstain when the best calibrated p(aligned) < threshold
-    threshold: float = 0.5
-    consensus_weight: float = 1.0  # SelectConfig.consensus_weight: 0 ranks by PMAP alone
-    abstain_hold_steps: int = 10  # env steps the robot holds still after an abstention before resampling
+    scorer_path: str | None = None  # PMAP scorer checkpoint folder or cached Hub repo id; None: the shipped scorer
+    robot: str = "panda"  # robot config (configs/robots/<name>.yaml): kinematics, limits, collision model
+    feasibility: bool = True  # run the Pinocchio feasibility filter (false: rank every candidate, an ablation)
+    abstain: bool = False  # hold still when the best calibrated p(aligned) < threshold (off: always execute the best)
+    threshold: float = 0.5  # p(aligned) in [0, 1] below which an abstaining policy holds still (only with abstain=true)
+    consensus_weight: float = 1.0  # weight of the consensus term; 0: PMAP scores alone rank the candidates
+    abstain_hold_steps: int = 25  # env steps (50 Hz) held still after an abstention before deciding again
 
     # --- LeRobot bookkeeping (the base policy normalises its own inputs; this wrapper sees raw units)
-    normalization_mapping: dict[str, NormalizationMode] = field(
+    normalization_mapping: dict[str, NormalizationMode] = field(  # unused: the base normalises its own inputs
         default_factory=lambda: {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.IDENTITY,
                                  "ENV": NormalizationMode.IDENTITY, "ACTION": NormalizationMode.IDENTITY})
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.base_policy_path:
-            raise RerankedConfigError("reranked: --policy.base_policy_path is required: the folder of a saved LeRobot "
-                             "policy (e.g. outputs/train/<run>/checkpoints/last/pretrained_model)")
-        base = Path(self.base_policy_path).expanduser()
-        if not (base / "config.json").is_file():
-            raise RerankedConfigError(f"reranked: base_policy_path={self.base_policy_path!r} is not a saved LeRobot policy "
-                             "(no config.json there); pass the checkpoint's pretrained_model folder")
-        self.base_policy_path = str(base.resolve())  # the saved config must stay valid from any directory
-        if not self.scorer_path:
-            raise RerankedConfigError("reranked: --policy.scorer_path is required: a PMAP scorer checkpoint folder "
-                             "(reranker train --config configs/scorer/default.yaml writes one)")
-        scorer = Path(self.scorer_path).expanduser()
-        if not (scorer / "model.safetensors").is_file():
-            raise RerankedConfigError(f"reranked: scorer_path={self.scorer_path!r} has no model.safetensors")
-        self.scorer_path = str(scorer.resolve())
-        for name in ("num_candidates", "planning_stride"):
+        for name in ("num_candidates", "planning_stride", "abstain_hold_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise RerankedConfigError(f"reranked: {name} must be an integer >= 1; got {v!r}")
+                self._fail(f"{name} must be an integer >= 1; got {v!r}")
         if self.chunk_steps is not None and self.chunk_steps < 1:
-            raise RerankedConfigError(f"reranked: chunk_steps must be >= 1 or None; got {self.chunk_steps!r}")
-        if self.abstain_hold_steps < 1:
-            raise RerankedConfigError(f"reranked: abstain_hold_steps must be >= 1; got {self.abstain_hold_steps!r}")
+            self._fail(f"chunk_steps must be >= 1 or None; got {self.chunk_steps!r}")
         if self.sampling not in SAMPLING_MODES:
-            raise RerankedConfigError(f"reranked: sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
+            self._fail(f"sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
         if not 0.0 <= self.threshold <= 1.0:
-            raise RerankedConfigError(f"reranked: threshold must be in [0, 1]; got {self.threshold!r}")
+            self._fail(f"threshold must be in [0, 1]; got {self.threshold!r}")
         if not self.consensus_weight >= 0:
-            raise RerankedConfigError(f"reranked: consensus_weight must be >= 0; got {self.consensus_weight!r}")
+            self._fail(f"consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:
-            raise RerankedConfigError(f"reranked: perturbation sigmas must be >= 0; got {self.perturb_pos_sigma_m}, "
-                             f"{self.perturb_rot_sigma_rad}")
-        from reranker.robots import available_robots  # lazy: Pinocchio only when a config is built
+            self._fail(f"perturbation sigmas must be >= 0; got {self.perturb_pos_sigma_m}, {self.perturb_rot_sigma_rad}")
+        if not self.base_policy_path:
+            self._fail("--policy.base_policy_path is required: the folder of a saved LeRobot policy (e.g. "
+                       "outputs/train/<run>/checkpoints/last/pretrained_model; the one shipped for the tabletop env: "
+                       "reranker/lerobot_data/checkpoints/diffusion_pickup)")
+        self.base_policy_path = resolve_folder("base_policy_path", self.base_policy_path, "config.json",
+                                               "saved LeRobot policy")
+        if self.scorer_path is None:
+            from reranker.decision import DEFAULT_CHECKPOINT
+
+            self.scorer_path = str(DEFAULT_CHECKPOINT)
+        self.scorer_path = resolve_folder("scorer_path", self.scorer_path, "model.safetensors", "PMAP scorer checkpoint")
+        from reranker.robots import available_robots  # lazy: only when a config is built
 
         robots = available_robots()
         if self.robot not in robots:
-            raise RerankedConfigError(f"reranked: unknown robot {self.robot!r}; valid: {robots}")
+            self._fail(f"unknown robot {self.robot!r}; valid: {robots}")
+
+    @staticmethod
+    def _fail(message: str):
+        raise config_error(RerankedConfigError(f"reranked: {message}"))
 
     # --- PreTrainedConfig's abstract surface: this policy is evaluated, not trained
     @property

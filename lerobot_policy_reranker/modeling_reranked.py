@@ -15,15 +15,32 @@ Per env step (``select_action``, one row per env of LeRobot's vector env):
    from the observation after that.
 
 Every decision is recorded in ``self.decisions`` (``Decision``: abstained, reason, winner, seconds
-per stage), which the benchmark reads; ``lerobot-eval`` shows the warnings.
+per stage), which the benchmark reads, and logged: one INFO line per executed decision, one WARNING per
+abstention (``lerobot-eval`` prints both).
+
+**Saved folder** (``save_pretrained``, ``reranker lerobot-wrap``): self-contained and portable, each weight
+stored once::
+
+    README.md                       model card (YAML metadata: library lerobot, pipeline robotics, tags)
+    config.json                     type reranked; base_policy_path "base", scorer_path "scorer" (relative)
+    policy_preprocessor.json, policy_postprocessor.json
+    base/                           the base LeRobot policy as it was saved (config, weights, processors)
+    scorer/                         the PMAP scorer checkpoint (weights, config, calibration, card)
+
+There is no top-level ``model.safetensors``: the wrapper has no weights of its own, the base's are in
+``base/``. ``from_pretrained`` takes the folder (wherever it was moved) or a Hub repo id in the local Hub
+cache; ``push_to_hub`` (LeRobot's ``HubMixin``) uploads what ``save_pretrained`` writes.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
+import shutil
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,7 +48,12 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+from lerobot_policy_reranker.configuration_reranked import (
+    BASE_DIR,
+    SCORER_DIR,
+    RerankedConfig,
+    loading_saved_policy,
+)
 from policies.candidates import PerturbationConfig
 from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
 
@@ -54,6 +76,20 @@ class Decision:
     def winner_object(self) -> int | None:
         """Scene index of the object the winner was proposed for (target-first bases), else None."""
         return self.objects[self.winner] if self.objects and self.winner is not None else None
+
+
+COPY_IGNORE = shutil.ignore_patterns("train_state.safetensors", "*.tmp")  # optimiser state: not part of a model
+
+
+def _copy_folder(src: str | Path, dst: Path) -> None:
+    """``src`` copied to ``dst`` (replacing it), symlinks (a Hub cache snapshot's) copied as files; a no-op
+    when ``src`` is ``dst`` (saving a loaded folder in place)."""
+    src = Path(src)
+    if dst.exists() and dst.resolve() == src.resolve():
+        return
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst, ignore=COPY_IGNORE)
 
 
 class RerankedPolicy(PreTrainedPolicy):
@@ -80,6 +116,7 @@ class RerankedPolicy(PreTrainedPolicy):
             chunk_steps=config.chunk_steps,
             target_first=trained_target_first(config.base_policy_path, config.target_first))
         nq = self.source.robot.nq
+        self._fill_features()
         action = (config.output_features or {}).get("action")
         if action is not None and tuple(action.shape) != (nq + 1,):
             raise ValueError(f"reranked: the env action has shape {tuple(action.shape)}, but robot "
@@ -91,6 +128,69 @@ class RerankedPolicy(PreTrainedPolicy):
         self._rng = np.random.default_rng(config.seed)
         self.decisions: list[Decision] = []
         self.reset()
+        if config.pretrained_path is None:  # --policy.type=reranked: LeRobot warned it builds a policy "from scratch"
+            log.info("reranked: base policy %s (%s) and scorer %s loaded from their saved weights; LeRobot's warnings "
+                     "about random weights and infinite normalisation values concern policies built from scratch and "
+                     "do not apply here", config.base_policy_path, base_cfg.type, config.scorer_path)
+
+    def _fill_features(self) -> None:
+        """Features when no env or dataset set them (a policy built in Python): the base's inputs plus the image
+        the scorer reads; the action is always the env's, joint targets + gripper."""
+        from lerobot.configs.types import FeatureType, PolicyFeature
+
+        cfg = self.config
+        if not cfg.input_features:
+            cfg.input_features = {**self.base.config.input_features}
+            cfg.input_features.setdefault(OBS_IMAGE, PolicyFeature(FeatureType.VISUAL, (3, 224, 224)))
+        if not cfg.output_features:
+            cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (self.source.robot.nq + 1,))}
+
+    # ------------------------------------------------------------------ saving and loading (module docstring)
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: RerankedConfig | None = None,
+                        revision: str | None = None, cache_dir: str | Path | None = None, **policy_kwargs):
+        """A saved ``reranked`` policy: its folder (wherever it was moved) or a Hub repo id in the local Hub
+        cache (nothing is downloaded). ``config``: an already parsed config (``lerobot-eval`` passes one);
+        ``policy_kwargs`` go to the constructor, as LeRobot's ``from_pretrained`` passes them."""
+        from lerobot_policy_reranker.configuration_reranked import RerankedConfigError, config_error
+        from reranker.errors import RerankerError
+        from reranker.hub import resolve_pretrained
+
+        try:
+            folder = resolve_pretrained(pretrained_name_or_path, required="config.json", what="saved reranked policy",
+                                        revision=revision, cache_dir=cache_dir)
+        except RerankerError as e:
+            raise config_error(RerankedConfigError(str(e))) from None
+        if config is None:
+            with loading_saved_policy(folder):
+                config = PreTrainedConfig.from_pretrained(folder)
+            config.pretrained_path = folder
+        policy = cls(config, **policy_kwargs)
+        policy.to(config.device or "cpu")
+        policy.eval()
+        return policy
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
+
+        out = Path(save_directory)
+        _copy_folder(self.config.base_policy_path, out / BASE_DIR)
+        _copy_folder(self.config.scorer_path, out / SCORER_DIR)
+        saved = copy.copy(self.config)
+        saved.base_policy_path, saved.scorer_path, saved.pretrained_path = BASE_DIR, SCORER_DIR, None
+        saved._save_pretrained(out)
+        pre, post = make_reranked_pre_post_processors(self.config)
+        pre.save_pretrained(out)
+        post.save_pretrained(out)
+        stale = out / "model.safetensors"  # written by an earlier version (the base's weights, a second time)
+        stale.unlink(missing_ok=True)
+        (out / "README.md").write_text(self.model_card_text())
+
+    def model_card_text(self, ref: str = "<this folder or owner/name>") -> str:
+        """The model card ``save_pretrained`` writes: YAML metadata, what the policy does, how to evaluate it."""
+        from lerobot_policy_reranker.card import reranked_card
+
+        return reranked_card(self, ref)
 
     # ------------------------------------------------------------------ PreTrainedPolicy surface
     def get_optim_params(self):
@@ -188,11 +288,14 @@ class RerankedPolicy(PreTrainedPolicy):
                 hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
             n = self.config.abstain_hold_steps
             self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds, objects))
-            log.warning("reranked: env %d step %d abstained (%s, %d/%d feasible): holding still for %d steps",
+            log.warning("reranked: env %d step %d: abstained (%s, %d/%d feasible): holding still for %d steps",
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
         self.decisions.append(Decision(b, self._steps[b], False, None, res.index, n_feasible, plan.duration, seconds,
                                        objects))
+        log.info("reranked: env %d step %d: executing candidate %d of %d (%d feasible, p(aligned) %.2f): %.1f s of "
+                 "motion, decided in %.2f s", b, self._steps[b], res.index, len(cands), n_feasible,
+                 res.scores[res.index].p_aligned, plan.duration, seconds["total"])
         return list(torch.as_tensor(targets, dtype=torch.float32, device=batch[OBS_STATE].device))

@@ -1,9 +1,12 @@
 """End to end through LeRobot's own CLIs, offline: record expert demos -> ``lerobot-train`` a tiny
-DiffusionPolicy -> ``reranker lerobot-wrap`` -> ``lerobot-eval --policy.path=<reranked>`` on the tabletop
-env for two short episodes. Nothing is installed; the plugin is found by its distribution name."""
+DiffusionPolicy -> ``reranker lerobot-wrap`` -> the folder moved elsewhere -> ``lerobot-eval
+--policy.path=<moved folder>`` on the tabletop env for two short episodes. Nothing is installed; the plugin is
+found by its distribution name and brings the ``tabletop`` env config (no ``--env.discover_packages_path``);
+the subprocesses get no ``MUJOCO_GL``: the env picks its rendering backend itself."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +16,7 @@ import pytest
 from tests.test_lerobot_source import make_tiny_scorer
 
 BIN = Path(sys.executable).parent
-ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+ENV = {**{k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
 
 
 def _run(args, cwd, timeout=240):
@@ -41,12 +44,19 @@ def test_lerobot_train_then_lerobot_eval_of_the_reranked_policy(tmp_path):
     scorer = make_tiny_scorer(tmp_path / "scorer")
     wrapped = save_reranked(tmp_path / "reranked", base_policy_path=str(base), scorer_path=str(scorer),
                             num_candidates=2, abstain_hold_steps=10, device="cpu")
+    moved = tmp_path / "another_machine" / "reranked"
+    moved.parent.mkdir()
+    shutil.move(wrapped, moved)
+    shutil.rmtree(tmp_path / "train")  # the base's original folder is gone too: only the moved copy remains
+    shutil.rmtree(scorer.parent)
     out = tmp_path / "eval"
-    p = _run([str(BIN / "lerobot-eval"), f"--policy.path={wrapped}", "--policy.device=cpu",
-              "--env.type=tabletop", "--env.discover_packages_path=envs", "--env.episode_length=20",
+    p = _run([str(BIN / "lerobot-eval"), f"--policy.path={moved}", "--policy.device=cpu",
+              "--env.type=tabletop", "--env.episode_length=20",
               "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={out}", "--seed=0"], cwd=repo)
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
     assert len(list((out / "videos").rglob("*.mp4"))) == 2  # render() feeds LeRobot's videos
     assert "Overall Aggregated Metrics" in p.stdout
+    assert f"base policy {moved / 'base'}" not in p.stderr  # loaded as a saved policy: no "from scratch" note
+    assert "reranked: env 0 step 0:" in p.stderr  # every decision is logged (executed or abstained)

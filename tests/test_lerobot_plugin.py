@@ -1,5 +1,8 @@
 """The ``reranked`` LeRobot plugin: discovery, config-time errors, the env config, select_action."""
 
+import json
+import shutil
+
 import draccus
 import gymnasium as gym
 import numpy as np
@@ -48,10 +51,10 @@ def _parse(args):
 
 @pytest.mark.parametrize("change, message", [
     ({"base_policy_path": None}, "base_policy_path is required"),
-    ({"base_policy_path": "/nonexistent"}, "is not a saved LeRobot policy"),
+    ({"base_policy_path": "/nonexistent"}, r"--policy.base_policy_path='/nonexistent': no saved LeRobot policy at"),
     ({"num_candidates": 0}, "num_candidates must be an integer >= 1; got 0"),
     ({"robot": "kuka"}, r"unknown robot 'kuka'; valid: \['panda'"),
-    ({"scorer_path": "/nonexistent"}, "has no model.safetensors"),
+    ({"scorer_path": "/nonexistent"}, r"--policy.scorer_path='/nonexistent': no PMAP scorer checkpoint at"),
     ({"consensus_weight": -1.0}, "consensus_weight must be >= 0"),
 ])
 def test_bad_config_fails_at_config_time_with_the_reason(paths, change, message):
@@ -116,9 +119,9 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     ecfg = TabletopEnvConfig(episode_length=50)
     env = gym.make(ecfg.gym_id, disable_env_checker=True, **ecfg.gym_kwargs)
     obs, _ = env.reset(seed=1)
-    # threshold 1: every decision abstains (an untrained scorer never reaches p = 1)
+    # abstention on, threshold 1: every decision abstains (an untrained scorer never reaches p = 1)
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=3,
-                                           threshold=1.0, abstain_hold_steps=4, device="cpu"))
+                                           abstain=True, threshold=1.0, abstain_hold_steps=4, device="cpu"))
     q0 = obs["agent_pos"][:7].copy()
     for _ in range(5):
         a = policy.select_action(_batch(env, obs))
@@ -128,19 +131,21 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     assert len(policy.decisions) == 2 and all(d.abstained for d in policy.decisions)
     assert all(d.objects == () and d.winner_object is None for d in policy.decisions)  # a scene-order base
 
-    # a target-first base: every decision records the object each candidate was proposed for
+    # a target-first base: every decision records the object each candidate was proposed for; abstention is off
+    # by default, so even threshold 1 never holds the robot for a low p(aligned)
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=6,
-                                           target_first=True, abstain=False, device="cpu"))
+                                           target_first=True, threshold=1.0, device="cpu"))
     obs, _ = env.reset(seed=1)
     policy.select_action(_batch(env, obs))
     d = policy.decisions[-1]
     n_objects = len(env.unwrapped.objects)
     assert sorted(set(d.objects)) == list(range(n_objects)) and len(d.objects) == 6
     assert d.abstained or d.winner_object == d.objects[d.winner]
+    assert d.reason != "no_candidate_above_threshold"
 
     # no filter, no abstention: the single candidate is timed and its joint targets are queued
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(base), scorer_path=str(scorer), num_candidates=1,
-                                           feasibility=False, abstain=False, device="cpu"))
+                                           feasibility=False, device="cpu"))
     obs, _ = env.reset(seed=1)
     a = policy.select_action(_batch(env, obs))
     d = policy.decisions[-1]
@@ -152,8 +157,27 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     env.close()
 
 
-def test_save_and_reload_a_reranked_policy(paths, tmp_path):
-    from lerobot.configs.policies import PreTrainedConfig
+def test_a_lerobot_train_checkpoint_folder_gets_a_did_you_mean(paths, tmp_path):
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
+
+    base, scorer = paths
+    last = tmp_path / "checkpoints" / "last"
+    shutil.copytree(base, last / "pretrained_model")
+    with pytest.raises(RerankedConfigError, match=r"did you mean .*last/pretrained_model\?"):
+        RerankedConfig(base_policy_path=str(last), scorer_path=str(scorer))
+
+
+def test_the_shipped_scorer_is_the_default(paths):
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+    from reranker.decision import DEFAULT_CHECKPOINT
+
+    assert RerankedConfig(base_policy_path=str(paths[0])).scorer_path == str(DEFAULT_CHECKPOINT.resolve())
+
+
+def test_a_saved_reranked_policy_is_self_contained_and_loads_after_a_move(paths, tmp_path):
+    """lerobot-wrap's folder: base and scorer inside, relative paths, each weight once, a model card; moved
+    elsewhere (and laid out as a Hub cache snapshot) it loads and builds the processors lerobot-eval builds."""
+    from huggingface_hub import ModelCard
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
@@ -162,11 +186,34 @@ def test_save_and_reload_a_reranked_policy(paths, tmp_path):
     base, scorer = paths
     out = save_reranked(tmp_path / "reranked", base_policy_path=str(base), scorer_path=str(scorer), num_candidates=5,
                         device="cpu")
-    cfg = PreTrainedConfig.from_pretrained(out)
-    assert cfg.type == "reranked" and cfg.num_candidates == 5
-    policy = RerankedPolicy.from_pretrained(out, config=cfg)
-    assert policy.config.base_policy_path == str(base.resolve())
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(out), preprocessor_overrides={
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["type"] == "reranked" and cfg["num_candidates"] == 5
+    assert cfg["base_policy_path"] == "base" and cfg["scorer_path"] == "scorer"
+    assert str(tmp_path) not in (out / "config.json").read_text()  # no absolute path of this machine
+    weights = sorted(str(p.relative_to(out)) for p in out.rglob("*.safetensors") if "step_" not in p.name)
+    assert weights == ["base/model.safetensors", "scorer/model.safetensors"]  # each weight stored once
+    assert (out / "base" / "model.safetensors").read_bytes() == (base / "model.safetensors").read_bytes()
+    meta = ModelCard.load(out / "README.md").data
+    assert meta.library_name == "lerobot" and meta.pipeline_tag == "robotics" and "reranked" in meta.tags
+
+    moved = tmp_path / "elsewhere" / "policy"
+    moved.parent.mkdir()
+    shutil.move(out, moved)
+    policy = RerankedPolicy.from_pretrained(moved)
+    assert policy.config.base_policy_path == str((moved / "base").resolve())
+    assert policy.config.scorer_path == str((moved / "scorer").resolve()) and policy.config.num_candidates == 5
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(moved), preprocessor_overrides={
         "device_processor": {"device": "cpu"}, "rename_observations_processor": {"rename_map": {}}})  # as lerobot-eval
     assert [type(s).__name__ for s in pre.steps] == [
         "RenameObservationsProcessorStep", "AddBatchDimensionProcessorStep", "DeviceProcessorStep"]
+
+    # saved again (e.g. by push_to_hub, which uploads what save_pretrained writes), and from a Hub cache snapshot
+    policy.save_pretrained(tmp_path / "again")
+    assert json.loads((tmp_path / "again" / "config.json").read_text())["base_policy_path"] == "base"
+    commit = "0" * 40
+    snap = tmp_path / "hub" / "models--local--reranked" / "snapshots" / commit
+    shutil.copytree(tmp_path / "again", snap)
+    (snap.parent.parent / "refs").mkdir()
+    (snap.parent.parent / "refs" / "main").write_text(commit)
+    cached = RerankedPolicy.from_pretrained("local/reranked", cache_dir=tmp_path / "hub")
+    assert cached.config.base_policy_path == str((snap / "base").resolve())

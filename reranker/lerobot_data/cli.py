@@ -8,25 +8,13 @@ from pathlib import Path
 
 
 def save_reranked(out: str | Path, **fields) -> Path:
-    """Build a ``RerankedConfig`` from ``fields``, the policy and its processors, and save all three to ``out``."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-
+    """Build a ``RerankedConfig`` from ``fields`` and the policy, and save it to ``out``: a self-contained folder
+    (the base policy in ``base/``, the scorer in ``scorer/``, a model card; ``RerankedPolicy`` module docstring)."""
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig
     from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
-    from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
 
-    cfg = RerankedConfig(**fields)
-    policy = RerankedPolicy(cfg)
-    # The wrapper's features are the base's inputs plus the image the scorer reads; its action is the env's
-    # (joint targets + gripper), whatever the base policy's action representation (joint or end-effector).
-    cfg.input_features = {**policy.base.config.input_features}
-    cfg.input_features.setdefault("observation.image", PolicyFeature(FeatureType.VISUAL, (3, 224, 224)))
-    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (policy.source.robot.nq + 1,))}
     out = Path(out)
-    policy.save_pretrained(out)
-    pre, post = make_reranked_pre_post_processors(cfg)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
+    RerankedPolicy(RerankedConfig(**fields)).save_pretrained(out)
     return out
 
 
@@ -51,11 +39,11 @@ def _merge(args) -> int:
 
 def _wrap(args) -> int:
     out = save_reranked(args.out, base_policy_path=args.base, scorer_path=args.scorer, num_candidates=args.n,
-                        robot=args.robot, feasibility=not args.no_feasibility, abstain=not args.no_abstain,
-                        threshold=args.threshold, device="cpu")
-    print(f"saved the reranked policy to {out}; evaluate it with\n  HF_HUB_OFFLINE=1 lerobot-eval "
-          f"--policy.path={out} --env.type=tabletop --env.discover_packages_path=envs --eval.n_episodes=10 "
-          "--eval.batch_size=1")
+                        robot=args.robot, feasibility=not args.no_feasibility, abstain=args.abstain,
+                        threshold=args.threshold, consensus_weight=args.consensus_weight, device="cpu")
+    print(f"saved the reranked policy to {out}/ (base/ and scorer/ inside: move or push it as it is); evaluate it with"
+          f"\n  HF_HUB_OFFLINE=1 lerobot-eval --policy.path={out} --env.type=tabletop --env.episode_length=400 "
+          "--seed=0 --eval.n_episodes=20 --eval.batch_size=1")
     return 0
 
 
@@ -82,13 +70,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_merge)
 
-    p = subparsers.add_parser("lerobot-wrap", help="save a `reranked` LeRobot policy around a saved base policy")
-    p.add_argument("--base", required=True, help="the base policy's pretrained_model folder")
-    p.add_argument("--scorer", required=True, help="a PMAP scorer checkpoint folder")
-    p.add_argument("--out", required=True)
-    p.add_argument("--n", type=int, default=16, help="candidates per decision")
-    p.add_argument("--robot", default="panda")
-    p.add_argument("--threshold", type=float, default=0.5)
-    p.add_argument("--no-feasibility", action="store_true")
-    p.add_argument("--no-abstain", action="store_true")
+    p = subparsers.add_parser("lerobot-wrap", help="save a saved LeRobot policy + a scorer as one portable `reranked` "
+                              "policy folder for lerobot-eval --policy.path")
+    p.add_argument("--base", required=True, help="the base policy's folder (a lerobot-train checkpoint's pretrained_model)")
+    p.add_argument("--scorer", default=None, help="PMAP scorer checkpoint folder (default: the shipped scorer)")
+    p.add_argument("--out", required=True, help="output folder (the base and the scorer are copied into it)")
+    p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")
+    p.add_argument("--robot", default="panda", help="robot config name (configs/robots/<name>.yaml)")
+    p.add_argument("--abstain", action="store_true",
+                   help="hold still when the best calibrated p(aligned) is below --threshold (default: always execute "
+                        "the best feasible candidate)")
+    p.add_argument("--threshold", type=float, default=0.5, help="p(aligned) threshold in [0, 1] of --abstain")
+    p.add_argument("--consensus-weight", type=float, default=1.0,
+                   help="weight of the consensus term (0: PMAP scores alone rank the candidates)")
+    p.add_argument("--no-feasibility", action="store_true", help="skip the feasibility filter (an ablation)")
     p.set_defaults(func=_wrap)
