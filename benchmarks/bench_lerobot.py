@@ -1,27 +1,29 @@
-"""A trained LeRobot policy alone vs reranked (N candidates) on ``TabletopPanda``; writes benchmarks/results/lerobot.md.
+"""A trained LeRobot policy alone vs reranked (N candidates) on ``TabletopPanda``: the README's ``lerobot-eval`` command.
 
-Both conditions are the ``reranked`` LeRobot policy run through LeRobot's own ``rollout`` (the loop of
-``lerobot-eval``: preprocess_observation, task, processors, ``select_action``, ``env.step``) on the same
-seeds:
+Every condition is a ``lerobot-eval`` command line (``lerobot_eval_args``; the reranked one is the README's,
+character for character, ``tests/test_lerobot_readme.py``), parsed into lerobot-eval's own
+``EvalPipelineConfig`` and run by the functions lerobot-eval's ``eval_main`` runs: ``set_seed``,
+``make_policy``, ``make_pre_post_processors``, ``make_env_pre_post_processors`` and ``eval_policy`` with
+``start_seed = --seed`` (episode i: seed + i). So the defaults (abstention off, 25 hold steps, 400 steps, N =
+16) are the plugin's and the env config's, and ``lerobot-eval`` with the same flags gives the same numbers.
+The one addition: the vector env (built as ``lerobot.envs.factory.make_env`` builds it) records which objects
+were picked up at each episode's end, for the "picked any object" column.
 
-- **base**: N = 1, no feasibility filter, no abstention: the base policy's one sample, executed by the
-  same executor (IK + Ruckig) the reranker uses, i.e. the policy alone;
-- **reranked**: N candidates, feasibility filter on; abstention as set by ``--abstain`` (off by default:
-  an untrained scorer's probabilities hover around 0.5, so a threshold would abstain at random).
+- **base**: ``--policy.num_candidates=1 --policy.feasibility=false``: the base policy's one sample, executed by
+  the same executor (IK + Ruckig), i.e. the policy alone;
+- **reranked**: the README's command (N candidates, feasibility filter, PMAP + consensus, abstention off);
+- **reranked, PMAP alone** (``--pmap-only``): the same with ``--policy.consensus_weight=0``.
 
-Usage::
+Usage (the README's figures; writes outputs/benchmarks/lerobot.md unless ``--report`` says otherwise)::
 
-    OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py \\
-        --base outputs/lerobot/diffusion_pickup/checkpoints/last/pretrained_model [--scorer CKPT] \\
-        [--episodes 20 --seed 0 --n 16 --episode-length 400] [--chunk-steps K]
-
-Without ``--scorer`` an untrained tiny scorer (configs/scorer/tiny.yaml, seed 0) is built and the
-results are labelled as such.
+    OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --episodes 20 --seed 0 --pmap-only \\
+        [--base DIR --scorer DIR --n 16 --episode-length 400] [--report benchmarks/results/lerobot.md]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import sys
@@ -31,8 +33,31 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
-REPO = Path(__file__).resolve().parent.parent
-OUT = REPO / "benchmarks" / "results" / "lerobot.md"
+
+SHIPPED_BASE = "reranker/lerobot_data/checkpoints/diffusion_pickup"  # as the README writes them (repository paths)
+SHIPPED_SCORER = "reranker/checkpoints/default"
+
+
+def _defaults():
+    """The plugin's and the env config's defaults: the benchmark's flags default to them."""
+    from envs.lerobot_env import TabletopEnvConfig
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+
+    policy = {f.name: f.default for f in dataclasses.fields(RerankedConfig)}
+    env = {f.name: f.default for f in dataclasses.fields(TabletopEnvConfig)}
+    return policy, env
+
+
+def lerobot_eval_args(*, base: str = SHIPPED_BASE, scorer: str = SHIPPED_SCORER, n: int | None = None,
+                      episodes: int = 20, seed: int = 0, task: str | None = None, episode_length: int | None = None,
+                      extra: tuple[str, ...] = ()) -> list[str]:
+    """The ``lerobot-eval`` flags of one condition; with the defaults, the README's command."""
+    policy, env = _defaults()
+    return ["--policy.type=reranked", f"--policy.base_policy_path={base}", f"--policy.scorer_path={scorer}",
+            f"--policy.num_candidates={policy['num_candidates'] if n is None else n}", "--env.type=tabletop",
+            f"--env.task={task or env['task']}",
+            f"--env.episode_length={env['episode_length'] if episode_length is None else episode_length}",
+            f"--seed={seed}", f"--eval.n_episodes={episodes}", "--eval.batch_size=1", *extra]
 
 
 def picked_objects(env) -> list[str]:
@@ -46,18 +71,15 @@ def picked_objects(env) -> list[str]:
 
 
 def make_vector_env(env_cfg):
-    """One ``TabletopEnv`` in a ``SyncVectorEnv`` as ``lerobot.envs.factory.make_env`` builds it.
-
-    ``autoreset_mode=SAME_STEP`` matters: LeRobot's ``rollout`` reads success only from
-    ``info["final_info"]["is_success"]``, which Gymnasium >= 1.0 vector envs write in SAME_STEP mode
-    only; with the default (NEXT_STEP) every success, even the episode-ending one, reads as a failure.
-    The env is wrapped so that ``envs[0].picked`` holds ``picked_objects`` at the last episode's end
-    (the vector env resets it in the same step, so it is read before).
-    """
+    """One env in a ``SyncVectorEnv`` as ``lerobot.envs.factory.make_env`` builds it (``autoreset_mode=SAME_STEP``,
+    without which LeRobot's ``rollout`` reads every success as a failure), wrapped so that ``envs[0].episodes``
+    lists (picked objects, the instruction's object) at each episode's end, read before the vector env resets it."""
     import gymnasium as gym
 
     class RecordPicked(gym.Wrapper):
-        picked: list[str] = []
+        def __init__(self, env):
+            super().__init__(env)
+            self.episodes: list[tuple[list[str], int]] = []
 
         @property
         def task(self):  # LeRobot's rollout reads the instruction from envs[0] (Gymnasium wrappers forward nothing)
@@ -67,103 +89,114 @@ def make_vector_env(env_cfg):
         def task_description(self):
             return self.env.unwrapped.task_description
 
-        target: int | None = None
+        @property
+        def picked(self) -> list[str]:
+            return self.episodes[-1][0] if self.episodes else []
 
         def step(self, action):
             out = super().step(action)
             if out[2] or out[3]:
-                self.picked = picked_objects(self.env)
-                self.target = self.env.unwrapped.current_task.target
+                self.episodes.append((picked_objects(self.env), self.env.unwrapped.current_task.target))
             return out
 
     return gym.vector.SyncVectorEnv(
-        [lambda: RecordPicked(gym.make(env_cfg.gym_id, disable_env_checker=True, **env_cfg.gym_kwargs))],
+        [lambda: RecordPicked(gym.make(env_cfg.gym_id, disable_env_checker=env_cfg.disable_env_checker,
+                                       **env_cfg.gym_kwargs))],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
-def run_condition(base: str, scorer: str, *, n: int, feasibility: bool, abstain: bool, episodes: int, seed: int,
-                  episode_length: int, task: str, hold_steps: int, chunk_steps: int | None = None,
-                  consensus_weight: float = 1.0) -> dict:
+def run_condition(eval_args: list[str]) -> dict:
+    """One ``lerobot-eval`` run (module docstring) of ``eval_args``; per-episode and per-decision figures."""
+    import draccus
     import torch
+    from lerobot.configs.eval import EvalPipelineConfig
     from lerobot.envs.factory import make_env_pre_post_processors
-    from lerobot.scripts.lerobot_eval import rollout
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy
+    from lerobot.utils.random_utils import set_seed
 
-    from envs.lerobot_env import TabletopEnvConfig
-    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
-    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
-    from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
+    import lerobot_policy_reranker  # noqa: F401  (registers the policy type and the env config, as LeRobot's CLIs do)
 
-    env_cfg = TabletopEnvConfig(task=task, episode_length=episode_length)
-    cfg = RerankedConfig(base_policy_path=base, scorer_path=scorer, num_candidates=n, feasibility=feasibility,
-                         abstain=abstain, device="cpu", seed=seed, abstain_hold_steps=hold_steps,
-                         chunk_steps=chunk_steps, consensus_weight=consensus_weight)
-    policy = RerankedPolicy(cfg)
-    pre, post = make_reranked_pre_post_processors(cfg)
-    env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
-    env = make_vector_env(env_cfg)
-    successes, steps, picked, on_target, t0 = [], [], [], [], time.perf_counter()
-    for ep in range(episodes):
-        torch.manual_seed(seed + ep)
-        first = len(policy.decisions)
-        data = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed + ep])
-        successes.append(bool(data["success"][0].any()))
-        steps.append(int(data["done"].shape[1]))
-        picked.append(bool(env.envs[0].picked))
-        # target-first bases: was each executed winner proposed for the instruction's object?
-        on_target += [x.winner_object == env.envs[0].target for x in policy.decisions[first:]
-                      if x.winner_object is not None]
-        print(f"  N={n} episode {ep} (seed {seed + ep}): success={successes[-1]} steps={steps[-1]} "
-              f"picked={env.envs[0].picked}", flush=True)
+    cfg = draccus.parse(EvalPipelineConfig, args=eval_args)
+    set_seed(cfg.seed)
+    env = make_vector_env(cfg.env)
+    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        policy_cfg=cfg.policy, pretrained_path=cfg.policy.pretrained_path,
+        preprocessor_overrides={"device_processor": {"device": str(policy.config.device)},
+                                "rename_observations_processor": {"rename_map": cfg.rename_map}})
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        info = eval_policy(env, policy, env_pre, env_post, pre, post, n_episodes=cfg.eval.n_episodes,
+                           start_seed=cfg.seed)
+    wall = time.perf_counter() - t0
+    episodes = env.envs[0].episodes
     env.close()
+    per_episode = info["per_episode"]
+    successes = [bool(e["success"]) for e in per_episode]
     d = policy.decisions
+    starts = [i for i, x in enumerate(d) if x.step == 0] + [len(d)]  # each episode's first decision is at step 0
+    on_target = []  # target-first bases: was each executed winner proposed for the instruction's object?
+    for (_, target), a, b in zip(episodes, starts[:-1], starts[1:], strict=False):
+        on_target += [x.winner_object == target for x in d[a:b] if x.winner_object is not None]
+    for e, (picked, _) in zip(per_episode, episodes, strict=False):
+        print(f"  episode {e['episode_ix']} (seed {e['seed']}): success={e['success']} picked={picked}", flush=True)
     sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
                                                                           "timing", "total")}
-    return {"n": n, "consensus_weight": consensus_weight, "successes": successes, "steps": steps, "picked": picked,
-            "on_target": on_target, "decisions": len(d),
-            "abstentions": sum(x.abstained for x in d), "reasons": sorted({x.reason for x in d if x.reason}),
-            "seconds": sec, "wall": time.perf_counter() - t0}
+    c = cfg.policy
+    return {"n": c.num_candidates, "consensus_weight": c.consensus_weight, "abstain": c.abstain, "args": eval_args,
+            "successes": successes, "picked": [bool(p) for p, _ in episodes], "on_target": on_target,
+            "decisions": len(d), "abstentions": sum(x.abstained for x in d),
+            "trace": [(x.step, x.winner) for x in d],  # (env step, executed candidate or None) per decision
+            "reasons": sorted({x.reason for x in d if x.reason}), "seconds": sec, "wall": wall,
+            "seeds": [e["seed"] for e in per_episode]}
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--base", required=True, help="the base policy's pretrained_model folder")
-    ap.add_argument("--scorer", default=None, help="a PMAP scorer checkpoint (default: an untrained tiny one)")
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--n", type=int, default=16)
-    ap.add_argument("--episode-length", type=int, default=400)
-    ap.add_argument("--task", default="TabletopPanda-PickUp-v0")
-    ap.add_argument("--hold-steps", type=int, default=25, help="env steps held after an abstention")
+    from reranker.reports import default_report
+
+    policy, env = _defaults()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--base", default=SHIPPED_BASE, help="the base policy's folder (a checkpoint's pretrained_model)")
+    ap.add_argument("--scorer", default=SHIPPED_SCORER, help="PMAP scorer checkpoint folder")
+    ap.add_argument("--episodes", type=int, default=20, help="episodes per condition (seeds seed .. seed + episodes - 1)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="first env seed (the shipped base's demonstrations used seeds >= 1000)")
+    ap.add_argument("--n", type=int, default=policy["num_candidates"], help="candidates per decision (reranked)")
+    ap.add_argument("--episode-length", type=int, default=env["episode_length"], help="env steps (50 Hz) per episode")
+    ap.add_argument("--task", default=env["task"], help="gym id of the task family")
+    ap.add_argument("--hold-steps", type=int, default=policy["abstain_hold_steps"],
+                    help="env steps held still after an abstention")
     ap.add_argument("--chunk-steps", type=int, default=None,
                     help="waypoints executed per decision (default: the base policy's n_action_steps)")
-    ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (threshold 0.5)")
+    ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (below --policy.threshold)")
     ap.add_argument("--pmap-only", action="store_true",
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
-    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--report", type=Path, default=default_report("lerobot"),
+                    help="Markdown report (benchmarks/results/lerobot.md updates the tracked figures)")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(1)
-    scorer, label = args.scorer, "given checkpoint"
-    if scorer is None:
-        sys.path.insert(0, str(REPO))
-        from tests.test_lerobot_source import make_tiny_scorer
-
-        d = REPO / "outputs" / "lerobot" / "tiny_scorer"
-        scorer = str(d / "ckpt") if (d / "ckpt" / "model.safetensors").is_file() else str(make_tiny_scorer(d))
-        label = "UNTRAINED tiny scorer (configs/scorer/tiny.yaml, seed 0): its ranking is uninformative"
-    common = dict(episodes=args.episodes, seed=args.seed, episode_length=args.episode_length, task=args.task,
-                  hold_steps=args.hold_steps, chunk_steps=args.chunk_steps)
-    print("base (N = 1, no filter, no abstention)")
-    base = run_condition(args.base, scorer, n=1, feasibility=False, abstain=False, **common)
-    print(f"reranked (N = {args.n})")
-    rr = run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain, **common)
-    runs = [base, rr]
+    extra = tuple(f for f, on in ((f"--policy.abstain_hold_steps={args.hold_steps}",
+                                   args.hold_steps != policy["abstain_hold_steps"]),
+                                  (f"--policy.chunk_steps={args.chunk_steps}", args.chunk_steps is not None),
+                                  ("--policy.abstain=true", args.abstain)) if on)
+    common = dict(base=args.base, scorer=args.scorer, episodes=args.episodes, seed=args.seed, task=args.task,
+                  episode_length=args.episode_length)
+    conditions = [("base policy alone (N = 1)",
+                   lerobot_eval_args(n=1, extra=(*extra, "--policy.feasibility=false"), **common)),
+                  (None, lerobot_eval_args(n=args.n, extra=extra, **common))]
     if args.pmap_only:
-        print(f"reranked (N = {args.n}, PMAP alone)")
-        runs.append(run_condition(args.base, scorer, n=args.n, feasibility=True, abstain=args.abstain,
-                                  consensus_weight=0.0, **common))
-    write(args, scorer, label, runs)
+        conditions.append((None, lerobot_eval_args(n=args.n, extra=(*extra, "--policy.consensus_weight=0"), **common)))
+    runs = []
+    for label, eval_args in conditions:
+        print(f"lerobot-eval {' '.join(eval_args)}", flush=True)
+        runs.append({**run_condition(eval_args), "label": label})
+    write(args, runs)
     return 0
 
 
@@ -177,8 +210,9 @@ def _cpu_name() -> str:
     return platform.machine()
 
 
-def write(args, scorer, label, runs) -> None:
+def write(args, runs) -> None:
     from reranker.ablations import wilson_interval
+    from reranker.reports import write_report
 
     def rate(s):
         lo, hi = wilson_interval(sum(s), len(s))
@@ -186,50 +220,41 @@ def write(args, scorer, label, runs) -> None:
 
     base, rr = runs[0], runs[1]
     extra = rr["seconds"]["total"] - base["seconds"]["total"]
-    cmd = (f"OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --base {args.base}"
-           + (f" --scorer {args.scorer}" if args.scorer else "")
-           + f" --episodes {args.episodes} --seed {args.seed} --n {args.n} --episode-length {args.episode_length}"
-           + f" --hold-steps {args.hold_steps}"
-           + (f" --chunk-steps {args.chunk_steps}" if args.chunk_steps else "")
-           + (" --abstain" if args.abstain else "") + (" --pmap-only" if args.pmap_only else ""))
+    cmd = " ".join(["OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python", *sys.argv])
     lines = [
-        "# LeRobot policy alone vs reranked",
-        "",
-        f"Command: `{cmd}`",
-        "",
+        "# LeRobot policy alone vs reranked", "",
+        f"Command: `{cmd}`", "",
         f"Machine: {_cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch on 1 thread, "
-        f"no GPU; load average {os.getloadavg()[0]:.1f} at the end.",
-        "",
+        f"no GPU; load average {os.getloadavg()[0]:.1f} at the end.", "",
         f"Task: `{args.task}`, seeds {args.seed}..{args.seed + args.episodes - 1} (the demonstrations used seeds "
         f">= 1000), at most {args.episode_length} env steps (50 Hz), an episode ends at its first success.",
-        f"Base policy: `{args.base}`.",
-        f"Scorer: {label} (`{Path(scorer).name}`).",
+        f"Base policy: `{args.base}`. Scorer: `{args.scorer}`.",
         f"An abstention (or a winner whose IK / timing fails) holds the robot still for {args.hold_steps} steps, "
-        "then the policy decides again.",
-        "",
+        "then the policy decides again.", "",
+        "Each condition is this `lerobot-eval` command, run through lerobot-eval's own functions "
+        "(`benchmarks/bench_lerobot.py`); the reranked one is the README's:", "",
+        *[f"- `lerobot-eval {' '.join(r['args'])}`" for r in runs], "",
         "Success: the instruction's object picked up (Wilson 95% interval). Picked any: some object of the scene "
         "picked up at the episode's end (the base policy does not read the instruction; with 3-6 objects, "
         "the instruction names one of them). Winner for the instruction's object: of the executed decisions, "
-        "the share whose winner the (target-first) base proposed for the object the instruction names.",
-        "",
+        "the share whose winner the (target-first) base proposed for the object the instruction names.", "",
         "| condition | success | picked any object | winner for the instruction's object | decisions | abstentions "
         "| time per decision [s] (sample / feasibility / scoring / timing) |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        if r["n"] == 1:
-            name = "base policy alone (N = 1)"
-        else:
-            terms = "PMAP + consensus" if r["consensus_weight"] > 0 else "PMAP alone"
-            name = (f"reranked (N = {r['n']}, feasibility on, {terms}, abstention {'on' if args.abstain else 'off'})")
+        terms = "PMAP + consensus" if r["consensus_weight"] > 0 else "PMAP alone"
+        name = r["label"] or (f"reranked (N = {r['n']}, feasibility on, {terms}, "
+                              f"abstention {'on' if r['abstain'] else 'off'})")
         s = r["seconds"]
         tgt = rate(r["on_target"]) if r["on_target"] else "-"
-        lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | {r['abstentions']} {r['reasons'] or ''} | "
-                     f"{s['total']:.2f} ({s['sample']:.2f} / {s['feasibility']:.2f} / {s['scoring']:.3f} / "
-                     f"{s['timing']:.3f}) |")
+        lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | "
+                     f"{r['abstentions']} {r['reasons'] or ''} | {s['total']:.2f} ({s['sample']:.2f} / "
+                     f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) |")
     lines += ["", f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
-    Path(args.out).write_text("\n".join(lines))
-    print("\n".join(lines))
+    text = "\n".join(lines)
+    print(text)
+    print(f"wrote {write_report(args.report, text)}")
 
 
 if __name__ == "__main__":

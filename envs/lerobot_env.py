@@ -1,8 +1,9 @@
 """``TabletopPanda`` for LeRobot: the ``EnvConfig`` type ``tabletop`` (``--env.type=tabletop``).
 
-LeRobot 0.4.4 has no env plugin prefix; ``--env.discover_packages_path=envs`` makes its CLI import
-this package and all its submodules before parsing, which registers this config. Importing this
-module registers, besides, one gym id per task family in the ``lerobot_tabletop`` namespace
+LeRobot 0.4.4 has no env plugin prefix; the policy plugin ``lerobot_policy_reranker``, which LeRobot's
+CLIs import by its distribution name before they parse their flags, imports this module, which
+registers this config (``--env.discover_packages_path=envs`` still works, and is no longer needed).
+Importing this module registers, besides, one gym id per task family in the ``lerobot_tabletop`` namespace
 (``lerobot_tabletop/TabletopPanda-PickUp-v0``), and does nothing else: no MuJoCo, no env is built.
 
 Why a second gym id: LeRobot reads the instruction with ``hasattr(env.envs[0], "task_description")``
@@ -11,7 +12,7 @@ forward attributes, so the env it gets from ``gym.make`` must be the bare ``Tabl
 are registered without ``TimeLimit`` / ``OrderEnforcing`` (the env truncates at its own
 ``max_episode_steps``), and ``make_env`` sets ``_max_episode_steps`` on it.
 
-    lerobot-eval --env.type=tabletop --env.discover_packages_path=envs --env.task=TabletopPanda-PickUp-v0 ...
+    lerobot-eval --env.type=tabletop --env.task=TabletopPanda-PickUp-v0 --env.episode_length=400 ...
 
 Observation keys are the ones LeRobot's ``preprocess_observation`` converts: ``pixels`` ->
 ``observation.image``, ``agent_pos`` -> ``observation.state``, ``environment_state`` ->
@@ -35,9 +36,8 @@ ACTION_DIM = 8  # 7 joint targets + gripper
 STATE_DIM = 8  # 7 joints + gripper opening
 ENV_STATE_DIM = 48  # = envs.tabletop.env.MAX_OBJECTS * SLOT (literal: importing the env would import MuJoCo)
 MAX_STEPS = 600  # = envs.tabletop.env.MAX_EPISODE_STEPS: the env truncates there itself
+EPISODE_LENGTH = 400  # the LeRobot evaluations' horizon (8 s; benchmarks/bench_lerobot.py, the README)
 MAX_OBJECTS = 6
-
-
 
 
 def make_env(*, task_family: str | None, episode_length: int = MAX_STEPS, **kwargs):
@@ -63,17 +63,20 @@ class TabletopConfigError(RerankerError):
 @EnvConfig.register_subclass("tabletop")
 @dataclass
 class TabletopEnvConfig(EnvConfig):
-    task: str | None = "TabletopPanda-PickUp-v0"  # a gym id registered by ``envs``
-    fps: int = 50  # the env's control rate
-    episode_length: int = MAX_STEPS  # env steps before truncation
+    """The MuJoCo tabletop: a Franka Panda, 3-6 objects, a language instruction (envs/tabletop). Observation:
+    head-camera image, joints + gripper, object poses; action: 7 joint targets [rad] + gripper [0, 1] at 50 Hz."""
+
+    task: str | None = "TabletopPanda-PickUp-v0"  # gym id: TabletopPanda-v0 (any family) or one family's id
+    fps: int = 50  # [Hz] the env's control rate (fixed: 0.02 s control steps)
+    episode_length: int = EPISODE_LENGTH  # env steps (50 Hz) before truncation, at most 600
     terminate_on_success: bool = True  # end the episode at the first success (LeRobot reads the final step)
-    min_objects: int = 3
-    max_objects: int = 6
-    image_height: int = 224
-    image_width: int = 224
-    render_mode: str = "rgb_array"
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: {
+    min_objects: int = 3  # fewest objects in a scene
+    max_objects: int = 6  # most objects in a scene (at most 6)
+    image_height: int = 224  # [px] of the head-camera image (observation.image)
+    image_width: int = 224  # [px]
+    render_mode: str = "rgb_array"  # what render() returns (LeRobot's videos): rgb_array
+    features: dict[str, PolicyFeature] = field(default_factory=dict)  # set from the fields above
+    features_map: dict[str, str] = field(default_factory=lambda: {  # env keys -> LeRobot keys
         "action": "action",
         "agent_pos": "observation.state",
         "environment_state": "observation.environment_state",
@@ -81,16 +84,20 @@ class TabletopEnvConfig(EnvConfig):
     })
 
     def __post_init__(self):
+        from lerobot_policy_reranker.configuration_reranked import config_error
+
         ids = sorted(FAMILY_IDS.values())
         if self.task not in ids:
-            raise TabletopConfigError(f"tabletop: unknown task {self.task!r}; valid gym ids: {ids}")
+            raise config_error(TabletopConfigError(f"tabletop: unknown task {self.task!r}; valid gym ids: {ids}"))
         if not 1 <= self.episode_length <= MAX_STEPS:
-            raise TabletopConfigError(f"tabletop: episode_length must be in [1, {MAX_STEPS}]; got {self.episode_length}")
+            raise config_error(TabletopConfigError(
+                f"tabletop: episode_length must be in [1, {MAX_STEPS}]; got {self.episode_length}"))
         if not 2 <= self.min_objects <= self.max_objects <= MAX_OBJECTS:
-            raise TabletopConfigError(f"tabletop: need 2 <= min_objects <= max_objects <= {MAX_OBJECTS}; "
-                             f"got {self.min_objects}, {self.max_objects}")
+            raise config_error(TabletopConfigError(f"tabletop: need 2 <= min_objects <= max_objects <= {MAX_OBJECTS}; "
+                                                   f"got {self.min_objects}, {self.max_objects}"))
         if self.fps != 50:
-            raise TabletopConfigError(f"tabletop: the env runs at 50 Hz (control_dt 0.02 s); got fps={self.fps}")
+            raise config_error(TabletopConfigError(
+                f"tabletop: the env runs at 50 Hz (control_dt 0.02 s); got fps={self.fps}"))
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),

@@ -85,5 +85,30 @@ def test_picked_objects_names_what_the_gripper_lifted():
     try:
         _rollout(vec, succeed_at=99)  # times out at step 3 with nothing lifted
         assert vec.envs[0].picked == [] and vec.envs[0].task == vec.envs[0].unwrapped.task
+        assert len(vec.envs[0].episodes) == 1 and vec.envs[0].episodes[0][0] == []  # read before the autoreset
     finally:
         vec.close()
+
+
+def test_the_bench_env_is_lerobots_make_env_plus_a_recorder():
+    """The benchmark's vector env is the one ``lerobot.envs.factory.make_env`` builds (what lerobot-eval runs),
+    with only the recording wrapper added: same autoreset mode, same env, same observations and outcomes."""
+    from lerobot.envs.factory import make_env
+
+    from envs.lerobot_env import TabletopEnvConfig
+
+    cfg = TabletopEnvConfig(episode_length=5, image_height=32, image_width=32)
+    ours, theirs = bench_lerobot.make_vector_env(cfg), make_env(cfg, n_envs=1)[cfg.type][0]
+    try:
+        assert ours.autoreset_mode == theirs.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP
+        assert ours.envs[0].unwrapped.spec.id == theirs.envs[0].unwrapped.spec.id == cfg.gym_id
+        a, b = ours.reset(seed=[4])[0], theirs.reset(seed=[4])[0]
+        assert all(np.array_equal(a[k], b[k]) for k in a) and a.keys() == b.keys()
+        hold = np.append(a["agent_pos"][0, :7], 0.0)[None]
+        for _ in range(5):
+            x, y = ours.step(hold), theirs.step(hold)
+            assert all(np.array_equal(x[0][k], y[0][k]) for k in x[0]) and np.array_equal(x[2:4], y[2:4])
+        assert len(ours.envs[0].episodes) == 1  # the truncated episode was recorded
+    finally:
+        ours.close()
+        theirs.close()
