@@ -25,16 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "agreement.md"
-
 
 def main() -> None:
     from reranker.executor import ExecutorConfig
     from reranker.feasibility import FeasibilityChecker
+    from reranker.reports import default_report, write_report
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", default="data/pmap_sim_hs/.work/scenes")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--scenes", default="data/pmap_sim_hs/.work/scenes",
+                    help="folder of a dataset run's executed scenes (generate-dataset's .work/scenes)")
+    ap.add_argument("--report", type=Path, default=default_report("agreement"),
+                    help="Markdown report file (benchmarks/results/agreement.md updates the tracked figures)")
     args = ap.parse_args()
     limit = ExecutorConfig().max_tracking_error_m
     checker = FeasibilityChecker("panda")
@@ -71,8 +73,9 @@ def main() -> None:
              + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[3]) for r in miss).most_common()) or "none") + ".",
              "", "Stopped, by family (label at generation time): "
              + ", ".join(f"{k}: {v}" for k, v in Counter((r[0], int(r[6])) for r in stopped).most_common()) + "."]
-    args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    report = write_report(args.report, "\n".join(lines) + "\n")
+    print(f"wrote {report}")
 
 
 if __name__ == "__main__":

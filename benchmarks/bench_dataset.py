@@ -19,6 +19,7 @@ from reranker.dataset.config import DatasetConfig
 from reranker.dataset.generate import generate
 from reranker.dataset.lerobot_io import read_episode_meta
 from reranker.dataset.stats import figures, markdown
+from reranker.reports import default_report, write_report
 
 
 def timed(cfg: DatasetConfig, out: Path) -> tuple[float, dict]:
@@ -29,10 +30,12 @@ def timed(cfg: DatasetConfig, out: Path) -> tuple[float, dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--config", default="configs/dataset/medium.yaml")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--config", default="configs/dataset/medium.yaml", help="dataset config (a file or a shipped name)")
     ap.add_argument("--ray-size", type=int, default=40, help="train samples of the Ray run (0 skips it)")
-    ap.add_argument("--out", default="benchmarks/results/dataset.md")
+    ap.add_argument("--report", default=str(default_report("dataset")),
+                    help="Markdown report file (benchmarks/results/dataset.md updates the tracked figures)")
     ap.add_argument("--work", default=None, help="work directory (kept on failure: a rerun resumes the cached scenes)")
     args = ap.parse_args(argv)
     cfg = DatasetConfig.from_yaml(args.config)
@@ -64,8 +67,9 @@ def main(argv=None) -> int:
     rate = rows[0][2] / rows[0][4]
     lines += ["", f"Default size ({full} samples) at the local rate: {full / rate / 60:.0f} min "
               f"(goal: 20 min).", "", markdown(fig, title=f"Figures of the {args.config} run")]
-    Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    report = write_report(args.report, "\n".join(lines) + "\n")
+    print(f"wrote {report}")
     return 0
 
 

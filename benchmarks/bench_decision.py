@@ -1,6 +1,6 @@
 """Time per decision, by stage (issue 6): ``reranker.Reranker.select`` on N candidates of T waypoints.
 
-    .venv/bin/python benchmarks/bench_decision.py [--checkpoint DIR] [--repeats 10]
+    .venv/bin/python benchmarks/bench_decision.py [--scorer DIR] [--repeats 10] [--report benchmarks/results/decision.md]
 
 Inputs are real: a seeded ``TabletopPanda-v0`` scene, its egocentric image and instruction, and N
 candidates from the VLA-like sampler (its default failure rates), each resampled to exactly T waypoints
@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "decision.md"
 TARGET_S = 0.100  # N = 64, T = 64
 
 
@@ -55,17 +54,20 @@ def scene(seed: int, N: int, T: int):
 
 def main() -> None:
     from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
+    from reranker.reports import default_report, write_report
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
-    ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--T", type=int, default=64)
-    ap.add_argument("--ns", default="1,4,16,64")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--scorer", default=str(DEFAULT_CHECKPOINT), help="scorer checkpoint folder")
+    ap.add_argument("--repeats", type=int, default=10, help="timed decisions per scene and N")
+    ap.add_argument("--T", type=int, default=64, help="waypoints per candidate (resampled)")
+    ap.add_argument("--ns", default="1,4,16,64", help="comma-separated candidate counts N")
     ap.add_argument("--seed", type=int, default=1_000_003, help="first scene seed")
     ap.add_argument("--scenes", type=int, default=5, help="scenes per N (seeds --seed, --seed + 1, ...)")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report", type=Path, default=default_report("decision"),
+                    help="Markdown report file (benchmarks/results/decision.md updates the tracked figures)")
     args = ap.parse_args()
-    rr = Reranker.from_pretrained(args.checkpoint)
+    rr = Reranker.from_pretrained(args.scorer)
     modes = ("process", "thread", "serial")
     rows = []
     for N in [int(n) for n in args.ns.split(",")]:
@@ -130,8 +132,8 @@ def main() -> None:
             verdict.append(f"{'met' if d < TARGET_S else 'not met'} with {label} ({1e3 * d:.1f} ms median, "
                            f"{1e3 * worst[m]:.1f} ms in the worst scene)")
         lines += ["", f"Target: a decision at N = 64, T = 64 under {1e3 * TARGET_S:.0f} ms: " + "; ".join(verdict) + "."]
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+    report = write_report(args.report, "\n".join(lines) + "\n")
+    print(f"wrote {report}")
 
 
 if __name__ == "__main__":

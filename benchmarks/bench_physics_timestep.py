@@ -8,7 +8,7 @@ without sleeping: per scene, the same candidates (same seeds) are executed from 
 each setting, and the success labels compared.
 
 Run: ``.venv/bin/python benchmarks/bench_physics_timestep.py --timesteps 0.002 0.004 --sleep 0 0``
-(timestep), ``--timesteps 0.004 0.004 --sleep 0 1 --out benchmarks/results/physics_sleep.md`` (sleep).
+(timestep), ``--timesteps 0.004 0.004 --sleep 0 1 --report benchmarks/results/physics_sleep.md`` (sleep).
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ import os
 import platform
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
+
+from reranker.reports import default_report, write_report
 
 
 def run(physics_dt: float, sleep: bool, scenes: range, n: int) -> tuple[list[int], list[str], float]:
@@ -53,7 +54,8 @@ def main(argv=None) -> int:
     ap.add_argument("--timesteps", type=float, nargs=2, default=(0.002, 0.004), metavar=("REFERENCE", "USED"))
     ap.add_argument("--sleep", type=int, nargs=2, default=(0, 0), choices=(0, 1), metavar=("REFERENCE", "USED"),
                     help="1: resting objects sleep (MuJoCo's mjENBL_SLEEP)")
-    ap.add_argument("--out", default="benchmarks/results/physics_timestep.md")
+    ap.add_argument("--report", default=str(default_report("physics_timestep")),
+                    help="Markdown report file (benchmarks/results/physics_timestep.md updates the tracked figures)")
     args = ap.parse_args(argv)
     scenes = range(args.seed, args.seed + args.scenes)
     ref, used = args.timesteps
@@ -66,7 +68,7 @@ def main(argv=None) -> int:
     lines = ["# Physics settings: labels under two MuJoCo settings", "",
              f"Command: `.venv/bin/python benchmarks/bench_physics_timestep.py --scenes {args.scenes} "
              f"--candidates {args.candidates} --seed {args.seed} --timesteps {ref:g} {used:g} "
-             f"--sleep {args.sleep[0]} {args.sleep[1]} --out {args.out}`",
+             f"--sleep {args.sleep[0]} {args.sleep[1]} --report {args.report}`",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
              f"load average {os.getloadavg()[0]:.1f} at the end", "",
              f"{len(a)} executions of VLA-like candidates (default failure rates) in {args.scenes} scenes (seeds "
@@ -79,8 +81,9 @@ def main(argv=None) -> int:
     if flips:
         lines += ["| candidate family | change | count |", "|---|---|---|"]
         lines += [f"| {f} | {c} | {k} |" for (f, c), k in sorted(flips.items())]
-    Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    report = write_report(args.report, "\n".join(lines) + "\n")
+    print(f"wrote {report}")
     return 0
 
 

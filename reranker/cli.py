@@ -26,7 +26,21 @@ SUBCOMMAND_MODULES = (
 )
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """A flag's help ends with its default, unless the text states it already or there is none (a required
+    flag, ``None``, an off switch)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" in text or action.required or not action.option_strings
+                or action.default in (None, False, argparse.SUPPRESS)):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand. Each subcommand's one-line ``help`` (the list in ``reranker --help``) is
+    also its description (``reranker <subcommand> --help``), and every flag's help ends with its default."""
     parser = argparse.ArgumentParser(prog="reranker", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
@@ -37,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
                 raise  # a real missing dependency inside an existing module
             continue
         module.register(sub)
+    for choice in sub._choices_actions:  # the (name, help) entries of `reranker --help`
+        p = sub.choices[choice.dest]
+        p.description = p.description or choice.help
+        p.formatter_class = HelpFormatter
     return parser
 
 

@@ -83,7 +83,7 @@ def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
     common = ["--config", str(TINY), "--set", "train.epochs=1", "--set", "data.options.sizes={train: 32, val: 16, test: 16}"]
     assert cli_main(["scorer-train", *common, "--out", str(tmp_path / "r"), "--quiet"]) == 0
     out_json = tmp_path / "eval.json"
-    assert cli_main(["scorer-eval", "--checkpoint", str(tmp_path / "r" / "best"), "--split", "test",
+    assert cli_main(["scorer-eval", "--scorer", str(tmp_path / "r" / "best"), "--split", "test",
                      "--json", str(out_json)]) == 0
     text = capsys.readouterr().out
     assert "accuracy" in text and "TP" in text and "failure_family=" in text

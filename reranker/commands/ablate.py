@@ -8,14 +8,16 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ablate", help="run a success-rate study: CSV, Markdown table and plot with Wilson CIs")
-    p.add_argument("--config", type=Path, required=True, help="study YAML under configs/ablations/")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default outputs/ablations/<name>)")
+    p.add_argument("--config", type=Path, required=True,
+                   help="study YAML: a file, or a shipped study's name (configs/ablations/strategy.yaml)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: outputs/ablations/<name>)")
     p.add_argument("--episodes", type=int, default=None, help="override the number of episodes per arm")
     p.add_argument("--seed", type=int, default=None, help="override the first episode seed")
-    p.add_argument("--consensus-weight", type=float, default=None, help="override SelectConfig.consensus_weight")
+    p.add_argument("--consensus-weight", type=float, default=None,
+                   help="override the study's consensus weight (SelectConfig.consensus_weight; 0: PMAP alone)")
     p.add_argument("--strategies", default=None, help="comma-separated subset of the config's strategies")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="LABEL=DIR",
-                   help="scorer checkpoint(s) to compare (default: the shipped model)")
+    p.add_argument("--scorer", action="append", default=[], metavar="LABEL=DIR",
+                   help="scorer checkpoint(s) to compare, repeatable (default: the shipped model)")
     p.set_defaults(func=run)
 
 
@@ -33,10 +35,10 @@ def run(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, consensus_weight=args.consensus_weight)
     if args.strategies:
         cfg = dataclasses.replace(cfg, strategies=tuple(args.strategies.split(",")))
-    if args.checkpoint:
-        pairs = [c.split("=", 1) for c in args.checkpoint]
+    if args.scorer:
+        pairs = [c.split("=", 1) for c in args.scorer]
         if any(len(p) != 2 for p in pairs):
-            raise SystemExit(f"--checkpoint takes LABEL=DIR; got {args.checkpoint}")
+            raise SystemExit(f"--scorer takes LABEL=DIR; got {args.scorer}")
         cfg = dataclasses.replace(cfg, checkpoints=dict(pairs))
     out = run_study(cfg, args.out or Path("outputs/ablations") / cfg.name)
     print((out / "results.md").read_text())

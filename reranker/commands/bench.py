@@ -16,16 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
+from reranker.reports import default_report, write_report
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("expert-eval", help="scripted-expert success rate per task family")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per family (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="first seed; family episodes use seed .. seed+episodes-1")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/expert.md"))
+    p.add_argument("--episodes", type=int, default=100, help="seeded episodes per task family")
+    p.add_argument("--seed", type=int, default=0, help="first seed; a family's episodes use seed .. seed+episodes-1")
+    p.add_argument("--report", type=Path, default=default_report("expert"),
+                   help="Markdown report file (benchmarks/results/expert.md updates the tracked figures)")
     p.set_defaults(func=expert_eval)
     b = sub.add_parser("env-bench", help="render, physics and executor timings")
-    b.add_argument("--repeats", type=int, default=20)
-    b.add_argument("--out", type=Path, default=Path("benchmarks/results/env.md"))
+    b.add_argument("--repeats", type=int, default=20, help="timed repeats of each measurement (frames, plans)")
+    b.add_argument("--report", type=Path, default=default_report("env"),
+                   help="Markdown report file (benchmarks/results/env.md updates the tracked figures)")
     b.set_defaults(func=env_bench)
 
 
@@ -55,7 +59,7 @@ def expert_eval(args: argparse.Namespace) -> int:
         env = gym.make("TabletopPanda-v0", task_family=family)
         reasons, track, dur = collections.Counter(), [], []
         ok = 0
-        for i in tqdm(range(args.episodes), desc=family, leave=False):
+        for i in tqdm(range(args.episodes), desc=f"expert-eval {family}", unit="episode", leave=False):
             env.reset(seed=args.seed + i)
             r = executor.execute(env, expert.plan(env).data)
             ok += r.success
@@ -76,9 +80,8 @@ def expert_eval(args: argparse.Namespace) -> int:
     ]
     for fam, ok, n, reasons, med, mx, d in rows:
         lines.append(f"| {fam} | {ok}/{n} | {100 * ok / n:.0f}% | {reasons} | {1000 * med:.1f} / {1000 * mx:.1f} | {d:.2f} |")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+    text = "\n".join(lines) + "\n"
+    print(f"wrote {write_report(args.report, text)}")
     return 0
 
 
@@ -146,7 +149,7 @@ def env_bench(args: argparse.Namespace) -> int:
         f"| Ruckig timing per 64-waypoint trajectory (median) | {1000 * np.median(rk_t):.1f} ms |",
         f"| IK + Ruckig per 64-waypoint trajectory (median) | {1000 * np.median(np.add(ik_t, rk_t)):.1f} ms |",
     ]
-    print("\n".join(lines))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    print(f"wrote {write_report(args.report, text)}")
     return 0

@@ -18,13 +18,13 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run seeded episodes end to end and save images and videos")
-    p.add_argument("--episodes", type=int, default=4, help="number of episodes (default 4, one per family)")
+    p.add_argument("--episodes", type=int, default=4, help="number of episodes (4: one per task family)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")
     p.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
-    p.add_argument("--video-fps", type=int, default=25, help="frames per second of the saved videos")
-    p.add_argument("--n", type=int, default=16, help="candidates per decision (default 16)")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="scorer checkpoint directory (default: the model shipped with the project)")
+    p.add_argument("--video-fps", type=int, default=25, help="[Hz] frames per second of the saved videos")
+    p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")
+    p.add_argument("--scorer", type=Path, default=None,
+                   help="scorer checkpoint folder (default: the model shipped with the project)")
     p.add_argument("--expert", action="store_true", help="run the scripted expert alone (no reranking)")
     p.set_defaults(func=run)
 
@@ -46,7 +46,7 @@ def run_pipeline(args: argparse.Namespace) -> int:
     from reranker.viz import draw_candidates
 
     args.out.mkdir(parents=True, exist_ok=True)
-    reranker = Reranker.from_pretrained(args.checkpoint or DEFAULT_CHECKPOINT)
+    reranker = Reranker.from_pretrained(args.scorer or DEFAULT_CHECKPOINT)
     pipe = Pipeline(VLALikeSampler(), reranker)
     env = gym.make("TabletopPanda-v0")
     every = max(1, int(round(1.0 / env.unwrapped.control_dt / args.video_fps)))

@@ -20,10 +20,14 @@ EVAL_SPLITS = ("test", "test_unseen_templates", "test_unseen_objects")
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build-model", help="train over seeds, evaluate, calibrate and ship the default scorer")
-    p.add_argument("--config", type=Path, default=Path("configs/scorer/dev_hs.yaml"))
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--runs", type=Path, default=Path("runs/build-model"))
-    p.add_argument("--ship", type=Path, default=None, help="where to copy the model (default: the shipped path)")
+    p.add_argument("--config", type=Path, default=Path("configs/scorer/dev_hs.yaml"),
+                   help="scorer config (a file, or a shipped config's name; the shipped scorer: configs/scorer/shipped.yaml)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+                   help="training seeds; the first one's model is calibrated and shipped")
+    p.add_argument("--runs", type=Path, default=Path("runs/build-model"),
+                   help="folder of the per-seed run folders (resumable: finished seeds are not retrained)")
+    p.add_argument("--ship", type=Path, default=None,
+                   help="folder the calibrated model is copied to (default: reranker/checkpoints/default, the shipped scorer)")
     p.set_defaults(func=run)
 
 

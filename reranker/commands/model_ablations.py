@@ -39,10 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--variants", type=Path, default=VARIANTS, help="folder of the variant configs (*.yaml)")
     p.add_argument("--configs", type=Path, nargs="*", default=None,
                    help="explicit configs instead (default: --full and --variants/*.yaml)")
-    p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"))
-    p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"))
+    p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"),
+                   help="output folder: models.md, models.csv, models.png and the pipeline study")
+    p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"),
+                   help="folder of the variants' training runs (resumable)")
     p.add_argument("--episodes", type=int, default=40, help="pipeline episodes per variant")
-    p.add_argument("--n", type=int, default=16, help="candidates per decision")
+    p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")
     p.add_argument("--seed", type=int, default=0, help="training seed of every variant")
     p.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (same for all)")
     p.add_argument("--consensus-weight", type=float, default=1.0,

@@ -8,21 +8,24 @@ import json
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate-dataset", help="simulate, execute and label PMAP samples into LeRobotDatasets")
-    p.add_argument("--config", default="configs/dataset/default.yaml")
-    p.add_argument("--out", required=True, help="output directory (resumes if it holds a partial run)")
-    p.add_argument("--backend", choices=("serial", "local", "ray"), help="override the config's backend")
-    p.add_argument("--workers", type=int, help="override the config's worker count")
+    p.add_argument("--config", default="configs/dataset/default.yaml",
+                   help="dataset config YAML: a file, or a shipped config's name")
+    p.add_argument("--out", required=True, help="output folder (resumes if it holds a partial run)")
+    p.add_argument("--backend", choices=("serial", "local", "ray"),
+                   help="override the config's backend (serial: one process; local: a process pool; ray)")
+    p.add_argument("--workers", type=int, help="override the config's worker count (processes)")
     p.add_argument("--ray-address", help="Ray cluster address (default: start a local one)")
-    p.add_argument("--seed", type=int, help="override base_seed")
+    p.add_argument("--seed", type=int, help="override the config's base_seed (first scene seed)")
     p.set_defaults(func=_generate)
 
     p = sub.add_parser("import-lerobot", help="PMAP samples from a LeRobotDataset with per-episode success labels")
-    p.add_argument("--repo-id", required=True)
-    p.add_argument("--root", required=True, help="local LeRobotDataset directory")
+    p.add_argument("--repo-id", required=True, help="the dataset's repo id (a label offline, e.g. local/name)")
+    p.add_argument("--root", required=True, help="local LeRobotDataset folder")
     p.add_argument("--labels", required=True, help="CSV episode_index,label or JSON {episode: label}")
-    p.add_argument("--out", required=True)
-    p.add_argument("--image-key")
-    p.add_argument("--trajectory-from", choices=("state", "actions"), default="state")
+    p.add_argument("--out", required=True, help="output folder of the PMAP samples")
+    p.add_argument("--image-key", help="camera feature to use (default: the dataset's first image feature)")
+    p.add_argument("--trajectory-from", choices=("state", "actions"), default="state",
+                   help="build the end-effector trajectory from the recorded state or from the actions")
     p.set_defaults(func=_import)
 
     p = sub.add_parser("dataset-stats", help="label balance, per-family success, feasibility disagreements")

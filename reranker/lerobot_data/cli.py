@@ -50,10 +50,10 @@ def _wrap(args) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("lerobot-record", help="scripted-expert demonstrations as a LeRobotDataset")
     p.add_argument("--root", required=True, help="dataset folder (must not exist unless --overwrite)")
-    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--episodes", type=int, default=300, help="successful demonstrations to record")
     p.add_argument("--family", default="pick_up", help="task family, or 'any'")
     p.add_argument("--seed", type=int, default=1000, help="first env seed (then +1 per episode)")
-    p.add_argument("--stride", type=int, default=10, help="env steps per dataset frame (10: 5 Hz)")
+    p.add_argument("--stride", type=int, default=10, help="env steps (50 Hz) per dataset frame (10: 5 Hz frames)")
     p.add_argument("--images", action="store_true", help="also store the head camera (observation.image)")
     p.add_argument("--action-space", default="ee", choices=["joint", "ee"],
                    help="actions as joint waypoints (8,) or end-effector waypoints (10,) = xyz + 6D rotation + gripper")
@@ -61,13 +61,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="keep environment_state in scene order (default: the instruction's object first, so a "
                         "policy learns to pick up the object in slot 0; its candidate source then proposes "
                         "one candidate per object)")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset folder")
     p.set_defaults(func=_record)
 
     p = subparsers.add_parser("lerobot-merge", help="concatenate recorded datasets (e.g. one per core) into one")
     p.add_argument("--roots", nargs="+", required=True, help="the recorded dataset folders")
-    p.add_argument("--out", required=True)
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--out", required=True, help="output dataset folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=_merge)
 
     p = subparsers.add_parser("lerobot-wrap", help="save a saved LeRobot policy + a scorer as one portable `reranked` "

@@ -108,7 +108,7 @@ def bench_config(cfg: ScorerConfig, repeats: int) -> list[dict[str, float]]:
     return rows
 
 
-def main(out: str | Path = "benchmarks/results/scorer.md", config: str | None = None, repeats: int = 30,
+def main(out: str | Path = "outputs/benchmarks/scorer.md", config: str | None = None, repeats: int = 30,
          threads: tuple[int, ...] = (1, 2)) -> int:
     configs = [config] if config else ["configs/scorer/default.yaml", "configs/scorer/slim.yaml"]  # shipped
     n_threads = torch.get_num_threads()

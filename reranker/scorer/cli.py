@@ -5,9 +5,9 @@ Examples::
     reranker scorer-train --config configs/scorer/tiny.yaml --out runs/tiny
     reranker scorer-train --config configs/scorer/tiny.yaml --out runs/tiny --resume
     accelerate launch --cpu --num_processes 2 -m reranker.cli scorer-train --config ... --out ...
-    reranker scorer-eval --checkpoint runs/tiny/best --split test --by failure_family
+    reranker scorer-eval --scorer runs/tiny/best --split test --by failure_family
     reranker scorer-multiseed --config configs/scorer/tiny.yaml --out runs/ms --seeds 0 1 2 3 4
-    reranker scorer-bench --out benchmarks/results/scorer.md
+    reranker scorer-bench --report benchmarks/results/scorer.md
 
 ``--set section.key=value`` overrides any config value (parsed as YAML), e.g.
 ``--set model.mtf.use_s4=false --set train.epochs=5``.
@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+from reranker.reports import default_report
 
 
 def _config(args):
@@ -30,8 +32,10 @@ def _config(args):
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="YAML config (see configs/scorer/)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value; repeatable")
+    p.add_argument("--config", required=True,
+                   help="scorer config YAML: a file, or a shipped config's name (configs/scorer/tiny.yaml)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config value, parsed as YAML (train.epochs=5); repeatable")
 
 
 def _train(args) -> int:
@@ -52,14 +56,14 @@ def _evaluate(args) -> int:
     from reranker.scorer.data import load_split
     from reranker.scorer.evaluate import evaluate_checkpoint
 
-    cfg = read_config(args.checkpoint)
+    cfg = read_config(args.scorer)
     if args.set:
         d = to_dict(cfg)
         for text in args.set:
             d = _deep_merge(d, parse_override(text))
         cfg = from_dict(type(cfg), d)
     ds = load_split(cfg.data, args.split, cfg.encoders.image_size)
-    out = evaluate_checkpoint(args.checkpoint, ds, family_key=args.by)
+    out = evaluate_checkpoint(args.scorer, ds, family_key=args.by)
     m = out["metrics"]
     print(f"{args.split}: n={m['n']} accuracy {m['accuracy'] * 100:.1f}%  precision {m['precision']:.3f}  "
           f"recall {m['recall']:.3f}  ROC-AUC {m['roc_auc']:.3f}  ECE {m['ece']:.3f}  "
@@ -85,34 +89,37 @@ def _multiseed(args) -> int:
 def _bench(args) -> int:
     from reranker.scorer.bench import main as bench_main
 
-    return bench_main(out=args.out, config=args.config, repeats=args.repeats)
+    return bench_main(out=args.report, config=args.config, repeats=args.repeats)
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("scorer-train", help="train the PMAP scorer (resumable, accelerate-ready)")
     _add_config_args(p)
-    p.add_argument("--out", required=True, help="run directory (best/, last/, history.json)")
+    p.add_argument("--out", required=True, help="run folder (best/, last/, history.json)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
     p = subparsers.add_parser("scorer-eval", help="metrics of a checkpoint on a split (acc, P/R, AUC, ECE, TP/TN/FP/FN)")
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--split", default="test")
+    p.add_argument("--scorer", required=True, help="scorer checkpoint folder (or its model.safetensors)")
+    p.add_argument("--split", default="test", help="dataset split of the checkpoint's data config")
     p.add_argument("--by", default="failure_family", help="metadata key for per-family accuracy ('' to skip)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override e.g. data.source")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a value of the checkpoint's config, e.g. data.source; repeatable")
     p.add_argument("--json", help="also write the results to this JSON file")
     p.set_defaults(func=_evaluate)
 
     p = subparsers.add_parser("scorer-multiseed", help="train/evaluate over seeds, report mean +- std (Table 2)")
     _add_config_args(p)
-    p.add_argument("--out", required=True)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", required=True, help="output folder: one run folder per seed and the summary")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="training seeds")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_multiseed)
 
     p = subparsers.add_parser("scorer-bench", help="scoring latency for N = 1, 16, 64 candidates and FLOP rate")
-    p.add_argument("--out", default="benchmarks/results/scorer.md")
-    p.add_argument("--config", default=None, help="config to time (default: configs/scorer/default.yaml)")
-    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--report", type=Path, default=default_report("scorer"),
+                   help="Markdown report file (benchmarks/results/scorer.md updates the tracked figures)")
+    p.add_argument("--config", default=None,
+                   help="config to time (default: configs/scorer/default.yaml and configs/scorer/slim.yaml)")
+    p.add_argument("--repeats", type=int, default=30, help="timed calls per N; medians and minima reported")
     p.set_defaults(func=_bench)

@@ -1,0 +1,50 @@
+"""The ``reranker`` CLI documents itself: every subcommand has a one-line description, every flag a help text
+(with its default); one name per concept (``--scorer`` for a scorer checkpoint, ``--out`` for an output folder,
+``--report`` for a report file); no command writes the tracked figures under ``benchmarks/results/`` by default."""
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from reranker.cli import build_parser
+
+
+def _subcommands() -> dict[str, argparse.ArgumentParser]:
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def _options(p: argparse.ArgumentParser):
+    return [a for a in p._actions if not isinstance(a, argparse._HelpAction)]
+
+
+@pytest.mark.parametrize("name", sorted(_subcommands()))
+def test_every_subcommand_and_flag_has_a_help_text(name):
+    p = _subcommands()[name]
+    assert p.description and "\n" not in p.description.strip(), name
+    for a in _options(p):
+        assert a.help and a.help != argparse.SUPPRESS, f"{name} {a.option_strings or a.dest}: no help"
+    text = p.format_help()
+    for a in _options(p):
+        if a.option_strings and a.default not in (None, False, argparse.SUPPRESS) and not a.required:
+            shown = f"(default: {a.default})" in " ".join(text.split()) or "default" in a.help
+            assert shown, f"{name} {a.option_strings}: default not shown"
+
+
+def test_one_name_per_concept():
+    for name, p in _subcommands().items():
+        for a in _options(p):
+            assert "--checkpoint" not in a.option_strings, f"{name}: a scorer checkpoint is --scorer"
+            if "--out" in a.option_strings:
+                assert "folder" in a.help, f"{name} --out: an output folder (a report file is --report)"
+            if "--report" in a.option_strings:
+                assert "file" in a.help, f"{name} --report: a report file"
+
+
+def test_no_command_writes_the_tracked_results_by_default():
+    for name, p in _subcommands().items():
+        for a in _options(p):
+            if isinstance(a.default, (str, Path)):
+                assert not Path(a.default).is_relative_to("benchmarks/results"), f"{name} {a.option_strings}"
