@@ -170,13 +170,16 @@ def summarize(out: str | Path, cfg: StudyConfig) -> list[dict]:
     return table
 
 
-def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> None:
+def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> list[str]:
+    """The study's plot: success rate [%] with 95% Wilson intervals, each bar (or point) labelled with its rate
+    and k/n, the candidate count N in the title or on the x axis. Returns the value labels drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    labels = []
     if cfg.x_axis == "n":
         for s in cfg.strategies:
             pts = sorted((t["n"], t) for t in table if t["strategy"] == s)
@@ -187,17 +190,63 @@ def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> None:
             err = np.clip([[p[1]["rate"] - p[1]["ci_low"], p[1]["ci_high"] - p[1]["rate"]] for p in pts], 0, None).T
             ax.errorbar(x, 100 * y, yerr=100 * err, marker="o", capsize=3, label=s)
         ax.set_xscale("log", base=2)
-        ax.set_xlabel("N candidates")
-        ax.legend()
+        ax.set_xticks(sorted({t["n"] for t in table}), [str(n) for n in sorted({t["n"] for t in table})])
+        ax.set_xlabel("N candidates per decision")
+        ax.legend(fontsize=8)
+        title = f"{cfg.name}: {cfg.episodes} episodes per point"
     else:
-        labels = [t["strategy"] if cfg.x_axis == "strategy" else t["checkpoint"] for t in table]
-        y = np.array([t["rate"] for t in table])
-        err = np.clip([[t["rate"] - t["ci_low"], t["ci_high"] - t["rate"]] for t in table], 0, None).T  # rounding
-        ax.bar(range(len(table)), 100 * y, yerr=100 * err, capsize=4, color="#4c72b0")
-        ax.set_xticks(range(len(table)), labels, rotation=20)
+        names = [t["strategy"] if cfg.x_axis == "strategy" else t["checkpoint"] for t in table]
+        labels = bar_chart(ax, names, [t["successes"] for t in table], [t["episodes"] for t in table])
+        ns = sorted({t["n"] for t in table})
+        title = f"{cfg.name}: N = {', '.join(map(str, ns))} candidates, {cfg.episodes} episodes per bar"
     ax.set_ylabel("success rate [%] (95% Wilson CI)")
-    ax.set_ylim(0, 100)
-    ax.set_title(f"{cfg.name}: {cfg.episodes} episodes per arm")
+    ax.set_ylim(0, 122)
+    ax.set_yticks(range(0, 101, 20))
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+    return labels
+
+
+def bar_chart(ax, names: list[str], successes: list[int], episodes: list[int]) -> list[str]:
+    """Success-rate bars [%] with Wilson 95% intervals on ``ax``, each labelled "rate% (k/n)"; returns the labels."""
+    rate = np.array([k / n for k, n in zip(successes, episodes, strict=True)])
+    ci = np.array([wilson_interval(k, n) for k, n in zip(successes, episodes, strict=True)])
+    err = np.clip(np.stack([rate - ci[:, 0], ci[:, 1] - rate]), 0, None)  # (2, bars); rounding
+    ax.bar(range(len(names)), 100 * rate, yerr=100 * err, capsize=4, color="#4c72b0")
+    labels = [f"{100 * r:.0f}% ({k}/{n})" for r, k, n in zip(rate, successes, episodes, strict=True)]
+    for x, (r, k, n), top in zip(range(len(names)), zip(rate, successes, episodes, strict=True), ci[:, 1], strict=True):
+        ax.text(x, 100 * top + 2, f"{100 * r:.0f}%\n{k}/{n}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
+    return labels
+
+
+def plot_accuracy_and_success(names: list[str], accuracy: list[float], successes: list[int], episodes: list[int],
+                              path: str | Path, title: str) -> list[str]:
+    """Two panels per variant: test accuracy [%] and pipeline success rate [%] (Wilson 95%), every bar labelled.
+    The accuracy panel is what tells variants apart when their success rates are all equal. Returns the labels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), dpi=120)
+    bars = a1.bar(range(len(names)), [100 * a for a in accuracy], color="#55a868")
+    acc_labels = [f"{100 * a:.1f}%" for a in accuracy]
+    a1.bar_label(bars, labels=acc_labels, padding=2, fontsize=7)
+    a1.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
+    lo = max(0.0, 100 * min(accuracy) - 15)
+    a1.set_ylim(lo, min(100.0, 100 * max(accuracy) + 8))
+    a1.set_ylabel("test accuracy [%]")
+    a1.set_title("classifier: test accuracy", fontsize=10)
+    labels = bar_chart(a2, names, successes, episodes)
+    a2.set_ylim(0, 122)
+    a2.set_yticks(range(0, 101, 20))
+    a2.set_ylabel("success rate [%] (95% Wilson CI)")
+    a2.set_title("pipeline: success rate", fontsize=10)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return acc_labels + labels

@@ -1,5 +1,9 @@
 """Candidate trajectories drawn over the egocentric image, projected with the MuJoCo camera model.
 
+``draw_candidates`` returns the picture a person reads after a decision: the instruction above the image, every
+candidate's TCP path on it (coloured by calibrated p(aligned), infeasible ones grey, dashed and crossed, the
+winner thick and outlined in white), and below it the colour bar of p(aligned), a legend and the outcome.
+
 A camera with vertical field of view ``fovy`` and image height ``H`` has the focal length
 ``f = (H / 2) / tan(fovy / 2)`` [px]. A point ``p_world`` maps to camera coordinates
 ``p_cam = R_cam^T (p_world - c_cam)`` (MuJoCo cameras look along their -z axis, y up), then to pixels
@@ -9,7 +13,7 @@ A camera with vertical field of view ``fovy`` and image height ``H`` has the foc
 from __future__ import annotations
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image, ImageDraw, ImageFont
 
 from reranker.trajectory import POS
 
@@ -35,9 +39,75 @@ def _colour(score: float) -> tuple[int, int, int]:
 
 
 def draw_candidates(image: np.ndarray, env, trajectories, scores, feasible, winner: int | None,
-                    *, camera: str = "head", upscale: int = 2) -> np.ndarray:
-    """The image with every candidate's TCP path: coloured by score, dashed grey with an x when
-    infeasible, the winner thick and outlined in white. Returns uint8 (H * upscale, W * upscale, 3)."""
+                    *, camera: str = "head", upscale: int = 2, instruction: str | None = None,
+                    outcome: str | None = None) -> np.ndarray:
+    """The image with every candidate's TCP path (module docstring); ``instruction`` in a band above it, the
+    colour bar, the legend and ``outcome`` (e.g. "success", "failed: wrong_object", "abstained") in a band below.
+    Returns uint8 (HEADER + H * upscale + FOOTER, W * upscale, 3); without ``instruction`` and ``outcome``, only the
+    bar and the legend are added."""
+    paths = _draw_paths(image, env, trajectories, scores, feasible, winner, camera=camera, upscale=upscale)
+    H, W = paths.shape[:2]
+    font = ImageFont.load_default(size=FONT_PX)
+    header = _wrap(f"instruction: {instruction}", font, W - 2 * PAD) if instruction else []
+    top = 2 * PAD + len(header) * LINE_PX if header else 0
+    canvas = Image.new("RGB", (W, top + H + FOOTER_PX), BACKGROUND)
+    canvas.paste(Image.fromarray(paths), (0, top))
+    draw = ImageDraw.Draw(canvas)
+    for k, line in enumerate(header):
+        draw.text((PAD, PAD + k * LINE_PX), line, fill=TEXT, font=font)
+    y = top + H + PAD
+    # colour bar of p(aligned): 0 (red) -> 0.5 (yellow) -> 1 (green), with ticks
+    x0, bar_w = PAD, min(W // 2 - 2 * PAD, 220)
+    for dx in range(bar_w):
+        draw.line([(x0 + dx, y), (x0 + dx, y + BAR_PX)], fill=_colour(dx / (bar_w - 1)))
+    for v in (0.0, 0.5, 1.0):
+        tx = x0 + v * (bar_w - 1)
+        draw.line([(tx, y + BAR_PX), (tx, y + BAR_PX + 3)], fill=TEXT)
+        draw.text((tx, y + BAR_PX + 4), f"{v:g}", fill=TEXT, font=font, anchor="mt")
+    draw.text((x0, y + BAR_PX + 4 + LINE_PX), "calibrated p(aligned)", fill=TEXT, font=font)
+    # legend: infeasible, winner
+    lx = x0 + bar_w + 3 * PAD
+    for a, b in zip(range(lx, lx + 24, 6), range(lx + 3, lx + 27, 6), strict=True):
+        draw.line([(a, y + 6), (b, y + 6)], fill=INFEASIBLE, width=1)
+    _cross(draw, lx + 28, y + 6)
+    draw.text((lx + 38, y), "infeasible", fill=TEXT, font=font)
+    wy = y + LINE_PX + 2
+    draw.line([(lx, wy + 6), (lx + 24, wy + 6)], fill=WINNER_OUTLINE, width=6)
+    draw.line([(lx, wy + 6), (lx + 24, wy + 6)], fill=_colour(0.8), width=3)
+    draw.text((lx + 38, wy), "winner (executed)", fill=TEXT, font=font)
+    if outcome:
+        draw.text((lx, wy + LINE_PX + 2), f"outcome: {outcome}", fill=TEXT, font=font)
+    return np.asarray(canvas)
+
+
+FONT_PX, LINE_PX, PAD, BAR_PX = 13, 16, 6, 10
+FOOTER_PX = 2 * PAD + BAR_PX + 4 + 3 * LINE_PX
+BACKGROUND, TEXT = (24, 24, 24), (235, 235, 235)
+INFEASIBLE, CROSS, WINNER_OUTLINE = (150, 150, 150), (230, 230, 230), (255, 255, 255)
+
+
+def _wrap(text: str, font, width_px: int) -> list[str]:
+    """``text`` broken into lines at most ``width_px`` wide."""
+    lines, line = [], ""
+    for word in text.split():
+        trial = f"{line} {word}".strip()
+        if line and font.getlength(trial) > width_px:
+            lines.append(line)
+            line = word
+        else:
+            line = trial
+    lines.append(line)
+    return lines
+
+
+def _cross(draw: ImageDraw.ImageDraw, x: float, y: float) -> None:
+    draw.line([(x - 4, y - 4), (x + 4, y + 4)], fill=CROSS, width=2)
+    draw.line([(x - 4, y + 4), (x + 4, y - 4)], fill=CROSS, width=2)
+
+
+def _draw_paths(image: np.ndarray, env, trajectories, scores, feasible, winner: int | None,
+                *, camera: str, upscale: int) -> np.ndarray:
+    """The upscaled image with every candidate's projected TCP path."""
     u = env.unwrapped
     H, W = image.shape[:2]
     img = Image.fromarray(image).resize((W * upscale, H * upscale), Image.BILINEAR)
@@ -50,15 +120,13 @@ def draw_candidates(image: np.ndarray, env, trajectories, scores, feasible, winn
             continue
         if not feasible[i]:
             for a, b in zip(pts[:-1:2], pts[1::2], strict=False):
-                draw.line([a, b], fill=(150, 150, 150), width=1)
-            x, y = pts[-1]
-            draw.line([(x - 4, y - 4), (x + 4, y + 4)], fill=(230, 230, 230), width=2)
-            draw.line([(x - 4, y + 4), (x + 4, y - 4)], fill=(230, 230, 230), width=2)
+                draw.line([a, b], fill=INFEASIBLE, width=1)
+            _cross(draw, *pts[-1])
         elif i == winner:
-            draw.line(pts, fill=(255, 255, 255), width=6)
+            draw.line(pts, fill=WINNER_OUTLINE, width=6)
             draw.line(pts, fill=_colour(scores[i]), width=3)
             x, y = pts[-1]
-            draw.ellipse([x - 5, y - 5, x + 5, y + 5], outline=(255, 255, 255), width=2)
+            draw.ellipse([x - 5, y - 5, x + 5, y + 5], outline=WINNER_OUTLINE, width=2)
         else:
             draw.line(pts, fill=_colour(scores[i]), width=1)
     return np.asarray(img)

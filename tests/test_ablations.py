@@ -62,3 +62,19 @@ def test_every_model_ablation_config_loads_and_has_a_table_row():
         for p in files:  # each variant differs from the full model in the model section only
             cfg = load_config(p)
             assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train and cfg.encoders == full.encoders
+
+
+def test_plots_label_every_bar_with_its_rate_and_counts(tmp_path):
+    """The bars carry their value and k/n, the title the candidate count; the model-ablations figure adds the
+    test accuracy, which tells variants apart when their success rates are all equal."""
+    from reranker.ablations import _plot, plot_accuracy_and_success
+
+    cfg = StudyConfig("strategy", episodes=20, strategies=("first", "reranker"), n_values=(16,))
+    table = [{"strategy": s, "checkpoint": "shipped", "n": 16, "episodes": 20, "successes": k, "rate": k / 20,
+              "ci_low": wilson_interval(k, 20)[0], "ci_high": wilson_interval(k, 20)[1]}
+             for s, k in (("first", 12), ("reranker", 19))]
+    assert _plot(table, cfg, tmp_path / "s.png") == ["60% (12/20)", "95% (19/20)"]
+    labels = plot_accuracy_and_success(["full", "s4_only"], [0.785, 0.661], [19, 19], [20, 20], tmp_path / "m.png",
+                                       "model ablations")
+    assert labels == ["78.5%", "66.1%", "95% (19/20)", "95% (19/20)"]
+    assert (tmp_path / "s.png").stat().st_size > 0 and (tmp_path / "m.png").stat().st_size > 0

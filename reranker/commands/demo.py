@@ -3,7 +3,8 @@
 For each episode: N candidates from the VLA-like sampler, the feasibility filter, the PMAP scorer,
 Ruckig timing of the winner and its execution. It saves the egocentric image with every candidate
 drawn on it (projected with the camera model, coloured by calibrated p(aligned), infeasible ones
-grey and crossed, the winner outlined), a video of the execution, and prints one line per episode:
+grey and crossed, the winner outlined; the instruction above, the colour bar, a legend and the outcome
+below), a video of the execution, and prints one line per episode:
 instruction, N, infeasible count, the chosen candidate's probability, the outcome and the stage times.
 
 ``--expert`` runs the scripted expert alone instead (the foundation's demo).
@@ -56,8 +57,11 @@ def run_pipeline(args: argparse.Namespace) -> int:
         d = pipe.run(env, seed, args.n, "reranker", record_every=every)
         res, sel, report = d.result, d.selection, d.report
         stem = args.out / f"episode_{i:02d}_seed{seed}"
+        outcome = ("abstained: nothing executed" if res.abstained
+                   else "success" if res.success else f"failed ({res.failure_reason})")
         sel_image = draw_candidates(d.image, env, [c.trajectory for c in d.candidates],
-                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index)
+                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index,
+                                    instruction=res.instruction, outcome=outcome)
         imageio.imwrite(stem.with_name(stem.name + "_candidates.png"), sel_image)
         if report is not None and report.frames:
             imageio.mimwrite(stem.with_suffix(".mp4"), report.frames, fps=args.video_fps, macro_block_size=8)

@@ -59,7 +59,7 @@ def _name(path: Path, full: Path = FULL) -> str:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from reranker.ablations import StudyConfig, run_study, summarize
+    from reranker.ablations import StudyConfig, plot_accuracy_and_success, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
     from reranker.scorer.config import load_config
     from reranker.scorer.data import load_split
@@ -130,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
                          + (f"{t['successes']}/{t['episodes']} = {100 * t['rate']:.1f}% | "
                             f"[{100 * t['ci_low']:.1f}, {100 * t['ci_high']:.1f}] |" if t else "- | - |"))
     (args.out / "models.md").write_text("\n".join(lines) + "\n")
+    done = [(name, ev) for name, ev in rows if name in table]
+    plot_accuracy_and_success([name for name, _ in done], [ev["test"]["metrics"]["accuracy"] for _, ev in done],
+                              [table[n]["successes"] for n, _ in done], [table[n]["episodes"] for n, _ in done],
+                              args.out / "models.png", f"model ablations: N = {args.n} candidates, "
+                              f"{args.episodes} episodes per variant")
     print((args.out / "models.md").read_text())
     return 0
 
