@@ -31,7 +31,7 @@ def test_lerobot_train_then_lerobot_eval_of_the_reranked_policy(tmp_path):
     from reranker.lerobot_data.record import record
 
     repo = Path(__file__).resolve().parent.parent
-    record(tmp_path / "demos", episodes=2, seed=0, action_space="ee", log=None)  # the shipped recipe's actions
+    record(tmp_path / "demos", episodes=2, seed=0, action_space="ee", progress=False)  # the shipped recipe's actions
     _run([str(BIN / "lerobot-train"), "--dataset.repo_id=local/tabletop_expert", f"--dataset.root={tmp_path / 'demos'}",
           "--policy.type=diffusion", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.horizon=8",
           "--policy.n_action_steps=6", "--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16",

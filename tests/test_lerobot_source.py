@@ -205,7 +205,7 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
 
     robot = load_robot("panda")
     for space in ("joint", "ee"):
-        record(tmp_path / space, episodes=1, seed=5, action_space=space, log=None)
+        record(tmp_path / space, episodes=1, seed=5, action_space=space, progress=False)
     joint = LeRobotDataset("local/j", root=tmp_path / "joint")
     ee = LeRobotDataset("local/e", root=tmp_path / "ee")
     # target first (the default): slot 0 of environment_state is the instruction's object
@@ -226,11 +226,11 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
         q = a["action"].double().numpy()
         np.testing.assert_allclose(b["action"].double().numpy(), ee_action(robot, q[:7], q[7]), atol=1e-6)
     with pytest.raises(InvalidInputError, match="action space 'cartesian'"):
-        record(tmp_path / "bad", episodes=1, action_space="cartesian", log=None)
+        record(tmp_path / "bad", episodes=1, action_space="cartesian", progress=False)
     # two recordings (e.g. one per core) merge into one dataset with both episodes, frames and tasks intact
     from reranker.lerobot_data.record import merge
 
-    record(tmp_path / "ee6", episodes=1, seed=6, log=None)
+    record(tmp_path / "ee6", episodes=1, seed=6, progress=False)
     assert merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged") == 2
     from reranker.lerobot_data.record import read_source_info
 
@@ -298,3 +298,17 @@ def test_target_first_layout_and_the_objects_dealt_to_the_rows(base_dir, scene, 
     (pol / "reranker_source.json").write_text("{not json")
     with pytest.raises(InvalidInputError, match="not valid JSON"):
         source_info(pol)
+
+
+def test_recording_shows_one_progress_bar(tmp_path, capfd):
+    """lerobot-record's own bar over the episodes, not LeRobot's per-episode "Map" bars (restored after)."""
+    import datasets
+
+    from reranker.lerobot_data.record import record
+
+    assert datasets.is_progress_bar_enabled()
+    record(tmp_path / "d", episodes=2, seed=5)
+    err = capfd.readouterr().err
+    assert "lerobot-record" in err and "2/2" in err
+    assert "Map" not in err and "examples/s" not in err
+    assert datasets.is_progress_bar_enabled()

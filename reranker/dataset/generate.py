@@ -229,7 +229,7 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     cache = SceneCache(out / ".work")
     sel = Selector(config)
     total = sum(config.sizes.values())
-    bar = tqdm(total=total, desc="samples", disable=not progress, unit="sample")
+    bar = tqdm(total=total, desc="generate-dataset", disable=not progress, unit="sample")
     done: dict[int, SceneRecord] = {}
     cursor = 0
     simulated = 0
@@ -244,7 +244,9 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
             writers.add(*sample)
         pending.clear()
 
-    with _Backend(config) as be:
+    from reranker.progress import quiet_library_bars
+
+    with quiet_library_bars(), _Backend(config) as be:  # one bar (samples): LeRobot's per-episode bars are silenced
         while not sel.done:
             batch = []
             for i in _take(iter_needed(config, sel, cursor), round_size(config, sel)):

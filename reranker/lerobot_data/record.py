@@ -151,14 +151,17 @@ def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
 def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", seed: int = 0,
            stride: int = DEFAULT_STRIDE, images: bool = False, repo_id: str = "local/tabletop_expert",
            n_objects: tuple[int, int] = (3, 6), action_space: str = "ee", target_first: bool = True,
-           overwrite: bool = False, log=print) -> RecordStats:
-    """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``."""
+           overwrite: bool = False, progress: bool = True) -> RecordStats:
+    """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``, with one
+    progress bar over the episodes (``progress``; LeRobot's per-episode bars are silenced)."""
     import gymnasium as gym
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
 
     import envs
     from policies.scripted_expert import ScriptedExpert
     from reranker.executor import Executor
+    from reranker.progress import quiet_library_bars
 
     if episodes < 1 or stride < 1:
         raise InvalidInputError(f"episodes and stride must be >= 1; got episodes={episodes}, stride={stride}")
@@ -173,22 +176,25 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
                                root=root, use_videos=False, image_writer_threads=0)
     expert, executor = ScriptedExpert(), Executor()
     stats, t0, s = RecordStats(), time.perf_counter(), seed
-    while stats.episodes < episodes:
-        frames = episode_frames(env, expert, executor, s, stride, images, action_space, target_first)
-        s += 1
-        if frames is None:
-            stats.expert_failures += 1
-            if stats.expert_failures > 2 * episodes + 10:
-                raise RuntimeError(f"the expert failed {stats.expert_failures} times; check the env")
-            continue
-        for f in frames:
-            ds.add_frame(f)
-        ds.save_episode()
-        stats.episodes += 1
-        stats.frames += len(frames)
-        if log and stats.episodes % 10 == 0:
-            log(f"recorded {stats.episodes}/{episodes} episodes, {stats.frames} frames")
-    ds.finalize()
+    bar = tqdm(total=episodes, desc="lerobot-record", unit="episode", disable=not progress)
+    with quiet_library_bars():
+        while stats.episodes < episodes:
+            frames = episode_frames(env, expert, executor, s, stride, images, action_space, target_first)
+            s += 1
+            if frames is None:
+                stats.expert_failures += 1
+                if stats.expert_failures > 2 * episodes + 10:
+                    raise RuntimeError(f"the expert failed {stats.expert_failures} times; check the env")
+                continue
+            for f in frames:
+                ds.add_frame(f)
+            ds.save_episode()
+            stats.episodes += 1
+            stats.frames += len(frames)
+            bar.update()
+            bar.set_postfix(frames=stats.frames, expert_failures=stats.expert_failures)
+        ds.finalize()
+    bar.close()
     write_source_info(root, target_first=target_first)
     env.close()
     stats.seconds = time.perf_counter() - t0
