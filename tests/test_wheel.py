@@ -41,13 +41,18 @@ res = reranker.select(obs["pixels"], info["task"], [far, plan], q_start=env.unwr
                       config=reranker.SelectConfig(abstain=False))
 report = Executor().execute(env, res.trajectory)
 
+from reranker.dataset.config import DatasetConfig
+from reranker.scorer.config import load_config
+shipped_configs = [load_config("configs/scorer/tiny.yaml").model.d_model,  # by name, from another directory
+                   DatasetConfig.from_yaml("configs/dataset/default.yaml").workers > 0]
+
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.import_utils import register_third_party_plugins
 register_third_party_plugins()
 print(json.dumps({"files": files, "robots": available_robots(), "winner": res.index,
                   "feasible": [s.feasible for s in res.scores], "success": bool(report.success),
-                  "mujoco_gl": os.environ.get("MUJOCO_GL"),
+                  "mujoco_gl": os.environ.get("MUJOCO_GL"), "configs": shipped_configs,
                   "policies": "reranked" in PreTrainedConfig.get_known_choices(),
                   "envs": "tabletop" in EnvConfig.get_known_choices()}))
 '''
@@ -98,3 +103,4 @@ def test_the_wheel_runs_a_decision_and_an_episode_from_another_directory(tmp_pat
     assert out["success"]  # the expert's plan, executed in the env, picks the object up
     assert out["mujoco_gl"] == "egl"  # set where the env renders (envs.tabletop), not on import
     assert out["policies"] and out["envs"]  # LeRobot finds the plugin and the env config in the wheel
+    assert out["configs"][0] > 0 and out["configs"][1]  # the shipped configs are package data too

@@ -20,6 +20,8 @@ import csv
 import json
 from pathlib import Path
 
+from reranker.resources import config_path
+
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
@@ -53,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _name(path: Path, full: Path = FULL) -> str:
-    return "full" if path.resolve() == Path(full).resolve() else path.stem
+    return "full" if config_path(path).resolve() == config_path(full).resolve() else Path(path).stem
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,10 +68,8 @@ def run(args: argparse.Namespace) -> int:
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
 
-    configs = args.configs or [args.full, *sorted(Path(args.variants).glob("*.yaml"))]
-    missing = [str(c) for c in configs if not Path(c).is_file()]
-    if missing:
-        raise SystemExit(f"missing variant configs: {missing}")
+    configs = args.configs or [args.full, *sorted(config_path(args.variants, directory=True).glob("*.yaml"))]
+    configs = [config_path(c) for c in configs]  # a file, or a shipped config's name (reranker.resources)
     rows, checkpoints, splits_cache, roots = [], {}, {}, set()
     for path in configs:
         name = _name(Path(path), args.full)
