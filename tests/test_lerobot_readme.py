@@ -57,6 +57,7 @@ def test_the_readme_command_moves_the_arm_and_the_benchmark_decides_the_same(tmp
     assert p.returncode == 0, p.stderr[-5000:]
     cli = _decisions(p.stderr)
     assert cli and all(winner is not None for _, winner in cli), p.stderr[-3000:]  # decided, never abstained
+    assert "do not apply here" in p.stderr  # LeRobot's "random weights" warning for --policy.type is explained
     (video,) = (tmp_path / "eval" / "videos").rglob("*.mp4")
     frames = iio.imread(video, plugin="pyav")  # (T, H, W, 3)
     assert len(frames) > 50
