@@ -65,6 +65,7 @@ def _tree_files() -> list[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not (REPO / ".git").exists(), reason="builds the wheel from the git working tree")
 def test_the_wheel_runs_a_decision_and_an_episode_from_another_directory(tmp_path):
     src = tmp_path / "src"
     for rel in _tree_files():
