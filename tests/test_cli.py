@@ -51,13 +51,14 @@ def test_no_command_writes_the_tracked_results_by_default():
 
 
 def test_every_command_the_code_and_docs_name_exists():
-    """A message or doc that says `reranker <command>` names a real subcommand (one said `reranker train`)."""
+    """A message or doc that says `reranker <command>` names a real subcommand (one said `reranker train`); the
+    changelog, which names old commands on purpose, aside."""
     import re
 
     repo = Path(__file__).resolve().parent.parent
     known = set(_subcommands())
     named = re.compile(r"`(?:\.venv/bin/)?reranker ([a-z][a-z-]*)")
-    files = [*repo.glob("*.md"), *[p for d in ("reranker", "policies", "envs", "lerobot_policy_reranker", "benchmarks",
+    files = [*(p for p in repo.glob("*.md") if p.name != "CHANGELOG.md"), *[p for d in ("reranker", "policies", "envs", "lerobot_policy_reranker", "benchmarks",
                                                "scripts") for p in (repo / d).rglob("*") if p.suffix in (".py", ".sh", ".md")]]
     bad = sorted({(str(f.relative_to(repo)), m) for f in files if "results" not in f.parts
                   for m in named.findall(f.read_text()) if m not in known})
