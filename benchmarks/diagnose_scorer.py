@@ -1,5 +1,5 @@
 """What a scorer checkpoint uses: accuracy with images or instructions shuffled across samples, mean
-p(aligned) per candidate family, within-scene ranking, and (with ``model.grounding``) the pointing error.
+p(aligned) per candidate family and within-scene ranking.
 
     .venv/bin/python benchmarks/diagnose_scorer.py [--checkpoint reranker/checkpoints/default]
         [--data data/pmap_sim --split val --seed 0]
@@ -52,13 +52,6 @@ def main() -> None:
     for f, v in sorted(fam.items()):
         a = np.array(v)
         print(f"| {f} | {len(a)} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.3f} |")
-    if sc.model.cfg.model.grounding.enabled:
-        err = []
-        for s in samples:
-            if "target_xy" in s.metadata:
-                ptr = sc.context(s.image, s.instruction).pointer[0, 0].detach().numpy()
-                err.append(np.linalg.norm(ptr - np.array([float(v) for v in s.metadata["target_xy"].split(",")])))
-        print(f"pointing error to the target: median {np.median(err):.3f} m, within 5 cm {np.mean(np.array(err) < 0.05):.2f}")
 
 
 if __name__ == "__main__":

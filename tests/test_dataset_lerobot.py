@@ -155,25 +155,26 @@ def test_fast_episode_save_writes_what_lerobot_writes(tmp_path):
     np.testing.assert_allclose(first["action"].numpy(), episodes[3][2][0].astype(np.float32))
 
 
-def test_samples_record_every_object_and_train_the_identity_heads(generated, tmp_path):
-    import dataclasses
-
-    from reranker.scorer.config import IdentityConfig, load_config
-    from reranker.scorer.train import object_names, train
+def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_path):
+    """Every sample names the scene's objects and their positions; a glimpse scorer (full-resolution input,
+    resized inside the model) trains a step on the generated LeRobot dataset and evaluates with the
+    input-reliance variants."""
+    from reranker.scorer.config import load_config
+    from reranker.scorer.evaluate import RELIANCE_VARIANTS, evaluate_checkpoint
+    from reranker.scorer.train import train
 
     out, summary = generated
-    ds = load_split("train", (64, 64), root=str(out))
+    ds = load_split("train", (224, 224), root=str(out))
     rec = summary["selector"].samples["train"][0][0]
     s = ds[0]
+    assert s.image.shape == (224, 224, 3)
     recorded = dict(item.split("=") for item in s.metadata["objects_xyz"].split(";"))
     assert set(recorded) == {o["name"] for o in rec.objects} and s.metadata["target"] in recorded
-    assert object_names(ds) == sorted({n for i in range(len(ds)) for n in
-                                       (item.split("=")[0] for item in ds[i].metadata["objects_xyz"].split(";"))})
-    cfg = load_config("configs/scorer/tiny.yaml")
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, identity=IdentityConfig(enabled=True)),
-                              encoders=dataclasses.replace(cfg.encoders, image_size=(64, 64)),
-                              train=dataclasses.replace(cfg.train, epochs=1, batch_size=2))
-    logs = []
-    res = train(cfg, ds, load_split("val", (64, 64), root=str(out)), tmp_path / "run", progress=False, log=logs.append)
-    assert any(f"identity heads: {len(object_names(ds))} object names" in line for line in logs)
+    cfg = load_config("configs/scorer/tiny.yaml", {"model": {"glimpse": {"enabled": True}},
+                                                   "train": {"epochs": 1, "batch_size": 2}})
+    assert cfg.input_image_size == (224, 224) and cfg.encoders.image_size == (32, 32)
+    val = load_split("val", (224, 224), root=str(out))
+    res = train(cfg, ds, val, tmp_path / "run", progress=False, log=lambda *a: None)
     assert np.isfinite(res.history[-1]["train_loss"])
+    ev = evaluate_checkpoint(res.best_dir, val)
+    assert set(RELIANCE_VARIANTS) <= set(ev["reliance"]) and ev["reliance"]["n"] == len(val)

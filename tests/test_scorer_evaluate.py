@@ -76,3 +76,38 @@ def test_within_scene_ranking_ignores_between_scene_offsets():
     assert r["pairs"] == 2 and r["scenes"] == 2
     assert r["pairwise_accuracy"] == 0.5 and r["top1_aligned"] == 0.5
     assert np.isnan(within_scene_ranking([1, 1], [0.1, 0.2], [{"scene_seed": 1}] * 2)["pairwise_accuracy"])
+
+
+def test_input_reliance_is_zero_for_an_input_the_model_cannot_see() -> None:
+    """A scorer whose image path is cut (image projection and positions zero: every image gives the same
+    tokens) loses nothing when images are shuffled or blanked; instructions still matter to it."""
+    import torch
+
+    from reranker.scorer.config import load_config
+    from reranker.scorer.data import SyntheticAlignmentDataset
+    from reranker.scorer.evaluate import RELIANCE_VARIANTS, input_reliance, substituted
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    from .test_scorer_helpers import TINY
+
+    cfg = load_config(TINY)
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0).eval()
+    with torch.no_grad():
+        model.img_proj.weight.zero_()
+        model.img_proj.bias.zero_()
+        model.img_pos.zero_()
+    ds = SyntheticAlignmentDataset(64, seed=0, image_size=(32, 32))
+    r = input_reliance(model, ds, ex, image_size=(32, 32), seed=1)
+    assert set(RELIANCE_VARIANTS) <= set(r) and r["n"] == 64
+    for v in ("images_shuffled", "image_blank"):
+        assert r[v]["drop"] == 0.0 and r[v]["mean_abs_dp"] < 1e-6, (v, r[v])
+    assert r["instructions_shuffled"]["mean_abs_dp"] > 1e-4 and r["trajectory_blank"]["mean_abs_dp"] > 1e-4
+    # the variants replace exactly one input
+    sh = substituted(ds, "images_shuffled", seed=1)
+    assert sum(not np.array_equal(sh[i].image, ds[i].image) for i in range(64)) > 50
+    assert all(sh[i].instruction == ds[i].instruction and sh[i].label == ds[i].label for i in range(64))
+    blank = substituted(ds, "trajectory_blank")[3].trajectory
+    assert (blank == ds[3].trajectory[0]).all() and len(blank) == len(ds[3].trajectory)
+    with pytest.raises(Exception, match="unknown input-reliance variant"):
+        substituted(ds, "images_rotated")

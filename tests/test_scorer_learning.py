@@ -43,7 +43,7 @@ def _test_accuracy(tmp_path, *, shuffle: bool, epochs: int) -> float:
 
 @pytest.mark.slow
 def test_learns_the_trajectory_image_relation_and_shuffled_labels_do_not(tmp_path, one_thread) -> None:
-    real = _test_accuracy(tmp_path, shuffle=False, epochs=12)
+    real = _test_accuracy(tmp_path, shuffle=False, epochs=16)
     shuffled = _test_accuracy(tmp_path, shuffle=True, epochs=3)
     assert real >= 0.9, f"test accuracy {real:.3f} after training on the real labels"
     assert shuffled <= 0.65, f"test accuracy {shuffled:.3f} after training on shuffled labels"

@@ -169,22 +169,3 @@ def test_benchmark_runs_on_the_tiny_config() -> None:
     rows = bench_config(load_config(TINY), repeats=1)
     assert [r["N"] for r in rows] == list(NS) and all(r["ms"] > 0 and r["gflop"] > 0 for r in rows)
     assert rows[-1]["gflop"] > rows[0]["gflop"] * 32  # FLOPs grow with N: nothing per-candidate is shared by mistake
-
-
-def test_spatial_encoding_is_shared_context_and_padding_safe(data) -> None:
-    from reranker.scorer.config import SpatialConfig
-
-    cfg = _cfg()
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, spatial=SpatialConfig(enabled=True)))
-    scorer = _scorer(cfg)
-    assert scorer.model.img_table_xy.shape == (scorer.model.spec.n_image_tokens, 2)
-    cands = [data[i].trajectory for i in range(6)]
-    p_all = scorer.score(data[0].image, data[0].instruction, cands)
-    p_one = np.array([scorer.score(data[0].image, data[0].instruction, [c])[0] for c in cands])
-    np.testing.assert_allclose(p_all, p_one, atol=2e-6)
-    moved = [c.copy() for c in cands]
-    for c in moved:
-        c[:, 0] += 0.2  # the same shapes 20 cm further: the score changes through the spatial path
-    plain = _scorer(_cfg())
-    assert np.abs(scorer.score(data[0].image, data[0].instruction, moved) - p_all).max() > 1e-4
-    assert plain.model.cfg.model.spatial.enabled is False and not hasattr(plain.model, "img_table_xy")

@@ -1,14 +1,33 @@
-# The scorer shipped in reranker/checkpoints/default, trained on the default-size simulated dataset
-# (configs/dataset/default.yaml: 11,915 hindsight-relabelled training samples, SP-RT-1-Traj's size) on a
-# 2-core CPU:
+# The scorer shipped in reranker/checkpoints/default: PMAP (MTF + TCI) with glimpses (model.glimpse: the
+# waypoints where the gripper closes and opens, and the last one, projected with the head camera into the
+# 224 x 224 input image; a 27-pixel window around each becomes a token beside MTF's sub-trajectory tokens),
+# trained on the default-size simulated dataset (configs/dataset/default.yaml: hindsight relabels, image
+# twins, same-category scenes) on a 2-core CPU:
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 #   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
 # Departures from the paper's settings (configs/scorer/default.yaml), forced by a 2-core CPU: d' = 256
-# (slim.yaml), 64 x 64 images through a 3-stage CNN (an 8 x 8 grid of image tokens), lr 3e-4 with a cosine
-# decay over 8 epochs (1,490 steps) instead of a constant 1e-5 for 50 epochs.
-base: dev_hs.yaml
+# (slim.yaml), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr
+# 3e-4 with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. The paper's configuration
+# without glimpses: --set model.glimpse.enabled=false (the model ablations' "no glimpses" row).
+base: slim.yaml
+model:
+  glimpse:
+    enabled: true
+    keyframes: [grasp, release, end]
+    source_size: [224, 224]
+    crop_frac: 0.12
+    patch_px: 24
+    channels: [32, 64, 128]
+encoders:
+  image_size: [64, 64]
+  cnn_channels: [32, 64, 128]
 data:
   source: reranker.dataset.pmap:load_split
   options: {root: data/pmap_sim}
 train:
+  lr: 3.0e-4
+  lr_schedule: cosine
+  warmup_steps: 50
   epochs: 8
+  batch_size: 64
+  seed: 0

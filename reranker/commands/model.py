@@ -20,7 +20,7 @@ EVAL_SPLITS = ("test", "test_unseen_templates", "test_unseen_objects")
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build-model", help="train over seeds, evaluate, calibrate and ship the default scorer")
-    p.add_argument("--config", type=Path, default=Path("configs/scorer/dev_hs.yaml"))
+    p.add_argument("--config", type=Path, default=Path("configs/scorer/shipped.yaml"))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--runs", type=Path, default=Path("runs/build-model"))
     p.add_argument("--ship", type=Path, default=None, help="where to copy the model (default: the shipped path)")
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from reranker.scorer.train import train
 
     base = load_config(args.config)
-    size = base.encoders.image_size
+    size = base.input_image_size
     splits = {s: load_split(base.data, s, size) for s in ("train", "val", *EVAL_SPLITS)}
     per_seed = []
     for seed in args.seeds:
@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
             per_seed.append(json.loads(result_file.read_text()))
             continue
         res = train(cfg, splits["train"], splits["val"], run_dir, resume=(run_dir / "last").is_dir())
-        ev = {"seed": seed, "best_val_accuracy": res.best_val_accuracy}
+        ev = {"seed": seed, "best_val_accuracy": res.best_val_accuracy,
+              "val": evaluate_checkpoint(res.best_dir, splits["val"], family_key="candidate_family")}
         for s in EVAL_SPLITS:
             ev[s] = evaluate_checkpoint(res.best_dir, splits[s], family_key="candidate_family")
         result_file.write_text(json.dumps(ev, indent=2))
@@ -110,4 +111,18 @@ def _card_markdown(card: dict) -> str:
                  else "."), "", "Confusion matrix of the shipped model on test (TP / TN / FP / FN): "]
     m0 = card["per_seed"][0]["test"]["metrics"]
     lines[-1] += f"{m0['tp']} / {m0['tn']} / {m0['fp']} / {m0['fn']}."
+    lines += ["", "## Input reliance", "",
+              "Accuracy of the shipped model with one input replaced (shuffled across the split's samples, or blank: a "
+              "grey image, the instruction \".\", the first waypoint held); a scorer that does not read an input loses "
+              "nothing when it is shuffled.", "",
+              "| split | real | images shuffled | blank image | instructions shuffled | blank instruction | "
+              "trajectories shuffled | blank trajectory |", "|---|---|---|---|---|---|---|---|"]
+    from reranker.scorer.evaluate import RELIANCE_VARIANTS
+
+    for split in ("val", *EVAL_SPLITS):
+        r = card["per_seed"][0].get(split, {}).get("reliance")
+        if r:
+            lines.append(f"| {split} | {100 * r['accuracy']:.1f}% | "
+                         + " | ".join(f"{100 * r[v]['accuracy']:.1f}% ({-100 * r[v]['drop']:+.1f})" for v in RELIANCE_VARIANTS)
+                         + " |")
     return "\n".join(lines) + "\n"

@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
         roots.add(str(cfg.data.options.get("root", cfg.data.source)))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
                                                                  epochs=args.epochs or cfg.train.epochs))
-        key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.encoders.image_size))
+        key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.input_image_size))
         if key not in splits_cache:
-            splits_cache[key] = {s: load_split(cfg.data, s, cfg.encoders.image_size) for s in ("train", "val", *EVAL_SPLITS)}
+            splits_cache[key] = {s: load_split(cfg.data, s, cfg.input_image_size) for s in ("train", "val", *EVAL_SPLITS)}
         splits = splits_cache[key]
         run_dir = args.runs / name
         result = run_dir / "eval.json"

@@ -97,6 +97,10 @@ def bench_config(cfg: ScorerConfig, repeats: int) -> list[dict[str, float]]:
     with torch.inference_mode():
         ctx_ms = _median_ms(lambda: model.context_from_features(feats, txt, txt_mask), repeats)
         ctx = model.context_from_features(feats, txt, txt_mask)
+        if model.glimpse is not None:  # the glimpses crop a full-resolution image (a random one here)
+            Hs, Ws = cfg.model.glimpse.source_size
+            ctx.glimpse_source = model.glimpse.prepare(torch.randint(0, 256, (1, Hs, Ws, 3), generator=g,
+                                                                     dtype=torch.uint8))
         for N in NS:
             x = torch.randn(N, T, 8, generator=g)  # (N, T, J)
             lengths = torch.full((N,), T)

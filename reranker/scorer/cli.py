@@ -39,8 +39,8 @@ def _train(args) -> int:
     from reranker.scorer.train import train
 
     cfg = _config(args)
-    tr = load_split(cfg.data, cfg.data.train_split, cfg.encoders.image_size)
-    va = load_split(cfg.data, cfg.data.val_split, cfg.encoders.image_size)
+    tr = load_split(cfg.data, cfg.data.train_split, cfg.input_image_size)
+    va = load_split(cfg.data, cfg.data.val_split, cfg.input_image_size)
     result = train(cfg, tr, va, args.out, resume=args.resume, progress=not args.quiet)
     print(f"best validation accuracy {result.best_val_accuracy:.4f}; best model in {result.best_dir}")
     return 0
@@ -58,7 +58,7 @@ def _evaluate(args) -> int:
         for text in args.set:
             d = _deep_merge(d, parse_override(text))
         cfg = from_dict(type(cfg), d)
-    ds = load_split(cfg.data, args.split, cfg.encoders.image_size)
+    ds = load_split(cfg.data, args.split, cfg.input_image_size)
     out = evaluate_checkpoint(args.checkpoint, ds, family_key=args.by)
     m = out["metrics"]
     print(f"{args.split}: n={m['n']} accuracy {m['accuracy'] * 100:.1f}%  precision {m['precision']:.3f}  "
@@ -76,7 +76,7 @@ def _multiseed(args) -> int:
     from reranker.scorer.evaluate import multiseed
 
     cfg = _config(args)
-    size = cfg.encoders.image_size
+    size = cfg.input_image_size
     splits = [load_split(cfg.data, s, size) for s in (cfg.data.train_split, cfg.data.val_split, cfg.data.test_split)]
     multiseed(cfg, *splits, args.out, seeds=args.seeds, progress=not args.quiet)
     return 0

@@ -145,67 +145,69 @@ class EncoderConfig:
 
 
 @dataclass
-class SpatialConfig:
-    """Table-plane positional encoding of image and trajectory tokens (``spatial.py``; not in the paper).
+class CameraConfig:
+    """A fixed pinhole camera, pose known in the robot base frame (MuJoCo's camera model, ``camera.py``).
 
-    Needs a fixed camera whose pose is known in the robot base frame; the defaults are
-    ``TabletopPanda-v0``'s head camera (``envs/tabletop/scene.py``: HEAD_POS, HEAD_TARGET, HEAD_FOVY).
-    """
+    The defaults are ``TabletopPanda-v0``'s egocentric head camera (``envs/tabletop/scene.py``: HEAD_POS,
+    HEAD_TARGET, HEAD_FOVY). Another robot or camera is a config change."""
 
-    enabled: bool = False
-    camera_pos: tuple[float, float, float] = (0.05, 0.55, 1.00)  # [m] base frame
-    camera_target: tuple[float, float, float] = (0.55, -0.05, 0.0)  # [m]
-    fovy_deg: float = 55.0
-    plane_z: float = 0.03  # [m] the height rays are cut at (about the objects' centres)
-    n_freq: int = 8
-    min_wavelength_m: float = 0.04
-    max_wavelength_m: float = 2.0
+    pos: tuple[float, float, float] = (0.05, 0.55, 1.00)  # [m] base frame
+    target: tuple[float, float, float] = (0.55, -0.05, 0.0)  # [m] the point it looks at
+    fovy_deg: float = 55.0  # vertical field of view [deg]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the world direction that is "up" in the image
 
     def __post_init__(self) -> None:
-        self.camera_pos = tuple(float(v) for v in self.camera_pos)  # type: ignore[assignment]
-        self.camera_target = tuple(float(v) for v in self.camera_target)  # type: ignore[assignment]
-        _check(len(self.camera_pos) == 3 and len(self.camera_target) == 3,
-               f"spatial.camera_pos and camera_target must be 3 floats; got {self.camera_pos}, {self.camera_target}")
-        _check(0.0 < self.fovy_deg < 180.0, f"spatial.fovy_deg must be in (0, 180); got {self.fovy_deg}")
-        _check(self.n_freq >= 1, f"spatial.n_freq must be >= 1; got {self.n_freq}")
-        _check(0.0 < self.min_wavelength_m < self.max_wavelength_m,
-               f"spatial needs 0 < min_wavelength_m < max_wavelength_m; got {self.min_wavelength_m}, {self.max_wavelength_m}")
+        self.pos = tuple(float(v) for v in self.pos)  # type: ignore[assignment]
+        self.target = tuple(float(v) for v in self.target)  # type: ignore[assignment]
+        self.up = tuple(float(v) for v in self.up)  # type: ignore[assignment]
+        _check(len(self.pos) == 3 and len(self.target) == 3 and len(self.up) == 3,
+               f"camera.pos, target and up must be 3 floats each; got {self.pos}, {self.target}, {self.up}")
+        f = [t - p for t, p in zip(self.target, self.pos, strict=True)]
+        cross = (f[1] * self.up[2] - f[2] * self.up[1], f[2] * self.up[0] - f[0] * self.up[2],
+                 f[0] * self.up[1] - f[1] * self.up[0])
+        _check(sum(c * c for c in cross) > 1e-12,
+               f"camera.up {self.up} must not be parallel to the viewing direction {tuple(f)}")
+        _check(0.0 < self.fovy_deg < 180.0, f"camera.fovy_deg must be in (0, 180); got {self.fovy_deg}")
+
+
+GLIMPSE_KEYFRAMES = ("grasp", "release", "end")
 
 
 @dataclass
-class GroundingConfig:
-    """Instruction pointing (``model.py``; not in the paper, needs ``spatial``): from the image and text only,
-    two attention heads over the image tokens point, by a soft-argmax over the tokens' table-plane
-    positions, at the instruction's target object and at its reference object (destination); both points
-    join the text tokens as spatially encoded tokens, and in training a cross-entropy over the image
-    tokens (``weight``) pulls each head to the token nearest the object's true position, which simulated
-    data records (``metadata['target_xy']``)."""
+class GlimpseConfig:
+    """Glimpses (``glimpse.py``; not in the paper): the scorer looks where the trajectory goes.
+
+    The waypoints where the gripper closes (``grasp``) and opens again (``release``), and the last one
+    (``end``), are projected with ``camera`` into the full-resolution input image; a ``crop_frac`` x
+    ``crop_frac`` window (of the image height) around each is resampled to ``patch_px`` pixels, encoded by
+    a small CNN and added as a token on the trajectory side, next to MTF's sub-trajectory tokens, before
+    Eq. 8. The scorer then takes images of ``source_size`` and resizes them itself to
+    ``encoders.image_size`` for the image encoder."""
 
     enabled: bool = False
-    weight: float = 1.0
+    keyframes: tuple[str, ...] = GLIMPSE_KEYFRAMES
+    source_size: tuple[int, int] = (224, 224)  # (H, W) of the input image the crops are cut from
+    crop_frac: float = 0.15  # window side / image height (0.15: 34 px of a 224-px image, ~16 cm on the table)
+    patch_px: int = 24  # the window is resampled to patch_px x patch_px pixels
+    channels: tuple[int, ...] = (32, 64, 128)  # the glimpse CNN: one stride-2 3x3 conv per entry
+    gripper_threshold: float = 0.5  # a gripper command at or above this is "closed"
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self) -> None:
-        _check(self.weight >= 0, f"grounding.weight must be >= 0; got {self.weight}")
-
-
-@dataclass
-class IdentityConfig:
-    """Object-identity supervision (``model.py``; not in the paper; simulated data only). Two linear heads
-    are trained beside the classifier: one reads each image token and names the object whose centre
-    projects into it (or none), the other reads the instruction's tokens and names its target and
-    reference objects. Training data records every object's name and position
-    (``metadata['objects_xyz']``); the projection is the camera model of ``spatial`` (whether or not
-    ``spatial.enabled``). Without them the CNN, trained from the binary label alone, learnt no object
-    identity: shuffling the images changed the scorer's accuracy by 0.1 point. The heads are unused at
-    inference."""
-
-    enabled: bool = False
-    weight: float = 1.0  # of the sum of the two cross-entropies, next to the classifier's
-    max_objects: int = 32  # classes of the heads (object names, in order of appearance in training)
-
-    def __post_init__(self) -> None:
-        _check(self.weight >= 0, f"identity.weight must be >= 0; got {self.weight}")
-        _check(self.max_objects >= 1, f"identity.max_objects must be >= 1; got {self.max_objects}")
+        self.keyframes = tuple(str(k) for k in self.keyframes)  # type: ignore[assignment]
+        self.source_size = tuple(int(s) for s in self.source_size)  # type: ignore[assignment]
+        self.channels = tuple(int(c) for c in self.channels)  # type: ignore[assignment]
+        bad = sorted(set(self.keyframes) - set(GLIMPSE_KEYFRAMES))
+        if bad or not self.keyframes or len(set(self.keyframes)) != len(self.keyframes):
+            raise UnknownNameError(f"glimpse.keyframes must be distinct names from {GLIMPSE_KEYFRAMES}; "
+                                   f"got {list(self.keyframes)}")
+        _check(len(self.source_size) == 2 and min(self.source_size) >= 8,
+               f"glimpse.source_size must be (H, W) >= 8; got {self.source_size}")
+        _check(0.0 < self.crop_frac <= 1.0, f"glimpse.crop_frac must be in (0, 1]; got {self.crop_frac}")
+        _check(self.patch_px >= 4 and self.channels and min(self.channels) >= 1,
+               f"glimpse.patch_px must be >= 4 and channels non-empty; got {self.patch_px}, {self.channels}")
+        _check(0.0 < self.gripper_threshold < 1.0,
+               f"glimpse.gripper_threshold must be in (0, 1); got {self.gripper_threshold}")
 
 
 @dataclass
@@ -219,13 +221,9 @@ class ModelConfig:
     n_classes: int = 2  # p = softmax(W_o h_itl + b_o) over {hallucinated, aligned}
     mtf: MTFConfig = field(default_factory=MTFConfig)
     tci: TCIConfig = field(default_factory=TCIConfig)
-    spatial: SpatialConfig = field(default_factory=SpatialConfig)
-    grounding: GroundingConfig = field(default_factory=GroundingConfig)
-    identity: IdentityConfig = field(default_factory=IdentityConfig)
+    glimpse: GlimpseConfig = field(default_factory=GlimpseConfig)
 
     def __post_init__(self) -> None:
-        _check(not self.grounding.enabled or self.spatial.enabled,
-               "model.grounding.enabled needs model.spatial.enabled (it points in the table-plane frame)")
         _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         _check(self.d_ff >= 1, f"d_ff must be >= 1; got {self.d_ff}")
         _check(0.0 <= self.dropout < 1.0, f"dropout must lie in [0, 1); got {self.dropout}")
@@ -281,6 +279,12 @@ class ScorerConfig:
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    @property
+    def input_image_size(self) -> tuple[int, int]:
+        """(H, W) of the images the scorer takes: the glimpses' source size when they are on, else the
+        image encoder's."""
+        return self.model.glimpse.source_size if self.model.glimpse.enabled else self.encoders.image_size
+
     def architecture_dict(self) -> dict[str, Any]:
         """The part of the config that determines the weights (checked when a checkpoint loads)."""
         d = to_dict(self)
@@ -297,10 +301,22 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+# Research options removed from the model (2026-12-17; ``CHANGELOG.md``). A checkpoint that names one switched
+# off still loads; one that switched it on was trained with heads this code no longer has.
+REMOVED_SECTIONS = {"ModelConfig": ("spatial", "grounding", "identity")}
+
+
 def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
     """Build dataclass ``cls`` from a nested dict; unknown keys raise with the valid names."""
     if not isinstance(data, dict):
         raise InvalidInputError(f"config section '{where or cls.__name__}' must be a mapping; got {type(data).__name__}")
+    for key in REMOVED_SECTIONS.get(cls.__name__, ()):
+        if key in data:
+            section = data[key]
+            if isinstance(section, dict) and section.get("enabled", False):
+                raise InvalidInputError(f"config section '{where}.{key}' is enabled, but model.{key} was removed "
+                                        "(see CHANGELOG.md); retrain without it or use an older release")
+            data = {k: v for k, v in data.items() if k != key}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)

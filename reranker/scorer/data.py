@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from reranker.errors import InvalidInputError, InvalidTrajectoryError, UnknownNameError
-from reranker.scorer.config import DataConfig
+from reranker.scorer.camera import unproject_to_plane_np
+from reranker.scorer.config import CameraConfig, DataConfig
 from reranker.trajectory import J, validate_trajectory
 
 
@@ -75,15 +76,22 @@ def validate_image(image: Any, size: tuple[int, int], *, name: str = "image") ->
     return arr
 
 
-def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """uint8 (H, W, 3) -> uint8 (h, w, 3), bilinear with antialiasing: the scorer's one image
+def resize_images(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """uint8 (B, H, W, 3) -> uint8 (B, h, w, 3), bilinear with antialiasing: the scorer's one image
     preprocessing step, shared by training data and inference so both see the same pixels."""
     h, w = size
-    if tuple(image.shape[:2]) == (h, w):
-        return image
-    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()  # (1, 3, H, W)
+    if tuple(images.shape[1:3]) == (h, w):
+        return images
+    x = images.permute(0, 3, 1, 2).float()  # (B, 3, H, W)
     y = torch.nn.functional.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
-    return y[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+    return y.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8)
+
+
+def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``resize_images`` of one uint8 (H, W, 3) numpy image."""
+    if tuple(image.shape[:2]) == tuple(size):
+        return image
+    return resize_images(torch.from_numpy(np.ascontiguousarray(image))[None], size)[0].numpy()
 
 
 def as_sample(item: Sample | Mapping[str, Any]) -> Sample:
@@ -130,22 +138,27 @@ def collate(items: Sequence[Sample | Mapping[str, Any]], image_size: tuple[int, 
 
 COLORS = {"red": (220, 40, 40), "green": (40, 180, 60), "blue": (40, 70, 220), "yellow": (230, 210, 40)}
 TEMPLATES = ("pick up the {} block", "grasp the {} cube", "lift the {} block from the table", "take the {} cube")
-WORKSPACE_X = (0.30, 0.70)  # [m] base-frame x seen from the image's top row (0.70) to bottom row (0.30)
-WORKSPACE_Y = (-0.20, 0.20)  # [m] base-frame y from the image's left column to its right column
 Z_TABLE = 0.02  # [m] grasp height
 QUAT_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # (qx, qy, qz, qw): hand z pointing down
+# A top-down pinhole camera 1 m above the workspace centre (image up = base +x, image right = base -y):
+# the 224-px image spans x in about [0.3, 0.7] m and y in [-0.2, 0.2] m at the table.
+SYNTHETIC_CAMERA = CameraConfig(pos=(0.5, 0.0, 1.0), target=(0.5, 0.0, 0.0), fovy_deg=23.0, up=(1.0, 0.0, 0.0))
 
 
 class SyntheticAlignmentDataset:
     """Top-down scenes with coloured blocks; label 1 iff the trajectory ends on the instructed block.
 
-    A fixed top-down camera maps base-frame (x, y) [m] linearly to pixels (``WORKSPACE_X/Y``). Each scene
-    has ``n_objects`` blocks of distinct colours on a grid of cells; the instruction names one of them.
-    Aligned trajectories descend onto the named block and close the gripper; hallucinated ones end on
-    another block (``failure_family = object_grounding``) or on empty table (``missed_target``). The
-    label is therefore decided by the relation of trajectory, image and text together.
-    ``shuffle_labels`` permutes the labels (the chance-level control of the learning test).
+    The scene is seen by ``SYNTHETIC_CAMERA`` (a pinhole, ``camera.py``): blocks are drawn in image cells and
+    every trajectory goes to the base-frame point under a pixel (``pixel_to_base``), so a glimpse model given
+    that camera looks at the right pixels. Each scene has ``n_objects`` blocks of distinct colours and one
+    size; the instruction names one of them. Aligned trajectories descend onto the named block and close the
+    gripper; hallucinated ones end on another block (``failure_family = object_grounding``, a share
+    ``wrong_object_frac`` of them) or on empty table (``missed_target``). With ``wrong_object_frac = 1`` and
+    two objects, trajectory and instruction alone say nothing: only the image decides the label.
+    ``shuffle_labels`` permutes the labels (the chance-level control of the learning tests).
     """
+
+    camera = SYNTHETIC_CAMERA
 
     def __init__(self, n: int, *, seed: int, image_size: tuple[int, int] = (224, 224), n_objects: int = 2,
                  T_range: tuple[int, int] = (24, 64), shuffle_labels: bool = False, wrong_object_frac: float = 0.7) -> None:
@@ -167,10 +180,10 @@ class SyntheticAlignmentDataset:
         return self.samples[index]
 
     def pixel_to_base(self, row: float, col: float) -> tuple[float, float]:
+        """The base-frame (x, y) [m] on the table (z = ``Z_TABLE``) seen at pixel (row, col)."""
         H, W = self.image_size
-        x = WORKSPACE_X[1] - (row / H) * (WORKSPACE_X[1] - WORKSPACE_X[0])
-        y = WORKSPACE_Y[0] + (col / W) * (WORKSPACE_Y[1] - WORKSPACE_Y[0])
-        return x, y
+        p = unproject_to_plane_np(self.camera, np.array([[col / W, row / H]]), Z_TABLE, aspect=W / H)[0]
+        return float(p[0]), float(p[1])
 
     def _make(self, rng: np.random.Generator, label: int, n_objects: int, T_range: tuple[int, int],
               wrong_object_frac: float) -> Sample:
@@ -210,7 +223,7 @@ class SyntheticAlignmentDataset:
 
     @staticmethod
     def _trajectory(rng: np.random.Generator, end_xy: tuple[float, float], T: int) -> np.ndarray:
-        start = np.array([rng.uniform(*WORKSPACE_X), rng.uniform(*WORKSPACE_Y), rng.uniform(0.25, 0.4)])
+        start = np.array([rng.uniform(0.30, 0.70), rng.uniform(-0.20, 0.20), rng.uniform(0.25, 0.4)])
         above = np.array([end_xy[0], end_xy[1], 0.12])
         goal = np.array([end_xy[0], end_xy[1], Z_TABLE])
         s = np.linspace(0.0, 1.0, T)

@@ -391,6 +391,15 @@ class FeatureExtractor:
             mask[i, : f.shape[0]] = True
         return tokens, mask
 
+    def model_inputs(self, batch, device: torch.device | str) -> tuple[torch.Tensor, ...]:
+        """``PMAPModel.forward``'s inputs for a ``reranker.scorer.data.Batch``: the image (or a frozen
+        encoder's features), text tokens and mask, trajectories, lengths, and the raw images (which the
+        glimpses crop from), on ``device``."""
+        txt, txt_mask = self.text(batch.instructions)
+        img = self.image(batch.images)
+        return (img.to(device), txt.to(device), txt_mask.to(device), batch.trajectories.to(device),
+                batch.lengths.to(device), batch.images.to(device))
+
     def image(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> the frozen encoder's (B, P, dim) features, or the images themselves."""
         if self.image_encoder is None:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from reranker.errors import UnknownNameError
 from reranker.scorer.data import PMAPDataset, collate
 from reranker.scorer.encoders import FeatureExtractor
 
@@ -104,10 +105,7 @@ def predict(model: torch.nn.Module, dataset: PMAPDataset, extractor: FeatureExtr
     probs, labels, metadata = [], [], []
     for start in range(0, len(idx), batch_size):
         batch = collate([dataset[i] for i in idx[start : start + batch_size]], image_size)
-        txt, txt_mask = extractor.text(batch.instructions)
-        img = extractor.image(batch.images)
-        logits = model(img.to(device), txt.to(device), txt_mask.to(device), batch.trajectories.to(device),
-                       batch.lengths.to(device))
+        logits = model(*extractor.model_inputs(batch, device))
         probs.append(torch.softmax(logits.float(), -1)[:, 1].cpu())
         labels.append(batch.labels)
         metadata += batch.metadata
@@ -115,6 +113,72 @@ def predict(model: torch.nn.Module, dataset: PMAPDataset, extractor: FeatureExtr
     if not idx:
         return np.zeros(0), np.zeros(0, dtype=int), []
     return torch.cat(probs).numpy(), torch.cat(labels).numpy(), metadata
+
+
+# --- input reliance: what the scorer's accuracy owes to each input -------------------------------------------
+
+BLANK_GREY = 127  # the blank image: uniform grey, 0 after the scorer's [-1, 1] scaling
+BLANK_TEXT = "."  # the blank instruction: one punctuation token (an empty one is refused)
+RELIANCE_VARIANTS = {  # name: (the sample field replaced, how)
+    "images_shuffled": ("image", "shuffled"), "image_blank": ("image", "blank"),
+    "instructions_shuffled": ("instruction", "shuffled"), "instruction_blank": ("instruction", "blank"),
+    "trajectories_shuffled": ("trajectory", "shuffled"), "trajectory_blank": ("trajectory", "blank"),
+}
+
+
+class _Substituted:
+    """``dataset`` with one input of every sample replaced: ``field`` in image / instruction / trajectory,
+    ``value(i, sample)`` its new value."""
+
+    def __init__(self, dataset: PMAPDataset, field: str, value) -> None:
+        self.dataset, self.field, self.value = dataset, field, value
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int):
+        from reranker.scorer.data import as_sample
+
+        s = as_sample(self.dataset[i])
+        return dataclasses.replace(s, **{self.field: self.value(i, s)})
+
+
+def substituted(dataset: PMAPDataset, variant: str, seed: int = 0) -> PMAPDataset:
+    """``dataset`` under one ``RELIANCE_VARIANTS`` entry: an input shuffled across samples (a permutation
+    from ``seed``) or blanked (grey image, instruction ``"."``, the first waypoint held: no motion)."""
+    from reranker.scorer.data import as_sample
+
+    if variant not in RELIANCE_VARIANTS:
+        raise UnknownNameError(f"unknown input-reliance variant {variant!r}; valid: {list(RELIANCE_VARIANTS)}")
+    field, how = RELIANCE_VARIANTS[variant]
+    perm = np.random.default_rng(seed).permutation(len(dataset))
+    if how == "shuffled":
+        return _Substituted(dataset, field, lambda i, s: getattr(as_sample(dataset[int(perm[i])]), field))
+    if field == "image":
+        return _Substituted(dataset, field, lambda i, s: np.full_like(np.asarray(s.image), BLANK_GREY))
+    if field == "instruction":
+        return _Substituted(dataset, field, lambda i, s: BLANK_TEXT)
+    return _Substituted(dataset, field, lambda i, s: np.repeat(np.asarray(s.trajectory)[:1], len(s.trajectory), 0))
+
+
+def input_reliance(model: torch.nn.Module, dataset: PMAPDataset, extractor: FeatureExtractor, *, image_size,
+                   batch_size: int = 256, device: torch.device | str = "cpu", seed: int = 0,
+                   variants: Sequence[str] = tuple(RELIANCE_VARIANTS), reference: tuple | None = None) -> dict[str, Any]:
+    """Accuracy and ROC-AUC with the real inputs and under each variant (``substituted``), and the drop
+    ``accuracy - accuracy(variant)`` [points of accuracy as a fraction]. A scorer that does not read an
+    input loses nothing when it is shuffled; the grounding target is a drop of >= 0.20 for shuffled images.
+    ``reference``: ``(probs, labels)`` of the real inputs if already predicted."""
+    probs, labels = reference if reference is not None else predict(
+        model, dataset, extractor, image_size=image_size, batch_size=batch_size, device=device)[:2]
+    base = compute_metrics(labels, probs)
+    out: dict[str, Any] = {"n": base.n, "seed": seed, "accuracy": base.accuracy, "roc_auc": base.roc_auc}
+    for v in variants:
+        p, y, _ = predict(model, substituted(dataset, v, seed), extractor, image_size=image_size,
+                          batch_size=batch_size, device=device)
+        m = compute_metrics(y, p)
+        out[v] = {"accuracy": m.accuracy, "roc_auc": m.roc_auc, "drop": base.accuracy - m.accuracy,
+                  "mean_abs_dp": float(np.abs(np.asarray(p) - np.asarray(probs)).mean())}
+    return out
 
 
 def per_family_accuracy(labels: Sequence[int], probs: Sequence[float], metadata: Sequence[dict[str, str]],
@@ -162,14 +226,19 @@ def error_breakdown(labels, probs, metadata, key: str = "failure_family") -> dic
 
 
 def evaluate_checkpoint(checkpoint: str | Path, dataset: PMAPDataset, *, family_key: str | None = "failure_family",
-                        cache_dir: str | Path | None = None, batch_size: int = 256) -> dict[str, Any]:
-    """Metrics (and the per-family accuracy when the data carries ``family_key``) of a checkpoint."""
+                        cache_dir: str | Path | None = None, batch_size: int = 256,
+                        reliance: bool = True) -> dict[str, Any]:
+    """Metrics (and the per-family accuracy when the data carries ``family_key``) of a checkpoint, with
+    ``input_reliance`` (accuracy with each input shuffled and blanked) unless ``reliance`` is False."""
     from reranker.scorer.model import PMAPScorer
 
     scorer = PMAPScorer.from_checkpoint(checkpoint, cache_dir=cache_dir)
     probs, labels, metadata = predict(scorer.model, dataset, scorer.extractor, image_size=scorer.image_size,
                                       batch_size=batch_size, device=scorer.device)
     out: dict[str, Any] = {"metrics": compute_metrics(labels, probs).as_dict()}
+    if reliance:
+        out["reliance"] = input_reliance(scorer.model, dataset, scorer.extractor, image_size=scorer.image_size,
+                                         batch_size=batch_size, device=scorer.device, reference=(probs, labels))
     if any("scene_seed" in m for m in metadata):
         out["within_scene"] = within_scene_ranking(labels, probs, metadata)
     if family_key and any(family_key in m for m in metadata):

@@ -6,12 +6,13 @@
   CNN if configured, the projections to d', and the keys/values/queries over them), computed **once**
   per decision;
 - ``score_candidates(ctx, x_trj, lengths)`` -> logits (N, 2): the per-candidate trajectory branch
-  (MTF, then TCI against the shared context, broadcast from batch 1 to N);
+  (MTF, the glimpse tokens when ``model.glimpse`` is on, then TCI against the shared context, broadcast
+  from batch 1 to N);
 - ``forward(image, txt_tokens, txt_mask, x_trj, lengths)``: training, one context per sample;
 - ``score(...)``: one image + one instruction with N candidates -> p(aligned) (N,).
 
-``image`` is either raw uint8 (B, H, W, 3) (with the trained CNN encoder) or a frozen encoder's
-features (B, P, D). ``PMAPScorer`` adds the encoders, the feature cache and input validation on
+``image`` is either raw uint8 (B, H, W, 3) at ``input_image_size`` (with the trained CNN encoder) or a
+frozen encoder's features (B, P, D) (then glimpses need the raw image as ``raw_image`` too). ``PMAPScorer`` adds the encoders, the feature cache and input validation on
 numpy inputs, and loads from a checkpoint.
 """
 
@@ -27,7 +28,7 @@ from torch import nn
 
 from reranker.errors import InvalidInputError
 from reranker.scorer.config import ScorerConfig
-from reranker.scorer.data import pad_trajectories, validate_image
+from reranker.scorer.data import pad_trajectories, resize_images, validate_image
 from reranker.scorer.encoders import (
     ConvImageEncoder,
     FeatureCache,
@@ -35,9 +36,9 @@ from reranker.scorer.encoders import (
     build_frozen_image_encoder,
     build_text_encoder,
 )
-from reranker.scorer.layers import masked_mean
+from reranker.scorer.glimpse import GlimpseEncoder
+from reranker.scorer.layers import sinusoidal_positions
 from reranker.scorer.mtf import MTF
-from reranker.scorer.spatial import fourier_features, segment_features, token_table_xy
 from reranker.scorer.tci import TCI, TCIContext
 from reranker.trajectory import J, as_batch
 
@@ -87,8 +88,6 @@ def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
     """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
     rows, cols = grid_shape(enc, n_tokens)
     r, c = torch.meshgrid(torch.arange(rows, dtype=torch.float32), torch.arange(cols, dtype=torch.float32), indexing="ij")
-    from reranker.scorer.layers import sinusoidal_positions
-
     half = d // 2
     pr = sinusoidal_positions(rows, half)[r.long().flatten()]  # (P, d/2)
     pc = sinusoidal_positions(cols, d - half)[c.long().flatten()]  # (P, d/2)
@@ -120,25 +119,16 @@ class PMAPModel(nn.Module):
         self.register_buffer("traj_mean", torch.zeros(J))  # (J,) input normalisation, set from training data
         self.register_buffer("traj_std", torch.ones(J))  # (J,)
         self.mtf = MTF(cfg.model, J, g)
+        self.glimpse = GlimpseEncoder(cfg.model.glimpse, d) if cfg.model.glimpse.enabled else None
         self.tci = TCI(cfg.model)
-        sp = cfg.model.spatial
-        if sp.enabled:  # table-plane positions of image tokens and trajectory tokens (spatial.py)
-            rows, cols = grid_shape(cfg.encoders, spec.n_image_tokens)
-            H, W = cfg.encoders.image_size
-            xy = token_table_xy(sp.camera_pos, sp.camera_target, sp.fovy_deg, rows, cols, sp.plane_z, aspect=W / H)
-            self.register_buffer("img_table_xy", torch.from_numpy(xy))  # (P, 2) [m]
-            self.spatial_proj = nn.Linear(4 * sp.n_freq, d)  # shared by both modalities
-        if cfg.model.grounding.enabled:  # two pointing heads: the target and the reference object
-            self.point_q = nn.Linear(d, 2 * d)
-            self.point_k = nn.Linear(d, d)
-            self.point_type = nn.Parameter(torch.zeros(2, d))
-        idc = cfg.model.identity
-        if idc.enabled:  # object names per image token (+ none) and of the instruction's two objects
-            self.identity_img = nn.Linear(d, idc.max_objects + 1)
-            self.identity_txt = nn.Linear(d, 2 * idc.max_objects)
         init_weights(self, g)
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
+
+    @property
+    def input_image_size(self) -> tuple[int, int]:
+        """(H, W) of the uint8 images ``encode_context`` takes (``ScorerConfig.input_image_size``)."""
+        return self.cfg.input_image_size
 
     def set_trajectory_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Per-dimension ``(x - mean) / std`` applied to every trajectory (std floored at ``STD_FLOOR``)."""
@@ -146,10 +136,24 @@ class PMAPModel(nn.Module):
         self.traj_std.copy_(std.clamp(min=STD_FLOOR))
 
     # -- the shared (image, text) side --
-    def encode_context(self, image: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor) -> TCIContext:
-        """``image`` uint8 (B, H, W, 3) or features (B, P, D); text (B, S, D_txt), (B, S) -> context."""
+    def encode_context(self, image: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor,
+                       raw_image: torch.Tensor | None = None) -> TCIContext:
+        """``image`` uint8 (B, H, W, 3) at ``input_image_size`` (with the trained CNN) or a frozen encoder's
+        features (B, P, D); text (B, S, D_txt), (B, S) -> context. With glimpses the CNN's input is ``image``
+        resized to ``encoders.image_size`` here, and a frozen encoder's features need ``raw_image`` beside them."""
+        source = None
+        if self.glimpse is not None:
+            raw = image if raw_image is None else raw_image
+            if raw.dtype != torch.uint8 or tuple(raw.shape[1:]) != (*self.input_image_size, 3):
+                raise InvalidInputError(f"model.glimpse needs the uint8 (B, {self.input_image_size[0]}, "
+                                        f"{self.input_image_size[1]}, 3) input image; got {raw.dtype} {tuple(raw.shape)}")
+            source = self.glimpse.prepare(raw)  # (B, 3, H, W)
+            if self.image_encoder is not None:
+                image = resize_images(raw, tuple(self.cfg.encoders.image_size))
         feats = self.image_encoder(image) if self.image_encoder is not None else image  # (B, P, D_img)
-        return self.context_from_features(feats, txt_tokens, txt_mask)
+        ctx = self.context_from_features(feats, txt_tokens, txt_mask)
+        ctx.glimpse_source = source
+        return ctx
 
     def context_from_features(self, feats: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor) -> TCIContext:
         """The context from image-encoder features (B, P, D_img) (after the CNN, or a frozen encoder's)."""
@@ -157,78 +161,39 @@ class PMAPModel(nn.Module):
             raise InvalidInputError(
                 f"image features must be (B, {self.spec.n_image_tokens}, {self.spec.image_dim}); got {tuple(feats.shape)}"
             )
-        h = self.img_proj(feats) + self.img_pos
-        if self.cfg.model.spatial.enabled:
-            h = h + self.spatial_proj(self._fourier(self.img_table_xy))  # (P, d') broadcast over B
-        h_img = self.img_norm(h)  # (B, P, d')
+        h_img = self.img_norm(self.img_proj(feats) + self.img_pos)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
-        identity = None
-        if self.cfg.model.identity.enabled:
-            C = self.cfg.model.identity.max_objects
-            identity = (self.identity_img(h_img),  # (B, P, C + 1)
-                        self.identity_txt(masked_mean(h_txt, txt_mask)).view(h_txt.shape[0], 2, C))  # (B, 2, C)
-        pointer = None
-        if self.cfg.model.grounding.enabled:
-            pointer, pointer_logits = self.point(h_img, h_txt, txt_mask)  # (B, 2, 2) [m], (B, 2, P)
-            h_ptr = self.spatial_proj(self._fourier(pointer)) + self.point_type  # (B, 2, d')
-            h_txt = torch.cat([h_txt, self.txt_norm(h_ptr)], 1)
-            txt_mask = torch.cat([txt_mask, txt_mask.new_ones(txt_mask.shape[0], 2)], 1)
-        ctx = self.tci.prepare(h_img, h_txt, txt_mask)
-        ctx.pointer = pointer
-        ctx.pointer_logits = None if pointer is None else pointer_logits
-        if identity is not None:
-            ctx.identity_image, ctx.identity_text = identity
-        return ctx
-
-    def point(self, h_img: torch.Tensor, h_txt: torch.Tensor, txt_mask: torch.Tensor):
-        """Where the instruction's target and reference objects are: (B, 2, 2) base-frame (x, y) [m], each a
-        soft-argmax of one attention head (text mean as query, image tokens as keys) over the tokens'
-        table-plane positions, and the heads' logits over the P tokens (B, 2, P)."""
-        B, P, d = h_img.shape
-        q = self.point_q(masked_mean(h_txt, txt_mask)).view(B, 2, d)  # (B, 2, d')
-        k = self.point_k(h_img)  # (B, P, d')
-        logits = q @ k.transpose(1, 2) / d ** 0.5  # (B, 2, P)
-        return torch.softmax(logits, -1) @ self.img_table_xy, logits  # (B, 2, 2), (B, 2, P)
+        return self.tci.prepare(h_img, h_txt, txt_mask)
 
     # -- the per-candidate side --
+    def trajectory_tokens(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor):
+        """MTF's sub-trajectory tokens, then the glimpse tokens when enabled: ``h_trj`` (N, S [+ K], d') and
+        its mask (N, S [+ K]); ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
+        x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
+        h_trj, mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
+        if self.glimpse is not None:
+            if ctx.glimpse_source is None:
+                raise InvalidInputError("model.glimpse is on but the context holds no image to crop from")
+            h_g, visible, _ = self.glimpse(ctx.glimpse_source, x_trj, lengths)  # (N, K, d'), (N, K)
+            h_trj, mask = torch.cat([h_trj, h_g], 1), torch.cat([mask, visible], 1)
+        return h_trj, mask
+
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
         lengths = as_lengths(lengths, x_trj)
-        x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
-        h_trj, seg_mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
-        sp = self.cfg.model.spatial
-        if sp.enabled:  # where each sub-trajectory is, in the image tokens' frame
-            h_trj = h_trj + self.spatial_proj(segment_features(x_trj, lengths, self.mtf.L, sp.n_freq,
-                                                               sp.min_wavelength_m, sp.max_wavelength_m))
-        return self.tci(ctx, h_trj, seg_mask)  # (N, 2)
+        h_trj, mask = self.trajectory_tokens(ctx, x_trj, lengths)
+        return self.tci(ctx, h_trj, mask)  # (N, 2)
 
-    def _fourier(self, xy: torch.Tensor) -> torch.Tensor:
-        sp = self.cfg.model.spatial
-        return fourier_features(xy, sp.n_freq, sp.min_wavelength_m, sp.max_wavelength_m)
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None):
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
+        ctx = self.encode_context(image, txt_tokens, txt_mask, raw_image)
+        return self.score_candidates(ctx, x_trj, lengths)
 
-    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, with_aux: bool = False):
-        """Training: one context per sample; all batch sizes B. Returns logits (B, 2); with ``with_aux``
-        (logits, aux): ``aux`` holds the enabled auxiliary outputs (``pointer``, ``pointer_logits``,
-        ``identity_image``, ``identity_text``), so a DDP-wrapped model can be asked for all of them."""
-        ctx = self.encode_context(image, txt_tokens, txt_mask)
-        logits = self.score_candidates(ctx, x_trj, lengths)
-        if not with_aux:
-            return logits
-        aux = {k: getattr(ctx, k) for k in ("pointer", "pointer_logits", "identity_image", "identity_text")
-               if getattr(ctx, k) is not None}
-        return logits, aux
-
-    def forward_with_pointer(self, image, txt_tokens, txt_mask, x_trj, lengths):
-        """``forward``, the grounding points (B, 2, 2) [m] and their logits over the image tokens (B, 2, P)
-        (both None without ``model.grounding``)."""
-        ctx = self.encode_context(image, txt_tokens, txt_mask)
-        return self.score_candidates(ctx, x_trj, lengths), ctx.pointer, ctx.pointer_logits
-
-    def score(self, image, txt_tokens, txt_mask, x_trj, lengths) -> torch.Tensor:
+    def score(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None) -> torch.Tensor:
         """One decision: image (1, ...) and text (1, S, D) shared by N candidates -> p(aligned) (N,)."""
         if image.shape[0] != 1 or txt_tokens.shape[0] != 1:
             raise InvalidInputError("score() takes one image and one instruction (batch 1) with N candidates")
-        logits = self.score_candidates(self.encode_context(image, txt_tokens, txt_mask), x_trj, lengths)
+        logits = self.score_candidates(self.encode_context(image, txt_tokens, txt_mask, raw_image), x_trj, lengths)
         return torch.softmax(logits, -1)[:, 1]  # (N,)
 
 
@@ -255,7 +220,7 @@ class PMAPScorer:
         self.model = model.to(device).eval()
         self.extractor = extractor.to(device)
         self.device = torch.device(device)
-        self.image_size = model.cfg.encoders.image_size
+        self.image_size = model.input_image_size
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None) -> PMAPScorer:
@@ -272,7 +237,8 @@ class PMAPScorer:
         txt, txt_mask = self.extractor.text([instruction])  # (1, S, D), (1, S)
         with torch.inference_mode():
             return self.model.encode_context(
-                self.extractor.image(img).to(self.device), txt.to(self.device), txt_mask.to(self.device)
+                self.extractor.image(img).to(self.device), txt.to(self.device), txt_mask.to(self.device),
+                img.to(self.device),
             )
 
     def score_with_context(self, ctx: TCIContext, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:

@@ -43,10 +43,7 @@ class TCIContext:
     mem_it: Memory | None = None  # keys/values of Eq. 8's memory when it is image or text
     q_itl: Queries | None = None  # Eq. 9's queries when they are text or image
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
-    pointer: torch.Tensor | None = None  # (B_c, 2, 2) grounding points [m] (model.grounding), else None
-    pointer_logits: torch.Tensor | None = None  # (B_c, 2, P) their logits over the image tokens
-    identity_image: torch.Tensor | None = None  # (B_c, P, C + 1) object logits per image token (model.identity)
-    identity_text: torch.Tensor | None = None  # (B_c, 2, C) target and reference object logits of the text
+    glimpse_source: torch.Tensor | None = None  # (B_c, 3, H, W) the image glimpses are cut from (model.glimpse)
 
     @property
     def batch_size(self) -> int:

@@ -64,91 +64,12 @@ def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048
     return x.mean(0), x.std(0)
 
 
-def grounding_targets(metadata) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, 2, 2) base-frame (x, y) [m] of each sample's target and reference object from
-    ``metadata['target_xy']`` / ``['reference_xy']`` ("x,y" strings), and (B, 2) which are known."""
-    xy = torch.zeros(len(metadata), 2, 2)
-    known = torch.zeros(len(metadata), 2, dtype=torch.bool)
-    for i, m in enumerate(metadata):
-        for j, key in enumerate(("target_xy", "reference_xy")):
-            v = m.get(key)
-            if v:
-                xy[i, j] = torch.tensor([float(a) for a in v.split(",")])
-                known[i, j] = True
-    return xy, known
-
-
-def grounding_loss(pointer_logits: torch.Tensor, token_xy: torch.Tensor, xy: torch.Tensor,
-                   known: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of each pointing head's logits over the image tokens (B, 2, P) against the token whose
-    table-plane position ``token_xy`` (P, 2) is nearest to the true object position ``xy`` (B, 2, 2), over
-    the ``known`` (B, 2) heads: a classification target gives the pointer a useful gradient from the start,
-    where a regression of the soft-argmax stays stuck near the mean of the token positions."""
-    nearest = torch.cdist(xy.reshape(-1, 2), token_xy).argmin(-1).view(xy.shape[:2])  # (B, 2)
-    return F.cross_entropy(pointer_logits[known], nearest[known])
-
-
-def parse_objects(value: str | None) -> list[tuple[str, list[float]]]:
-    """``metadata['objects_xyz']`` ("name=x,y,z;...", written by ``reranker.dataset.pmap``) -> [(name, xyz)]."""
-    if not value:
-        return []
-    return [(name, [float(a) for a in xyz.split(",")]) for name, xyz in (item.split("=") for item in value.split(";"))]
-
-
-def object_names(ds) -> list[str]:
-    """Sorted names of every object in the samples of ``ds`` (``metadata['objects_xyz']``): the classes of
-    the identity heads. Reads a PMAP dataset's episode metadata directly, other datasets sample by sample."""
-    meta = getattr(ds, "meta", None)
-    if meta is not None:
-        return sorted({o["name"] for m in meta for o in m.get("objects", [])})
-    from reranker.scorer.data import as_sample
-
-    return sorted({name for i in range(len(ds)) for name, _ in parse_objects(as_sample(ds[i]).metadata.get("objects_xyz"))})
-
-
-def identity_targets(metadata, names: dict[str, int], spatial, rows: int, cols: int, aspect: float):
-    """Targets of the identity heads: per image token the index of the object whose centre projects into it,
-    or ``len(names)`` for none, ``(B, P)``; the instruction's target and reference object ``(B, 2)``. -100
-    (ignored) where a sample records no objects, for objects not in ``names`` and for absent references."""
-    from reranker.scorer.spatial import point_tokens
-
-    B, P, C = len(metadata), rows * cols, len(names)
-    tok = torch.full((B, P), -100, dtype=torch.long)
-    txt = torch.full((B, 2), -100, dtype=torch.long)
-    for i, m in enumerate(metadata):
-        for j, key in enumerate(("target", "reference")):
-            if m.get(key) in names:
-                txt[i, j] = names[m[key]]
-        items = parse_objects(m.get("objects_xyz"))
-        if not items:
-            continue
-        xyz = np.array([p for _, p in items])
-        where = point_tokens(xyz, spatial.camera_pos, spatial.camera_target, spatial.fovy_deg, rows, cols, aspect)
-        tok[i] = C
-        for (name, _), t in zip(items, where, strict=True):
-            if t >= 0:
-                tok[i, t] = names.get(name, -100)
-    return tok, txt
-
-
-def identity_loss(aux, tok: torch.Tensor, txt: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of the image-token head against ``tok (B, P)`` plus that of the text head against
-    ``txt (B, 2)`` (``identity_targets``); a term with no target counts 0."""
-    img, text = aux["identity_image"], aux["identity_text"]  # (B, P, C + 1), (B, 2, C)
-    loss = img.new_zeros(())
-    if (tok >= 0).any():
-        loss = loss + F.cross_entropy(img.reshape(-1, img.shape[-1]), tok.reshape(-1), ignore_index=-100)
-    if (txt >= 0).any():
-        loss = loss + F.cross_entropy(text.reshape(-1, text.shape[-1]), txt.reshape(-1), ignore_index=-100)
-    return loss
-
-
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
     from accelerate.utils import gather_object
 
     rank, world = accelerator.process_index, accelerator.num_processes
     idx = list(range(rank, len(val_ds), world))
-    probs, labels, _ = predict(accelerator.unwrap_model(model), val_ds, extractor, image_size=cfg.encoders.image_size,
+    probs, labels, _ = predict(accelerator.unwrap_model(model), val_ds, extractor, image_size=cfg.input_image_size,
                                batch_size=cfg.train.eval_batch_size, indices=idx, device=accelerator.device)
     rows = gather_object([(i, float(p), int(y)) for i, p, y in zip(idx, probs, labels, strict=True)])
     rows = sorted(set(rows))
@@ -188,17 +109,6 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
-        idc = cfg.model.identity
-        if idc.enabled:
-            from reranker.scorer.model import grid_shape
-
-            names = {n: k for k, n in enumerate(object_names(train_ds))}
-            if len(names) > idc.max_objects:
-                raise InvalidInputError(f"the training data has {len(names)} object names; model.identity.max_objects "
-                                        f"is {idc.max_objects}")
-            grid = grid_shape(cfg.encoders, spec.n_image_tokens)
-            aspect = cfg.encoders.image_size[1] / cfg.encoders.image_size[0]
-            log_(f"identity heads: {len(names)} object names, {grid[0]} x {grid[1]} image tokens")
         n_local = len(train_ds) // world
         total_steps = t.epochs * -(-n_local // (t.batch_size // world))
         model, optimizer = accelerator.prepare(model, optimizer)
@@ -211,22 +121,10 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}", disable=not (progress and is_main),
                        leave=False)
             for start in bar:
-                batch = collate([train_ds[i] for i in shard[start : start + local_bs]], cfg.encoders.image_size)
-                txt, txt_mask = extractor.text(batch.instructions)
-                img = extractor.image(batch.images)
+                batch = collate([train_ds[i] for i in shard[start : start + local_bs]], cfg.input_image_size)
                 dev = accelerator.device
-                inputs = (img.to(dev), txt.to(dev), txt_mask.to(dev), batch.trajectories.to(dev), batch.lengths.to(dev))
-                logits, aux = model(*inputs, with_aux=True)
-                pointer_logits = aux.get("pointer_logits")
+                logits = model(*extractor.model_inputs(batch, dev))
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
-                if idc.enabled:
-                    tok, txt_ids = identity_targets(batch.metadata, names, cfg.model.spatial, *grid, aspect)
-                    loss = loss + idc.weight * identity_loss(aux, tok.to(dev), txt_ids.to(dev))
-                if pointer_logits is not None:
-                    xy, known = grounding_targets(batch.metadata)  # (B, 2, 2) [m], (B, 2)
-                    if known.any():
-                        loss = loss + cfg.model.grounding.weight * grounding_loss(
-                            pointer_logits, accelerator.unwrap_model(model).img_table_xy, xy.to(dev), known.to(dev))
                 accelerator.backward(loss)
                 if t.grad_clip:
                     accelerator.clip_grad_norm_(model.parameters(), t.grad_clip)

@@ -1,0 +1,197 @@
+"""Glimpses (``reranker.scorer.glimpse``): the camera model against MuJoCo's own rendering, keyframes, crops,
+shared-context scoring, and a learning task that only the image can decide."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+import envs  # noqa: F401 - registers the env ids (and sets MUJOCO_GL before mujoco renders)
+from envs.tabletop.catalogue import get_object
+from envs.tabletop.scene import HEAD_FOVY, HEAD_POS, HEAD_TARGET, _look_at_xyaxes
+from reranker.scorer.camera import PinholeCamera, project_np, unproject_to_plane_np
+from reranker.scorer.config import CameraConfig, GlimpseConfig, load_config
+from reranker.scorer.data import SYNTHETIC_CAMERA, SyntheticAlignmentDataset
+from reranker.scorer.glimpse import GlimpseEncoder, crop_grid, keyframe_indices
+
+from .test_scorer_helpers import TINY
+
+
+def _marker_scene(points: np.ndarray, cam: CameraConfig, size: tuple[int, int]) -> mujoco.MjModel:
+    """A scene of the camera and one sphere per point, each about 3 pixels in radius."""
+    depth = (points - np.asarray(cam.pos)) @ (np.asarray(cam.target) - np.asarray(cam.pos))
+    depth /= np.linalg.norm(np.asarray(cam.target) - np.asarray(cam.pos))
+    radius = 3.0 * 2 * depth * np.tan(np.deg2rad(cam.fovy_deg) / 2) / size[0]  # [m]
+    spec = mujoco.MjSpec()
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = size[1], size[0]
+    wb = spec.worldbody
+    wb.add_camera(name="cam", pos=list(cam.pos), fovy=cam.fovy_deg,
+                  xyaxes=list(_look_at_xyaxes(cam.pos, cam.target, cam.up)))
+    for k, p in enumerate(points):
+        wb.add_geom(name=f"m{k}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius[k], 0, 0], pos=list(p))
+    return spec.compile()
+
+
+@pytest.mark.parametrize("cam, size", [(CameraConfig(), (224, 224)), (CameraConfig(), (120, 200)),
+                                       (SYNTHETIC_CAMERA, (64, 64))])
+def test_projection_matches_mujocos_rendering(cam, size):
+    """Small spheres rendered by MuJoCo (segmentation): each one's pixel centroid is where ``project_np``
+    (and the torch camera) puts its centre, within half a pixel."""
+    H, W = size
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.linspace(0.1, 0.9, 6), np.linspace(0.1, 0.9, 5)), -1).reshape(-1, 2)
+    uv_true = grid + rng.uniform(-0.03, 0.03, grid.shape)  # 30 markers that do not overlap
+    pts = unproject_to_plane_np(cam, uv_true, rng.uniform(-0.05, 0.25), aspect=W / H)
+    model = _marker_scene(pts, cam, size)
+    with mujoco.Renderer(model, H, W) as r:
+        r.enable_segmentation_rendering()
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        r.update_scene(data, camera="cam")
+        seg = r.render()[..., 0]  # (H, W) geom id, -1 for background
+    uv, front = project_np(cam, pts, aspect=W / H)
+    assert front.all()
+    np.testing.assert_allclose(uv, uv_true, atol=1e-9)  # unproject inverts project
+    rows, cols = np.mgrid[0:H, 0:W]
+    seen = 0
+    for k in range(len(pts)):
+        m = seg == model.geom(f"m{k}").id
+        centroid = np.array([(cols[m] + 0.5).mean() / W, (rows[m] + 0.5).mean() / H])
+        np.testing.assert_allclose(centroid, uv[k], atol=0.5 / min(H, W))
+        seen += 1
+    assert seen == len(pts)
+    torch_uv, torch_front = PinholeCamera(cam)(torch.tensor(pts, dtype=torch.float32), W / H)
+    np.testing.assert_allclose(torch_uv.numpy(), uv, atol=1e-5)
+    assert torch_front.all()
+
+
+def test_default_camera_is_the_env_head_camera_and_points_behind_are_not_in_front():
+    cam = CameraConfig()
+    assert (cam.pos, cam.target, cam.fovy_deg) == (HEAD_POS, HEAD_TARGET, HEAD_FOVY)
+    behind = 2 * np.asarray(cam.pos) - np.asarray(cam.target)
+    assert not project_np(cam, behind[None])[1][0]
+    with pytest.raises(Exception, match="parallel"):
+        CameraConfig(pos=(0, 0, 1), target=(0, 0, 0), up=(0, 0, 1))
+
+
+def test_keyframes_follow_the_gripper_column():
+    T = 10
+    x = torch.zeros(4, T, 8)
+    x[..., 2] = torch.linspace(0.3, 0.1, T)
+    x[0, 4:7, 7] = 1.0  # closes at 4, opens at 7
+    x[1, 3:, 7] = 1.0  # closes at 3, never opens
+    x[2, :, 2] = torch.tensor([0.3, 0.2, 0.05, 0.1, 0.2, 0.3, 0.3, 0.3, 0.3, 0.3])  # never closes: lowest is 2
+    x[3, :, 7] = 1.0  # closed throughout (a push), 6 real waypoints
+    lengths = torch.tensor([10, 10, 10, 6])
+    idx = keyframe_indices(x, lengths, ("grasp", "release", "end"))
+    assert idx.tolist() == [[4, 7, 9], [3, 9, 9], [2, 9, 9], [0, 5, 5]]
+    assert keyframe_indices(x, lengths, ("end", "grasp")).tolist() == [[9, 4], [9, 3], [9, 2], [5, 0]]
+
+
+def test_a_glimpse_centred_on_an_object_shows_that_object():
+    """Crop at each object's centre projected with the default camera: the window's centre has the colour
+    MuJoCo rendered the object with (the geometry of projection and ``crop_grid`` together)."""
+    env = gym.make("TabletopPanda-v0").unwrapped
+    obs, _ = env.reset(seed=4)
+    image = obs["pixels"]
+    enc = GlimpseEncoder(GlimpseConfig(enabled=True, crop_frac=0.04, patch_px=4), d=8)
+    src = enc.prepare(torch.from_numpy(image)[None])
+    for o in env.objects:
+        spec = get_object(o.spec.name)
+        top = o.init_pos + np.array([0.0, 0.0, 0.8 * spec.half_height])  # on the visible top face
+        uv, _ = enc.camera(torch.tensor(top, dtype=torch.float32)[None, None], enc.aspect)
+        w = enc.windows(src, uv)[0, 0]  # (3, p, p) in [-1, 1]
+        rgb = ((w.mean((1, 2)) + 1) * 127.5).numpy()
+        want = 255 * np.asarray(spec.rgba[:3])
+        assert np.abs(rgb - want).max() < 90, (o.spec.name, rgb, want)  # shading, but the object's hue
+    env.close()
+
+
+def test_crop_grid_centres_and_scales():
+    g = crop_grid(torch.tensor([[0.5, 0.25]]), crop_frac=0.2, patch=4, aspect=2.0)  # (1, 4, 4, 2)
+    assert g.shape == (1, 4, 4, 2)
+    centre = g.mean((1, 2))[0]
+    np.testing.assert_allclose(centre.numpy(), [0.0, -0.5], atol=1e-6)  # x = 2 col - 1, y = 2 row - 1
+    span_x = (g[0, 0, -1, 0] - g[0, 0, 0, 0]).item() / 2 * 4 / 3  # width fraction covered
+    span_y = (g[0, -1, 0, 1] - g[0, 0, 0, 1]).item() / 2 * 4 / 3
+    np.testing.assert_allclose([span_x, span_y], [0.1, 0.2], atol=1e-6)  # square on screen: 0.2 H = 0.1 W
+
+
+def _glimpse_cfg(**over):
+    cam = SYNTHETIC_CAMERA
+    glimpse = {"enabled": True, "source_size": [64, 64], "crop_frac": 0.16, "patch_px": 12, "channels": [16, 32],
+               "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg, "up": list(cam.up)}}
+    return load_config(TINY, {"model": {"glimpse": glimpse}, "encoders": {"image_size": [32, 32]}, **over})
+
+
+def test_glimpse_scoring_is_shared_context_and_masks_what_it_cannot_see():
+    from reranker.scorer.model import PMAPModel, PMAPScorer, build_extractor, feature_spec
+
+    cfg = _glimpse_cfg()
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+    scorer = PMAPScorer(model, ex)
+    ds = SyntheticAlignmentDataset(6, seed=3, image_size=(64, 64))
+    cands = [ds[i].trajectory for i in range(6)]
+    p_all = scorer.score(ds[0].image, ds[0].instruction, cands)
+    p_one = np.array([scorer.score(ds[0].image, ds[0].instruction, [c])[0] for c in cands])
+    np.testing.assert_allclose(p_all, p_one, atol=2e-6)
+    # training-style forward (one context per sample) equals the shared-context scoring
+    from reranker.scorer.data import collate
+
+    b = collate([dataclasses.replace(ds[0], trajectory=c) for c in cands], (64, 64))
+    with torch.no_grad():
+        p_fwd = torch.softmax(model.eval()(*ex.model_inputs(b, "cpu")), -1)[:, 1].numpy()
+    np.testing.assert_allclose(p_fwd, p_all, atol=2e-6)
+    # a trajectory whose keyframes lie outside the image: its glimpses are masked, the score stays finite
+    far = cands[0].copy()
+    far[:, 1] += 5.0
+    ctx = scorer.context(ds[0].image, ds[0].instruction)
+    _, vis, _ = model.glimpse(ctx.glimpse_source, torch.tensor(np.stack([far, cands[0]]), dtype=torch.float32),
+                              torch.tensor([len(far)] * 2))
+    assert not vis[0].any() and vis[1].all()
+    assert np.isfinite(scorer.score(ds[0].image, ds[0].instruction, [far])).all()
+    # the image matters through the glimpses: another image, another score
+    assert np.abs(scorer.score(ds[1].image, ds[0].instruction, cands) - p_all).max() > 1e-4
+    with pytest.raises(Exception, match="64x64"):
+        scorer.score(ds[0].image[:32, :32], ds[0].instruction, cands)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _train_and_test(tmp_path, *, shuffle: bool, epochs: int):
+    from reranker.scorer.evaluate import input_reliance
+    from reranker.scorer.model import PMAPScorer
+    from reranker.scorer.train import train
+
+    task = {"image_size": (64, 64), "n_objects": 2, "T_range": (16, 32), "wrong_object_frac": 1.0}
+    cfg = _glimpse_cfg(train={"epochs": epochs, "lr_schedule": "cosine"})
+    tr = SyntheticAlignmentDataset(1500, seed=0, shuffle_labels=shuffle, **task)
+    va = SyntheticAlignmentDataset(300, seed=1, shuffle_labels=shuffle, **task)
+    te = SyntheticAlignmentDataset(400, seed=2, **task)  # true labels
+    res = train(cfg, tr, va, tmp_path / ("shuffled" if shuffle else "real"), progress=False, log=lambda *a: None)
+    sc = PMAPScorer.from_checkpoint(res.best_dir)
+    return input_reliance(sc.model, te, sc.extractor, image_size=sc.image_size, variants=["images_shuffled"])
+
+
+@pytest.mark.slow
+def test_glimpses_learn_what_only_the_image_decides_and_shuffled_labels_do_not(tmp_path, one_thread):
+    """Two blocks of different colours, the instruction names one, every negative goes to the other block:
+    trajectory and text alone are at chance. The glimpse model learns it and loses it when the images are
+    shuffled; trained on shuffled labels it stays at chance."""
+    real = _train_and_test(tmp_path, shuffle=False, epochs=12)
+    assert real["accuracy"] >= 0.9, real
+    assert real["images_shuffled"]["drop"] >= 0.3, real
+    control = _train_and_test(tmp_path, shuffle=True, epochs=3)
+    assert control["accuracy"] <= 0.65, control
