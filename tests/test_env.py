@@ -1,5 +1,7 @@
 """The tabletop environment: Gymnasium contract, determinism, kinematic parity, tasks."""
 
+import dataclasses
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -123,11 +125,14 @@ def test_referring_expressions_disambiguate():
             T.SceneObject(get_object("pepsi can"), np.array([0.5, -0.2, 0.055]), 0.0),
             T.SceneObject(get_object("white bowl"), np.array([0.6, 0.25, 0.025]), 0.0)]
     seen = {T._noun_phrase(objs, 0, rng) for _ in range(100)}
-    assert "can" not in seen
-    assert seen <= {"coke can", "can next to the bowl", "can on the left"}
+    assert ("can", "noun") not in seen
+    assert seen <= {("coke can", "name"), ("can next to the bowl", "landmark"), ("can on the left", "side")}
     assert len(seen) >= 2
     bowl = {T._noun_phrase(objs, 2, rng) for _ in range(50)}
-    assert bowl == {"bowl", "white bowl"}
+    assert bowl == {("bowl", "noun"), ("white bowl", "name")}
+    task = T.realise_task("pick_place", (0, 2, None), objs, rng)
+    assert len(task.expressions) == 2 and task.refers_by_identity == all(
+        k in T.IDENTITY_EXPRESSIONS for k in task.expressions)
 
 
 def test_bad_configuration_is_rejected():
@@ -310,3 +315,40 @@ def test_physics_model_holds_only_the_episode_objects():
         parked = [o for o in CATALOGUE if o.name not in {p.spec.name for p in env.objects}]
         assert all(rd.body("obj_" + o.name.replace(" ", "_")).xpos[0] > 2.0 for o in parked)  # out of view
     env.close()
+
+
+def test_scenes_hold_the_minimum_and_same_category_pairs_when_asked():
+    from envs.tabletop.catalogue import Category
+
+    env = gym.make("TabletopPanda-v0").unwrapped
+    rng = np.random.default_rng(0)
+    counts = [len(env._sample_scene(rng)) for _ in range(1000)]
+    assert min(counts) >= 3  # a draw that placed fewer is drawn again
+    paired = gym.make("TabletopPanda-v0", same_category_share=1.0).unwrapped
+    with_pair = 0
+    for _ in range(200):
+        cats = [o.spec.category for o in paired._sample_scene(rng) if o.spec.category is not Category.RECEPTACLE]
+        with_pair += len(set(cats)) < len(cats)
+    assert with_pair >= 190  # all but a pair member that found no room
+    with pytest.raises(InvalidInputError, match="same_category_share"):
+        gym.make("TabletopPanda-v0", same_category_share=1.5)
+
+
+def test_reset_to_rebuilds_a_scene_and_swapped_trades_places():
+    env = gym.make("TabletopPanda-v0").unwrapped
+    obs, _ = env.reset(seed=7)
+    objects, task = [dataclasses.replace(o) for o in env.objects], env.current_task
+    obs2, info = env.reset_to(objects, task)
+    # the same scene, the same image (up to edge pixels: the objects settle a second time, sub-millimetre)
+    assert (obs2["pixels"] != obs["pixels"]).any(-1).mean() < 1e-3
+    assert info["task"] == task.instruction
+    moved = env.swapped(env.objects, 0, 1)
+    assert np.allclose(moved[0].init_pos[:2], env.objects[1].init_pos[:2])
+    assert np.allclose(moved[1].init_pos[:2], env.objects[0].init_pos[:2])
+    assert moved[0].init_pos[2] == moved[0].spec.half_height
+    assert env.scene_is_clear(env.objects)
+    crowded = env.swapped(env.objects, 0, 1)
+    crowded[0].init_pos = crowded[1].init_pos.copy()
+    assert not env.scene_is_clear(crowded)
+    with pytest.raises(InvalidInputError, match="indexes objects"):
+        env.reset_to(objects[:1], dataclasses.replace(task, target=3))

@@ -99,7 +99,8 @@ class TabletopEnv(gym.Env):
                  render_size: tuple[int, int] = (240, 320), render_mode: str = "rgb_array",
                  template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
                  objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
-                 physics_dt: float = PHYSICS_TIMESTEP, physics_sleep: bool = PHYSICS_SLEEP):
+                 physics_dt: float = PHYSICS_TIMESTEP, physics_sleep: bool = PHYSICS_SLEEP,
+                 same_category_share: float | None = None):
         if task_family is not None and task_family not in T.FAMILIES:
             raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(T.FAMILIES)} or None (any)")
         lo, hi = n_objects
@@ -107,6 +108,11 @@ class TabletopEnv(gym.Env):
             raise InvalidInputError(f"n_objects must satisfy 2 <= lo <= hi <= {MAX_OBJECTS}; got {n_objects}")
         if render_mode != "rgb_array":
             raise InvalidInputError(f"render_mode must be 'rgb_array'; got {render_mode!r}")
+        if same_category_share is not None and not 0.0 <= same_category_share <= 1.0:
+            raise InvalidInputError(f"same_category_share must be in [0, 1] or None; got {same_category_share!r}")
+        # None: objects drawn uniformly (the scene distribution of every shipped dataset and study); p: with
+        # probability p a scene holds two objects of one category (two cans, two blocks, two fruits).
+        self.same_category_share = same_category_share
         self.task_family = task_family
         self.n_objects = (int(lo), int(hi))
         self.template_groups = tuple(template_groups)
@@ -162,12 +168,24 @@ class TabletopEnv(gym.Env):
 
     # ------------------------------------------------------------------ scene sampling
     def _sample_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
+        """3-6 objects (``n_objects``) at non-overlapping places; a draw that could not place at least the
+        minimum number (about 1 in 100: a large tray leaves no room) is drawn again."""
+        for _ in range(100):
+            placed = self._draw_scene(rng)
+            if len(placed) >= self.n_objects[0]:
+                return placed
+        raise InvalidInputError(f"could not place {self.n_objects[0]} objects from {len(self._catalogue)} in 100 draws")
+
+    def _draw_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
         n = int(rng.integers(self.n_objects[0], self.n_objects[1] + 1))
         receptacles = [o for o in self._catalogue if o.category is Category.RECEPTACLE]
         items = [o for o in self._catalogue if o.category is not Category.RECEPTACLE]
+        pair = self._pair_category(items, rng)
         n_rec = int(rng.integers(1, min(2, len(receptacles)) + 1)) if receptacles else 0
+        if pair is not None:  # room for the pair among the graspable objects
+            n_rec = min(n_rec, n - 2)
         chosen: list[ObjectSpec] = [receptacles[k] for k in rng.permutation(len(receptacles))[:n_rec]]
-        chosen += [items[k] for k in rng.permutation(len(items))[: n - n_rec]]
+        chosen += self._draw_items(items, n - n_rec, pair, rng)
         chosen = [chosen[k] for k in rng.permutation(len(chosen))]
         placed: list[T.SceneObject] = []
         for spec in chosen:
@@ -177,10 +195,54 @@ class TabletopEnv(gym.Env):
                        + CLEARANCE for p in placed):
                     break
             else:
-                continue  # no room: the scene simply has one object fewer
+                continue  # no room for this one
             yaw = float(rng.uniform(-np.pi, np.pi)) if spec.category is Category.BLOCK else 0.0
             placed.append(T.SceneObject(spec, np.array([xy[0], xy[1], spec.half_height]), yaw))
         return placed
+
+    def _pair_category(self, items: list[ObjectSpec], rng: np.random.Generator) -> Category | None:
+        """With probability ``same_category_share``, the category of which the scene gets two objects
+        (None: objects drawn uniformly; draws nothing from ``rng`` when the share is None)."""
+        if self.same_category_share is None:
+            return None
+        pairs = [c for c in Category if sum(o.category is c for o in items) >= 2]
+        if not pairs or rng.random() >= self.same_category_share:
+            return None
+        return pairs[int(rng.integers(len(pairs)))]
+
+    @staticmethod
+    def _draw_items(items: list[ObjectSpec], n: int, pair: Category | None, rng: np.random.Generator) -> list[ObjectSpec]:
+        """``n`` distinct graspable objects drawn uniformly, or, with ``pair``, two of that category first and
+        the rest uniformly from what is left."""
+        if pair is None or n < 2:
+            return [items[k] for k in rng.permutation(len(items))[:n]]
+        same = [o for o in items if o.category is pair]
+        first = [same[k] for k in rng.permutation(len(same))[:2]]
+        rest = [o for o in items if o not in first]
+        return first + [rest[k] for k in rng.permutation(len(rest))[: n - 2]]
+
+    def scene_is_clear(self, objects: list[T.SceneObject]) -> bool:
+        """Whether ``objects`` keep the sampler's clearance from each other and lie in the workspace."""
+        for i, a in enumerate(objects):
+            if not (WORKSPACE_X[0] - 1e-9 <= a.init_pos[0] <= WORKSPACE_X[1] + 1e-9
+                    and WORKSPACE_Y[0] - 1e-9 <= a.init_pos[1] <= WORKSPACE_Y[1] + 1e-9):
+                return False
+            for b in objects[i + 1:]:
+                gap = np.linalg.norm(a.init_pos[:2] - b.init_pos[:2]) - a.spec.footprint_radius - b.spec.footprint_radius
+                if gap <= CLEARANCE:
+                    return False
+        return True
+
+    @staticmethod
+    def swapped(objects: list[T.SceneObject], a: int, b: int) -> list[T.SceneObject]:
+        """A copy of ``objects`` in which objects ``a`` and ``b`` trade places (and yaws); each rests at its own
+        height. The image twin of a scene: the same trajectory now meets the other object."""
+        out = copy.deepcopy(objects)
+        pa, pb = objects[a].init_pos, objects[b].init_pos
+        out[a].init_pos = np.array([pb[0], pb[1], objects[a].spec.half_height])
+        out[b].init_pos = np.array([pa[0], pa[1], objects[b].spec.half_height])
+        out[a].init_yaw, out[b].init_yaw = objects[b].init_yaw, objects[a].init_yaw
+        return out
 
     def _place(self) -> None:
         self._use_objects(tuple(o.spec.name for o in self.objects))
@@ -241,6 +303,21 @@ class TabletopEnv(gym.Env):
                 break
         else:
             raise InvalidInputError(f"could not sample a '{self.task_family}' task with objects {self._catalogue}")
+        self.current_task = task
+        self.task = self.task_description = task.instruction
+        self._place()
+        self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
+        self._steps = 0
+        return self._obs(), self._info(is_success=False)
+
+    def reset_to(self, objects: list[T.SceneObject], task: T.Task):
+        """Reset to exactly this scene and task (objects placed at their ``init_pos`` / ``init_yaw`` and let
+        settle, the arm at home), without drawing anything: image twins and the grounding benchmark build
+        their scenes with it. Returns ``(observation, info)`` like ``reset``."""
+        if not objects or not 0 <= task.target < len(objects) or (
+                task.reference is not None and not 0 <= task.reference < len(objects)):
+            raise InvalidInputError(f"task {task.instruction!r} indexes objects outside the {len(objects)} given")
+        self.objects = copy.deepcopy(list(objects))
         self.current_task = task
         self.task = self.task_description = task.instruction
         self._place()

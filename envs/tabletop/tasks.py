@@ -96,7 +96,11 @@ TEMPLATES: dict[str, tuple[Template, ...]] = {
 
 @dataclass(frozen=True)
 class Task:
-    """One episode's task. ``target`` and ``reference`` index into the scene's object list."""
+    """One episode's task. ``target`` and ``reference`` index into the scene's object list.
+
+    ``expressions``: how the instruction refers to the target and (if any) the reference, each one of
+    ``EXPRESSION_KINDS``; ``noun``, ``name`` and ``size`` pick an object by what it is, ``landmark`` and
+    ``side`` by where it is (``refers_by_identity``)."""
 
     family: str
     target: int
@@ -105,6 +109,17 @@ class Task:
     instruction: str
     template_id: str
     template_group: str
+    expressions: tuple[str, ...] = ()
+
+    @property
+    def refers_by_identity(self) -> bool:
+        """True when every object of the instruction is named by what it is, not by where it is: then the
+        instruction keeps its meaning if objects trade places (the image twins of ``reranker.dataset``)."""
+        return bool(self.expressions) and all(k in IDENTITY_EXPRESSIONS for k in self.expressions)
+
+
+EXPRESSION_KINDS = ("noun", "name", "size", "landmark", "side")
+IDENTITY_EXPRESSIONS = ("noun", "name", "size")
 
 
 @dataclass
@@ -144,21 +159,21 @@ class SceneState:
     target_touch_fingers: bool
 
 
-def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -> str:
-    """A referring expression that singles out object ``i`` among ``objects``.
+def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -> tuple[str, str]:
+    """A referring expression that singles out object ``i`` among ``objects``, and its kind.
 
-    The bare noun when it is unique in the scene ("the bowl"); otherwise one of the expressions
-    that are unambiguous here: the full name ("the coke can"), size + noun ("the large block"),
-    a relation to the nearest distinct landmark ("the can next to the bowl"), or a side
-    ("the block on the left").
+    The bare noun when it is unique in the scene ("the bowl", ``noun``); otherwise one of the expressions
+    that are unambiguous here: the full name ("the coke can", ``name``), size + noun ("the large block",
+    ``size``), a relation to the nearest distinct landmark ("the can next to the bowl", ``landmark``), or a
+    side ("the block on the left", ``side``).
     """
     me = objects[i]
     same = [k for k, o in enumerate(objects) if o.spec.noun == me.spec.noun]
     if len(same) == 1:
-        return me.spec.noun if rng.random() < 0.7 else me.spec.name
-    options = [me.spec.name]
+        return (me.spec.noun, "noun") if rng.random() < 0.7 else (me.spec.name, "name")
+    options = [(me.spec.name, "name")]
     if sum(objects[k].spec.size_word == me.spec.size_word for k in same) == 1:
-        options.append(f"{me.spec.size_word} {me.spec.noun}")
+        options.append((f"{me.spec.size_word} {me.spec.noun}", "size"))
     landmarks = [k for k, o in enumerate(objects) if o.spec.noun != me.spec.noun
                  and sum(p.spec.noun == o.spec.noun for p in objects) == 1]
     if landmarks:
@@ -167,12 +182,12 @@ def _noun_phrase(objects: list[SceneObject], i: int, rng: np.random.Generator) -
         closest_same = min(same, key=lambda k: np.linalg.norm(objects[k].init_pos[:2] - objects[lm].init_pos[:2]))
         others = [np.linalg.norm(objects[k].init_pos[:2] - objects[lm].init_pos[:2]) for k in same if k != i]
         if closest_same == i and min(others) - d[lm] > 0.06:
-            options.append(f"{me.spec.noun} next to the {objects[lm].spec.noun}")
+            options.append((f"{me.spec.noun} next to the {objects[lm].spec.noun}", "landmark"))
     ys = sorted((objects[k].init_pos[1], k) for k in same)
     if ys[-1][1] == i and ys[-1][0] - ys[-2][0] > 0.08:
-        options.append(f"{me.spec.noun} on the left")
+        options.append((f"{me.spec.noun} on the left", "side"))
     if ys[0][1] == i and ys[1][0] - ys[0][0] > 0.08:
-        options.append(f"{me.spec.noun} on the right")
+        options.append((f"{me.spec.noun} on the right", "side"))
     return options[int(rng.integers(len(options)))]
 
 
@@ -261,14 +276,25 @@ def realise_task(family: str, option: tuple[int, int | None, str | None], object
     if not templates:
         raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B'")
     tpl = templates[int(rng.integers(len(templates)))]
-    words = {"obj": _noun_phrase(objects, target, rng)}
+    words, kinds = {}, []
+    words["obj"], kind = _noun_phrase(objects, target, rng)
+    kinds.append(kind)
     if reference is not None:
         key = "dest" if family == "pick_place" else "ref"
-        words[key] = _noun_phrase(objects, reference, rng)
+        words[key], kind = _noun_phrase(objects, reference, rng)
+        kinds.append(kind)
         words["prep"] = _prep(objects[reference].spec)
     if direction is not None:
         words["dir"] = DIRECTION_WORDS[direction]
-    return Task(family, target, reference, direction, tpl.text.format(**words), tpl.template_id, tpl.group)
+    return Task(family, target, reference, direction, tpl.text.format(**words), tpl.template_id, tpl.group,
+                tuple(kinds))
+
+
+def swap_partners(objects: list[SceneObject], k: int) -> list[int]:
+    """The objects that object ``k`` can trade places with in an image twin: the other objects of its
+    category (another can for a can, another fruit for a fruit, any other receptacle for a receptacle)."""
+    cat = objects[k].spec.category
+    return [j for j, o in enumerate(objects) if j != k and o.spec.category is cat]
 
 
 def all_tasks(objects: list[SceneObject], rng: np.random.Generator,
