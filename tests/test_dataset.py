@@ -75,7 +75,7 @@ def test_seeds_and_splits_are_pure_functions():
     ({"heldout_objects": ("unicorn",)}, "unknown heldout object"),
     ({"task_families": ("juggle",)}, "unknown task family"),
     ({"seen_template_groups": ("A", "B")}, "overlap"),
-    ({"hindsight_splits": ("training",)}, "unknown hindsight split"),
+    ({"hindsight_splits": ("training",)}, "unknown split .* in hindsight_splits"),
     ({"hindsight_negatives": -1}, "hindsight_negatives must be an integer >= 0"),
 ])
 def test_bad_config_rejected(bad, match):
@@ -140,3 +140,32 @@ def test_round_size_shrinks_near_the_end():
     assert round_size(cfg, sel) == 10  # 40 missing samples / 4 per scene
     sel.want = {"train": [1, 0], "val": [0, 0]}
     assert round_size(cfg, sel) == 4  # two per worker
+
+
+def test_image_twins_trade_two_objects_and_are_labelled_by_the_physics(tmp_path):
+    """Twins: the same instruction and trajectory, two objects of one category traded places, a new image;
+    a trajectory that goes to one place cannot accomplish the instruction in both scenes."""
+    cfg = TINY.replace(sizes={"train": 12}, twin_splits=("train",), same_category_share=1.0, base_seed=11)
+    summary = generate(cfg, tmp_path, progress=False)
+    train = summary["selector"].samples["train"]
+    twins = [(r, k) for r, k, j in train if j == "twin"]
+    assert twins, "no twin sample was selected"
+    for r, k in twins:
+        t = r.twin
+        before = {o["name"]: o for o in r.objects}
+        after = {o["name"]: o for o in t.objects}
+        a, b = t.swap
+        assert before[a]["category"] == before[b]["category"] and r.target in t.swap or r.reference in t.swap
+        for x, y in ((a, b), (b, a)):  # each now rests where the other was
+            np.testing.assert_allclose(after[x]["init_pos"][:2], before[y]["init_pos"][:2], atol=5e-3)
+        assert not np.array_equal(t.image, r.image)
+        assert not (r.candidates[k].label == 1 and t.labels[k] == 1)
+    from reranker.dataset.pmap import PMAPLeRobotDataset
+
+    ds = PMAPLeRobotDataset(tmp_path / "train")
+    for i, (r, k, j) in enumerate(train):
+        s = ds[i]
+        assert s.metadata["twin"] == str(j == "twin") and s.instruction == (r.instruction if j in (None, "twin")
+                                                                            else r.candidates[k].hindsight[j]["instruction"])
+        np.testing.assert_array_equal(s.image, r.twin.image if j == "twin" else r.image)
+        np.testing.assert_array_equal(s.trajectory, r.candidates[k].trajectory)

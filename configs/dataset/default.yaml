@@ -1,7 +1,10 @@
 # SP-RT-1-Traj's size (11,915 / 1,000 / 1,000) plus two generalisation splits, balanced 1:1. The training
 # split is hindsight-relabelled (every executed candidate is also labelled against the other instructions
-# its scene hosts; up to 3 achieved + 2 missed kept: see dev_hindsight.yaml); evaluation splits hold the
-# scene's own instruction only.
+# its scene hosts; up to 3 achieved + 2 missed kept: pairs that differ only in the instruction) and has
+# image twins (the scene re-made with two objects of one category traded places, every candidate executed
+# there too: pairs that differ only in the image); 60% of all scenes hold two objects of one category.
+# Evaluation splits hold the scene's own instruction only (the deployment distribution), in scenes drawn
+# the same way.
 # reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 sizes: {train: 11915, val: 1000, test: 1000, test_unseen_templates: 500, test_unseen_objects: 500}
 positive_fraction: 0.5
@@ -13,6 +16,8 @@ heldout_objects: [7up can, blue block]
 hindsight_splits: [train]
 hindsight_positives: 3
 hindsight_negatives: 2
+twin_splits: [train]
+same_category_share: 0.6
 sampler:
   rates: {correct: 0.40, noisy: 0.15, wrong_object: 0.08, wrong_destination: 0.07, wrong_action: 0.07,
           grasp_miss: 0.05, release_error: 0.05, rotated_grasp: 0.04, through_table: 0.03,

@@ -40,6 +40,12 @@ each candidate was executed in the `TabletopPanda-v0` MuJoCo simulation from the
   same physics, with per-object event tracking); up to {config.hindsight_positives} achieved and
   {config.hindsight_negatives} missed ones per candidate are added as samples (`hindsight` true), so the same
   image and trajectory appear with instructions they do and do not accomplish.
+- Image twins in splits {list(config.twin_splits) or "(none)"}: a scene whose instruction names its objects by
+  what they are (not where they are) is re-made with the target, or the receptacle, and another object of
+  its category trading places, re-rendered, and every candidate executed there as well (`twin` true, the
+  two names in `swap`): the same instruction and trajectory with another image, labelled by the physics.
+- Scenes: {"objects drawn uniformly" if config.same_category_share is None else
+           f"two objects of one category in a share {config.same_category_share} of the scenes"}.
 - Balance: label-1 fraction {config.positive_fraction} per split (samples taken in scene order until each
   class quota is full).
 - Command: `reranker generate-dataset --config <yaml> --out <dir>`.

@@ -57,6 +57,13 @@ class DatasetConfig:
     hindsight_splits: tuple[str, ...] = ()
     hindsight_positives: int = 2
     hindsight_negatives: int = 2
+    # --- image twins: in these splits, a scene whose instruction names its objects by what they are (not
+    # where) is re-made with the target (or the receptacle) and another object of its category trading
+    # places, re-rendered, and every candidate executed there too: samples with the same instruction and
+    # trajectory whose images differ, each labelled by the physics (``worker.SceneWorker.twin``).
+    twin_splits: tuple[str, ...] = ()
+    # --- scenes: None draws objects uniformly; p puts two objects of one category in a share p of scenes
+    same_category_share: float | None = None
     # --- storage
     repo_id_prefix: str = "local/pmap-sim"
     fps: int = 10  # frames are waypoints; the timestamps carry no physical time
@@ -98,9 +105,13 @@ class DatasetConfig:
             raise UnknownNameError(f"unknown heldout object {bad_o}; catalogue: {sorted(names)}")
         if self.sizes.get("test_unseen_objects", 0) and not self.heldout_objects:
             raise InvalidInputError("test_unseen_objects needs at least one name in heldout_objects")
-        bad_h = sorted(set(self.hindsight_splits) - set(SPLIT_KINDS))
-        if bad_h:
-            raise UnknownNameError(f"unknown hindsight split {bad_h}; valid: {list(SPLIT_KINDS)}")
+        for key in ("hindsight_splits", "twin_splits"):
+            bad_h = sorted(set(getattr(self, key)) - set(SPLIT_KINDS))
+            if bad_h:
+                raise UnknownNameError(f"unknown split {bad_h} in {key}; valid: {list(SPLIT_KINDS)}")
+        sc = self.same_category_share
+        if sc is not None and (isinstance(sc, bool) or not isinstance(sc, (int, float)) or not 0.0 <= sc <= 1.0):
+            raise InvalidInputError(f"DatasetConfig.same_category_share must be in [0, 1] or None; got {sc!r}")
         for key in ("hindsight_positives", "hindsight_negatives"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -144,7 +155,7 @@ class DatasetConfig:
                 s["rates"] = {str(k): float(v) for k, v in s["rates"].items()}
             d["sampler"] = SamplerConfig(**s)
         for key in ("task_families", "seen_template_groups", "heldout_template_groups", "heldout_objects",
-                    "hindsight_splits"):
+                    "hindsight_splits", "twin_splits"):
             if d.get(key) is not None:
                 d[key] = tuple(d[key])
         return cls(**d)

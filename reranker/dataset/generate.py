@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from reranker.dataset.config import DatasetConfig
-from reranker.dataset.worker import REJECTED, SceneRecord, SceneWorker, scene_split
+from reranker.dataset.worker import REJECTED, TWIN, SceneRecord, SceneWorker, scene_split
 
 MAX_SCENES = 10_000_000
 
@@ -145,9 +145,9 @@ def _ray_task(config: DatasetConfig):
 class Selector:
     """Takes samples in scene order while the split's (label-1, label-0) quotas have room.
 
-    A sample is ``(record, candidate index, hindsight index)``; the hindsight index is ``None`` for the
-    instruction the scene was drawn with, else an index into ``candidates[k].hindsight`` (see
-    ``hindsight_order``).
+    A sample is ``(record, candidate index, j)``; ``j`` is ``None`` for the instruction the scene was drawn
+    with, ``TWIN`` for the same instruction in the scene's image twin (``record.twin``), else an index into
+    ``candidates[k].hindsight`` (see ``hindsight_order``).
     """
 
     def __init__(self, config: DatasetConfig):
@@ -182,6 +182,8 @@ class Selector:
             return
         for k, c in enumerate(rec.candidates):
             self._offer(rec.split, rec, k, None, c.label)
+            if rec.twin is not None:
+                self._offer(rec.split, rec, k, TWIN, rec.twin.labels[k])
             for j in hindsight_order(self.config, rec, k):
                 self._offer(rec.split, rec, k, j, c.hindsight[j]["label"])
 

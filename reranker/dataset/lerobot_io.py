@@ -267,15 +267,21 @@ def _json_default(v):
     raise TypeError(f"{type(v).__name__} is not JSON serialisable")
 
 
-def episode_meta(rec, k: int, j: int | None = None) -> dict:
+def episode_meta(rec, k: int, j: int | str | None = None) -> dict:
     """The metadata line of sample ``(rec, k, j)``: candidate ``k`` of scene ``rec`` under the scene's own
-    instruction (``j`` None) or under its hindsight relabel ``j`` (``hindsight`` true, the scene's own
-    instruction kept as ``original_instruction``)."""
+    instruction (``j`` None), the same in the scene's image twin (``j`` ``"twin"``: ``twin`` true, the
+    twin's objects and the names of the two that traded places in ``swap``), or under its hindsight
+    relabel ``j`` (``hindsight`` true, the scene's own instruction kept as ``original_instruction``)."""
+    from reranker.dataset.worker import TWIN
+
     c = rec.candidates[k]
     task = {"instruction": rec.instruction, "task_family": rec.task_family, "template_id": rec.template_id,
             "template_group": rec.template_group, "target": rec.target, "reference": rec.reference,
             "direction": rec.direction, "label": c.label, "failure_reason": c.failure_reason}
-    if j is not None:
+    twin = j == TWIN
+    if twin:
+        task.update(label=rec.twin.labels[k], failure_reason=rec.twin.failure_reasons[k])
+    elif j is not None:
         task = dict(c.hindsight[j])
     return {
         "instruction": task["instruction"], "task_family": task["task_family"], "template_id": task["template_id"],
@@ -286,7 +292,8 @@ def episode_meta(rec, k: int, j: int | None = None) -> dict:
         "first_failing_waypoint": c.first_failing_waypoint, "margins": c.margins,
         "scene_index": rec.index, "scene_seed": rec.seed, "candidate_index": k, "split": rec.split,
         "target": task["target"], "reference": task["reference"], "direction": task["direction"],
-        "objects": rec.objects, "hindsight": j is not None, "original_instruction": rec.instruction,
+        "objects": rec.twin.objects if twin else rec.objects, "hindsight": j is not None and not twin,
+        "twin": twin, "swap": list(rec.twin.swap) if twin else None, "original_instruction": rec.instruction,
     }
 
 
@@ -308,8 +315,9 @@ class SplitWriters:
                 shutil.rmtree(root)  # a half-written split from an interrupted run
             w = self.writers[split] = PMAPWriter(root, f"{self.config.repo_id_prefix}-{split}", fps=self.config.fps)
         meta = episode_meta(rec, k, j)
-        w.add(rec.image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
-              image_id=rec.index)
+        image, image_id = (rec.twin.image, f"{rec.index}-twin") if meta["twin"] else (rec.image, rec.index)
+        w.add(image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
+              image_id=image_id)
         if self.progress:
             if self.bar is None:
                 from tqdm import tqdm

@@ -20,7 +20,8 @@ from reranker.errors import InvalidInputError
 from reranker.scorer.data import resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
-               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "hindsight")
+               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "hindsight",
+               "twin", "candidate_index")
 
 
 class PMAPLeRobotDataset:

@@ -17,6 +17,7 @@ from envs.tabletop.catalogue import CATALOGUE
 from reranker.dataset.config import SPLIT_KINDS, DatasetConfig
 
 REJECTED = "rejected"  # a test_unseen_objects scene whose task does not involve a held-out object
+TWIN = "twin"  # the sample index of a candidate under the scene's own instruction in its image twin
 
 
 def scene_seed(base_seed: int, index: int) -> int:
@@ -53,6 +54,18 @@ class CandidateRecord:
 
 
 @dataclass
+class TwinRecord:
+    """The image twin of a scene: objects ``swap`` traded places, the same instruction and candidates."""
+
+    swap: tuple[str, str]  # the names of the two objects that traded places
+    image: np.ndarray  # (H, W, 3) uint8, rendered after the swap
+    objects: list[dict]  # as ``SceneRecord.objects``, at their new places
+    labels: list[int]  # per candidate: 1 = executed in the twin scene, it accomplished the instruction
+    failure_reasons: list[str]
+    exec_status: list[str]
+
+
+@dataclass
 class SceneRecord:
     index: int
     seed: int
@@ -70,6 +83,7 @@ class SceneRecord:
     q_start: np.ndarray | None = None  # (8,) joints [rad] + gripper
     candidates: list[CandidateRecord] = field(default_factory=list)
     timings: dict = field(default_factory=dict)  # [s] per stage
+    twin: TwinRecord | None = None  # splits in ``twin_splits``, when the scene has one
 
 
 class SceneWorker:
@@ -97,7 +111,7 @@ class SceneWorker:
             families = cfg.task_families
             family = families[0] if families is not None and len(families) == 1 else None
             self._envs[kind] = gym.make("TabletopPanda-v0", task_family=family, template_groups=tuple(groups),
-                                        objects=objects).unwrapped
+                                        objects=objects, same_category_share=cfg.same_category_share).unwrapped
         return self._envs[kind]
 
     def run(self, index: int) -> SceneRecord:
@@ -140,9 +154,7 @@ class SceneWorker:
         rec.template_id, rec.template_group = task.template_id, task.template_group
         rec.target, rec.direction = names[task.target], task.direction
         rec.reference = None if task.reference is None else names[task.reference]
-        rec.objects = [{"name": o.spec.name, "category": o.spec.category.value, "colour": o.spec.colour,
-                        "size_word": o.spec.size_word, "noun": o.spec.noun,
-                        "init_pos": [float(v) for v in o.init_pos], "init_yaw": float(o.init_yaw)} for o in env.objects]
+        rec.objects = _objects(env.objects)
         rec.q_start = obs.state.astype(np.float32)
         for c, fr in zip(cands, reports, strict=True):
             env.restore_state(saved)
@@ -171,9 +183,54 @@ class SceneWorker:
                          "manipulability": float(fr.margins.manipulability)},
                 exec_time_s=time.perf_counter() - te, hindsight=hindsight))
         env.restore_state(saved)
+        t4 = time.perf_counter()
+        if split in cfg.twin_splits:
+            rec.twin = self.twin(env, index, [c.trajectory for c in cands], reports)
+            env.restore_state(saved)
         rec.timings = {"reset": t1 - t0, "render_and_sample": t2 - t1, "feasibility": t3 - t2,
-                       "execution": time.perf_counter() - t3}
+                       "execution": t4 - t3, "twin": time.perf_counter() - t4}
         return rec
+
+    def twin(self, env, index: int, trajectories: list[np.ndarray], reports) -> TwinRecord | None:
+        """The scene re-made with two objects of one category traded places (the target with another of its
+        category, or the receptacle with another receptacle), re-rendered, and each candidate executed there
+        (feasible ones on the joint path the checker verified: the start and the table are the same). None
+        when the instruction names an object by where it is (it would change meaning), or no swap keeps the
+        objects clear of each other."""
+        from envs.tabletop.tasks import swap_partners
+
+        task, objects = env.current_task, env.objects
+        if not task.refers_by_identity:
+            return None
+        rng = np.random.default_rng([self.config.base_seed, index, 5])
+        options = [(task.target, j) for j in swap_partners(objects, task.target)]
+        if task.reference is not None:
+            options += [(task.reference, j) for j in swap_partners(objects, task.reference)]
+        for k in rng.permutation(len(options)):
+            a, b = options[int(k)]
+            moved = env.swapped(objects, a, b)
+            if env.scene_is_clear(moved):
+                break
+        else:
+            return None
+        obs, _ = env.reset_to(moved, task)
+        saved = env.save_state()
+        labels, reasons, status = [], [], []
+        for x, fr in zip(trajectories, reports, strict=True):
+            env.restore_state(saved)
+            er = self.executor.execute(env, x, q_path=fr.q_path if fr.feasible else None)
+            labels.append(int(bool(er.success)))
+            reasons.append(str(er.failure_reason))
+            status.append(er.status.value)
+        return TwinRecord((objects[a].spec.name, objects[b].spec.name), obs["pixels"], _objects(env.objects),
+                          labels, reasons, status)
+
+
+def _objects(objects) -> list[dict]:
+    """The scene's objects as JSON-friendly dicts (name, attributes, resting pose)."""
+    return [{"name": o.spec.name, "category": o.spec.category.value, "colour": o.spec.colour,
+             "size_word": o.spec.size_word, "noun": o.spec.noun,
+             "init_pos": [float(v) for v in o.init_pos], "init_yaw": float(o.init_yaw)} for o in objects]
 
 
 def _plain(d: dict) -> dict:
