@@ -148,6 +148,12 @@ def test_glimpse_scoring_is_shared_context_and_masks_what_it_cannot_see():
     with torch.no_grad():
         p_fwd = torch.softmax(model.eval()(*ex.model_inputs(b, "cpu")), -1)[:, 1].numpy()
     np.testing.assert_allclose(p_fwd, p_all, atol=2e-6)
+    from reranker.scorer.train import ResizeCache
+
+    b.encoder_images = ResizeCache((32, 32)).get(list(range(6)), b.images)  # the trainer's cached resize
+    with torch.no_grad():
+        p_cached = torch.softmax(model(*ex.model_inputs(b, "cpu")), -1)[:, 1].numpy()
+    np.testing.assert_array_equal(p_cached, p_fwd)
     # a trajectory whose keyframes lie outside the image: its glimpses are masked, the score stays finite
     far = cands[0].copy()
     far[:, 1] += 5.0

@@ -58,6 +58,7 @@ class Batch:
     lengths: torch.Tensor  # (B,) int64
     labels: torch.Tensor  # (B,) int64
     metadata: list[dict[str, str]]
+    encoder_images: torch.Tensor | None = None  # (B, h, w, 3) uint8 already resized for the image encoder
 
     @property
     def mask(self) -> torch.Tensor:  # (B, T_max) True = real waypoint

@@ -396,7 +396,8 @@ class FeatureExtractor:
         encoder's features), text tokens and mask, trajectories, lengths, and the raw images (which the
         glimpses crop from), on ``device``."""
         txt, txt_mask = self.text(batch.instructions)
-        img = self.image(batch.images)
+        img = self.image(batch.images if batch.encoder_images is None or self.image_encoder is not None
+                         else batch.encoder_images)
         return (img.to(device), txt.to(device), txt_mask.to(device), batch.trajectories.to(device),
                 batch.lengths.to(device), batch.images.to(device))
 

@@ -139,8 +139,9 @@ class PMAPModel(nn.Module):
     def encode_context(self, image: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor,
                        raw_image: torch.Tensor | None = None) -> TCIContext:
         """``image`` uint8 (B, H, W, 3) at ``input_image_size`` (with the trained CNN) or a frozen encoder's
-        features (B, P, D); text (B, S, D_txt), (B, S) -> context. With glimpses the CNN's input is ``image``
-        resized to ``encoders.image_size`` here, and a frozen encoder's features need ``raw_image`` beside them."""
+        features (B, P, D); text (B, S, D_txt), (B, S) -> context. With glimpses ``image`` may also be given
+        already resized to ``encoders.image_size`` (``resize_images``, as the trainer caches it) with the
+        full-resolution ``raw_image`` beside it; a frozen encoder's features need ``raw_image`` too."""
         source = None
         if self.glimpse is not None:
             raw = image if raw_image is None else raw_image
@@ -148,8 +149,9 @@ class PMAPModel(nn.Module):
                 raise InvalidInputError(f"model.glimpse needs the uint8 (B, {self.input_image_size[0]}, "
                                         f"{self.input_image_size[1]}, 3) input image; got {raw.dtype} {tuple(raw.shape)}")
             source = self.glimpse.prepare(raw)  # (B, 3, H, W)
-            if self.image_encoder is not None:
-                image = resize_images(raw, tuple(self.cfg.encoders.image_size))
+            small = tuple(self.cfg.encoders.image_size)
+            if self.image_encoder is not None and tuple(image.shape[1:3]) != small:  # else resized already
+                image = resize_images(image, small)
         feats = self.image_encoder(image) if self.image_encoder is not None else image  # (B, P, D_img)
         ctx = self.context_from_features(feats, txt_tokens, txt_mask)
         ctx.glimpse_source = source

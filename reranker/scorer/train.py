@@ -30,7 +30,7 @@ from tqdm import tqdm
 from reranker.errors import InvalidInputError
 from reranker.scorer.checkpoint import load_model, load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
-from reranker.scorer.data import PMAPDataset, collate
+from reranker.scorer.data import PMAPDataset, collate, resize_images
 from reranker.scorer.encoders import FeatureExtractor
 from reranker.scorer.evaluate import compute_metrics, predict
 from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
@@ -62,6 +62,21 @@ def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048
     idx = torch.randperm(len(ds), generator=g)[:max_samples].tolist()
     x = torch.cat([torch.as_tensor(np.asarray(as_sample(ds[i]).trajectory, dtype=np.float32)) for i in idx])  # (sum T, J)
     return x.mean(0), x.std(0)
+
+
+class ResizeCache:
+    """Training images resized for the image encoder (``resize_images``), computed once per sample index."""
+
+    def __init__(self, size: tuple[int, int]) -> None:
+        self.size, self.images = tuple(size), {}
+
+    def get(self, indices: list[int], images: torch.Tensor) -> torch.Tensor:
+        """The resized ``images`` (B, H, W, 3) of samples ``indices``, from the cache where it has them."""
+        missing = [k for k, i in enumerate(indices) if i not in self.images]
+        if missing:
+            for k, small in zip(missing, resize_images(images[missing], self.size), strict=True):
+                self.images[indices[k]] = small
+        return torch.stack([self.images[i] for i in indices])
 
 
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
@@ -109,6 +124,9 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
+        # with glimpses the CNN sees the input resized (the model's own resize_images): once per sample
+        resize_cache = ResizeCache(cfg.encoders.image_size) if cfg.input_image_size != cfg.encoders.image_size \
+            and cfg.encoders.image == "cnn" else None
         n_local = len(train_ds) // world
         total_steps = t.epochs * -(-n_local // (t.batch_size // world))
         model, optimizer = accelerator.prepare(model, optimizer)
@@ -121,7 +139,10 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}", disable=not (progress and is_main),
                        leave=False)
             for start in bar:
-                batch = collate([train_ds[i] for i in shard[start : start + local_bs]], cfg.input_image_size)
+                idx = shard[start : start + local_bs]
+                batch = collate([train_ds[i] for i in idx], cfg.input_image_size)
+                if resize_cache is not None:
+                    batch.encoder_images = resize_cache.get(idx, batch.images)
                 dev = accelerator.device
                 logits = model(*extractor.model_inputs(batch, dev))
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
