@@ -23,7 +23,8 @@ from pathlib import Path
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer, trj-img then txt-it (full PMAP)"),
+    "full": ("3-5", "S4 + transformer, trj-img then txt-it, with glimpses (shipped)"),
+    "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),
     "mtf_s4_only": ("3", "MTF: S4 only"),
     "mtf_transformer_only": ("3", "MTF: transformer only"),
     "mtf_fc": ("3", "MTF: neither (fully connected)"),
