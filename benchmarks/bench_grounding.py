@@ -39,6 +39,7 @@ import numpy as np
 SPLITS = {"seen": ("A",), "unseen_templates": ("B",), "unseen_objects": ("A",)}
 HELDOUT_OBJECTS = ("7up can", "blue block")  # configs/dataset/default.yaml
 PUSHABLE = ("block", "can")
+DEFAULT_SEED = 5_000_000
 
 
 def wilson(k: float, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -217,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default="reranker/checkpoints/default", help="scorer checkpoint folder")
     ap.add_argument("--scenes", type=int, default=200, help="accepted scenes per split (default 200)")
     ap.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
-    ap.add_argument("--seed", type=int, default=5_000_000, help="first scene seed (default 5,000,000)")
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="first scene seed (default 5,000,000)")
     ap.add_argument("--cache", type=Path, default=Path("data/grounding"), help="folder of the simulated scenes")
     ap.add_argument("--rebuild", action="store_true", help="simulate the scenes again even if cached")
     ap.add_argument("--out", type=Path, default=None, help="Markdown report (default: print only)")
