@@ -49,19 +49,16 @@ def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path,
 
 
 def test_every_model_ablation_config_loads_and_has_a_table_row():
-    from pathlib import Path
+    from reranker.commands.model_ablations import TABLE, variant_configs
 
-    from reranker.commands.model_ablations import FULL, TABLE, VARIANTS, _name
-    from reranker.scorer.config import load_config
-
-    # the default-size set (the default) and the development set
-    for full_path, variants in ((FULL, VARIANTS), (Path("configs/scorer/dev_hs.yaml"), Path("configs/scorer/dev_ablations"))):
-        full = load_config(full_path)
-        files = sorted(variants.glob("*.yaml"))
-        assert {_name(p, full_path) for p in files} | {_name(full_path, full_path)} == set(TABLE)
-        for p in files:  # each variant differs from the full model in the model section only
-            cfg = load_config(p)
-            assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train and cfg.encoders == full.encoders
+    variants = variant_configs()
+    full = variants[0][2]
+    assert {name for name, _, _ in variants} == set(TABLE)
+    for name, _, cfg in variants[1:]:  # each overlay changes the model section of the full model only
+        assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train, name
+    base = variant_configs("configs/scorer/default.yaml")  # the same overlays on another base
+    assert [n for n, _, _ in base] == [n for n, _, _ in variants] and base[0][2].model.d_model == 512
+    assert all(cfg.model.d_model == 512 for _, _, cfg in base)
 
 
 def test_plots_label_every_bar_with_its_rate_and_counts(tmp_path):

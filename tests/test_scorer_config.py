@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from reranker.errors import InvalidInputError, UnknownNameError
-from reranker.scorer.config import ScorerConfig, load_config, parse_override, to_dict
+from reranker.scorer.config import ScorerConfig, load_config, parse_override, read_overlay, to_dict
 
 from .test_scorer_helpers import CONFIGS
 
@@ -20,17 +20,24 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
 
 
 @pytest.mark.parametrize("name,check", [
-    ("ablation_mtf_s4_only", lambda c: c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
-    ("ablation_mtf_transformer_only", lambda c: not c.model.mtf.use_s4 and c.model.mtf.use_transformer),
-    ("ablation_mtf_fc", lambda c: not c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
-    ("ablation_tci_no_traj_image", lambda c: not c.model.tci.traj_image_cross_attention),
-    ("ablation_order_txt_img", lambda c: c.model.tci.ordering == "txt-img/trj-it"),
-    ("ablation_order_trj_txt", lambda c: c.model.tci.ordering == "trj-txt/img-it"),
+    ("mtf_s4_only", lambda c: c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
+    ("mtf_transformer_only", lambda c: not c.model.mtf.use_s4 and c.model.mtf.use_transformer),
+    ("mtf_fc", lambda c: not c.model.mtf.use_s4 and not c.model.mtf.use_transformer),
+    ("tci_no_traj_image", lambda c: not c.model.tci.traj_image_cross_attention),
+    ("order_txt_img", lambda c: c.model.tci.ordering == "txt-img/trj-it"),
+    ("order_trj_txt", lambda c: c.model.tci.ordering == "trj-txt/img-it"),
+    ("no_glimpse", lambda c: not c.model.glimpse.enabled),
 ])
-def test_ablation_configs(name, check) -> None:
-    cfg = load_config(CONFIGS / f"{name}.yaml")
+def test_ablation_overlays_on_the_paper_config(name, check) -> None:
+    cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))
     assert check(cfg)
     assert cfg.model.d_model == 512 and cfg.train.lr == 1e-5  # everything else from the base
+
+
+def test_an_overlay_names_no_base(tmp_path) -> None:
+    (tmp_path / "o.yaml").write_text("base: ../shipped.yaml\nmodel: {d_model: 64}\n")
+    with pytest.raises(InvalidInputError, match="overlay"):
+        read_overlay(tmp_path / "o.yaml")
 
 
 def test_unknown_keys_and_bad_values_are_refused(tmp_path) -> None:

@@ -1,9 +1,9 @@
 """``reranker model-ablations``: the paper's model ablations (Tables 3-5) as accuracy and as success rate.
 
-Every variant config (default: ``configs/scorer/ablations/*.yaml`` plus the full model
-``configs/scorer/shipped.yaml``, all on the default-size dataset ``data/pmap_sim``; the 5,000-sample
-development set is ``--full configs/scorer/dev_hs.yaml --variants configs/scorer/dev_ablations``) is
-trained on the same data with the same seed (resumable: a variant whose run folder holds ``eval.json``
+Every variant (the full model ``--full``, default ``configs/scorer/shipped.yaml`` on the default-size
+dataset ``data/pmap_sim``, and each overlay of ``--variants``, default ``configs/scorer/ablations/*.yaml``,
+applied on top of it: another base config is another ``--full``) is trained on the same data with the
+same seed (resumable: a variant whose run folder holds ``eval.json``
 is not retrained), evaluated on the test splits
 (accuracy, ROC-AUC, within-scene pairwise accuracy), and then every best checkpoint drives the
 pipeline (feasibility + scorer, ``reranker`` strategy) on the same seeded evaluation episodes
@@ -39,9 +39,10 @@ TABLE = {  # variant file stem -> (paper table, row label)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model-ablations", help="train the paper's model ablations; accuracy and pipeline success rate")
     p.add_argument("--full", type=Path, default=FULL, help="the full model's config (the row 'full')")
-    p.add_argument("--variants", type=Path, default=VARIANTS, help="folder of the variant configs (*.yaml)")
+    p.add_argument("--variants", type=Path, default=VARIANTS,
+                   help="folder of the variants' overlays (*.yaml), each applied on top of --full")
     p.add_argument("--configs", type=Path, nargs="*", default=None,
-                   help="explicit configs instead (default: --full and --variants/*.yaml)")
+                   help="explicit full configs instead of --full and its overlays")
     p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"),
                    help="output folder: models.md, models.csv, models.png and the pipeline study")
     p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"),
@@ -59,22 +60,31 @@ def _name(path: Path, full: Path = FULL) -> str:
     return "full" if config_path(path).resolve() == config_path(full).resolve() else Path(path).stem
 
 
+def variant_configs(full: Path = FULL, variants: Path = VARIANTS, configs: list[Path] | None = None):
+    """``(name, file, ScorerConfig)`` of every variant: the full model, then each overlay on top of it (or
+    the explicit full ``configs``); files may be shipped configs' names (``reranker.resources``)."""
+    from reranker.scorer.config import load_config, read_overlay
+
+    if configs:
+        return [(_name(Path(c), full), config_path(c), load_config(config_path(c))) for c in configs]
+    full_path = config_path(full)
+    out = [("full", full_path, load_config(full_path))]
+    for overlay in sorted(config_path(variants, directory=True).glob("*.yaml")):
+        out.append((overlay.stem, overlay, load_config(full_path, read_overlay(overlay))))
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from reranker.ablations import StudyConfig, plot_accuracy_and_success, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
-    from reranker.scorer.config import load_config
     from reranker.scorer.data import load_split
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
 
-    configs = args.configs or [args.full, *sorted(config_path(args.variants, directory=True).glob("*.yaml"))]
-    configs = [config_path(c) for c in configs]  # a file, or a shipped config's name (reranker.resources)
     rows, checkpoints, splits_cache, roots = [], {}, {}, set()
-    for path in configs:
-        name = _name(Path(path), args.full)
-        cfg = load_config(path)
+    for name, path, cfg in variant_configs(args.full, args.variants, args.configs):
         roots.add(str(cfg.data.options.get("root", cfg.data.source)))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
                                                                  epochs=args.epochs or cfg.train.epochs))

@@ -350,7 +350,7 @@ def _deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+def _read_yaml(path: Path, seen: tuple[Path, ...] = (), follow_base: bool = True) -> dict[str, Any]:
     path = path.resolve()
     if path in seen:
         raise InvalidInputError(f"config 'base:' cycle: {' -> '.join(str(p) for p in (*seen, path))}")
@@ -362,7 +362,7 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
         raise InvalidInputError(f"config file {path} is not valid YAML: {e}") from e
     if not isinstance(data, dict):
         raise InvalidInputError(f"config file {path} must hold a mapping at top level")
-    base = data.pop("base", None)
+    base = data.pop("base", None) if follow_base else None
     if base is not None:
         data = _deep_merge(_read_yaml(path.parent / base, (*seen, path)), data)
     return data
@@ -377,6 +377,18 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Sc
     if overrides:
         data = _deep_merge(data, overrides)
     return from_dict(ScorerConfig, data)
+
+
+def read_overlay(path: str | Path) -> dict[str, Any]:
+    """An overlay file (``configs/scorer/ablations/*.yaml``): the values a variant changes, applied on top of
+    whichever base config is given (``load_config(base, read_overlay(path))``); it names no ``base:``."""
+    from reranker.resources import config_path
+
+    path = config_path(path)
+    data = _read_yaml(path, follow_base=False)  # (refuses a missing or malformed file)
+    if "base" in data:
+        raise InvalidInputError(f"{path} is an overlay and must not name a base: pass the base config instead")
+    return data
 
 
 def parse_override(text: str) -> dict[str, Any]:

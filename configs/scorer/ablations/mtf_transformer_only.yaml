@@ -1,4 +1,3 @@
-# Table 3 (iii) transformer only, on the default-size data (shipped.yaml)
-base: ../shipped.yaml
+# Table 3 (iii) transformer only; an overlay on the full model's config (reranker model-ablations --full, default configs/scorer/shipped.yaml)
 model:
   mtf: {use_s4: false, use_transformer: true}

@@ -1,4 +1,3 @@
-# Without glimpses (model.glimpse off): the paper's MTF + TCI on the same data and seeds as shipped.yaml
-base: ../shipped.yaml
+# Without glimpses (model.glimpse off): the paper's MTF + TCI (on the same data and seed as the full model); an overlay on the full model's config (reranker model-ablations --full, default configs/scorer/shipped.yaml)
 model:
   glimpse: {enabled: false}

@@ -1,4 +1,0 @@
-# Table 5 (ii) h_it = CrossAttn(h_trj, h_txt), h_itl = CrossAttn(h_img, h_it)
-base: default.yaml
-model:
-  tci: {ordering: trj-txt/img-it}
