@@ -1,6 +1,6 @@
 """Feasibility checker vs executed outcome: every candidate is checked, then executed in MuJoCo.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_agreement.py --scenes 240 --per-scene 16
+    .venv/bin/python benchmarks/bench_agreement.py --scenes 240 --per-scene 16 --report benchmarks/results/agreement.md
 
 In env scenes ``0 .. scenes-1`` (every task family) the VLA-like sampler proposes ``per-scene`` candidates (the
 dataset's source). Each is checked from the reset state, then executed from that same state
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "agreement.md"
+from reranker.reports import default_report, write_report
 
 
 def cpu_name() -> str:
@@ -61,7 +61,8 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=240)
     ap.add_argument("--per-scene", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report", type=Path, default=default_report("agreement"),
+                    help="Markdown report file (benchmarks/results/agreement.md updates the tracked figures)")
     args = ap.parse_args()
     checker = FeasibilityChecker("panda")
     executor = Executor(checker.robot)
@@ -99,8 +100,8 @@ def main() -> None:
     stopped = [r for r in rows if r[1] and r[2] == "blocked"]
     ok = [r for r in rows if r[1] and r[2] == "success"]
     lines = ["# Feasibility checker vs execution", "",
-             f"Command: `PYTHONPATH=. .venv/bin/python benchmarks/bench_agreement.py --scenes {args.scenes} "
-             f"--per-scene {args.per_scene} --seed {args.seed}`  ",
+             f"Command: `.venv/bin/python benchmarks/bench_agreement.py --scenes {args.scenes} "
+             f"--per-scene {args.per_scene} --seed {args.seed} --report {args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (other jobs shared the cores).", "",
              f"{n} VLA-like sampler candidates in {args.scenes} scenes, each checked and then executed in MuJoCo from the "
@@ -122,7 +123,7 @@ def main() -> None:
              f"Accepted candidates whose blended plan failed its timed-sample check and were retimed: {len(retimed)}; "
              "outcome of the retimed plan vs the blended one: "
              + (", ".join(f"{k}: {v}" for k, v in Counter((r[1], r[2]) for r in retimed).most_common()) or "none") + "."]
-    args.out.write_text("\n".join(lines) + "\n")
+    write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

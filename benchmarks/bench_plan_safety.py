@@ -1,6 +1,6 @@
 """Every plan the decision's timing stage returns is safe: the property test of tests/test_safety.py at scale.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_plan_safety.py --scenes 200 --generated 2000 --corners 150
+    .venv/bin/python benchmarks/bench_plan_safety.py --scenes 200 --generated 2000 --corners 150 --report benchmarks/results/plan_safety.md
 
 Candidates: the VLA-like sampler's (16 per env scene, seeds ``0 .. scenes-1``), the adversarial generator's
 (``policies.adversarial.generate``: joint walks, table grazes, low skims, far moves, near-limit moves,
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "plan_safety.md"
+from reranker.reports import default_report, write_report
 
 
 def cpu_name() -> str:
@@ -88,7 +88,8 @@ def main() -> None:
     ap.add_argument("--corners", type=int, default=150)
     ap.add_argument("--execute", type=int, default=60, help="execute the winners of this many scenes in MuJoCo")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report", type=Path, default=default_report("plan_safety"),
+                    help="Markdown report file (benchmarks/results/plan_safety.md updates the tracked figures)")
     args = ap.parse_args()
     robot = load_robot("panda")
     checker, executor, reference = FeasibilityChecker(robot), Executor(robot), ReferenceChecker(robot)
@@ -171,8 +172,9 @@ def main() -> None:
 
     s = stats
     lines = ["# The executed plan is the checked plan", "",
-             f"Command: `PYTHONPATH=. .venv/bin/python benchmarks/bench_plan_safety.py --scenes {args.scenes} "
-             f"--generated {args.generated} --corners {args.corners} --execute {args.execute} --seed {args.seed}`  ",
+             f"Command: `.venv/bin/python benchmarks/bench_plan_safety.py --scenes {args.scenes} "
+             f"--generated {args.generated} --corners {args.corners} --execute {args.execute} --seed {args.seed} "
+             f"--report {args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (other jobs shared the cores).", "",
              f"{s['candidates']} candidates ({16 * args.scenes} from the VLA-like sampler in {args.scenes} scenes, "
@@ -203,7 +205,7 @@ def main() -> None:
               "|qd| / v_max after a control step:", "", "| joint | s = 1.0 | s = 0.85 (the default) |", "|---|---|---|"]
     for joint, peaks in velocity_overshoot(robot):
         lines.append(f"| {joint + 1} | {peaks[0]:.3f} | {peaks[1]:.3f} |")
-    args.out.write_text("\n".join(lines) + "\n")
+    write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -1,6 +1,6 @@
 """The batched feasibility checker against the independent reference (``reranker.feasibility.reference``).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_reference.py --generated 1200 --scenes 25 --dips 200
+    .venv/bin/python benchmarks/bench_reference.py --generated 1200 --scenes 25 --dips 200 --report benchmarks/results/reference.md
 
 Three sets, every candidate checked by both from the same start configuration:
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results" / "reference.md"
+from reranker.reports import default_report, write_report
 
 
 def cpu_name() -> str:
@@ -53,7 +53,8 @@ def main() -> None:
     ap.add_argument("--per-scene", type=int, default=16)
     ap.add_argument("--dips", type=int, default=200, help="of each kind (scene, self)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report", type=Path, default=default_report("reference"),
+                    help="Markdown report file (benchmarks/results/reference.md updates the tracked figures)")
     args = ap.parse_args()
     robot = load_robot("panda")
     checker, reference = FeasibilityChecker(robot), ReferenceChecker(robot)
@@ -93,8 +94,8 @@ def main() -> None:
     minutes = (time.perf_counter() - t_start) / 60
 
     lines = ["# Batched feasibility checker vs the independent reference", "",
-             f"Command: `PYTHONPATH=. .venv/bin/python benchmarks/bench_reference.py --generated {args.generated} "
-             f"--scenes {args.scenes} --per-scene {args.per_scene} --dips {args.dips} --seed {args.seed}`  ",
+             f"Command: `.venv/bin/python benchmarks/bench_reference.py --generated {args.generated} "
+             f"--scenes {args.scenes} --per-scene {args.per_scene} --dips {args.dips} --seed {args.seed} --report {args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (the reference samples every segment every 1 mrad and asks coal for every pair).", "",
              "The reference (`reranker/feasibility/reference.py`) shares no code with the checker beyond the robot "
@@ -126,7 +127,7 @@ def main() -> None:
         sel = [d for d in dips if d[0] == which]
         lines.append(f"| {which} | {len(sel)} | {sum(not d[2].feasible for d in sel)} | {sum(bool(d[3]) for d in sel)} "
                      f"| {sum(d[4] > 0 for d in sel)} | {1e3 * max((d[4] for d in sel), default=0.0):.3f} |")
-    args.out.write_text("\n".join(lines) + "\n")
+    write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

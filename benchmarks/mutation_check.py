@@ -1,6 +1,6 @@
 """Targeted mutation check: each listed mutant breaks one safety rule, and the default test run must notice.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/mutation_check.py [--only M03 M07] [--list]
+    .venv/bin/python benchmarks/mutation_check.py [--only M03 M07] [--list] --report benchmarks/results/mutation.md
 
 The tree (tracked and untracked, not ignored) is copied once to a temporary folder; per mutant, one or more
 exact snippets of ``reranker/`` are replaced (each must occur exactly once), the test files that should kill
@@ -29,8 +29,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from reranker.reports import default_report, write_report
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "benchmarks" / "results" / "mutation.md"
 SAFETY, REFERENCE, FEAS = "tests/test_safety.py", "tests/test_feasibility_reference.py", "tests/test_feasibility.py"
 DECISION, EXECUTOR, TIMING, IK = "tests/test_decision.py", "tests/test_executor.py", "tests/test_timing.py", "tests/test_ik.py"
 GOLDEN = "tests/test_shipped_model.py"
@@ -173,7 +174,8 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None, help="mutant ids")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per test run [s]")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report", type=Path, default=default_report("mutation"),
+                    help="Markdown report file (benchmarks/results/mutation.md updates the tracked figures)")
     args = ap.parse_args()
     mutants = [m for m in MUTANTS if args.only is None or m.id in args.only]
     if args.list:
@@ -210,7 +212,7 @@ def main() -> None:
             print(f"{m.id} {'killed' if not passed else 'SURVIVED'} by {first or '-'} ({sec:.0f} s): {m.what}", flush=True)
     killed = sum(r[1] for r in rows)
     lines = ["# Mutation check (targeted mutants)", "",
-             "Command: `PYTHONPATH=. .venv/bin/python benchmarks/mutation_check.py`  ",
+             f"Command: `.venv/bin/python benchmarks/mutation_check.py --report {args.report}`  ",
              f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
              f"{(time.perf_counter() - t0) / 60:.0f} min (one test run at a time).", "",
              f"**{killed} of {len(rows)} mutants killed ({100 * killed / max(len(rows), 1):.0f}%)** by the default test run "
@@ -220,7 +222,7 @@ def main() -> None:
     for m, k, first, sec in rows:
         lines.append(f"| {m.id} | {m.what} | `{m.file}` | {first.removeprefix('FAILED ').removeprefix('ERROR ') if k else '**survived**'} "
                      f"| {sec:.0f} |")
-    args.out.write_text("\n".join(lines) + "\n")
+    write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

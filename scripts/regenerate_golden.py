@@ -1,6 +1,6 @@
 """Regenerate the shipped model's golden decision: ``tests/golden/shipped_decision.{npz,json}``.
 
-    PYTHONPATH=. .venv/bin/python scripts/regenerate_golden.py [--checkpoint reranker/checkpoints/default]
+    .venv/bin/python scripts/regenerate_golden.py [--checkpoint reranker/checkpoints/default]
 
 Run it after replacing the shipped checkpoint (or after a deliberate change of the decision), then commit
 both files; ``tests/test_shipped_model.py`` checks them.

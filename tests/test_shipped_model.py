@@ -5,7 +5,7 @@ The golden decision lives in ``tests/golden/shipped_decision.{npz,json}`` (the s
 start configuration and 16 sampler candidates; the checkpoint digest, temperature, winner and every
 candidate's scores). After replacing the checkpoint, regenerate it with
 
-    PYTHONPATH=. .venv/bin/python scripts/regenerate_golden.py
+    .venv/bin/python scripts/regenerate_golden.py
 
 and commit both files.
 """
@@ -20,7 +20,7 @@ import reranker
 from reranker.decision import CALIBRATION_FILE, DEFAULT_CHECKPOINT, Reranker
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "shipped_decision"
-REGENERATE = "PYTHONPATH=. .venv/bin/python scripts/regenerate_golden.py"
+REGENERATE = ".venv/bin/python scripts/regenerate_golden.py"
 P_ATOL = 2e-5  # float32 scorer numerics across CPUs
 
 

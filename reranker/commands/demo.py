@@ -3,7 +3,8 @@
 For each episode: N candidates from the VLA-like sampler, the feasibility filter, the PMAP scorer,
 Ruckig timing of the winner and its execution. It saves the egocentric image with every candidate
 drawn on it (projected with the camera model, coloured by calibrated p(aligned), infeasible ones
-grey and crossed, the winner outlined), a video of the execution, and prints one line per episode:
+grey and crossed, the winner outlined; the instruction above, the colour bar, a legend and the outcome
+below), a video of the execution, and prints one line per episode:
 instruction, N, infeasible count, the chosen candidate's probability, the outcome and the stage times.
 
 ``--expert`` runs the scripted expert alone instead (the foundation's demo).
@@ -18,13 +19,13 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run seeded episodes end to end and save images and videos")
-    p.add_argument("--episodes", type=int, default=4, help="number of episodes (default 4, one per family)")
+    p.add_argument("--episodes", type=int, default=4, help="number of episodes (4: one per task family)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")
     p.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
-    p.add_argument("--video-fps", type=int, default=25, help="frames per second of the saved videos")
-    p.add_argument("--n", type=int, default=16, help="candidates per decision (default 16)")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="scorer checkpoint directory (default: the model shipped with the project)")
+    p.add_argument("--video-fps", type=int, default=25, help="[Hz] frames per second of the saved videos")
+    p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")
+    p.add_argument("--scorer", type=Path, default=None,
+                   help="scorer checkpoint folder (default: the model shipped with the project)")
     p.add_argument("--expert", action="store_true", help="run the scripted expert alone (no reranking)")
     p.set_defaults(func=run)
 
@@ -46,7 +47,7 @@ def run_pipeline(args: argparse.Namespace) -> int:
     from reranker.viz import draw_candidates
 
     args.out.mkdir(parents=True, exist_ok=True)
-    reranker = Reranker.from_pretrained(args.checkpoint or DEFAULT_CHECKPOINT)
+    reranker = Reranker.from_pretrained(args.scorer or DEFAULT_CHECKPOINT)
     pipe = Pipeline(VLALikeSampler(), reranker)
     env = gym.make("TabletopPanda-v0")
     every = max(1, int(round(1.0 / env.unwrapped.control_dt / args.video_fps)))
@@ -56,8 +57,11 @@ def run_pipeline(args: argparse.Namespace) -> int:
         d = pipe.run(env, seed, args.n, "reranker", record_every=every)
         res, sel, report = d.result, d.selection, d.report
         stem = args.out / f"episode_{i:02d}_seed{seed}"
+        outcome = ("abstained: nothing executed" if res.abstained
+                   else "success" if res.success else f"failed ({res.failure_reason})")
         sel_image = draw_candidates(d.image, env, [c.trajectory for c in d.candidates],
-                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index)
+                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index,
+                                    instruction=res.instruction, outcome=outcome)
         imageio.imwrite(stem.with_name(stem.name + "_candidates.png"), sel_image)
         if report is not None and report.frames:
             imageio.mimwrite(stem.with_suffix(".mp4"), report.frames, fps=args.video_fps, macro_block_size=8)
@@ -77,7 +81,7 @@ def run_expert(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import imageio.v2 as imageio
 
-    import envs  # noqa: F401  (registers the ids, sets MUJOCO_GL)
+    import envs  # noqa: F401  (registers the ids)
     from envs.tabletop.tasks import FAMILIES
     from policies.scripted_expert import ScriptedExpert
     from reranker.executor import Executor

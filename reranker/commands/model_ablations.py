@@ -1,9 +1,9 @@
 """``reranker model-ablations``: the paper's model ablations (Tables 3-5) as accuracy and as success rate.
 
-Every variant config (default: ``configs/scorer/ablations/*.yaml`` plus the full model
-``configs/scorer/shipped.yaml``, all on the default-size dataset ``data/pmap_sim``; the 5,000-sample
-development set is ``--full configs/scorer/dev_hs.yaml --variants configs/scorer/dev_ablations``) is
-trained on the same data with the same seed (resumable: a variant whose run folder holds ``eval.json``
+Every variant (the full model ``--full``, default ``configs/scorer/shipped.yaml`` on the default-size
+dataset ``data/pmap_sim``, and each overlay of ``--variants``, default ``configs/scorer/ablations/*.yaml``,
+applied on top of it: another base config is another ``--full``) is trained on the same data with the
+same seed (resumable: a variant whose run folder holds ``eval.json``
 is not retrained), evaluated on the test splits
 (accuracy, ROC-AUC, within-scene pairwise accuracy), and then every best checkpoint drives the
 pipeline (feasibility + scorer, ``reranker`` strategy) on the same seeded evaluation episodes
@@ -20,10 +20,13 @@ import csv
 import json
 from pathlib import Path
 
+from reranker.resources import config_path
+
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer, trj-img then txt-it (full PMAP)"),
+    "full": ("3-5", "S4 + transformer, trj-img then txt-it, with glimpses (shipped)"),
+    "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),
     "mtf_s4_only": ("3", "MTF: S4 only"),
     "mtf_transformer_only": ("3", "MTF: transformer only"),
     "mtf_fc": ("3", "MTF: neither (fully connected)"),
@@ -36,13 +39,16 @@ TABLE = {  # variant file stem -> (paper table, row label)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model-ablations", help="train the paper's model ablations; accuracy and pipeline success rate")
     p.add_argument("--full", type=Path, default=FULL, help="the full model's config (the row 'full')")
-    p.add_argument("--variants", type=Path, default=VARIANTS, help="folder of the variant configs (*.yaml)")
+    p.add_argument("--variants", type=Path, default=VARIANTS,
+                   help="folder of the variants' overlays (*.yaml), each applied on top of --full")
     p.add_argument("--configs", type=Path, nargs="*", default=None,
-                   help="explicit configs instead (default: --full and --variants/*.yaml)")
-    p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"))
-    p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"))
+                   help="explicit full configs instead of --full and its overlays")
+    p.add_argument("--out", type=Path, default=Path("outputs/model_ablations"),
+                   help="output folder: models.md, models.csv, models.png and the pipeline study")
+    p.add_argument("--runs", type=Path, default=Path("runs/model_ablations"),
+                   help="folder of the variants' training runs (resumable)")
     p.add_argument("--episodes", type=int, default=40, help="pipeline episodes per variant")
-    p.add_argument("--n", type=int, default=16, help="candidates per decision")
+    p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")
     p.add_argument("--seed", type=int, default=0, help="training seed of every variant")
     p.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (same for all)")
     p.add_argument("--consensus-weight", type=float, default=1.0,
@@ -51,33 +57,40 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _name(path: Path, full: Path = FULL) -> str:
-    return "full" if path.resolve() == Path(full).resolve() else path.stem
+    return "full" if config_path(path).resolve() == config_path(full).resolve() else Path(path).stem
+
+
+def variant_configs(full: Path = FULL, variants: Path = VARIANTS, configs: list[Path] | None = None):
+    """``(name, file, ScorerConfig)`` of every variant: the full model, then each overlay on top of it (or
+    the explicit full ``configs``); files may be shipped configs' names (``reranker.resources``)."""
+    from reranker.scorer.config import load_config, read_overlay
+
+    if configs:
+        return [(_name(Path(c), full), config_path(c), load_config(config_path(c))) for c in configs]
+    full_path = config_path(full)
+    out = [("full", full_path, load_config(full_path))]
+    for overlay in sorted(config_path(variants, directory=True).glob("*.yaml")):
+        out.append((overlay.stem, overlay, load_config(full_path, read_overlay(overlay))))
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from reranker.ablations import StudyConfig, run_study, summarize
+    from reranker.ablations import StudyConfig, plot_accuracy_and_success, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
-    from reranker.scorer.config import load_config
     from reranker.scorer.data import load_split
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
 
-    configs = args.configs or [args.full, *sorted(Path(args.variants).glob("*.yaml"))]
-    missing = [str(c) for c in configs if not Path(c).is_file()]
-    if missing:
-        raise SystemExit(f"missing variant configs: {missing}")
     rows, checkpoints, splits_cache, roots = [], {}, {}, set()
-    for path in configs:
-        name = _name(Path(path), args.full)
-        cfg = load_config(path)
+    for name, path, cfg in variant_configs(args.full, args.variants, args.configs):
         roots.add(str(cfg.data.options.get("root", cfg.data.source)))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=args.seed,
                                                                  epochs=args.epochs or cfg.train.epochs))
-        key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.encoders.image_size))
+        key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.input_image_size))
         if key not in splits_cache:
-            splits_cache[key] = {s: load_split(cfg.data, s, cfg.encoders.image_size) for s in ("train", "val", *EVAL_SPLITS)}
+            splits_cache[key] = {s: load_split(cfg.data, s, cfg.input_image_size) for s in ("train", "val", *EVAL_SPLITS)}
         splits = splits_cache[key]
         run_dir = args.runs / name
         result = run_dir / "eval.json"
@@ -128,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
                          + (f"{t['successes']}/{t['episodes']} = {100 * t['rate']:.1f}% | "
                             f"[{100 * t['ci_low']:.1f}, {100 * t['ci_high']:.1f}] |" if t else "- | - |"))
     (args.out / "models.md").write_text("\n".join(lines) + "\n")
+    done = [(name, ev) for name, ev in rows if name in table]
+    plot_accuracy_and_success([name for name, _ in done], [ev["test"]["metrics"]["accuracy"] for _, ev in done],
+                              [table[n]["successes"] for n, _ in done], [table[n]["episodes"] for n, _ in done],
+                              args.out / "models.png", f"model ablations: N = {args.n} candidates, "
+                              f"{args.episodes} episodes per variant")
     print((args.out / "models.md").read_text())
     return 0
 
