@@ -27,6 +27,8 @@ import numpy as np
 
 from reranker.reports import default_report, write_report
 
+FREE_LAG_M = 0.01  # [m] a TCP further than this from its command is held back by a contact (free motion: < 5 mm)
+
 
 def cpu_name() -> str:
     for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").is_file() else []:
@@ -100,7 +102,7 @@ def main() -> None:
     select_cfg = SelectConfig(threshold=0.0, abstain=False, consensus_weight=0.0, concurrent=False)
     stats = {k: 0 for k in ("candidates", "feasible", "plans", "retimed", "dropped", "violations", "blended_margin",
                             "blended_table", "decisions", "rejected_on_top", "winners", "winner_violations")}
-    worst = {"deviation": 0.0, "velocity": 0.0, "blended_low": np.inf}
+    worst = {"deviation": 0.0, "velocity": 0.0, "free": 0.0, "blended_low": np.inf}
     check_ms, outcomes, failures = [], {}, []
     t_start = time.perf_counter()
 
@@ -143,11 +145,18 @@ def main() -> None:
         stats["winner_violations"] += (not res.scores[res.index].feasible) or bool(plan_violations(
             res.plan, q0, res.feasibility[res.index].q_path, reference, limits, cfg.control_dt,
             1e-6 if res.retimed else cfg.max_deviation_rad))
-        if env is not None:  # measured joint velocities in MuJoCo
+        if env is not None:  # measured joint velocities in MuJoCo, and how far the hand is from its command
             dof = np.array([env.model.joint(n).dofadr[0] for n in ARM_JOINTS])
-            for q, g in zip(res.plan.q[1:], res.plan.gripper[1:], strict=True):
+            for q, qd_cmd, g in zip(res.plan.q[1:], res.plan.qd[1:], res.plan.gripper[1:], strict=True):
                 env.apply_action(np.append(q, g))
-                worst["velocity"] = max(worst["velocity"], float((np.abs(env.data.qvel[dof]) / robot.v_max).max()))
+                ratio = np.abs(env.data.qvel[dof]) / robot.v_max
+                lag = float(np.linalg.norm(robot.fk(env.joint_positions()).translation - robot.fk(q).translation))
+                j = int(np.argmax(ratio))
+                if ratio[j] > worst["velocity"]:
+                    worst.update(velocity=float(ratio[j]), joint=j, commanded=float(abs(qd_cmd[j]) / robot.v_max[j]),
+                                 lag=lag)
+                if lag < FREE_LAG_M:
+                    worst["free"] = max(worst["free"], float(ratio[j]))
             out = env.outcome().failure_reason.value
             outcomes[out] = outcomes.get(out, 0) + 1
 
@@ -191,8 +200,12 @@ def main() -> None:
              f"| decisions with the adversarial scorer / its favourite rejected by the filter | {s['decisions']} / "
              f"{s['rejected_on_top']} |",
              f"| winners / winners infeasible or with a violation | {s['winners']} / **{s['winner_violations']}** |",
-             f"| measured joint velocity in MuJoCo, winners of {min(args.execute, args.scenes)} scenes, largest "
-             f"fraction of the limit | {worst['velocity']:.3f} |", "",
+             f"| measured joint velocity in MuJoCo, winners of {min(args.execute, args.scenes)} scenes: largest fraction "
+             f"of the limit while the hand follows its command (TCP within {1e3 * FREE_LAG_M:.0f} mm) | "
+             f"{worst['free']:.3f} |",
+             f"| ... largest at any sample | {worst['velocity']:.3f} (joint {worst.get('joint', -1) + 1}, commanded "
+             f"{worst.get('commanded', float('nan')):.2f} of its limit there, TCP {1e3 * worst.get('lag', float('nan')):.0f} "
+             "mm from its command) |", "",
              f"Checking a blended plan's samples (`check_joint_path`, {len(check_ms)} plans): median "
              f"{np.median(check_ms):.1f} ms, 95th percentile {np.percentile(check_ms, 95):.1f} ms.",
              "", "Outcomes of the executed winners (`none`: success): "

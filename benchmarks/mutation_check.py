@@ -14,6 +14,12 @@ Scope: the modules issue 20 names (``decision.py`` (formerly ``select.py``), ``f
 feasibility filter removed from the winner choice) and others judged critical (sign flips in margins, an
 off-by-one first failing waypoint, no abstention threshold, swapped quaternion order, the timed plan unchecked,
 no limit refusal, no start-configuration check...).
+
+Not listed, because no test kills it and no candidate we could construct tells it apart: the first-stage
+segment test without its margin (``two_margins = 0``, contact-free only). A segment it would wrongly certify
+needs a contact inside the margin within less relative motion than the two end distances add up to, which the
+conservative motion bound and the 1 cm grid leave practically no room for (searched on 120 shrunken grazing
+segments: none).
 """
 
 from __future__ import annotations
@@ -117,9 +123,16 @@ MUTANTS = (
              "        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / (10 * cfg.swept_resolution_m)).astype(np.int64)"),),
            (REFERENCE, FEAS)),
     Mutant("M23", "table contacts found inside segments dropped", "reranker/feasibility/checker.py",
-           (("                if hit_scene[j]:\n                    note(nn, Reason.SCENE_COLLISION, ss)",
-             "                if False:\n                    note(nn, Reason.SCENE_COLLISION, ss)"),),
+           (("                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),\n"
+             "                                       (hit_scene, Reason.SCENE_COLLISION, first[1])):",
+             "                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),):"),),
            (REFERENCE, FEAS, SAFETY)),
+    Mutant("M31", "a stretch certified when either its self or its scene pairs are (the bug the reference found)",
+           "reranker/feasibility/checker.py",
+           (("            clear = np.ones(len(k), dtype=bool)", "            clear = np.zeros(len(k), dtype=bool)"),
+            ("                clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])",
+             "                clear |= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])")),
+           (REFERENCE, SAFETY)),
     # --- IK and inputs
     Mutant("M24", "quaternion order swapped (w first)", "reranker/ik.py",
            (("    qx, qy, qz, qw = (X[..., QUAT][..., k] for k in range(4))", "    qw, qx, qy, qz = (X[..., QUAT][..., k] for k in range(4))"),),

@@ -300,7 +300,7 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
                     dt: float, max_deviation_rad: float, rel: float = 1e-6) -> list[str]:
     """Everything wrong with a timed plan that should follow ``q_path (T, nq)`` from ``q_start``, checked from
     first principles (none of the executor's or the checker's code): it starts at ``q_start``, ends at
-    ``q_path[-1]``, strays at most ``max_deviation_rad`` (2-norm) from the polyline ``q_start, q_path``; every
+    ``q_path[-1]`` (1e-6 rad), strays at most ``max_deviation_rad`` (2-norm) from the polyline ``q_start, q_path``; every
     sample lies within the URDF limits (``Q_LIMIT_TOL_RAD``) and at least the collision margin from the scene
     and from the robot itself (coal, every pair; 1e-5 m for the checker's numpy box distances); velocities,
     accelerations and jerks, as given and as the samples' difference quotients over ``dt``, within ``limits``
@@ -309,7 +309,7 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
     q, out = plan.q, []
     if np.abs(q[0] - q_start).max() > 1e-12:
         out.append(f"starts {np.abs(q[0] - q_start).max():.3g} rad from q_start")
-    if np.abs(q[-1] - q_path[-1]).max() > 1e-9:
+    if np.abs(q[-1] - q_path[-1]).max() > 1e-6:  # Ruckig ends a rest-to-rest segment within ~1e-8 rad
         out.append(f"ends {np.abs(q[-1] - q_path[-1]).max():.3g} rad from the path's last configuration")
     poly = np.vstack([q_start, q_path])
     a, ab = poly[:-1], np.diff(poly, axis=0)
