@@ -158,12 +158,22 @@ MUTANTS = (
 )
 
 
+def cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").is_file() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
 def copy_tree(dst: Path) -> None:
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True,
                            check=True).stdout.split("\n")
     for f in filter(None, files):
         src = ROOT / f
-        if src.is_file():
+        if src.is_symlink():  # reranker/configs -> ../configs
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(os.readlink(src), dst / f)
+        elif src.is_file():
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / f)
 
@@ -226,7 +236,7 @@ def main() -> None:
     killed = sum(r[1] for r in rows)
     lines = ["# Mutation check (targeted mutants)", "",
              f"Command: `.venv/bin/python benchmarks/mutation_check.py --report {args.report}`  ",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+             f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{(time.perf_counter() - t0) / 60:.0f} min (one test run at a time).", "",
              f"**{killed} of {len(rows)} mutants killed ({100 * killed / max(len(rows), 1):.0f}%)** by the default test run "
              "of the files listed (slow tests included). Each mutant replaces exact snippets of one module "

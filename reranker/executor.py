@@ -60,7 +60,7 @@ class ExecutorConfig:
     # "scaling factors"): full acceleration makes the PD servos dip ~1 cm at the end of fast descents, and
     # the servos overshoot a commanded cruise velocity by up to 13% (joint 7, measured in MuJoCo after every
     # control step: benchmarks/results/plan_safety.md), so a plan at the full velocity limit drove joint 7 10%
-    # past it; at 0.85 the measured velocities stay below 96% of the limits.
+    # past it; at 0.85 the measured velocities stay below 96% of the limits in free motion.
     velocity_scale: float = 0.85
     acceleration_scale: float = 0.5
     jerk_scale: float = 0.5

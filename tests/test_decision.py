@@ -157,3 +157,17 @@ def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
     assert res.index != 4
     with pytest.raises(InvalidInputError, match="consensus_weight"):
         SelectConfig(consensus_weight=-1.0)
+
+
+def test_ties_go_to_the_larger_collision_margin(checkpoint, decision):
+    """Totals within ``tie_tolerance`` tie (here every total, with a tolerance of 100); the candidate that keeps
+    more clearance wins, whatever its index."""
+    image, text, cands = decision
+    higher = cands[1].copy()
+    higher[:, 2] += 0.005  # the same plan 5 mm higher: more clearance over the table at the grasp
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, tie_tolerance=100.0,
+                                                                  consensus_weight=0.0))
+    res = rr.select(image, text, [cands[1], higher])
+    margins = [s.margins["collision_distance"] for s in res.scores]
+    assert all(s.feasible for s in res.scores) and margins[1] > margins[0] + 1e-3, margins
+    assert res.index == 1
