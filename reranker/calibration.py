@@ -2,21 +2,20 @@
 
 With the 2-way softmax's logit difference ``z = logit(p)``, the calibrated probability is
 ``p_T = sigmoid(z / T)``; ``T`` minimises the negative log-likelihood of the validation labels
-(1-D, convex in 1/T; solved by bounded scalar minimisation over log T). ``T`` is written to
-``<checkpoint>/calibration.json`` with the expected calibration error (ECE, 15 bins) before and
+(1-D, convex in 1/T; solved by bounded scalar minimisation over log T). ``T`` is stored in the checkpoint's metadata (covered by its digest) and in
+``<checkpoint>/calibration.json``, with the expected calibration error (ECE, 15 bins) before and
 after, on the validation split and, when given, the test split. ``Reranker.from_pretrained``
-reads it.
+reads and validates it (``checkpoint.read_calibration``).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from reranker.decision import CALIBRATION_FILE, calibrate
+from reranker.decision import calibrate
 
 LOG_T_BOUNDS = (-3.0, 3.0)  # T in [0.05, 20]
 
@@ -35,7 +34,7 @@ def fit_temperature(labels: np.ndarray, probs: np.ndarray) -> float:
 
 
 def calibrate_checkpoint(checkpoint: str | Path, val_ds, test_ds=None) -> dict:
-    """Fit T on ``val_ds``, write calibration.json next to the weights, return the report."""
+    """Fit T on ``val_ds``, store it with the weights (metadata and calibration.json), return the report."""
     from reranker.scorer.evaluate import expected_calibration_error, predict
     from reranker.scorer.model import PMAPScorer
 
@@ -55,5 +54,7 @@ def calibrate_checkpoint(checkpoint: str | Path, val_ds, test_ds=None) -> dict:
         p_te, y_te = probs_labels(test_ds)
         report["test"] = {"n": int(len(y_te)), "ece_before": expected_calibration_error(y_te, p_te),
                           "ece_after": expected_calibration_error(y_te, calibrate(p_te, T))}
-    (Path(checkpoint) / CALIBRATION_FILE).write_text(json.dumps(report, indent=2) + "\n")
+    from reranker.scorer.checkpoint import embed_calibration
+
+    embed_calibration(checkpoint, report)
     return report

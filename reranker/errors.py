@@ -31,3 +31,20 @@ class AssetNotFoundError(RerankerError, FileNotFoundError):
 
 class CheckpointError(RerankerError, ValueError):
     """A checkpoint file is missing, corrupt, or does not match its config."""
+
+
+class ScorerWorkerError(RerankerError, RuntimeError):
+    """The scorer's worker process died, stopped answering, or could not be restarted."""
+
+
+class ResumeError(RerankerError, ValueError):
+    """A work folder holds a run made with another configuration or another version of the code."""
+
+
+class EnvStateError(RerankerError, RuntimeError):
+    """An environment was used out of order: stepped before ``reset`` or after its episode ended."""
+
+
+class RerankerWarning(UserWarning):
+    """Something the user should know that does not stop the call (a missing calibration, an input
+    that looks like it follows another convention)."""

@@ -41,7 +41,12 @@ def _train(args) -> int:
     cfg = _config(args)
     tr = load_split(cfg.data, cfg.data.train_split, cfg.encoders.image_size)
     va = load_split(cfg.data, cfg.data.val_split, cfg.encoders.image_size)
-    result = train(cfg, tr, va, args.out, resume=args.resume, progress=not args.quiet)
+    extractor = None
+    if args.trust_remote_code:  # the user's explicit permission for the encoder folders to run their own code
+        from reranker.scorer.model import build_extractor
+
+        extractor = build_extractor(cfg, trust_remote_code=True)
+    result = train(cfg, tr, va, args.out, resume=args.resume, progress=not args.quiet, extractor=extractor)
     print(f"best validation accuracy {result.best_val_accuracy:.4f}; best model in {result.best_dir}")
     return 0
 
@@ -94,6 +99,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="run directory (best/, last/, history.json)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--trust-remote-code", action="store_true",
+                   help="let the text encoder's folder run the Python code it ships (Stella needs it); default off")
     p.set_defaults(func=_train)
 
     p = subparsers.add_parser("scorer-eval", help="metrics of a checkpoint on a split (acc, P/R, AUC, ECE, TP/TN/FP/FN)")

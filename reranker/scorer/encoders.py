@@ -37,6 +37,7 @@ import os
 import re
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Protocol
 
@@ -45,7 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.errors import CheckpointError, InvalidInputError, UnknownNameError
 from reranker.scorer.config import EncoderConfig
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -108,6 +109,28 @@ def resolve_model_dir(path_or_repo: str) -> Path:
         ) from e
 
 
+@contextmanager
+def _typed_load_errors(kind: str, model_dir: Path, trust_remote_code: bool):
+    """transformers' and sentence-transformers' load errors (OSError, ValueError...) as a CheckpointError
+    that says what the folder lacks: weights in safetensors (pickled ``.bin`` files are never loaded), or
+    the caller's permission to run the code it ships."""
+    try:
+        yield
+    except (OSError, ValueError, KeyError, TypeError, ImportError) as e:
+        text = str(e)
+        pickled = sorted(p.name for p in model_dir.rglob("*") if p.suffix in (".bin", ".pt", ".pth", ".ckpt"))
+        if "trust_remote_code" in text and not trust_remote_code:
+            hint = ("it ships its own Python code, which runs only with trust_remote_code=True "
+                    "(Reranker.from_pretrained(..., trust_remote_code=True); CLI --trust-remote-code): pass it "
+                    "only if you trust that folder")
+        elif pickled and not any(model_dir.rglob("*.safetensors")):
+            hint = (f"its weights are pickled ({', '.join(pickled[:3])}), which this project never loads (a pickle "
+                    "can run code); convert them to model.safetensors (save_pretrained(..., safe_serialization=True))")
+        else:
+            hint = "it is not a loadable model folder"
+        raise CheckpointError(f"{kind} encoder at {model_dir}: {hint} ({type(e).__name__}: {text[:300]})") from e
+
+
 # --- text encoders --------------------------------------------------------------------------------------
 
 
@@ -120,9 +143,10 @@ class SentenceTransformerTextEncoder:
         from sentence_transformers import SentenceTransformer
 
         model_dir = resolve_model_dir(str(path))
-        self.model = SentenceTransformer(
-            str(model_dir), device="cpu", local_files_only=True, trust_remote_code=trust_remote_code
-        )
+        with _typed_load_errors(kind, model_dir, trust_remote_code):
+            self.model = SentenceTransformer(str(model_dir), device="cpu", local_files_only=True,
+                                             trust_remote_code=trust_remote_code,
+                                             model_kwargs={"use_safetensors": True})
         self.model.max_seq_length = max_tokens
         self.model.eval()
         self.dim = int(self.model[0].get_embedding_dimension())
@@ -171,14 +195,17 @@ class HashTextEncoder:
         return out
 
 
-def build_text_encoder(cfg: EncoderConfig) -> TextEncoder:
+def build_text_encoder(cfg: EncoderConfig, *, trust_remote_code: bool = False) -> TextEncoder:
+    """The text encoder of ``cfg``. ``trust_remote_code``: let a model folder run the Python code it ships
+    (Stella's does); only the caller can grant it, never a config or a checkpoint."""
     if cfg.text == "minilm":
         return SentenceTransformerTextEncoder(minilm_dir(), max_tokens=cfg.max_text_tokens, kind="minilm")
-    if cfg.text == "stella":  # Stella's repository ships custom model code; it runs from the local copy only
+    if cfg.text == "stella":  # Stella's repository ships custom model code: it runs only if the caller allows it
         return SentenceTransformerTextEncoder(cfg.text_path, max_tokens=cfg.max_text_tokens, kind="stella",
-                                              trust_remote_code=True)
+                                              trust_remote_code=trust_remote_code)
     if cfg.text == "sentence-transformers":
-        return SentenceTransformerTextEncoder(cfg.text_path, max_tokens=cfg.max_text_tokens, kind="st")
+        return SentenceTransformerTextEncoder(cfg.text_path, max_tokens=cfg.max_text_tokens, kind="st",
+                                              trust_remote_code=trust_remote_code)
     if cfg.text == "hash":
         return HashTextEncoder(cfg.hash_dim, cfg.max_text_tokens)
     raise UnknownNameError(f"unknown text encoder {cfg.text!r}")
@@ -231,8 +258,9 @@ class DINOv2ImageEncoder:
         from transformers import AutoConfig, AutoModel
 
         model_dir = resolve_model_dir(str(path))
-        config = AutoConfig.from_pretrained(model_dir, local_files_only=True)
-        self.model = AutoModel.from_pretrained(model_dir, local_files_only=True).eval()
+        with _typed_load_errors("dinov2", model_dir, False):
+            config = AutoConfig.from_pretrained(model_dir, local_files_only=True)
+            self.model = AutoModel.from_pretrained(model_dir, local_files_only=True, use_safetensors=True).eval()
         self.patch = int(config.patch_size)
         self.skip = 1 + int(getattr(config, "num_register_tokens", 0))  # [CLS] (+ registers) precede patches
         H, W = image_size

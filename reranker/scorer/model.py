@@ -242,10 +242,13 @@ def feature_spec(cfg: ScorerConfig, extractor: FeatureExtractor) -> FeatureSpec:
     return FeatureSpec(extractor.text_encoder.dim, image_dim, n_tok, extractor.text_encoder.name, image_name)
 
 
-def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None) -> FeatureExtractor:
-    """The encoders of ``cfg`` with a feature cache (``cache_dir`` or ``cfg.encoders.cache_dir``)."""
+def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None, *,
+                    trust_remote_code: bool = False) -> FeatureExtractor:
+    """The encoders of ``cfg`` with a feature cache (``cache_dir`` or ``cfg.encoders.cache_dir``);
+    ``trust_remote_code``: the caller's permission for a text encoder folder to run its own code."""
     cache = FeatureCache(cache_dir if cache_dir is not None else cfg.encoders.cache_dir)
-    return FeatureExtractor(build_text_encoder(cfg.encoders), build_frozen_image_encoder(cfg.encoders), cache)
+    return FeatureExtractor(build_text_encoder(cfg.encoders, trust_remote_code=trust_remote_code),
+                            build_frozen_image_encoder(cfg.encoders), cache)
 
 
 class PMAPScorer:
@@ -258,11 +261,12 @@ class PMAPScorer:
         self.image_size = model.cfg.encoders.image_size
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None) -> PMAPScorer:
+    def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None,
+                        trust_remote_code: bool = False) -> PMAPScorer:
         from reranker.scorer.checkpoint import load_model
 
         cfg, model_state = load_model(path)
-        extractor = build_extractor(cfg, cache_dir)
+        extractor = build_extractor(cfg, cache_dir, trust_remote_code=trust_remote_code)
         model = model_state(feature_spec(cfg, extractor))
         return cls(model, extractor, device)
 
