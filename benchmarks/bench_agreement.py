@@ -18,8 +18,6 @@ counts as a "blocked" failure). Disagreements:
 from __future__ import annotations
 
 import argparse
-import glob
-import pickle
 from collections import Counter
 from pathlib import Path
 
@@ -39,8 +37,11 @@ def main() -> None:
     limit = ExecutorConfig().max_tracking_error_m
     checker = FeasibilityChecker("panda")
     rows = []
-    for f in sorted(glob.glob(f"{args.scenes}/*.pkl")):
-        rec = pickle.load(open(f, "rb"))
+    from reranker.dataset.generate import SceneCache
+
+    cache = SceneCache(Path(args.scenes).parent)  # <out>/.work: scene records as npz (no pickle)
+    for f in sorted(cache.dir.glob("*.npz")):
+        rec = cache.load(int(f.stem))
         if not rec.candidates:
             continue
         reports = checker.check([c.trajectory.astype(np.float64) for c in rec.candidates], rec.q_start[:7])

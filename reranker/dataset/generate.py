@@ -6,7 +6,10 @@
 2. Rounds of ``batch_scenes`` scenes whose split still needs samples run on the backend (``serial``:
    this process; ``local``: a process pool of ``workers``; ``ray``: Ray tasks on a cluster, one
    ``SceneWorker`` per Ray worker process). Every finished scene is written to
-   ``<out>/.work/scenes/<i>.pkl`` at once, so an interrupted run resumes with the scenes it has.
+   ``<out>/.work/scenes/<i>.npz`` at once (arrays and JSON, read without pickle: a planted cache file cannot
+   run code), so an interrupted run resumes with the scenes it has. ``<out>/.work/run.json`` records the
+   configuration and the code version (``work_record``) the scenes were made with; a resume with another
+   one is refused with the difference (``ResumeError``), so a folder never mixes two runs.
 3. ``select`` walks scenes in index order and takes candidates while their split's label-1 /
    label-0 quota has room: the result depends on the records only, hence resumed, parallel and
    serial runs with the same config give the same dataset.
@@ -17,42 +20,145 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import pickle
+import zipfile
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from reranker.dataset.config import DatasetConfig
-from reranker.dataset.worker import REJECTED, SceneRecord, SceneWorker, scene_split
+from reranker.dataset.worker import REJECTED, CandidateRecord, SceneRecord, SceneWorker, scene_split
+from reranker.errors import ResumeError
 
 MAX_SCENES = 10_000_000
+WORK_FORMAT = "pmap-sim-work/1"
+RUN_FILE = "run.json"
+# DatasetConfig fields that decide how, not what, is simulated (the dataset does not depend on them)
+EXECUTION_KEYS = ("backend", "workers", "batch_scenes", "ray_address")
+# the code a scene record depends on: its modules (fingerprinted) and the libraries' versions
+GENERATION_MODULES = ("envs", "policies", "reranker.dataset", "reranker.feasibility", "reranker.executor",
+                      "reranker.ik", "reranker.ik_kernel", "reranker.kinematics", "reranker.timing",
+                      "reranker.trajectory", "reranker.robots", "reranker.assets", "reranker.inputs")
+GENERATION_LIBRARIES = ("mujoco", "pin", "coal", "ruckig", "numpy", "scipy", "gymnasium", "example-robot-data")
+_ARRAYS = ("image", "q_start")
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
 
 
 class SceneCache:
-    """One pickle per finished scene under ``<root>/scenes``; writes are atomic (tmp file + rename)."""
+    """One ``.npz`` per finished scene under ``<root>/scenes``: the image, the start state and every
+    candidate's trajectory as arrays, everything else as JSON text (the ``meta`` entry). Read with
+    ``allow_pickle=False`` (nothing in the cache can run code); writes are atomic (tmp file + rename)."""
 
     def __init__(self, root: Path):
         self.dir = Path(root) / "scenes"
         self.dir.mkdir(parents=True, exist_ok=True)
 
     def path(self, index: int) -> Path:
-        return self.dir / f"{index:07d}.pkl"
+        return self.dir / f"{index:07d}.npz"
 
     def has(self, index: int) -> bool:
         return self.path(index).is_file()
 
     def load(self, index: int) -> SceneRecord:
-        with self.path(index).open("rb") as f:
-            return pickle.load(f)
+        f = self.path(index)
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                meta = json.loads(z["meta"].tobytes().decode("utf-8"))
+                arrays = {k: z[k] for k in _ARRAYS if k in z.files}
+                trajs = [z[f"trajectory_{k}"] for k in range(len(meta["candidates"]))]
+            cands = [CandidateRecord(trajectory=t, **c) for t, c in zip(trajs, meta.pop("candidates"), strict=True)]
+            return SceneRecord(**meta, **arrays, candidates=cands)
+        except (OSError, ValueError, KeyError, TypeError, RecursionError, zipfile.BadZipFile) as e:
+            raise ResumeError(f"the cached scene {f} is unreadable or not a scene record ({type(e).__name__}: {e}); "
+                              "delete it to have that scene simulated again") from None
 
     def save(self, rec: SceneRecord) -> None:
-        tmp = self.path(rec.index).with_suffix(f".tmp{os.getpid()}")
-        with tmp.open("wb") as f:
-            pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
+        arrays = {k: getattr(rec, k) for k in _ARRAYS if getattr(rec, k) is not None}
+        cands = []
+        for k, c in enumerate(rec.candidates):
+            arrays[f"trajectory_{k}"] = c.trajectory
+            cands.append({f.name: getattr(c, f.name) for f in fields(c) if f.name != "trajectory"})
+        meta = {f.name: getattr(rec, f.name) for f in fields(rec) if f.name not in (*_ARRAYS, "candidates")}
+        meta["candidates"] = cands
+        arrays["meta"] = np.frombuffer(json.dumps(meta, default=_json_default).encode("utf-8"), dtype=np.uint8)
+        tmp = self.dir / f".{rec.index:07d}.{os.getpid()}.tmp"
+        with tmp.open("wb") as fh:
+            np.savez(fh, **arrays)
         tmp.replace(self.path(rec.index))
+
+
+def code_version() -> dict:
+    """The version of everything a scene record depends on: a fingerprint of ``GENERATION_MODULES``' source
+    files (and the robot configs) and the versions of ``GENERATION_LIBRARIES``."""
+    import importlib
+    import importlib.metadata
+
+    from reranker import __version__
+    from reranker.robots import _CONFIG_DIRS
+
+    files = []
+    for name in GENERATION_MODULES:
+        mod = importlib.import_module(name)
+        f = Path(mod.__file__)
+        files += sorted(f.parent.rglob("*.py")) if f.name == "__init__.py" else [f]
+    for d in _CONFIG_DIRS:
+        files += sorted(d.glob("*.yaml")) if d.is_dir() else []
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f"{f.parent.name}/{f.name}\0".encode() + f.read_bytes() + b"\0")
+    libs = {}
+    for lib in GENERATION_LIBRARIES:
+        try:
+            libs[lib] = importlib.metadata.version(lib)
+        except importlib.metadata.PackageNotFoundError:
+            libs[lib] = "not installed"
+    return {"reranker": __version__, "source_sha256": h.hexdigest()[:16], "libraries": libs}
+
+
+def work_record(config: DatasetConfig) -> dict:
+    """What ``<out>/.work/run.json`` records: the config (without ``EXECUTION_KEYS``) and ``code_version``."""
+    cfg = {k: v for k, v in config.to_dict().items() if k not in EXECUTION_KEYS}
+    return json.loads(json.dumps({"format": WORK_FORMAT, "config": cfg, "code": code_version()}))
+
+
+def claim_work_folder(work: Path, config: DatasetConfig) -> None:
+    """Start ``work`` for ``config``, or check that a partial run there was made with the same config and
+    code; raises ``ResumeError`` with the differences otherwise."""
+    record = work_record(config)
+    f = work / RUN_FILE
+    scenes = work / "scenes"
+    if not f.is_file():
+        if scenes.is_dir() and any(scenes.iterdir()):
+            raise ResumeError(f"{work} holds cached scenes but no {RUN_FILE} (an older or foreign run): they cannot be "
+                              f"told apart from this run's; delete {work} (or choose another --out) to start over")
+        work.mkdir(parents=True, exist_ok=True)
+        f.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+        return
+    try:
+        old = json.loads(f.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError, RecursionError) as e:
+        raise ResumeError(f"{f} is unreadable ({e}); delete {work} to start over") from None
+    diff = _diff(old, record)
+    if diff:
+        raise ResumeError(f"{work} holds a partial run made with another configuration or code: "
+                          + "; ".join(diff[:8]) + (f" (+{len(diff) - 8} more)" if len(diff) > 8 else "")
+                          + f". Resume with the same config and code, or delete {work} (or choose another --out)")
+
+
+def _diff(a, b, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _diff(a.get(k), b.get(k), f"{prefix}.{k}".lstrip("."))]
+    return [] if a == b else [f"{prefix}: then {a!r}, now {b!r}"]
 
 
 # --- backends: map scene indices to records -----------------------------------------------------------
@@ -226,6 +332,7 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     ``max_scenes`` stops after that many newly simulated scenes (used to test resuming).
     """
     out = Path(out)
+    claim_work_folder(out / ".work", config)
     cache = SceneCache(out / ".work")
     sel = Selector(config)
     total = sum(config.sizes.values())

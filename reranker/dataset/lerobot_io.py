@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -184,6 +183,13 @@ def _fast_episode_save(writer: PMAPWriter | None = None):
          lrd.write_stats) = originals
 
 
+def scratch_dir(root: Path) -> Path:
+    """Where a writer of ``root`` keeps its PNG files until they are embedded: ``.<name>.png-tmp`` beside
+    ``root``, inside the output folder (not the system's temp folder), so that a killed run leaves nothing
+    outside it and the next run over the same folder clears it."""
+    return root.parent / f".{root.name}.png-tmp"
+
+
 class PMAPWriter:
     """Write PMAP episodes to a new LeRobotDataset at ``root`` (which must not exist)."""
 
@@ -200,7 +206,10 @@ class PMAPWriter:
         self.image_size = tuple(image_size)
         self.ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features(image_size), root=self.root,
                                         use_videos=False, image_writer_threads=0)
-        self._tmp = Path(tempfile.mkdtemp(prefix="pmap_png_"))
+        self._tmp = scratch_dir(self.root)
+        if self._tmp.exists():  # left by a killed run
+            shutil.rmtree(self._tmp)
+        self._tmp.mkdir(parents=True)
         from PIL import Image
 
         self._blank = self._tmp / "blank.png"
