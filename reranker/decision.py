@@ -14,7 +14,8 @@ The decision, for one image and one instruction:
    infeasible candidate can never win; ties (within ``tie_tolerance``) go to the larger collision margin,
    then the lower index;
 4. **abstention**: when no candidate is feasible, or the best calibrated probability is below
-   ``threshold``, the result abstains with the reason and no trajectory;
+   ``threshold``, the result abstains with the reason and no trajectory (and, when nothing is feasible,
+   ``warnings`` says if the candidates look like another convention: ``reranker.plausibility``);
 5. **timing**: only the winner is time-parameterised with Ruckig (``Executor.plan``). A winner whose
    timing fails is dropped and the next one is tried, so nothing that failed a check is returned.
 """
@@ -23,17 +24,25 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 import time
+import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 
-from reranker.errors import CheckpointError, InvalidInputError
+from reranker.errors import CheckpointError, InvalidInputError, RerankerWarning, ScorerWorkerError
+from reranker.inputs import check_text, to_numpy
 from reranker.trajectory import as_batch, valid_stack
 
+# Supported inputs (larger ones are refused with an InvalidInputError / InvalidTrajectoryError): N <= 256
+# candidates and N x T <= 65,536 waypoints in all (reranker.trajectory.MAX_CANDIDATES, MAX_BATCH_WAYPOINTS),
+# images up to MAX_IMAGE_SIDE pixels a side, instructions up to MAX_TEXT_CHARS characters.
 MAX_TEXT_CHARS = 1000
+MAX_IMAGE_SIDE = 4096  # [px] the scorer sees 224 x 224 anyway
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "default"
 CALIBRATION_FILE = "calibration.json"
 
@@ -51,7 +60,9 @@ class SelectConfig:
     threshold: float = 0.5  # abstain when the best calibrated p(aligned) is below this
     abstain: bool = True  # False: always return the best feasible candidate
     feasibility: bool = True  # False: skip the filter (an ablation); infeasible winners then fail timing
-    temperature: float = 1.0  # calibration; overwritten by the checkpoint's calibration.json
+    # calibration: None = the checkpoint's (its calibration.json, validated; 1.0 with a warning if it has
+    # none); a number overrides it. So SelectConfig(threshold=0.3) keeps the checkpoint's temperature.
+    temperature: float | None = None
     tie_tolerance: float = 1e-6  # totals closer than this are ties
     # Score on a second thread while the checker runs: torch releases the GIL inside its kernels, so the
     # Pinocchio/coal checks and the network overlap on two cores (the scorer then scores every candidate,
@@ -63,6 +74,12 @@ class SelectConfig:
     # plus the winner's timing (benchmarks/results/decision.md). A script using it needs the usual
     # ``if __name__ == "__main__":`` guard of multiprocessing.
     scorer_process: bool = False
+    # Faults of that worker: an answer later than ``scorer_timeout_s`` [s] after the request, or a worker that
+    # died, gets the worker killed (by pid) and restarted, and the scoring retried up to ``scorer_retries``
+    # times; then the decision fails with a ScorerWorkerError. Loading waits up to ``scorer_start_timeout_s``.
+    scorer_timeout_s: float = 30.0
+    scorer_start_timeout_s: float = 120.0
+    scorer_retries: int = 1
     # Consensus term (not in the paper): ``consensus_weight * log density`` with density = mean over the other
     # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
     # ``CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
@@ -73,15 +90,28 @@ class SelectConfig:
     consensus_bandwidth_m: float = 0.03
 
     def __post_init__(self):
-        if not 0.0 <= self.threshold <= 1.0:
-            raise InvalidInputError(f"SelectConfig.threshold must be in [0, 1]; got {self.threshold}")
-        if not self.temperature > 0:
-            raise InvalidInputError(f"SelectConfig.temperature must be > 0; got {self.temperature}")
-        if self.tie_tolerance < 0:
-            raise InvalidInputError(f"SelectConfig.tie_tolerance must be >= 0; got {self.tie_tolerance}")
-        if self.consensus_weight < 0 or not self.consensus_bandwidth_m > 0:
-            raise InvalidInputError(f"SelectConfig.consensus_weight must be >= 0 and consensus_bandwidth_m > 0; got "
-                                    f"{self.consensus_weight}, {self.consensus_bandwidth_m}")
+        inf = math.inf
+        for key, lo, hi, strict in (("threshold", 0.0, 1.0, False), ("tie_tolerance", 0.0, inf, False),
+                                    ("consensus_weight", 0.0, inf, False), ("consensus_bandwidth_m", 0.0, inf, True),
+                                    ("scorer_timeout_s", 0.0, inf, True), ("scorer_start_timeout_s", 0.0, inf, True)):
+            _check_number(key, getattr(self, key), lo, hi, strict)
+        if self.temperature is not None:
+            _check_number("temperature", self.temperature, 0.0, inf, True)
+        for key in ("abstain", "feasibility", "concurrent", "scorer_process"):
+            if not isinstance(getattr(self, key), (bool, np.bool_)):
+                raise InvalidInputError(f"SelectConfig.{key} must be True or False; got {getattr(self, key)!r}")
+        r = self.scorer_retries
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 0 <= r <= 10:
+            raise InvalidInputError(f"SelectConfig.scorer_retries must be an integer in [0, 10]; got {r!r}")
+
+
+def _check_number(key: str, v, lo: float, hi: float, strict_low: bool) -> None:
+    """A real, finite (or, for an upper bound of inf, not NaN/inf) number in [lo, hi] ((lo, hi] if strict)."""
+    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+    ok = ok and math.isfinite(v) and (v > lo if strict_low else v >= lo) and v <= hi
+    if not ok:
+        rng = f"{'(' if strict_low else '['}{lo:g}, {hi:g}{']' if hi < math.inf else ')'}"
+        raise InvalidInputError(f"SelectConfig.{key} must be a finite number in {rng}; got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -108,31 +138,48 @@ class SelectionResult:
     plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
     feasibility: list = field(default_factory=list)  # FeasibilityReport per candidate (None when skipped)
     timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
+    q_start: np.ndarray | None = None  # (nq,) [rad] the configuration every candidate was checked and timed from
+    warnings: tuple[str, ...] = ()  # hints about inputs that look like another convention (reranker.plausibility)
 
     @property
     def n_infeasible(self) -> int:
         return sum(not s.feasible for s in self.scores)
 
+    def __repr__(self) -> str:
+        """A short summary: the winner (or why it abstained), its p(aligned), why the others were rejected."""
+        n = len(self.scores)
+        if self.abstained or self.index is None:
+            head = f"abstained: {self.abstain_reason.value if self.abstain_reason else 'unknown'}"
+        else:
+            w = self.scores[self.index]
+            dur = getattr(self.plan, "duration", None)
+            head = (f"winner {self.index}, p_aligned {w.p_aligned:.3f}, total {w.total:.3f}"
+                    + (f", plan {dur:.2f} s" if dur is not None else ""))
+        reasons = Counter(r for s in self.scores for r in s.reasons)
+        why = ", ".join(f"{r} x{k}" for r, k in reasons.most_common()) or "none"
+        tail = f"; {len(self.warnings)} warning(s)" if self.warnings else ""
+        return f"SelectionResult({head}; {n - self.n_infeasible}/{n} feasible; rejected for: {why}{tail})"
+
 
 def validate_image(image) -> np.ndarray:
-    """An RGB image, uint8 (H, W, 3); anything else is refused with what was wrong."""
+    """An RGB image, uint8 (H, W, 3), 8 to ``MAX_IMAGE_SIDE`` pixels a side (a torch tensor is converted; any
+    memory layout, e.g. ``img[::-1]``, is accepted and made contiguous); anything else is refused."""
+    image = to_numpy(image)
     if not isinstance(image, np.ndarray):
         raise InvalidInputError(f"image must be a numpy uint8 array (H, W, 3); got {type(image).__name__}")
     if image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 8:
         raise InvalidInputError(f"image must have shape (H, W, 3) with H, W >= 8 (RGB, HWC); got {image.shape}")
+    if max(image.shape[:2]) > MAX_IMAGE_SIDE:
+        raise InvalidInputError(f"image is {image.shape[0]} x {image.shape[1]} pixels; at most {MAX_IMAGE_SIDE} a side "
+                                "are supported (the scorer sees 224 x 224: downscale it first)")
     if image.dtype != np.uint8:
         raise InvalidInputError(f"image must be uint8 in [0, 255]; got dtype {image.dtype}")
-    return image
+    return np.ascontiguousarray(image)
 
 
 def validate_text(text) -> str:
-    if not isinstance(text, str):
-        raise InvalidInputError(f"text must be a str; got {type(text).__name__}")
-    if not text.strip():
-        raise InvalidInputError("text is empty; pass the instruction, e.g. 'put the coke can in the bowl'")
-    if len(text) > MAX_TEXT_CHARS:
-        raise InvalidInputError(f"text has {len(text)} characters; at most {MAX_TEXT_CHARS} are accepted")
-    return text
+    """An instruction: see ``reranker.inputs.check_text`` (visible characters, valid Unicode, bounded length)."""
+    return check_text(text, name="text", max_chars=MAX_TEXT_CHARS)
 
 
 def calibrate(p: np.ndarray, temperature: float) -> np.ndarray:
@@ -144,12 +191,16 @@ def calibrate(p: np.ndarray, temperature: float) -> np.ndarray:
 class Reranker:
     """Loads the scorer, its encoders and the robot once; ``select`` makes one decision."""
 
-    def __init__(self, scorer, *, robot="panda", scene=None, config: SelectConfig = SelectConfig()):
+    def __init__(self, scorer, *, robot="panda", scene=None, config: SelectConfig = SelectConfig(),
+                 calibration: dict | None = None):
         from reranker.executor import Executor
         from reranker.feasibility import FeasibilityChecker
 
+        if not isinstance(config, SelectConfig):
+            raise InvalidInputError(f"config must be a SelectConfig; got {type(config).__name__}")
         self.scorer = scorer
         self.config = config
+        self.calibration = calibration  # the checkpoint's validated calibration report; None: uncalibrated
         self.checker = FeasibilityChecker(robot, scene)
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
@@ -157,47 +208,91 @@ class Reranker:
         self._scorer_path: Path | None = None  # the checkpoint on disk (from_pretrained), for scorer_process
         self._device = "cpu"
         self._service = None  # the ScorerProcess, started on the first decision that asks for it
+        self._trust_remote_code = False
+
+    @property
+    def temperature(self) -> float:
+        """The calibration temperature in use: ``config.temperature`` if set, else the checkpoint's, else 1."""
+        if self.config.temperature is not None:
+            return float(self.config.temperature)
+        return 1.0 if self.calibration is None else float(self.calibration["temperature"])
 
     @classmethod
     def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
-                        config: SelectConfig | None = None, device: str = "cpu") -> Reranker:
-        """A reranker on the scorer checkpoint at ``path`` (default: the model shipped with the project)."""
-        import json
+                        config: SelectConfig | None = None, device: str = "cpu",
+                        trust_remote_code: bool = False) -> Reranker:
+        """A reranker on the scorer checkpoint at ``path`` (default: the model shipped with the project).
 
+        The checkpoint is validated (``reranker.scorer.checkpoint``: digest over weights, config and
+        calibration); its calibration is used unless ``config.temperature`` is set, and a checkpoint without
+        one is loaded with a ``RerankerWarning``. ``trust_remote_code``: allow an encoder folder that the
+        checkpoint's config names to run the Python code it ships (never implied by the checkpoint).
+        """
+        from reranker.scorer.checkpoint import read_calibration
         from reranker.scorer.model import PMAPScorer
 
         path = Path(path)
         if not (path / "model.safetensors").is_file():
             raise CheckpointError(
                 f"no scorer checkpoint at {path} (expected model.safetensors there); train one with "
-                "`reranker train --config configs/scorer/default.yaml` or pass from_pretrained(path)")
-        scorer = PMAPScorer.from_checkpoint(path, device=device)
+                "`reranker build-model` or `reranker scorer-train`, or pass from_pretrained(path)")
+        scorer = PMAPScorer.from_checkpoint(path, device=device, trust_remote_code=bool(trust_remote_code))
         cfg = config or SelectConfig()
-        cal = path / CALIBRATION_FILE
-        if cal.is_file() and cfg.temperature == SelectConfig.temperature:  # an explicit temperature wins
-            import dataclasses
-
-            cfg = dataclasses.replace(cfg, temperature=float(json.loads(cal.read_text())["temperature"]))
-        rr = cls(scorer, robot=robot, scene=scene, config=cfg)
-        rr._scorer_path, rr._device = path, device
+        calibration = read_calibration(path)
+        if calibration is None and cfg.temperature is None:
+            warnings.warn(f"the scorer checkpoint {path} has no calibration: p(aligned) is used uncalibrated "
+                          "(temperature 1.0), which moves abstention and the ranking against the other terms; "
+                          "calibrate it (reranker.calibration.calibrate_checkpoint) or set SelectConfig(temperature=...)",
+                          RerankerWarning, stacklevel=2)
+        rr = cls(scorer, robot=robot, scene=scene, config=cfg, calibration=calibration)
+        rr._scorer_path, rr._device, rr._trust_remote_code = path, device, bool(trust_remote_code)
         return rr
 
-    def _scorer_service(self):
-        """The scorer's worker process (``SelectConfig.scorer_process``), started on first use."""
+    def _scorer_service(self, restart: bool = False):
+        """The scorer's worker process (``SelectConfig.scorer_process``), started on first use and again
+        whenever the last one died or was killed (``restart``: kill the current one first)."""
+        if restart and self._service is not None:
+            self._service.close()
         if self._service is None or not self._service.alive:
             if self._scorer_path is None:
                 raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
                                         "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
+            if self._trust_remote_code:
+                raise InvalidInputError("SelectConfig.scorer_process does not run encoders with trust_remote_code; "
+                                        "set scorer_process=False")
             from reranker.scorer.service import ScorerProcess
 
-            self._service = ScorerProcess(self._scorer_path, device=self._device)
+            self._service = None
+            self._service = ScorerProcess(self._scorer_path, device=self._device,
+                                          start_timeout_s=self.config.scorer_start_timeout_s,
+                                          timeout_s=self.config.scorer_timeout_s)
         return self._service
 
+    def _check_and_score_in_worker(self, small, text, cands, q0):
+        """Submit to the worker, check here meanwhile, collect; a worker fault (timeout, death) kills it,
+        starts a fresh one and scores again, up to ``scorer_retries`` times. -> reports, p_raw, s, distances."""
+        cfg = self.config
+        consensus = cfg.consensus_weight > 0
+        reports, errors = None, []
+        for attempt in range(cfg.scorer_retries + 1):
+            try:
+                service = self._scorer_service(restart=attempt > 0)
+                service.submit(small, text, cands, consensus=consensus)
+                if reports is None:
+                    reports = self.checker.check(cands, q0)
+                return reports, service.result(), service.last_seconds, service.last_distances
+            except ScorerWorkerError as e:
+                errors.append(str(e))
+        self.close()
+        raise ScorerWorkerError(f"scoring failed {len(errors)} time(s) in the worker process: {' | '.join(errors)}; "
+                                "nothing was selected (raise SelectConfig.scorer_timeout_s, or score in-process with "
+                                "scorer_process=False)")
+
     def close(self) -> None:
-        """Stop the scorer's worker process and thread, if any were started."""
+        """Stop the scorer's worker process (within a second, nothing left running) and thread, if any."""
         if self._service is not None:
-            self._service.close()
-            self._service = None
+            service, self._service = self._service, None
+            service.close()
         if self._executor_pool is not None:
             self._executor_pool.shutdown(wait=False)
             self._executor_pool = None
@@ -218,23 +313,28 @@ class Reranker:
 
     def select(self, image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | None = None,
                time_winner: bool = True) -> SelectionResult:
+        """One decision (see the module docstring) for ``image`` uint8 (H, W, 3), the instruction ``text`` and
+        N ``candidates`` (T, 8) (arrays, an (N, T, 8) array, ``EETrajectory`` or ``Candidate`` objects),
+        from the robot's current joint positions ``q_start`` (nq,) [rad], which is required: a plan timed
+        from anywhere else would start where the arm is not."""
         cfg = self.config
         image, text = validate_image(image), validate_text(text)
+        if q_start is None:
+            raise InvalidInputError(
+                f"q_start is required: the robot's current {self.robot.nq} joint positions [rad] (joints "
+                f"{list(self.robot.config.arm_joints)}; TabletopEnv: env.joint_positions()), since every candidate "
+                f"is checked and timed from there; to plan from the robot config's start pose pass "
+                f"q_start=Reranker.robot.q_start ({np.round(self.robot.q_start, 3).tolist()})")
+        q0 = self.robot.validate_q(q_start, name="q_start")
         X = valid_stack(candidates)  # the common case, validated at once: one (N, T, 8) array
         cands = as_batch(candidates) if X is None else X
-        q0 = self.robot.q_start if q_start is None else self.robot.validate_q(q_start, name="q_start")
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
         distances = None  # consensus_distances, when the scorer process computed them
         if cfg.feasibility and cfg.scorer_process:
-            service = self._scorer_service()
-            service.submit(small, text, cands, consensus=cfg.consensus_weight > 0)
-            reports = self.checker.check(cands, q0)
+            reports, p_raw, timings["scoring"], distances = self._check_and_score_in_worker(small, text, cands, q0)
             timings["feasibility"] = time.perf_counter() - t0
-            p_raw = service.result()
-            timings["scoring"] = service.last_seconds
-            distances = service.last_distances
         elif cfg.feasibility and cfg.concurrent:
             scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
             reports = self.checker.check(cands, q0)
@@ -245,7 +345,7 @@ class Reranker:
             timings["feasibility"] = time.perf_counter() - t0
             p_raw, timings["scoring"] = _timed(self.scorer.score, small, text, cands)  # (N,)
         timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
-        p_cal = calibrate(p_raw, cfg.temperature)
+        p_cal = calibrate(p_raw, self.temperature)
         feasible_mask = np.array([True if rep is None else bool(rep.feasible) for rep in reports])
         log_density = consensus_log_density(cands, feasible_mask, cfg.consensus_bandwidth_m, distances) \
             if cfg.consensus_weight > 0 else None
@@ -260,8 +360,10 @@ class Reranker:
             scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
                                          float(sum(terms.values()))))
         order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
-        result = SelectionResult(None, None, True, None, scores, timings=timings, feasibility=list(reports))
+        result = SelectionResult(None, None, True, None, scores, timings=timings, feasibility=list(reports),
+                                 q_start=q0)
         feasible_order = [i for i in order if scores[i].feasible]
+        result.warnings = _hints(cands, q0, self.robot, any_feasible=bool(feasible_order))
         if not feasible_order:
             result.abstain_reason = AbstainReason.NO_FEASIBLE
             return result
@@ -284,8 +386,22 @@ class Reranker:
         return result
 
 
+def _hints(cands, q0, robot, *, any_feasible: bool) -> tuple[str, ...]:
+    """``reranker.plausibility.convention_hints``, each also issued as a ``RerankerWarning``."""
+    from reranker.plausibility import convention_hints
+
+    hints = convention_hints(cands, q0, robot, any_feasible=any_feasible)
+    for h in hints:
+        warnings.warn(h, RerankerWarning, stacklevel=3)
+    return hints
+
+
 CONSENSUS_WAYPOINTS = 32
 GRIPPER_DISTANCE_M = 0.05  # [m] per unit of mean gripper-command mismatch
+# The density is a mean over at most this many feasible neighbours (evenly spaced by index when there are
+# more), so the term costs O(N * min(F, 64) * K) instead of O(N^2 K); below 65 feasible candidates it is exact.
+CONSENSUS_MAX_NEIGHBOURS = 64
+_DISTANCE_ROWS = 64  # rows of the (N, C) distance matrix computed at once: bounds the (rows, C, K, 3) temporary
 
 
 def consensus_distances(cands, columns: np.ndarray | None = None) -> np.ndarray:
@@ -296,21 +412,36 @@ def consensus_distances(cands, columns: np.ndarray | None = None) -> np.ndarray:
 
     PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
     P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
-    cols = slice(None) if columns is None else columns
-    d = np.linalg.norm(P[:, None] - P[None, cols], axis=-1).mean(-1)  # (N, C) mean waypoint distance [m]
-    return d + GRIPPER_DISTANCE_M * np.abs(G[:, None] - G[None, cols]).mean(-1)
+    cols = np.arange(len(P)) if columns is None else np.asarray(columns)
+    Pc, Gc = P[cols], G[cols]  # (C, K, 3), (C, K)
+    d = np.empty((len(P), len(cols)))
+    for r in range(0, len(P), _DISTANCE_ROWS):
+        rows = slice(r, r + _DISTANCE_ROWS)
+        d[rows] = np.linalg.norm(P[rows, None] - Pc[None], axis=-1).mean(-1)  # mean waypoint distance [m]
+        d[rows] += GRIPPER_DISTANCE_M * np.abs(G[rows, None] - Gc[None]).mean(-1)
+    return d
+
+
+def consensus_neighbours(feasible: np.ndarray) -> np.ndarray:
+    """Indices of the feasible candidates the density is averaged over: all of them, or
+    ``CONSENSUS_MAX_NEIGHBOURS`` evenly spaced by index when there are more."""
+    idx = np.flatnonzero(feasible)
+    if len(idx) <= CONSENSUS_MAX_NEIGHBOURS:
+        return idx
+    return idx[np.unique(np.linspace(0, len(idx) - 1, CONSENSUS_MAX_NEIGHBOURS).round().astype(int))]
 
 
 def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float,
                           distances: np.ndarray | None = None) -> np.ndarray:
-    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,); 0 for
-    all when fewer than two are feasible; floored at log(1e-3). ``distances``: ``consensus_distances(cands)``
-    if already computed (the scorer process computes it while the checker runs)."""
+    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,) (at
+    most ``CONSENSUS_MAX_NEIGHBOURS`` of them: ``consensus_neighbours``); 0 for all when fewer than two are
+    feasible; floored at log(1e-3). ``distances``: ``consensus_distances(cands)`` if already computed (the
+    scorer process computes it while the checker runs)."""
     N = len(cands)
     out = np.zeros(N)
-    idx = np.flatnonzero(feasible)
-    if len(idx) < 2:
+    if np.count_nonzero(feasible) < 2:
         return out
+    idx = consensus_neighbours(feasible)
     d = consensus_distances(cands, idx) if distances is None else distances[:, idx]
     k = np.exp(-0.5 * (d / bandwidth) ** 2)
     self_col = idx[None, :] == np.arange(N)[:, None]  # (N, F) a candidate is not its own neighbour
@@ -347,11 +478,18 @@ def _default_reranker(checkpoint: str, robot: str) -> Reranker:
     return Reranker.from_pretrained(checkpoint, robot=robot)
 
 
-def select(image: np.ndarray, text: str, candidates, *, robot: str = "panda", q_start: np.ndarray | None = None,
+def select(image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | None = None, robot: str = "panda",
            checkpoint: str | Path = DEFAULT_CHECKPOINT, config: SelectConfig | None = None) -> SelectionResult:
-    """One decision with a cached ``Reranker`` for (checkpoint, robot); see the module docstring."""
-    rr = _default_reranker(str(checkpoint), robot)
-    if config is not None:  # same loaded scorer, checker and executor; another decision policy
-        rr = copy.copy(rr)
+    """One decision with a cached ``Reranker`` for (checkpoint, robot); see ``Reranker.select`` (``q_start``,
+    the robot's current joint positions [rad], is required). ``config`` replaces the decision policy only:
+    the checkpoint's calibration stays unless ``config.temperature`` is set."""
+    if config is not None and not isinstance(config, SelectConfig):
+        raise InvalidInputError(f"config must be a SelectConfig; got {type(config).__name__}")
+    base = rr = _default_reranker(str(checkpoint), robot)
+    if config is not None:  # same loaded scorer, checker, executor and calibration; another decision policy
+        rr = copy.copy(base)
         rr.config = config
-    return rr.select(image, text, candidates, q_start=q_start)
+    try:
+        return rr.select(image, text, candidates, q_start=q_start)
+    finally:
+        base._service = rr._service  # a worker the copy started (or restarted) stays with the cached reranker

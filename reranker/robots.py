@@ -21,6 +21,7 @@ import yaml
 
 from reranker.assets import example_robot_data_dir, robot_file
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.inputs import real_array
 
 # configs/ sits next to the package in the repository (editable install) or inside it (wheel).
 _CONFIG_DIRS = (
@@ -182,8 +183,9 @@ class Robot:
         return self.config.name
 
     def validate_q(self, q: np.ndarray, *, name: str = "q") -> np.ndarray:
-        """Return ``q`` as a float64 ``(nq,)`` array; raise ``InvalidInputError`` on size or NaN."""
-        arr = np.asarray(q, dtype=np.float64)
+        """Return ``q`` as a float64 ``(nq,)`` array; raise ``InvalidInputError`` on size or NaN, and on
+        anything but real numbers (strings such as "home", mappings, complex: ``reranker.inputs.real_array``)."""
+        arr = real_array(q, name=name, expect=f"({self.nq},) joint positions [rad]")
         if arr.shape != (self.nq,):
             raise InvalidInputError(
                 f"{name} must have shape ({self.nq},) for robot '{self.name}' (joints {list(self.config.arm_joints)}); "

@@ -25,26 +25,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from reranker.errors import InvalidTrajectoryError
+from reranker.inputs import real_array, to_numpy
 
 J = 8  # dimensions per waypoint
 POS = slice(0, 3)
 QUAT = slice(3, 7)
 GRIPPER = 7
 UNIT_QUAT_TOL = 1e-3  # |‖q‖ - 1| above this is rejected, below it is renormalised
-MAX_WAYPOINTS = 4096
+MAX_WAYPOINTS = 4096  # per trajectory
+# Supported batch sizes (``as_batch``: the checker, the scorer and ``select``): every stage's cost is linear
+# in the total number of waypoints, or bounded by these (benchmarks/results/robustness.md measures the
+# largest batch: memory and time of a decision).
+MAX_CANDIDATES = 256  # N
+MAX_BATCH_WAYPOINTS = 65_536  # sum of T over the batch: 256 x 256, or 16 x 4096
+MAX_POSITION_M = 10.0  # [m] |x|, |y|, |z| above this cannot be a position in a robot's base frame
 
 
 def validate_trajectory(x: np.ndarray, *, name: str = "trajectory") -> np.ndarray:
     """Check a ``(T, 8)`` trajectory and return it as float64 with renormalised quaternions.
 
     Raises:
-        InvalidTrajectoryError: wrong type, shape or dtype, non-finite values, a quaternion
-            that is not unit within ``UNIT_QUAT_TOL``, or a gripper command outside [0, 1].
+        InvalidTrajectoryError: wrong type, shape or dtype (strings, complex, booleans...), non-finite
+            values, a position beyond ``MAX_POSITION_M`` (millimetres?), a quaternion that is not unit
+            within ``UNIT_QUAT_TOL``, or a gripper command outside [0, 1].
     """
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise InvalidTrajectoryError(f"{name} must be a numeric array of shape (T, {J}): {e}") from e
+    arr = real_array(x, name=name, expect=f"a numeric array of shape (T, {J})", error=InvalidTrajectoryError)
     if arr.ndim != 2 or arr.shape[1] != J:
         raise InvalidTrajectoryError(
             f"{name} must have shape (T, {J}) = (x, y, z, qx, qy, qz, qw, gripper) per row; got {arr.shape}"
@@ -56,6 +61,12 @@ def validate_trajectory(x: np.ndarray, *, name: str = "trajectory") -> np.ndarra
     if bad.any():
         t, j = np.argwhere(bad)[0]
         raise InvalidTrajectoryError(f"{name} has non-finite value {arr[t, j]} at waypoint {t}, column {j}")
+    far = np.abs(arr[:, POS]) > MAX_POSITION_M
+    if far.any():
+        t, j = np.argwhere(far)[0]
+        raise InvalidTrajectoryError(
+            f"{name} position at waypoint {t}, column {j} is {arr[t, j]:.6g}; positions are metres in the robot "
+            f"base frame, within +-{MAX_POSITION_M} m{_unit_hint(arr[t, j])}")
     norms = np.linalg.norm(arr[:, QUAT], axis=1)
     off = np.abs(norms - 1.0) > UNIT_QUAT_TOL
     if off.any():
@@ -115,18 +126,64 @@ class EETrajectory:
         return self.data[:, GRIPPER]
 
 
+def _unit_hint(v: float) -> str:
+    return " (millimetres? divide by 1000)" if 10.0 < abs(v) < 1e4 else ""
+
+
+def unwrap(c):
+    """A trajectory from what a source returns: an ``EETrajectory``'s ``data``, a candidate's ``trajectory``
+    (``policies.candidates.Candidate`` or any object holding one), a torch tensor as numpy; else ``c``."""
+    if isinstance(c, EETrajectory):
+        return c.data
+    inner = getattr(c, "trajectory", None)
+    if inner is not None and not isinstance(c, (np.ndarray, list, tuple)):
+        return inner.data if isinstance(inner, EETrajectory) else to_numpy(inner)
+    return to_numpy(c)
+
+
+def _len(c) -> int:
+    """Waypoints of a would-be trajectory, for the size check before any conversion (0 if unsized)."""
+    if isinstance(c, (str, bytes, dict)):
+        return 0
+    try:
+        return len(c)
+    except TypeError:
+        return 0
+
+
+def check_batch_size(n: int, total_waypoints: int, *, name: str = "candidates") -> None:
+    """Refuse batches beyond the supported ranges ``MAX_CANDIDATES`` and ``MAX_BATCH_WAYPOINTS``."""
+    if n > MAX_CANDIDATES:
+        raise InvalidTrajectoryError(f"{name} has N = {n} trajectories; at most {MAX_CANDIDATES} are supported "
+                                     "(split the batch, or subsample it)")
+    if total_waypoints > MAX_BATCH_WAYPOINTS:
+        raise InvalidTrajectoryError(
+            f"{name} has {total_waypoints} waypoints in all (N x T); at most {MAX_BATCH_WAYPOINTS} are supported "
+            f"(e.g. 256 x 256 or 16 x 4096; resample long trajectories with reranker.trajectory.resample)")
+
+
 def as_batch(candidates, *, name: str = "candidates") -> list[np.ndarray]:
-    """Validate a non-empty sequence of trajectories (arrays or ``EETrajectory``) or a ``(N, T, 8)`` array."""
+    """Validate a non-empty sequence of trajectories (arrays, ``EETrajectory``, ``Candidate`` objects, torch
+    tensors) or a ``(N, T, 8)`` array, within the supported batch sizes (``check_batch_size``)."""
+    candidates = to_numpy(candidates)
     if isinstance(candidates, np.ndarray) and candidates.ndim == 3:
+        check_batch_size(candidates.shape[0], candidates.shape[0] * candidates.shape[1], name=name)
         candidates = list(candidates)
-    if isinstance(candidates, (EETrajectory, np.ndarray)) or candidates is None:
+    if isinstance(candidates, (EETrajectory, np.ndarray, str, bytes, dict)) or candidates is None or \
+            not hasattr(candidates, "__len__") or hasattr(candidates, "trajectory"):
         raise InvalidTrajectoryError(
             f"{name} must be a sequence of (T, {J}) trajectories or an (N, T, {J}) array; got "
             f"{type(candidates).__name__}"
             + (f" of shape {candidates.shape}" if isinstance(candidates, np.ndarray) else "")
+            + (" (one candidate: pass [candidate])" if hasattr(candidates, "trajectory") or
+               (isinstance(candidates, np.ndarray) and candidates.ndim == 2) else "")
         )
-    out = [c.data if isinstance(c, EETrajectory) else validate_trajectory(c, name=f"{name}[{i}]")
-           for i, c in enumerate(candidates)]
+    items = [unwrap(c) for c in candidates]
+    check_batch_size(len(items), sum(_len(c) for c in items), name=name)
+    out = []
+    for i, (c, raw) in enumerate(zip(items, candidates, strict=True)):
+        sub = f"{name}[{i}]" + (".trajectory" if c is not raw and hasattr(raw, "trajectory") else "")
+        out.append(c if isinstance(raw, EETrajectory) else validate_trajectory(c, name=sub))
     if not out:
         raise InvalidTrajectoryError(f"{name} is empty; pass at least one (T, {J}) trajectory")
     return out
@@ -137,15 +194,21 @@ def valid_stack(candidates) -> np.ndarray | None:
     ``(T, 8)`` arrays that passes every check of ``validate_trajectory`` comes back as one float64
     ``(N, T, 8)`` array with renormalised quaternions; anything else (or any failure) gives None, and
     ``as_batch`` then validates it one trajectory at a time (and raises its errors)."""
+    candidates = to_numpy(candidates)
+    if isinstance(candidates, (list, tuple)):
+        candidates = [unwrap(c) for c in candidates]
     if isinstance(candidates, np.ndarray):
-        if candidates.ndim != 3:
+        if candidates.ndim != 3 or candidates.dtype.kind not in "iuf":
             return None
         arr = candidates
     elif isinstance(candidates, (list, tuple)) and candidates and all(isinstance(c, np.ndarray) for c in candidates):
-        if len({c.shape for c in candidates}) != 1:
+        if len({c.shape for c in candidates}) != 1 or any(c.dtype.kind not in "iuf" for c in candidates):
             return None
         arr = candidates
     else:
+        return None
+    shape = np.shape(arr)
+    if len(shape) != 3 or shape[0] > MAX_CANDIDATES or shape[0] * shape[1] > MAX_BATCH_WAYPOINTS:
         return None
     try:
         X = np.array(arr, dtype=np.float64)  # a copy
@@ -153,7 +216,7 @@ def valid_stack(candidates) -> np.ndarray | None:
         return None
     if X.ndim != 3 or X.shape[0] < 1 or X.shape[2] != J or not 2 <= X.shape[1] <= MAX_WAYPOINTS:
         return None
-    if not np.isfinite(X).all():
+    if not np.isfinite(X).all() or (np.abs(X[..., POS]) > MAX_POSITION_M).any():
         return None
     norms = np.linalg.norm(X[..., QUAT], axis=-1)  # (N, T)
     g = X[..., GRIPPER]

@@ -23,14 +23,15 @@ def decision():
     far = np.tile(np.r_[2.0, 0.0, 0.3, topdown_quat(0.0), 0.0], (good.shape[0], 1))  # out of reach
     through_table = good.copy()
     through_table[:, 2] -= 0.08  # the grasp goes 8 cm into the table
+    q0 = env.unwrapped.joint_positions()
     env.close()
-    return obs["pixels"], info["task"], [far, good, through_table, good.copy()]
+    return obs["pixels"], info["task"], [far, good, through_table, good.copy()], q0
 
 
 def test_select_picks_a_feasible_candidate_and_times_it(checkpoint, decision):
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
-    res = rr.select(image, text, cands)
+    res = rr.select(image, text, cands, q_start=q0)
     assert not res.abstained and res.index in (1, 3)
     assert res.n_infeasible == 2
     assert not res.scores[0].feasible and "IK_FAILED" in res.scores[0].reasons
@@ -46,19 +47,19 @@ def test_select_picks_a_feasible_candidate_and_times_it(checkpoint, decision):
 
 
 def test_abstains_when_nothing_is_feasible(checkpoint, decision):
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
-    res = rr.select(image, text, [cands[0], cands[2]])
+    res = rr.select(image, text, [cands[0], cands[2]], q_start=q0)
     assert res.abstained and res.abstain_reason is AbstainReason.NO_FEASIBLE
     assert res.index is None and res.trajectory is None and res.plan is None
 
 
 def test_abstains_below_threshold_and_not_when_abstention_is_off(checkpoint, decision):
-    image, text, cands = decision
-    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0)).select(image, text, cands)
+    image, text, cands, q0 = decision
+    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0)).select(image, text, cands, q_start=q0)
     assert res.abstained and res.abstain_reason is AbstainReason.BELOW_THRESHOLD
     res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0, abstain=False)).select(
-        image, text, cands)
+        image, text, cands, q_start=q0)
     assert not res.abstained and res.scores[res.index].feasible
 
 
@@ -70,24 +71,24 @@ def test_calibration_is_monotone_temperature_scaling():
 
 
 def test_bad_inputs_get_clear_errors(checkpoint, decision):
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     rr = Reranker.from_pretrained(checkpoint)
     with pytest.raises(InvalidInputError, match=r"shape \(H, W, 3\)"):
-        rr.select(image[..., 0], text, cands)
+        rr.select(image[..., 0], text, cands, q_start=q0)
     with pytest.raises(InvalidInputError, match="uint8"):
-        rr.select(image.astype(np.float32), text, cands)
+        rr.select(image.astype(np.float32), text, cands, q_start=q0)
     with pytest.raises(InvalidInputError, match="text is empty"):
-        rr.select(image, "  ", cands)
+        rr.select(image, "  ", cands, q_start=q0)
     with pytest.raises(InvalidInputError, match="at most 1000"):
-        rr.select(image, "x" * 1001, cands)
+        rr.select(image, "x" * 1001, cands, q_start=q0)
     with pytest.raises(InvalidTrajectoryError, match="empty"):
-        rr.select(image, text, [])
+        rr.select(image, text, [], q_start=q0)
     with pytest.raises(InvalidTrajectoryError, match=r"candidates\[1\]"):
-        rr.select(image, text, [cands[1], cands[1][:, :7]])
+        rr.select(image, text, [cands[1], cands[1][:, :7]], q_start=q0)
     bad = cands[1].copy()
     bad[3, 2] = np.nan
     with pytest.raises(InvalidTrajectoryError, match="non-finite"):
-        rr.select(image, text, [bad])
+        rr.select(image, text, [bad], q_start=q0)
     with pytest.raises(InvalidInputError, match="q_start"):
         rr.select(image, text, cands, q_start=np.zeros(6))
     with pytest.raises(CheckpointError, match="no scorer checkpoint"):
@@ -97,11 +98,11 @@ def test_bad_inputs_get_clear_errors(checkpoint, decision):
 
 
 def test_concurrent_scoring_gives_the_same_decision_as_serial(checkpoint, decision):
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     out = {}
     for concurrent in (True, False):
         rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, concurrent=concurrent))
-        out[concurrent] = rr.select(image, text, cands)
+        out[concurrent] = rr.select(image, text, cands, q_start=q0)
     a, b = out[True], out[False]
     assert a.index == b.index and a.abstain_reason == b.abstain_reason
     np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in b.scores], rtol=1e-6)
@@ -114,12 +115,12 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
     error for a scorer without a checkpoint on disk or a corrupt one, and the worker stops on close()."""
     from reranker.scorer.service import ScorerProcess
 
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, concurrent=False))
-    ref = rr.select(image, text, cands)
+    ref = rr.select(image, text, cands, q_start=q0)
     rr.config = SelectConfig(threshold=0.0, scorer_process=True)
-    a = rr.select(image, text, cands)
-    b = rr.select(image, text, cands)  # the same worker, a second request
+    a = rr.select(image, text, cands, q_start=q0)
+    b = rr.select(image, text, cands, q_start=q0)  # the same worker, a second request
     service = rr._service
     assert service.alive and a.index == b.index == ref.index and a.timings["scoring"] > 0
     np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in ref.scores], rtol=1e-6)
@@ -129,7 +130,7 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
     assert not service.alive
     bare = Reranker(rr.scorer, config=SelectConfig(scorer_process=True))
     with pytest.raises(InvalidInputError, match="from_pretrained"):
-        bare.select(image, text, cands)
+        bare.select(image, text, cands, q_start=q0)
     (tmp_path / "model.safetensors").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="could not load"):
         ScorerProcess(tmp_path)
@@ -138,7 +139,7 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
 def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
     from reranker.decision import consensus_log_density
 
-    image, text, cands = decision
+    image, text, cands, q0 = decision
     good = cands[1]
     mode = [good + np.r_[0.002 * k, 0, 0, 0, 0, 0, 0, 0] for k in range(4)]  # 4 plans within 6 mm
     outlier = good.copy()
@@ -148,7 +149,7 @@ def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
     assert ld[:4].min() > -0.3 and ld[4] == pytest.approx(-0.5 * (0.08 / 0.03) ** 2, rel=0.02)  # Gaussian kernel
     assert np.all(consensus_log_density(batch, np.eye(5, dtype=bool)[0], 0.03) == 0)  # one feasible: no term
     rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, consensus_weight=1.0))
-    res = rr.select(image, text, batch)
+    res = rr.select(image, text, batch, q_start=q0)
     for s in res.scores:
         assert "consensus" in s.terms and s.total == pytest.approx(sum(s.terms.values()))
     assert res.index != 4
