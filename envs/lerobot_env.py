@@ -32,7 +32,7 @@ from reranker.errors import RerankerError
 NAMESPACE = "lerobot_tabletop"
 
 ACTION_DIM = 8  # 7 joint targets + gripper
-STATE_DIM = 8  # 7 joints + gripper opening
+STATE_DIM = 8  # 7 joints + gripper closedness (0 open, 1 closed)
 ENV_STATE_DIM = 48  # = envs.tabletop.env.MAX_OBJECTS * SLOT (literal: importing the env would import MuJoCo)
 MAX_STEPS = 600  # = envs.tabletop.env.MAX_EPISODE_STEPS: the env truncates there itself
 MAX_OBJECTS = 6

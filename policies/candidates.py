@@ -32,7 +32,7 @@ class Observation:
     """What a candidate source sees before manipulation."""
 
     image: np.ndarray  # (H, W, 3) uint8, egocentric
-    state: np.ndarray  # (8,) 7 joint positions [rad] + gripper opening in [0, 1]
+    state: np.ndarray  # (8,) 7 joint positions [rad] + gripper closedness in [0, 1] (0 open, 1 closed)
     instruction: str
     env: Any = None  # privileged simulator handle (TabletopEnv) for simulator-backed sources; None for real data
 
@@ -41,7 +41,7 @@ class Observation:
         """The observation of a ``TabletopEnv`` now (renders the head camera unless ``image`` is given)."""
         u = env.unwrapped
         img = u.egocentric_image() if image is None else image
-        state = np.append(u.joint_positions(), np.clip(u.gripper_opening(), 0.0, 1.0))
+        state = np.append(u.joint_positions(), np.clip(u.gripper_closedness(), 0.0, 1.0))
         return cls(img, state, u.current_task.instruction, u)
 
 

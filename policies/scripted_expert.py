@@ -122,7 +122,7 @@ class ScriptedExpert:
         start = env.data.body("panda_hand_tcp")
         p0 = start.xpos.copy()
         yaw0 = yaw_of_topdown(start.xmat.reshape(3, 3))
-        g0 = float(np.clip(round(env.gripper_opening()), 0, 1))
+        g0 = float(np.clip(round(env.gripper_closedness()), 0, 1))
         X = env.objects[task.target]
         pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
         carry = self._carry_height(env, X, pX)

@@ -139,9 +139,9 @@ def test_bad_configuration_is_rejected():
         get_object("banana")
     e = TabletopEnv()
     e.reset(seed=0)
-    with pytest.raises(InvalidInputError, match="8 finite floats"):
+    with pytest.raises(InvalidInputError, match=r"8 numbers.*got shape \(7,\)"):
         e.step(np.zeros(7))
-    with pytest.raises(InvalidInputError, match="8 finite floats"):
+    with pytest.raises(InvalidInputError, match=r"joint 1 = nan \(valid \[-2.8973, 2.8973\]\)"):
         e.step(np.full(8, np.nan))
     e.close()
 
@@ -310,3 +310,55 @@ def test_physics_model_holds_only_the_episode_objects():
         parked = [o for o in CATALOGUE if o.name not in {p.spec.name for p in env.objects}]
         assert all(rd.body("obj_" + o.name.replace(" ", "_")).xpos[0] > 2.0 for o in parked)  # out of view
     env.close()
+
+
+def test_step_follows_gymnasium_conventions():
+    """Issue 16: no silent clipping, no stepping before reset or after the episode ended, clear messages."""
+    from reranker.errors import EnvStateError
+
+    e = TabletopEnv(max_episode_steps=2)
+    with pytest.raises(EnvStateError, match=r"step\(\) before reset\(\)"):
+        e.step(np.zeros(8))
+    e.reset(seed=0)
+    hold = np.append(e.joint_positions(), 0.0)
+    beyond = hold.copy()
+    beyond[0] = e.joint_upper[0] + 0.01
+    with pytest.raises(InvalidInputError, match=r"joint 1 = 2\.907\d* \(valid \[-2\.8973, 2\.8973\]\).*not clipped"):
+        e.step(beyond)
+    with pytest.raises(InvalidInputError, match=r"gripper = 1\.2 \(valid \[0\.0000, 1\.0000\]\)"):
+        e.step(np.r_[hold[:7], 1.2])
+    with pytest.raises(InvalidInputError, match="action must be 8 numbers: 7 joint position targets.*got str 'open'"):
+        e.step("open")
+    with pytest.raises(InvalidInputError, match="of real numbers; got an array of complex"):
+        e.step(hold + 1j)
+    edge = hold.copy()
+    edge[0] = e.joint_upper[0] + 1e-6  # float32 rounding of the bound: accepted
+    e.step(edge)
+    *_, truncated, _ = e.step(hold)
+    assert truncated
+    with pytest.raises(EnvStateError, match=r"after the episode ended .* call reset\(\)"):
+        e.step(hold)
+    e.reset(seed=1)
+    clipped = gym.wrappers.ClipAction(e)  # clipping is the user's explicit choice
+    clipped.step(beyond)
+    assert e._q_cmd[0] == pytest.approx(e.joint_upper[0], abs=1e-6)
+    e.close()
+
+
+def test_object_poses_give_environment_state_in_the_trajectory_convention():
+    from scipy.spatial.transform import Rotation
+
+    from envs.tabletop.env import ENV_STATE_QUAT_ORDER, object_poses
+
+    e = TabletopEnv()
+    obs, _ = e.reset(seed=4)
+    pos, quat, present = object_poses(obs["environment_state"])
+    k = len(e.objects)
+    assert ENV_STATE_QUAT_ORDER == "wxyz" and present.tolist() == [True] * k + [False] * (6 - k)
+    for j, o in enumerate(e.objects):
+        b = e._obj_body[o.spec.name]
+        np.testing.assert_allclose(pos[j], e.data.xpos[b], atol=1e-6)
+        np.testing.assert_allclose(quat[j], e.data.xquat[b][[1, 2, 3, 0]], atol=1e-6)  # scalar last
+        yaw = Rotation.from_quat(quat[j]).as_euler("xyz")[2]  # scipy reads (x, y, z, w): the trajectories' order
+        assert abs(np.angle(np.exp(1j * (yaw - o.init_yaw)))) < 0.05
+    e.close()

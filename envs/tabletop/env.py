@@ -2,13 +2,22 @@
 
 Observation (``Dict``), the keys LeRobot's ``preprocess_observation`` understands:
 - ``pixels``: egocentric RGB from the ``head`` camera, uint8 (H, W, 3), default 224 x 224;
-- ``agent_pos``: float32 (8,): the 7 arm joint positions [rad] and the gripper opening in
-  [0, 1] (0 open, 1 closed, as in the trajectory type);
-- ``environment_state``: float32 (MAX_OBJECTS * 8,): per object slot (x, y, z [m],
-  qw, qx, qy, qz, present), slots in scene order, absent slots zero.
+- ``agent_pos``: float32 (8,): the 7 arm joint positions [rad] and the gripper closedness in
+  [0, 1] (0 open, 1 closed, as in the trajectory type; ``gripper_closedness()``);
+- ``environment_state``: float32 (MAX_OBJECTS * 8,): per object slot (x, y, z [m] in the robot base
+  frame, qw, qx, qy, qz, present), slots in scene order, absent slots zero. **The orientation is
+  scalar-first (w, x, y, z)**, MuJoCo's ``xquat`` order, while trajectories use scalar-last (x, y, z, w):
+  the shipped LeRobot base policy (``reranker/lerobot_data/checkpoints/diffusion_pickup``) was trained on
+  this layout, so it stays (``ENV_STATE_QUAT_ORDER``); ``object_poses(environment_state)`` returns the
+  poses in the trajectories' convention.
 
 Action: float32 (8,) in a ``Box``: 7 joint position targets [rad] within the Panda's limits and a
-gripper command in [0, 1]. The default control rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics
+gripper command in [0, 1]. ``step`` follows Gymnasium's conventions: an action outside the Box (beyond
+``ACTION_TOL``, float32 rounding), of the wrong shape or type, or non-finite is refused with an
+``InvalidInputError`` naming the component and its bounds (never clipped silently: wrap the env in
+``gymnasium.wrappers.ClipAction`` to clip); stepping before ``reset`` or after the episode ended
+(terminated or truncated) raises ``EnvStateError``. ``apply_action`` / ``apply_actions``, the executor's
+interface, clamp joint targets to the limits (as the servos' control range would). The default control rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics
 substeps of 4 ms: ``physics_dt``): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
 (joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
 Within a control step the joint target moves linearly from the previous target to the new
@@ -49,7 +58,8 @@ from envs.tabletop.scene import (
     build_spec,
     event_sensor_names,
 )
-from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.errors import EnvStateError, InvalidInputError, UnknownNameError
+from reranker.inputs import real_array
 
 MAX_OBJECTS = 6
 MIN_OBJECTS = 3
@@ -63,6 +73,19 @@ SCENE_MODEL_CACHE = 64  # compiled per-object-set physics models kept
 MAX_EPISODE_STEPS = 600  # 12 s at 50 Hz: the scripted expert's longest plan takes about 8 s
 STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within the room, unit quaternions)
 SETTLE_STEPS = 50  # physics steps after placing objects, so they rest before the first frame
+ACTION_TOL = 1e-5  # [rad] / [1] how far outside the action Box ``step`` accepts (float32 rounding of the bounds)
+ENV_STATE_QUAT_ORDER = "wxyz"  # environment_state orientations: scalar first (trajectories: "xyzw")
+_ACTION_SPEC = "8 numbers: 7 joint position targets [rad] within the joint limits and a gripper command in [0, 1]"
+
+
+def object_poses(environment_state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``environment_state`` (..., MAX_OBJECTS * SLOT) -> positions (..., K, 3) [m], unit quaternions
+    (..., K, 4) in the trajectories' scalar-last order (x, y, z, w), presence (..., K) bool."""
+    x = np.asarray(environment_state, dtype=np.float64)
+    if x.shape[-1:] != (MAX_OBJECTS * SLOT,):
+        raise InvalidInputError(f"environment_state must end in {MAX_OBJECTS * SLOT} values; got shape {x.shape}")
+    slots = x.reshape(*x.shape[:-1], MAX_OBJECTS, SLOT)
+    return slots[..., :3], slots[..., [4, 5, 6, 3]], slots[..., 7] > 0.5
 
 
 def _update_sleep(m: mujoco.MjModel, d: mujoco.MjData) -> None:
@@ -159,6 +182,7 @@ class TabletopEnv(gym.Env):
         self.task = ""
         self.task_description = ""
         self.seed_used: int | None = None
+        self._episode_over: bool | None = None  # None: never reset; True: terminated or truncated
 
     # ------------------------------------------------------------------ scene sampling
     def _sample_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
@@ -246,28 +270,56 @@ class TabletopEnv(gym.Env):
         self._place()
         self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
         self._steps = 0
+        self._episode_over = False
         return self._obs(), self._info(is_success=False)
 
     def step(self, action):
-        self.apply_action(action)
+        if self._episode_over:
+            raise EnvStateError(f"step() after the episode ended (terminated or truncated after {self._steps} steps); "
+                                "call reset() to start a new episode")
+        self._require_reset("step")
+        self.apply_action(self.check_action(action))
         truncated = self._steps >= self.max_episode_steps
         success, reason = self._evaluate(timed_out=truncated)
         terminated = bool(success and self.terminate_on_success)
         info = self._info(is_success=success)
         if (terminated or truncated) and not success:
             info["failure_reason"] = reason.value
+        self._episode_over = bool(terminated or truncated)
         return self._obs(), float(success), terminated, truncated, info
+
+    def _require_reset(self, what: str) -> None:
+        if self._episode_over is None:
+            raise EnvStateError(f"{what}() before reset(): call env.reset(seed=...) first to sample a scene")
+
+    def check_action(self, action) -> np.ndarray:
+        """``action`` as float64 (8,) if it lies in the action Box (within ``ACTION_TOL``); else an
+        ``InvalidInputError`` that names the offending components, their values and bounds."""
+        a = real_array(action, name="action", expect=_ACTION_SPEC)
+        if a.shape != (8,):
+            raise InvalidInputError(f"action must be {_ACTION_SPEC}; got shape {a.shape}")
+        lo, hi = self.action_space.low.astype(np.float64), self.action_space.high.astype(np.float64)
+        bad = ~np.isfinite(a) | (a < lo - ACTION_TOL) | (a > hi + ACTION_TOL)
+        if bad.any():
+            names = [f"joint {k + 1}" for k in range(7)] + ["gripper"]
+            parts = [f"{names[k]} = {float(a[k])!r} (valid [{lo[k]:.4f}, {hi[k]:.4f}])" for k in np.flatnonzero(bad)[:4]]
+            raise InvalidInputError(f"action must be {_ACTION_SPEC}; out of range or not finite: {', '.join(parts)}"
+                                    " (actions are not clipped: clip them, or wrap the env in "
+                                    "gymnasium.wrappers.ClipAction)")
+        return a
 
     def apply_action(self, action) -> None:
         """Advance the physics by one control step under ``action``, without rendering an observation.
 
-        ``step`` is this plus the observation and ``info``; the executor calls ``apply_actions``, which
-        runs many control steps at once, when it needs no frame, since rendering costs more than the physics.
+        ``step`` is this plus the action check, the observation and ``info``; the executor calls
+        ``apply_actions``, which runs many control steps at once, when it needs no frame, since rendering
+        costs more than the physics. Joint targets are clamped to the limits here (``step`` refuses them).
         """
-        action = np.asarray(action, dtype=np.float64)
+        self._require_reset("apply_action")
+        action = real_array(action, name="action", expect=_ACTION_SPEC)
         if action.shape != (8,) or not np.isfinite(action).all():
-            raise InvalidInputError(f"action must be 8 finite floats (7 joint targets [rad], gripper in [0, 1]); "
-                                    f"got shape {action.shape}")
+            raise InvalidInputError(f"action must be {_ACTION_SPEC}, all finite; got shape {action.shape}"
+                                    + (f", values {action.tolist()}" if action.size == 8 else ""))
         q_target = np.clip(action[:7], self.joint_lower, self.joint_upper)
         gripper = float(np.clip(action[7], 0.0, 1.0))
         q_prev = self._q_cmd
@@ -297,7 +349,8 @@ class TabletopEnv(gym.Env):
         """
         from mujoco import rollout
 
-        a = np.asarray(actions, dtype=np.float64)
+        self._require_reset("apply_actions")
+        a = real_array(actions, name="actions", expect=f"a (K, 8) array of {_ACTION_SPEC}")
         if a.ndim != 2 or a.shape[1] != 8 or len(a) == 0 or not np.isfinite(a).all():
             raise InvalidInputError(f"actions must be a non-empty (K, 8) array of finite floats (7 joint targets "
                                     f"[rad], gripper in [0, 1]); got shape {a.shape}")
@@ -482,17 +535,26 @@ class TabletopEnv(gym.Env):
             mujoco.mj_forward(m, d)
         self._q_cmd = saved["q_cmd"].copy()
         self._steps = saved["steps"]
+        self._episode_over = False
         self.object_trackers = copy.deepcopy(saved["object_trackers"])
 
-    def gripper_opening(self) -> float:
-        """Gripper state in [0, 1]: 0 fully open, 1 fully closed."""
+    def gripper_closedness(self) -> float:
+        """Gripper state in [0, 1]: 0 fully open, 1 fully closed (the trajectories' gripper convention)."""
         return float(1.0 - self.data.qpos[self._finger_qadr].mean() / FINGER_OPEN)
+
+    def gripper_opening(self) -> float:
+        """Deprecated name of ``gripper_closedness`` (it returns 1 when closed)."""
+        import warnings
+
+        warnings.warn("TabletopEnv.gripper_opening() returns the closedness (1 = closed); call gripper_closedness()",
+                      DeprecationWarning, stacklevel=2)
+        return self.gripper_closedness()
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self._qadr].copy()
 
     def _obs(self) -> dict:
-        agent = np.append(self.joint_positions(), np.clip(self.gripper_opening(), 0, 1)).astype(np.float32)
+        agent = np.append(self.joint_positions(), np.clip(self.gripper_closedness(), 0, 1)).astype(np.float32)
         env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
         for k, o in enumerate(self.objects):
             b = self._obj_body[o.spec.name]

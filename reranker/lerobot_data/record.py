@@ -73,7 +73,7 @@ def low_dim_obs(env) -> dict[str, np.ndarray]:
     from envs.tabletop.env import MAX_OBJECTS, SLOT
 
     u = env.unwrapped
-    agent = np.append(u.joint_positions(), np.clip(u.gripper_opening(), 0, 1)).astype(np.float32)
+    agent = np.append(u.joint_positions(), np.clip(u.gripper_closedness(), 0, 1)).astype(np.float32)
     env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
     for k, o in enumerate(u.objects):
         b = u._obj_body[o.spec.name]
