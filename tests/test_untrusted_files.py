@@ -18,6 +18,7 @@ from reranker.robustness.faults import (
     _config_edit,
     _evil_model_dir,
     _forge,
+    _model_edit,
     _pickled_dinov2_dir,
     _planted_pickle,
 )
@@ -114,6 +115,22 @@ def test_the_shipped_checkpoint_is_version_2_and_calibrated():
         warnings.simplefilter("error")
         load_model(DEFAULT_CHECKPOINT)
     assert read_calibration(DEFAULT_CHECKPOINT)["temperature"] == pytest.approx(3.771, abs=1e-3)
+
+
+def test_a_config_asking_for_a_huge_model_is_refused_before_allocating_it(ckpt):
+    """A forged config (digest recomputed) with d_model = d_ff = 2^20 would need ~10^13 bytes (torch would fail to
+    allocate them): refused from the shapes on torch's meta device, before any of it is allocated."""
+    (ckpt / "config.json").unlink()
+    _forge(ckpt, _model_edit(d_model=2**20, d_ff=2**20))
+    with pytest.raises(CheckpointError, match="does not fit its config: .*shape mismatches"):
+        load_model(ckpt)[1](_spec(ckpt))
+
+
+def _spec(ckpt):
+    from reranker.scorer.config import load_config
+    from reranker.scorer.model import build_extractor, feature_spec
+
+    return feature_spec(load_config("configs/scorer/tiny.yaml"), build_extractor(load_config("configs/scorer/tiny.yaml")))
 
 
 def test_a_checkpoint_cannot_run_the_code_of_an_encoder_folder(ckpt, tmp_path):

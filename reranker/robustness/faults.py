@@ -59,6 +59,14 @@ def _config_edit(**encoders):
     return edit
 
 
+def _model_edit(**model):
+    def edit(meta):
+        cfg = json.loads(meta["config"])
+        cfg["model"].update(model)
+        return {**meta, "config": json.dumps(cfg)}
+    return edit
+
+
 def _flip(f: Path, rng, header: bool) -> None:
     b = bytearray(f.read_bytes())
     n_header = 8 + int.from_bytes(b[:8], "little")
@@ -88,6 +96,8 @@ CHECKPOINT = [
      lambda d, r: _rewrite(d, lambda m: {**_config_edit(d_model_typo=1)(m), "version": "1"})),
     ("weights: forged config naming a missing encoder folder", False,
      lambda d, r: _forge(d, _config_edit(text="sentence-transformers", text_path=str(d / "no-such-encoder")))),
+    ("weights: forged config asking for a 2^20-wide model (no config.json)", False,
+     lambda d, r: ((d / "config.json").unlink(), _forge(d, _model_edit(d_model=2**20, d_ff=2**20)))),
     ("config.json: d_model changed", False, lambda d, r: _edit_json(d / "config.json", ("model", "d_model"), 128)),
     ("config.json: invalid UTF-8", False, lambda d, r: (d / "config.json").write_bytes(b'{"model": "\xff\xfe"}')),
     ("config.json: nested 100,000 deep", False, lambda d, r: (d / "config.json").write_text(_deep())),

@@ -262,18 +262,26 @@ def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict
                for f in fields if getattr(stored_spec, f) != getattr(spec, f)]
         if bad:
             raise CheckpointError(f"checkpoint {path} was trained on other encoder features: {bad}")
+        # The config is checked against the weights on the meta device first (no memory): a config that asks
+        # for a far larger model than the file holds is refused before anything that size is allocated.
+        with torch.device("meta"):
+            probe = PMAPModel(cfg, stored_spec).state_dict()
+        _check_fits(path, probe, tensors)
         model = PMAPModel(cfg, stored_spec)
-        want = model.state_dict()
-        missing, unexpected = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
-        shapes = [f"{k}: {tuple(tensors[k].shape)} vs {tuple(want[k].shape)}" for k in set(want) & set(tensors)
-                  if tensors[k].shape != want[k].shape]
-        if missing or unexpected or shapes:
-            raise CheckpointError(f"checkpoint {path} does not fit its config: missing {missing[:5]}, "
-                                  f"unexpected {unexpected[:5]}, shape mismatches {shapes[:5]}")
+        _check_fits(path, model.state_dict(), tensors)
         model.load_state_dict(tensors)
         return model
 
     return cfg, build
+
+
+def _check_fits(path: Path, want: dict[str, torch.Tensor], tensors: dict[str, torch.Tensor]) -> None:
+    missing, unexpected = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
+    shapes = [f"{k}: {tuple(tensors[k].shape)} vs {tuple(want[k].shape)}" for k in sorted(set(want) & set(tensors))
+              if tuple(tensors[k].shape) != tuple(want[k].shape)]
+    if missing or unexpected or shapes:
+        raise CheckpointError(f"checkpoint {path} does not fit its config: missing {missing[:5]}, "
+                              f"unexpected {unexpected[:5]}, shape mismatches {shapes[:5]}")
 
 
 def _save_train_state(f: Path, optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> None:
