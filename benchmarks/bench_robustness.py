@@ -104,7 +104,9 @@ def main() -> int:
         lines += [f"| {m['N']} x {m['T']} | {m['peak_rss_before_mib']:.0f} | {m['peak_rss_after_mib']:.0f} | "
                   f"{m['increase_mib']:.0f} | {m['seconds']:.2f} |" for m in memory]
         lines.append("")
-    lines += ["Failures:" if tally.failures else "Failures: none.", *tally.failure_lines()]
+    lines += ["Failures:" if tally.failures else "Failures: none.", *tally.failure_lines(), "",
+              "Cases tried, per class (each drawn repeatedly with its own generator where it has random parts):", ""]
+    lines += [f"- **{cls}** ({len(names)}): " + "; ".join(names) for cls, names in tally.names.items()]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     bad_memory = any(m["increase_mib"] > MEMORY_BOUND_MIB for m in memory)

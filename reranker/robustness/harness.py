@@ -110,8 +110,10 @@ class Tally:
     counts: dict[str, dict[str, int]] = field(default_factory=dict)  # class -> outcome -> count
     failures: list[Result] = field(default_factory=list)  # crash, silent, hang and refused results
     seconds: dict[str, float] = field(default_factory=dict)  # class -> total time
+    names: dict[str, dict[str, None]] = field(default_factory=dict)  # class -> the case names tried, in order
 
     def add(self, r: Result) -> None:
+        self.names.setdefault(r.case.cls, {})[r.case.name] = None
         c = self.counts.setdefault(r.case.cls, dict.fromkeys(OUTCOMES, 0))
         c[r.outcome.value] += 1
         self.seconds[r.case.cls] = self.seconds.get(r.case.cls, 0.0) + r.seconds

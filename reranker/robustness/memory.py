@@ -1,6 +1,6 @@
 """Peak memory of decisions at the largest supported batch: ``python -m reranker.robustness.memory N T [N T ...]``.
 
-Run in a process of its own (the peak resident set size, ``ru_maxrss``, only grows): it loads the
+Run in a process of its own (the peak resident set size, ``VmHWM``, only grows): it loads the
 reranker, makes a warm-up decision, then one decision per ``N T`` pair over ``N`` candidates of ``T``
 waypoints (the scripted expert's plan for scene seed 3, resampled to ``T`` and perturbed with a seeded
 generator), and prints one JSON line: the peak RSS before and after the decisions [MiB] and the increase
@@ -20,7 +20,15 @@ MEMORY_BOUND_MIB = 512  # [MiB] a decision's peak above the loaded reranker's, a
 
 
 def peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+    """This process's peak resident set size [MiB]: Linux's ``VmHWM`` (``ru_maxrss`` would carry over the
+    peak of the process that forked and exec'd this one, e.g. a long test session)."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
 def measure(pairs: list[tuple[int, int]], checkpoint: str | None = None, scorer_process: bool = False) -> dict:
