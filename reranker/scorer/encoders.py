@@ -47,12 +47,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from reranker.errors import CheckpointError, InvalidInputError, UnknownNameError
+from reranker.inputs import check_text
 from reranker.scorer.config import EncoderConfig
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 _FULL_HASH_BYTES = 64 << 20  # files up to this size are hashed whole; bigger ones are sampled
 _SAMPLE_BYTES = 4 << 20
+MAX_INSTRUCTION_CHARS = 100_000  # what the encoders accept (select itself takes at most 1,000)
 
 
 class TextEncoder(Protocol):
@@ -404,9 +406,8 @@ class FeatureExtractor:
 
     def text(self, instructions: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """-> tokens (B, S, dim) zero-padded, mask (B, S) True = real token."""
-        for s in instructions:
-            if not isinstance(s, str) or not s.strip():
-                raise InvalidInputError(f"an instruction must be a non-empty string; got {s!r}")
+        for s in instructions:  # a str with a visible character, valid Unicode (reranker.inputs.check_text)
+            check_text(s, name="an instruction", max_chars=MAX_INSTRUCTION_CHARS)
         feats = self.cache.get_many(
             self.text_encoder.name, [s.encode() for s in instructions],
             lambda idx: self.text_encoder.encode([instructions[i] for i in idx]),
