@@ -32,7 +32,15 @@ import numpy as np
 from tqdm import tqdm
 
 from reranker.dataset.config import DatasetConfig
-from reranker.dataset.worker import REJECTED, CandidateRecord, SceneRecord, SceneWorker, scene_split
+from reranker.dataset.worker import (
+    REJECTED,
+    TWIN,
+    CandidateRecord,
+    SceneRecord,
+    SceneWorker,
+    TwinRecord,
+    scene_split,
+)
 from reranker.errors import ResumeError
 
 MAX_SCENES = 10_000_000
@@ -76,8 +84,11 @@ class SceneCache:
                 meta = json.loads(z["meta"].tobytes().decode("utf-8"))
                 arrays = {k: z[k] for k in _ARRAYS if k in z.files}
                 trajs = [z[f"trajectory_{k}"] for k in range(len(meta["candidates"]))]
+                twin = meta.pop("twin")
+                if twin is not None:
+                    twin = TwinRecord(**{**twin, "swap": tuple(twin["swap"]), "image": z["twin_image"]})
             cands = [CandidateRecord(trajectory=t, **c) for t, c in zip(trajs, meta.pop("candidates"), strict=True)]
-            return SceneRecord(**meta, **arrays, candidates=cands)
+            return SceneRecord(**meta, **arrays, candidates=cands, twin=twin)
         except (OSError, ValueError, KeyError, TypeError, RecursionError, zipfile.BadZipFile) as e:
             raise ResumeError(f"the cached scene {f} is unreadable or not a scene record ({type(e).__name__}: {e}); "
                               "delete it to have that scene simulated again") from None
@@ -88,8 +99,12 @@ class SceneCache:
         for k, c in enumerate(rec.candidates):
             arrays[f"trajectory_{k}"] = c.trajectory
             cands.append({f.name: getattr(c, f.name) for f in fields(c) if f.name != "trajectory"})
-        meta = {f.name: getattr(rec, f.name) for f in fields(rec) if f.name not in (*_ARRAYS, "candidates")}
+        meta = {f.name: getattr(rec, f.name) for f in fields(rec) if f.name not in (*_ARRAYS, "candidates", "twin")}
         meta["candidates"] = cands
+        meta["twin"] = None
+        if rec.twin is not None:  # the image twin: its image as an array, the rest as JSON
+            arrays["twin_image"] = rec.twin.image
+            meta["twin"] = {f.name: getattr(rec.twin, f.name) for f in fields(rec.twin) if f.name != "image"}
         arrays["meta"] = np.frombuffer(json.dumps(meta, default=_json_default).encode("utf-8"), dtype=np.uint8)
         tmp = self.dir / f".{rec.index:07d}.{os.getpid()}.tmp"
         with tmp.open("wb") as fh:
@@ -251,9 +266,9 @@ def _ray_task(config: DatasetConfig):
 class Selector:
     """Takes samples in scene order while the split's (label-1, label-0) quotas have room.
 
-    A sample is ``(record, candidate index, hindsight index)``; the hindsight index is ``None`` for the
-    instruction the scene was drawn with, else an index into ``candidates[k].hindsight`` (see
-    ``hindsight_order``).
+    A sample is ``(record, candidate index, j)``; ``j`` is ``None`` for the instruction the scene was drawn
+    with, ``TWIN`` for the same instruction in the scene's image twin (``record.twin``), else an index into
+    ``candidates[k].hindsight`` (see ``hindsight_order``).
     """
 
     def __init__(self, config: DatasetConfig):
@@ -288,6 +303,8 @@ class Selector:
             return
         for k, c in enumerate(rec.candidates):
             self._offer(rec.split, rec, k, None, c.label)
+            if rec.twin is not None:
+                self._offer(rec.split, rec, k, TWIN, rec.twin.labels[k])
             for j in hindsight_order(self.config, rec, k):
                 self._offer(rec.split, rec, k, j, c.hindsight[j]["label"])
 
