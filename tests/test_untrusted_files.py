@@ -203,3 +203,34 @@ def test_png_scratch_files_stay_in_the_output_folder_and_a_stale_one_is_cleared(
     w.add(np.zeros((16, 16, 3), np.uint8), np.zeros(8), traj, 1, "pick up the can", {})
     w.close()
     assert not stale.exists() and (root / "meta" / "pmap_episodes.jsonl").is_file()
+
+
+def _same_record(a, b) -> None:
+    """Every field equal: arrays bit for bit (and dtype), the rest as the JSON they are written as."""
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f.name
+        elif dataclasses.is_dataclass(x):
+            _same_record(x, y)
+        elif isinstance(x, list) and x and dataclasses.is_dataclass(x[0]):
+            for u, v in zip(x, y, strict=True):
+                _same_record(u, v)
+        else:
+            assert json.dumps(x, default=float) == json.dumps(y, default=float), f.name
+
+
+def test_the_scene_cache_round_trips_every_field_including_image_twins(tmp_path):
+    from reranker.dataset.generate import SceneCache
+
+    cfg = TINY.replace(sizes={"train": 6}, twin_splits=("train",), same_category_share=1.0, base_seed=11)
+    summary = generate(cfg, tmp_path, write=False, progress=False)
+    recs = {r.index: r for r, _, _ in summary["selector"].samples["train"]}
+    assert any(r.twin is not None for r in recs.values())
+    cache = SceneCache(tmp_path / ".work")
+    for i, rec in recs.items():
+        loaded = cache.load(i)
+        _same_record(loaded, rec)
+        assert loaded.twin is None or isinstance(loaded.twin.swap, tuple)
