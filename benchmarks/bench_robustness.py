@@ -94,7 +94,9 @@ def main() -> int:
              "", "Outcomes (`reranker/robustness/harness.py`): *ok* a valid input returned a sane result, *typed* an "
              "invalid one got a project error with a message (required), *refused* a valid one got an error, *crash* "
              "any other exception or a wrong result, *silent* an invalid input was accepted, *hang* a call ran past "
-             "its timeout.", "", tally.markdown(), "",
+             "its timeout. The scorer-worker cases also require every replaced worker's pid to be gone and "
+             "`close()` to return within 1.5 s (1 s by construction, `CLOSE_TIMEOUT_S`, + 0.5 s of scheduling).", "",
+             tally.markdown(), "",
              "q_start outside the joint limits (1e4 rad, degrees, 0.2 rad past a limit): "
              + ("included." if limits else "not included (no Robot.validate_q_start in this tree)."), ""]
     if memory:

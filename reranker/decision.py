@@ -1,4 +1,4 @@
-"""The decision: ``reranker.select(image, text, candidates)`` picks the best of N candidate trajectories.
+"""The decision: ``reranker.select(image, text, candidates, q_start=q)`` picks the best of N candidate trajectories.
 
 ``reranker.select`` and ``reranker.Reranker`` (exported by the package) live here.
 
