@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reranker.errors import CheckpointError, InvalidInputError, RerankerWarning, ScorerWorkerError
+from reranker.errors import InvalidInputError, RerankerWarning, ScorerWorkerError
 from reranker.inputs import check_text, to_numpy
 from reranker.trajectory import as_batch, valid_stack
 
@@ -219,24 +219,25 @@ class Reranker:
 
     @classmethod
     def from_pretrained(cls, path: str | Path = DEFAULT_CHECKPOINT, *, robot="panda", scene=None,
-                        config: SelectConfig | None = None, device: str = "cpu",
-                        trust_remote_code: bool = False) -> Reranker:
-        """A reranker on the scorer checkpoint at ``path`` (default: the model shipped with the project).
+                        config: SelectConfig | None = None, device: str = "cpu", revision: str | None = None,
+                        cache_dir: str | Path | None = None, trust_remote_code: bool = False) -> Reranker:
+        """A reranker on the scorer checkpoint ``path`` (default: the model shipped with the project): a
+        checkpoint folder, its ``model.safetensors``, or a Hub repo id in the local Hub cache (``reranker.hub``;
+        nothing is downloaded).
 
         The checkpoint is validated (``reranker.scorer.checkpoint``: digest over weights, config and
         calibration); its calibration is used unless ``config.temperature`` is set, and a checkpoint without
         one is loaded with a ``RerankerWarning``. ``trust_remote_code``: allow an encoder folder that the
         checkpoint's config names to run the Python code it ships (never implied by the checkpoint).
         """
+        from reranker.hub import resolve_pretrained
         from reranker.scorer.checkpoint import read_calibration
+        from reranker.scorer.hub import MODEL_FILE, TRAIN_HINT
         from reranker.scorer.model import PMAPScorer
 
-        path = Path(path)
-        if not (path / "model.safetensors").is_file():
-            raise CheckpointError(
-                f"no scorer checkpoint at {path} (expected model.safetensors there); train one with "
-                "`reranker build-model` or `reranker scorer-train`, or pass from_pretrained(path)")
-        scorer = PMAPScorer.from_checkpoint(path, device=device, trust_remote_code=bool(trust_remote_code))
+        path = resolve_pretrained(path, required=MODEL_FILE, what="scorer checkpoint", revision=revision,
+                                  cache_dir=cache_dir, hint=TRAIN_HINT)
+        scorer = PMAPScorer.from_pretrained(path, device=device, trust_remote_code=bool(trust_remote_code))
         cfg = config or SelectConfig()
         calibration = read_calibration(path)
         if calibration is None and cfg.temperature is None:

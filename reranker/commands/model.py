@@ -20,10 +20,14 @@ EVAL_SPLITS = ("test", "test_unseen_templates", "test_unseen_objects")
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build-model", help="train over seeds, evaluate, calibrate and ship the default scorer")
-    p.add_argument("--config", type=Path, default=Path("configs/scorer/shipped.yaml"))
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--runs", type=Path, default=Path("runs/build-model"))
-    p.add_argument("--ship", type=Path, default=None, help="where to copy the model (default: the shipped path)")
+    p.add_argument("--config", type=Path, default=Path("configs/scorer/shipped.yaml"),
+                   help="scorer config (a file, or a shipped config's name)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+                   help="training seeds; the first one's model is calibrated and shipped")
+    p.add_argument("--runs", type=Path, default=Path("runs/build-model"),
+                   help="folder of the per-seed run folders (resumable: finished seeds are not retrained)")
+    p.add_argument("--ship", type=Path, default=None,
+                   help="folder the calibrated model is copied to (default: reranker/checkpoints/default, the shipped scorer)")
     p.set_defaults(func=run)
 
 
@@ -86,7 +90,10 @@ def run(args: argparse.Namespace) -> int:
     data_card = Path(str(base.data.options.get("root", ""))) / "README.md"
     if data_card.is_file():  # the dataset card travels with the model
         shutil.copy(data_card, ship / "DATASET.md")
-    (ship / "README.md").write_text(_card_markdown(card))
+    from reranker.hub import card as model_card
+    from reranker.scorer.hub import TAGS, USAGE
+
+    (ship / "README.md").write_text(model_card(_card_markdown(card) + "\n" + USAGE.format(ref=str(ship)), tags=TAGS))
     print((ship / "README.md").read_text())
     return 0
 

@@ -119,15 +119,14 @@ def code_version() -> dict:
     import importlib.metadata
 
     from reranker import __version__
-    from reranker.robots import _CONFIG_DIRS
+    from reranker.robots import _CONFIG_DIR
 
     files = []
     for name in GENERATION_MODULES:
         mod = importlib.import_module(name)
         f = Path(mod.__file__)
         files += sorted(f.parent.rglob("*.py")) if f.name == "__init__.py" else [f]
-    for d in _CONFIG_DIRS:
-        files += sorted(d.glob("*.yaml")) if d.is_dir() else []
+    files += sorted(_CONFIG_DIR.glob("*.yaml"))
     h = hashlib.sha256()
     for f in files:
         h.update(f"{f.parent.name}/{f.name}\0".encode() + f.read_bytes() + b"\0")
@@ -353,7 +352,7 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     cache = SceneCache(out / ".work")
     sel = Selector(config)
     total = sum(config.sizes.values())
-    bar = tqdm(total=total, desc="samples", disable=not progress, unit="sample")
+    bar = tqdm(total=total, desc="generate-dataset", disable=not progress, unit="sample")
     done: dict[int, SceneRecord] = {}
     cursor = 0
     simulated = 0
@@ -368,7 +367,9 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
             writers.add(*sample)
         pending.clear()
 
-    with _Backend(config) as be:
+    from reranker.progress import quiet_library_bars
+
+    with quiet_library_bars(), _Backend(config) as be:  # one bar (samples): LeRobot's per-episode bars are silenced
         while not sel.done:
             batch = []
             for i in _take(iter_needed(config, sel, cursor), round_size(config, sel)):
