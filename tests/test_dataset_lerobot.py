@@ -156,9 +156,9 @@ def test_fast_episode_save_writes_what_lerobot_writes(tmp_path):
 
 
 def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_path):
-    """Every sample names the scene's objects and their positions; a glimpse scorer (full-resolution input,
-    resized inside the model) trains a step on the generated LeRobot dataset and evaluates with the
-    input-reliance variants."""
+    """Every sample names the scene's objects, their positions and attributes; a glimpse scorer with attribute
+    heads (full-resolution input, resized inside the model) trains a step on the generated LeRobot dataset and
+    evaluates with the input-reliance variants."""
     from reranker.scorer.config import load_config
     from reranker.scorer.evaluate import RELIANCE_VARIANTS, evaluate_checkpoint
     from reranker.scorer.train import train
@@ -170,8 +170,9 @@ def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_pa
     assert s.image.shape == (224, 224, 3)
     recorded = dict(item.split("=") for item in s.metadata["objects_xyz"].split(";"))
     assert set(recorded) == {o["name"] for o in rec.objects} and s.metadata["target"] in recorded
-    cfg = load_config("configs/scorer/tiny.yaml", {"model": {"glimpse": {"enabled": True}},
+    cfg = load_config("configs/scorer/tiny.yaml", {"model": {"glimpse": {"enabled": True}, "attributes": {"enabled": True}},
                                                    "train": {"epochs": 1, "batch_size": 2}})
+    assert set(s.metadata["objects_attr"].split(";")) == {f"{o['name']}={o['colour']},{o['category']}" for o in rec.objects}
     assert cfg.input_image_size == (224, 224) and cfg.encoders.image_size == (32, 32)
     val = load_split("val", (224, 224), root=str(out))
     res = train(cfg, ds, val, tmp_path / "run", progress=False, log=lambda *a: None)

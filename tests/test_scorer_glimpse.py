@@ -126,7 +126,9 @@ def _glimpse_cfg(**over):
     cam = SYNTHETIC_CAMERA
     glimpse = {"enabled": True, "source_size": [64, 64], "crop_frac": 0.16, "patch_px": 12, "channels": [16, 32],
                "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg, "up": list(cam.up)}}
-    return load_config(TINY, {"model": {"glimpse": glimpse}, "encoders": {"image_size": [32, 32]}, **over})
+    from reranker.scorer.config import _deep_merge
+
+    return load_config(TINY, _deep_merge({"model": {"glimpse": glimpse}, "encoders": {"image_size": [32, 32]}}, over))
 
 
 def test_glimpse_scoring_is_shared_context_and_masks_what_it_cannot_see():
@@ -201,3 +203,50 @@ def test_glimpses_learn_what_only_the_image_decides_and_shuffled_labels_do_not(t
     assert real["images_shuffled"]["drop"] >= 0.3, real
     control = _train_and_test(tmp_path, shuffle=True, epochs=3)
     assert control["accuracy"] <= 0.65, control
+
+
+def test_attribute_targets_name_the_object_under_each_glimpse():
+    from reranker.scorer.attributes import IGNORE, attribute_targets
+    from reranker.scorer.camera import project_np
+    from reranker.scorer.config import AttributeConfig
+
+    g, a = GlimpseConfig(enabled=True), AttributeConfig(enabled=True)
+    meta = {"objects_xyz": "coke can=0.55,0.10,0.055;blue plate=0.45,-0.15,0.006",
+            "objects_attr": "coke can=red,can;blue plate=blue,receptacle", "target": "coke can"}
+    can, _ = project_np(g.camera, np.array([[0.55, 0.10, 0.055]]))
+    plate, _ = project_np(g.camera, np.array([[0.45, -0.15, 0.006]]))
+    uv = torch.tensor(np.stack([np.r_[can[0] + 0.01], np.r_[plate[0]], [0.02, 0.02]])[None], dtype=torch.float32)
+    g_col, g_cat, t_col, t_cat = attribute_targets([meta, {}], torch.cat([uv, uv]), a, g)
+    red, blue, none = a.colours.index("red"), a.colours.index("blue"), len(a.colours)
+    assert g_col[0].tolist() == [red, blue, none]
+    assert g_cat[0].tolist() == [a.categories.index("can"), a.categories.index("receptacle"), len(a.categories)]
+    assert (t_col[0], t_cat[0]) == (red, a.categories.index("can"))
+    assert (g_col[1] == IGNORE).all() and t_col[1] == IGNORE  # a sample that records no objects
+
+
+def test_attribute_agreement_starts_switched_off_and_measures_agreement():
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True}})
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0).eval()
+    ds = SyntheticAlignmentDataset(4, seed=3, image_size=(64, 64))
+    from reranker.scorer.data import collate
+
+    b = collate([ds[i] for i in range(4)], (64, 64))
+    with torch.no_grad():
+        logits, aux = model(*ex.model_inputs(b, "cpu"), with_aux=True)
+        ctx = model.encode_context(*ex.model_inputs(b, "cpu")[:3], raw_image=b.images)
+        h, mask, _ = model.trajectory_tokens(ctx, b.trajectories, b.lengths)
+        torch.testing.assert_close(logits, model.tci(ctx, h, mask))  # the gate starts at zero
+    heads = model.attributes
+    C = len(cfg.model.attributes.colours)
+    sure = torch.full((1, 3, C + 1), -20.0)
+    sure[0, :, 0] = 20.0  # every glimpse: colour 0
+    text_same, text_other = torch.full((1, C), -20.0), torch.full((1, C), -20.0)
+    text_same[0, 0], text_other[0, 1] = 20.0, 20.0
+    vis = torch.ones(1, 3, dtype=torch.bool)
+    a_same = heads.agreement(sure, sure[..., :6], text_same, text_same[:, :5], vis)
+    a_other = heads.agreement(sure, sure[..., :6], text_other, text_other[:, :5], vis)
+    assert a_same.abs().max() < 1e-6 and (a_other < -9).all()  # log 1 vs the floor log 1e-4
+    assert (heads.agreement(sure, sure[..., :6], text_other, text_other[:, :5], ~vis) == 0).all()  # unseen glimpse

@@ -86,6 +86,7 @@ class PMAPLeRobotDataset:
                 meta[f"{key}_xy"] = f"{pos[m[key]][0]:.5f},{pos[m[key]][1]:.5f}"
         if pos:  # every object of the scene, "name=x,y,z;..." [m] (identity supervision)
             meta["objects_xyz"] = ";".join(f"{name}={p[0]:.5f},{p[1]:.5f},{p[2]:.5f}" for name, p in pos.items())
+            meta["objects_attr"] = ";".join(f"{o['name']}={o['colour']},{o['category']}" for o in m["objects"])
         return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
 
 

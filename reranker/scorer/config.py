@@ -211,6 +211,36 @@ class GlimpseConfig:
 
 
 @dataclass
+class AttributeConfig:
+    """Attribute heads (``attributes.py``; not in the paper; needs ``glimpse``): what each glimpse shows and
+    what the instruction asks for, in named attributes, and how well they agree.
+
+    Two heads read every glimpse token and name the colour and the category of the object under it (or
+    none); two read the instruction (its tokens' mean) and name the colour and category of its target. The
+    agreement of the ``keyframe`` glimpse with the instruction, ``log sum_c p_glimpse(c) p_text(c)`` per
+    attribute, enters the classifier through a learned 2 x 2 map added to Eq. 10's logits. In training the
+    heads are supervised from the objects' positions and attributes that simulated samples record
+    (``metadata['objects_attr']``, weight ``weight``). Attributes compose where object names do not: a
+    held-out "blue block" is a colour seen on a plate and a category seen in other blocks."""
+
+    enabled: bool = False
+    colours: tuple[str, ...] = ("red", "green", "blue", "yellow", "orange", "white", "brown", "clear")
+    categories: tuple[str, ...] = ("block", "can", "bottle", "fruit", "receptacle")
+    keyframe: str = "grasp"  # the glimpse matched to the instruction's target
+    weight: float = 0.5  # of the heads' cross-entropies, next to the classifier's
+
+    def __post_init__(self) -> None:
+        self.colours = tuple(str(c) for c in self.colours)  # type: ignore[assignment]
+        self.categories = tuple(str(c) for c in self.categories)  # type: ignore[assignment]
+        _check(len(self.colours) >= 2 and len(self.categories) >= 2 and len(set(self.colours)) == len(self.colours)
+               and len(set(self.categories)) == len(self.categories),
+               f"attributes.colours and categories must each hold >= 2 distinct names; got {self.colours}, {self.categories}")
+        _check(self.weight >= 0, f"attributes.weight must be >= 0; got {self.weight}")
+        if self.keyframe not in GLIMPSE_KEYFRAMES:
+            raise UnknownNameError(f"attributes.keyframe must be one of {GLIMPSE_KEYFRAMES}; got {self.keyframe!r}")
+
+
+@dataclass
 class ModelConfig:
     """The PMAP network: widths shared by MTF and TCI, plus the module configs."""
 
@@ -222,8 +252,11 @@ class ModelConfig:
     mtf: MTFConfig = field(default_factory=MTFConfig)
     tci: TCIConfig = field(default_factory=TCIConfig)
     glimpse: GlimpseConfig = field(default_factory=GlimpseConfig)
+    attributes: AttributeConfig = field(default_factory=AttributeConfig)
 
     def __post_init__(self) -> None:
+        _check(not self.attributes.enabled or (self.glimpse.enabled and self.attributes.keyframe in self.glimpse.keyframes),
+               f"model.attributes needs model.glimpse with the keyframe {self.attributes.keyframe!r}")
         _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         _check(self.d_ff >= 1, f"d_ff must be >= 1; got {self.d_ff}")
         _check(0.0 <= self.dropout < 1.0, f"dropout must lie in [0, 1); got {self.dropout}")

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from reranker.errors import InvalidInputError
+from reranker.scorer.attributes import AttributeHeads
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import pad_trajectories, resize_images, validate_image
 from reranker.scorer.encoders import (
@@ -121,8 +122,12 @@ class PMAPModel(nn.Module):
         self.register_buffer("traj_std", torch.ones(J))  # (J,)
         self.mtf = MTF(cfg.model, J, g)
         self.glimpse = GlimpseEncoder(cfg.model.glimpse, d) if cfg.model.glimpse.enabled else None
+        ac = cfg.model.attributes
+        self.attributes = AttributeHeads(ac, cfg.model.glimpse.keyframes, d) if ac.enabled else None
         self.tci = TCI(cfg.model)
         init_weights(self, g)
+        if self.attributes is not None:
+            self.attributes.reset_gate()
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
 
@@ -166,31 +171,52 @@ class PMAPModel(nn.Module):
             )
         h_img = self.img_norm(self.img_proj(feats) + self.img_pos)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
-        return self.tci.prepare(h_img, h_txt, txt_mask)
+        ctx = self.tci.prepare(h_img, h_txt, txt_mask)
+        if self.attributes is not None:
+            ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask)  # (B, C), (B, K)
+        return ctx
 
     # -- the per-candidate side --
     def trajectory_tokens(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor):
-        """MTF's sub-trajectory tokens, then the glimpse tokens when enabled: ``h_trj`` (N, S [+ K], d') and
-        its mask (N, S [+ K]); ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
+        """MTF's sub-trajectory tokens, then the glimpse tokens when enabled: ``h_trj`` (N, S [+ K], d'), its
+        mask (N, S [+ K]) and the glimpse outputs (``h_g`` (N, K, d'), visible (N, K), ``uv`` (N, K, 2)) or
+        None; ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
         x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
         h_trj, mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
+        glimpses = None
         if self.glimpse is not None:
             if ctx.glimpse_source is None:
                 raise InvalidInputError("model.glimpse is on but the context holds no image to crop from")
-            h_g, visible, _ = self.glimpse(ctx.glimpse_source, x_trj, lengths)  # (N, K, d'), (N, K)
-            h_trj, mask = torch.cat([h_trj, h_g], 1), torch.cat([mask, visible], 1)
-        return h_trj, mask
+            glimpses = self.glimpse(ctx.glimpse_source, x_trj, lengths)  # (N, K, d'), (N, K), (N, K, 2)
+            h_trj, mask = torch.cat([h_trj, glimpses[0]], 1), torch.cat([mask, glimpses[1]], 1)
+        return h_trj, mask, glimpses
+
+    def _logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Logits (N, 2) and the auxiliary outputs (the attribute heads' logits, the glimpses' ``uv``)."""
+        lengths = as_lengths(lengths, x_trj)
+        h_trj, mask, glimpses = self.trajectory_tokens(ctx, x_trj, lengths)
+        logits = self.tci(ctx, h_trj, mask)  # (N, 2)
+        aux: dict = {}
+        if self.attributes is not None:
+            h_g, visible, uv = glimpses
+            g_col, g_cat = self.attributes.glimpse_heads(h_g)  # (N, K, C + 1), (N, K, Kc + 1)
+            t_col, t_cat = ctx.text_attributes
+            agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
+            logits = logits + self.attributes.gate(agree)
+            aux = {"glimpse_colour": g_col, "glimpse_category": g_cat, "text_colour": t_col, "text_category": t_cat,
+                   "glimpse_uv": uv, "agreement": agree}
+        return logits, aux
 
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
-        lengths = as_lengths(lengths, x_trj)
-        h_trj, mask = self.trajectory_tokens(ctx, x_trj, lengths)
-        return self.tci(ctx, h_trj, mask)  # (N, 2)
+        return self._logits(ctx, x_trj, lengths)[0]
 
-    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None):
-        """Training: one context per sample; all batch sizes B. Returns logits (B, 2)."""
+    def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None, with_aux: bool = False):
+        """Training: one context per sample; all batch sizes B. Returns logits (B, 2), and with ``with_aux``
+        the auxiliary outputs too (so that a DDP-wrapped model can be asked for them)."""
         ctx = self.encode_context(image, txt_tokens, txt_mask, raw_image)
-        return self.score_candidates(ctx, x_trj, lengths)
+        logits, aux = self._logits(ctx, x_trj, lengths)
+        return (logits, aux) if with_aux else logits
 
     def score(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None) -> torch.Tensor:
         """One decision: image (1, ...) and text (1, S, D) shared by N candidates -> p(aligned) (N,)."""

@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from reranker.errors import InvalidInputError
+from reranker.scorer.attributes import attribute_loss, attribute_targets
 from reranker.scorer.checkpoint import load_model, load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import PMAPDataset, collate, resize_images
@@ -124,6 +125,7 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
+        attr = cfg.model.attributes
         # with glimpses the CNN sees the input resized (the model's own resize_images): once per sample
         resize_cache = ResizeCache(cfg.encoders.image_size) if cfg.input_image_size != cfg.encoders.image_size \
             and cfg.encoders.image == "cnn" else None
@@ -144,8 +146,11 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
                 if resize_cache is not None:
                     batch.encoder_images = resize_cache.get(idx, batch.images)
                 dev = accelerator.device
-                logits = model(*extractor.model_inputs(batch, dev))
+                logits, aux = model(*extractor.model_inputs(batch, dev), with_aux=True)
                 loss = F.cross_entropy(logits, batch.labels.to(dev))
+                if attr.enabled:
+                    targets = attribute_targets(batch.metadata, aux["glimpse_uv"], attr, cfg.model.glimpse)
+                    loss = loss + attr.weight * attribute_loss(aux, targets)
                 accelerator.backward(loss)
                 if t.grad_clip:
                     accelerator.clip_grad_norm_(model.parameters(), t.grad_clip)
