@@ -160,7 +160,7 @@ def test_glimpse_scoring_is_shared_context_and_masks_what_it_cannot_see():
     far = cands[0].copy()
     far[:, 1] += 5.0
     ctx = scorer.context(ds[0].image, ds[0].instruction)
-    _, vis, _ = model.glimpse(ctx.glimpse_source, torch.tensor(np.stack([far, cands[0]]), dtype=torch.float32),
+    _, vis, _, _ = model.glimpse(ctx.glimpse_source, torch.tensor(np.stack([far, cands[0]]), dtype=torch.float32),
                               torch.tensor([len(far)] * 2))
     assert not vis[0].any() and vis[1].all()
     assert np.isfinite(scorer.score(ds[0].image, ds[0].instruction, [far])).all()
@@ -216,12 +216,13 @@ def test_attribute_targets_name_the_object_under_each_glimpse():
     can, _ = project_np(g.camera, np.array([[0.55, 0.10, 0.055]]))
     plate, _ = project_np(g.camera, np.array([[0.45, -0.15, 0.006]]))
     uv = torch.tensor(np.stack([np.r_[can[0] + 0.01], np.r_[plate[0]], [0.02, 0.02]])[None], dtype=torch.float32)
+    meta["reference"] = "blue plate"
     g_col, g_cat, t_col, t_cat = attribute_targets([meta, {}], torch.cat([uv, uv]), a, g)
     red, blue, none = a.colours.index("red"), a.colours.index("blue"), len(a.colours)
     assert g_col[0].tolist() == [red, blue, none]
     assert g_cat[0].tolist() == [a.categories.index("can"), a.categories.index("receptacle"), len(a.categories)]
-    assert (t_col[0], t_cat[0]) == (red, a.categories.index("can"))
-    assert (g_col[1] == IGNORE).all() and t_col[1] == IGNORE  # a sample that records no objects
+    assert t_col[0].tolist() == [red, blue] and t_cat[0].tolist() == [a.categories.index(c) for c in ("can", "receptacle")]
+    assert (g_col[1] == IGNORE).all() and (t_col[1] == IGNORE).all()  # a sample that records no objects
 
 
 def test_attribute_agreement_starts_switched_off_and_measures_agreement():

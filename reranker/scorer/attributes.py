@@ -6,10 +6,12 @@ as wholes: a model trained without the held-out "blue block" and "7up can" met t
 the grounding benchmark's held-out objects, against 92% on seen ones). Attributes compose where names do not,
 so the grounding is factored through them:
 
-- ``glimpse_heads``: per glimpse token ``h_g`` (N, K, d'), logits over the colours and the categories of
-  ``AttributeConfig`` plus "none" (no object under the window);
-- ``text_heads``: from the instruction's tokens (their masked mean), logits over the colours and categories
-  of its target;
+- ``glimpse_heads``: per glimpse, logits over the colours (from its token ``h_g``) and the categories (from
+  a small CNN on its window's luminance: every training object has its own colour, and a category learned
+  from colour would call a green can a block) of ``AttributeConfig``, each plus "none" (no object there);
+- ``text_heads``: two learned queries attend over the instruction's tokens, one for its target and one for
+  its reference, and shared classifiers name each one's colour and category (so "blue", read as a
+  reference in "the blue plate", means blue in "the blue block" too);
 - ``agreement``: for the ``keyframe`` glimpse (the grasp), ``a_attr = log sum_c p_glimpse(c) p_text(c)`` for
   colour and category (the probability that the two name the same value; "none" agrees with nothing), zero
   for a glimpse outside the image;
@@ -30,10 +32,12 @@ from torch import nn
 
 from reranker.scorer.camera import project_np
 from reranker.scorer.config import AttributeConfig, GlimpseConfig
-from reranker.scorer.layers import masked_mean
 
 IGNORE = -100  # cross-entropy's ignore_index: a target this sample does not have
 AGREEMENT_FLOOR = 1e-4
+
+
+SHAPE_CHANNELS = (16, 32, 64)  # the category head's own CNN on the windows' luminance
 
 
 class AttributeHeads(nn.Module):
@@ -41,22 +45,44 @@ class AttributeHeads(nn.Module):
         super().__init__()
         C, K = len(cfg.colours), len(cfg.categories)
         self.k = keyframes.index(cfg.keyframe)
-        self.glimpse_colour, self.glimpse_category = nn.Linear(d, C + 1), nn.Linear(d, K + 1)  # + "none"
+        self.glimpse_colour = nn.Linear(d, C + 1)  # + "none"
+        layers: list[nn.Module] = []
+        c_in = 1
+        for c in SHAPE_CHANNELS:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(min(8, c), c), nn.GELU()]
+            c_in = c
+        self.shape = nn.Sequential(*layers)
+        self.glimpse_category = nn.Linear(c_in, K + 1)
+        self.queries = nn.Parameter(torch.zeros(2, d))  # the target's and the reference's (set by reset)
         self.text_colour, self.text_category = nn.Linear(d, C), nn.Linear(d, K)
-        self.gate = nn.Linear(2, 2)  # zeroed by reset_gate after the model's weight init
+        self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
 
-    def reset_gate(self) -> None:
+    def reset(self, generator: torch.Generator) -> None:
+        """After the model's weight init: the gate at zero (the option starts as the plain model), the two
+        text queries small and distinct."""
         nn.init.zeros_(self.gate.weight)
         nn.init.zeros_(self.gate.bias)
+        with torch.no_grad():
+            self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
 
-    def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, S, d'), (B, S) -> the target's colour (B, C) and category (B, K) logits."""
-        h = masked_mean(h_txt, txt_mask)  # (B, d')
-        return self.text_colour(h), self.text_category(h)
+    def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor):
+        """(B, S, d'), (B, S) -> ((colour (B, C), category (B, K)) of the target, the same of the reference):
+        each a learned query's attention over the instruction's tokens, then the shared classifiers, so a word
+        read in one role ("the blue plate") names the same value in the other ("the blue block")."""
+        scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
+        scores = scores.masked_fill(~txt_mask[:, None, :], float("-inf"))
+        pooled = torch.softmax(scores, -1) @ h_txt  # (B, 2, d')
+        col, cat = self.text_colour(pooled), self.text_category(pooled)  # (B, 2, C), (B, 2, K)
+        return (col[:, 0], cat[:, 0]), (col[:, 1], cat[:, 1])
 
-    def glimpse_heads(self, h_g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, K, d') glimpse tokens -> colour (N, K, C + 1) and category (N, K, Kc + 1) logits."""
-        return self.glimpse_colour(h_g), self.glimpse_category(h_g)
+    def glimpse_heads(self, h_g: torch.Tensor, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Glimpse tokens (N, K, d') and their windows (N, K, 3, p, p) -> colour (N, K, C + 1) and category
+        (N, K, Kc + 1) logits; the category from the windows' luminance alone, so that a shape is not learned
+        as a colour (every training object has its own colour)."""
+        N, K = h_g.shape[:2]
+        lum = windows.mean(2, keepdim=True).reshape(N * K, 1, *windows.shape[-2:])  # (N K, 1, p, p)
+        shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
+        return self.glimpse_colour(h_g), self.glimpse_category(shape)
 
     def agreement(self, g_colour, g_category, t_colour, t_category, visible: torch.Tensor) -> torch.Tensor:
         """``(a_colour, a_category)`` (N, 2) of the keyframe glimpse against the text (batch 1 or N)."""
@@ -86,15 +112,15 @@ def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]
 def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConfig, glimpse: GlimpseConfig):
     """Targets of the four heads: glimpse colour and category (B, K) (``len(names)`` = none, ``IGNORE`` where a
     sample records no objects or an attribute outside the vocabulary) from the object whose centre projects
-    nearest to each glimpse centre ``uv`` (B, K, 2) within half a window; the text heads' (B,) from the
-    instruction's target."""
+    nearest to each glimpse centre ``uv`` (B, K, 2) within half a window; the text heads' (B, 2) from the
+    instruction's target and reference (``IGNORE`` without one)."""
     B, K, _ = uv.shape
     colours = {c: i for i, c in enumerate(cfg.colours)}
     categories = {c: i for i, c in enumerate(cfg.categories)}
     g_col = torch.full((B, K), IGNORE, dtype=torch.long)
     g_cat = torch.full((B, K), IGNORE, dtype=torch.long)
-    t_col = torch.full((B,), IGNORE, dtype=torch.long)
-    t_cat = torch.full((B,), IGNORE, dtype=torch.long)
+    t_col = torch.full((B, 2), IGNORE, dtype=torch.long)  # the target's and the reference's
+    t_cat = torch.full((B, 2), IGNORE, dtype=torch.long)
     H, W = glimpse.source_size
     aspect = W / H
     uv_np = uv.detach().cpu().numpy()
@@ -103,8 +129,9 @@ def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConf
         if not objs:
             continue
         for name, colour, category, _ in objs:
-            if name == m.get("target"):
-                t_col[b], t_cat[b] = colours.get(colour, IGNORE), categories.get(category, IGNORE)
+            for r, role in enumerate(("target", "reference")):
+                if name == m.get(role):
+                    t_col[b, r], t_cat[b, r] = colours.get(colour, IGNORE), categories.get(category, IGNORE)
         centres, front = project_np(glimpse.camera, np.stack([o[3] for o in objs]), aspect)  # (n, 2)
         d = np.hypot((uv_np[b, :, None, 0] - centres[None, :, 0]) * aspect, uv_np[b, :, None, 1] - centres[None, :, 1])
         d[:, ~front] = np.inf  # (K, n) distances in units of the image height
@@ -123,7 +150,8 @@ def attribute_loss(aux: dict, targets) -> torch.Tensor:
     g_col, g_cat, t_col, t_cat = (t.to(aux["glimpse_colour"].device) for t in targets)
     loss = aux["glimpse_colour"].new_zeros(())
     for logits, target in ((aux["glimpse_colour"], g_col), (aux["glimpse_category"], g_cat),
-                           (aux["text_colour"], t_col), (aux["text_category"], t_cat)):
+                           (aux["text_colour"], t_col[:, 0]), (aux["text_category"], t_cat[:, 0]),
+                           (aux["reference_colour"], t_col[:, 1]), (aux["reference_category"], t_cat[:, 1])):
         if (target != IGNORE).any():
             loss = loss + F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=IGNORE)
     return loss

@@ -118,7 +118,7 @@ class GlimpseEncoder(nn.Module):
 
     def forward(self, source: torch.Tensor, x_trj: torch.Tensor, lengths: torch.Tensor):
         """``source`` (1 or N, 3, H, W) from ``prepare``, ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,) ->
-        tokens (N, K, d'), visible (N, K) bool, image coordinates (N, K, 2)."""
+        tokens (N, K, d'), visible (N, K) bool, image coordinates (N, K, 2), the windows (N, K, 3, p, p)."""
         uv, in_front = self.camera(self.points(x_trj, lengths), self.aspect)  # (N, K, 2), (N, K)
         visible = in_front & (uv >= 0).all(-1) & (uv < 1).all(-1)
         uv = torch.where(visible[..., None], uv, torch.full_like(uv, 0.5))  # keep invisible ones finite
@@ -126,4 +126,4 @@ class GlimpseEncoder(nn.Module):
         w = self.windows(source, uv)  # (N, K, 3, p, p)
         f = self.net(w.reshape(N * K, *w.shape[2:])).mean((2, 3))  # (N K, C)
         h = self.proj(f).view(N, K, -1) + self.loc(location_features(uv)) + self.kind  # (N, K, d')
-        return self.norm(h), visible, uv
+        return self.norm(h), visible, uv, w

@@ -127,7 +127,7 @@ class PMAPModel(nn.Module):
         self.tci = TCI(cfg.model)
         init_weights(self, g)
         if self.attributes is not None:
-            self.attributes.reset_gate()
+            self.attributes.reset(g)
         with torch.no_grad():  # start the learned image positions from a 2-D sin-cos grid
             self.img_pos.copy_(0.1 * grid_positions(cfg.encoders, spec.n_image_tokens, d))
 
@@ -173,21 +173,21 @@ class PMAPModel(nn.Module):
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
         ctx = self.tci.prepare(h_img, h_txt, txt_mask)
         if self.attributes is not None:
-            ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask)  # (B, C), (B, K)
+            ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask)  # target's, reference's
         return ctx
 
     # -- the per-candidate side --
     def trajectory_tokens(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor):
         """MTF's sub-trajectory tokens, then the glimpse tokens when enabled: ``h_trj`` (N, S [+ K], d'), its
-        mask (N, S [+ K]) and the glimpse outputs (``h_g`` (N, K, d'), visible (N, K), ``uv`` (N, K, 2)) or
-        None; ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
+        mask (N, S [+ K]) and the glimpse outputs (``h_g`` (N, K, d'), visible (N, K), ``uv`` (N, K, 2), the
+        windows (N, K, 3, p, p)) or None; ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
         x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
         h_trj, mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
         glimpses = None
         if self.glimpse is not None:
             if ctx.glimpse_source is None:
                 raise InvalidInputError("model.glimpse is on but the context holds no image to crop from")
-            glimpses = self.glimpse(ctx.glimpse_source, x_trj, lengths)  # (N, K, d'), (N, K), (N, K, 2)
+            glimpses = self.glimpse(ctx.glimpse_source, x_trj, lengths)  # (N, K, d'), (N, K), (N, K, 2), windows
             h_trj, mask = torch.cat([h_trj, glimpses[0]], 1), torch.cat([mask, glimpses[1]], 1)
         return h_trj, mask, glimpses
 
@@ -198,13 +198,13 @@ class PMAPModel(nn.Module):
         logits = self.tci(ctx, h_trj, mask)  # (N, 2)
         aux: dict = {}
         if self.attributes is not None:
-            h_g, visible, uv = glimpses
-            g_col, g_cat = self.attributes.glimpse_heads(h_g)  # (N, K, C + 1), (N, K, Kc + 1)
-            t_col, t_cat = ctx.text_attributes
+            h_g, visible, uv, windows = glimpses
+            g_col, g_cat = self.attributes.glimpse_heads(h_g, windows)  # (N, K, C + 1), (N, K, Kc + 1)
+            (t_col, t_cat), ref = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc); the reference's
             agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
             logits = logits + self.attributes.gate(agree)
             aux = {"glimpse_colour": g_col, "glimpse_category": g_cat, "text_colour": t_col, "text_category": t_cat,
-                   "glimpse_uv": uv, "agreement": agree}
+                   "reference_colour": ref[0], "reference_category": ref[1], "glimpse_uv": uv, "agreement": agree}
         return logits, aux
 
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

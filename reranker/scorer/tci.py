@@ -44,7 +44,7 @@ class TCIContext:
     q_itl: Queries | None = None  # Eq. 9's queries when they are text or image
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
     glimpse_source: torch.Tensor | None = None  # (B_c, 3, H, W) the image glimpses are cut from (model.glimpse)
-    text_attributes: tuple[torch.Tensor, torch.Tensor] | None = None  # (B_c, C), (B_c, K) (model.attributes)
+    text_attributes: tuple | None = None  # the target's and the reference's (colour (B_c, C), category (B_c, K))
 
     @property
     def batch_size(self) -> int:
