@@ -21,6 +21,7 @@ import yaml
 
 from reranker.assets import example_robot_data_dir, robot_file
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.inputs import real_array
 from reranker.resources import CONFIGS
 
 _CONFIG_DIR = CONFIGS / "robots"  # package data (reranker.resources)
@@ -177,17 +178,9 @@ class Robot:
         return self.config.name
 
     def validate_q(self, q: np.ndarray, *, name: str = "q") -> np.ndarray:
-        """Return ``q`` as a float64 ``(nq,)`` array [rad]; raise ``InvalidInputError`` unless it is a real,
-        finite vector of the right length (strings, complex and boolean arrays are refused, not cast)."""
-        try:
-            raw = np.asarray(q)
-        except (TypeError, ValueError, RuntimeError) as e:  # ragged lists, tensors that require grad
-            raise InvalidInputError(f"{name} must be a real array of {self.nq} joint positions [rad] for robot "
-                                    f"'{self.name}'; got {type(q).__name__}: {e}") from e
-        if raw.dtype.kind not in "iuf":
-            raise InvalidInputError(f"{name} must be a real array of {self.nq} joint positions [rad] for robot "
-                                    f"'{self.name}'; got {type(q).__name__} of dtype {raw.dtype}")
-        arr = raw.astype(np.float64)
+        """Return ``q`` as a float64 ``(nq,)`` array; raise ``InvalidInputError`` on size or NaN, and on
+        anything but real numbers (strings such as "home", mappings, complex: ``reranker.inputs.real_array``)."""
+        arr = real_array(q, name=name, expect=f"({self.nq},) joint positions [rad]")
         if arr.shape != (self.nq,):
             raise InvalidInputError(
                 f"{name} must have shape ({self.nq},) for robot '{self.name}' (joints {list(self.config.arm_joints)}); "

@@ -2,7 +2,6 @@
 metadata), from_pretrained(folder | model.safetensors | repo id in the local Hub cache), the same scores
 after the round trip; a repo that is not cached fails with the command that fetches it, downloading nothing."""
 
-import json
 import shutil
 
 import numpy as np
@@ -14,10 +13,11 @@ from reranker.errors import CheckpointError
 
 @pytest.fixture(scope="module")
 def scorer_dir(tmp_path_factory):
+    from reranker.scorer.checkpoint import embed_calibration
     from tests.test_lerobot_source import make_tiny_scorer
 
     d = make_tiny_scorer(tmp_path_factory.mktemp("tiny"))
-    (d / "calibration.json").write_text(json.dumps({"temperature": 2.5}))
+    embed_calibration(d, {"temperature": 2.5})  # in the weights' metadata (covered by the digest) and calibration.json
     return d
 
 
@@ -67,7 +67,7 @@ def test_from_pretrained_reads_a_repo_id_from_the_local_hub_cache(scorer_dir, tm
     np.testing.assert_allclose(PMAPScorer.from_pretrained("local/tiny-pmap", cache_dir=cache).score(image, text, x),
                                p, atol=1e-6)
     rr = Reranker.from_pretrained("local/tiny-pmap", cache_dir=cache)
-    assert rr.config.temperature == 2.5  # the calibration travels with the checkpoint
+    assert rr.temperature == 2.5 and rr.config.temperature is None  # the calibration travels with the checkpoint
     assert rr._scorer_path.parent.parent.name == "models--local--tiny-pmap"
 
 

@@ -83,10 +83,6 @@ def test_the_shipped_model_makes_the_golden_decision(shipped, golden):
 
 
 def test_the_readme_select_makes_the_same_decision(golden):
-    """``reranker.select(image, text, candidates)`` as the README shows it (default checkpoint, panda), from
-    the scene's start configuration and from the robot's ready pose (0.4 mrad away: the same choice)."""
+    """``reranker.select(image, text, candidates, q_start=...)`` as the README shows it (default checkpoint, panda)."""
     record, image, q0, cands = golden
     _assert_golden(reranker.select(image, record["instruction"], cands, q_start=q0), record)
-    res = reranker.select(image, record["instruction"], cands)
-    assert res.index == record["index"] and [s.feasible for s in res.scores] == [s["feasible"] for s in record["scores"]]
-    np.testing.assert_allclose([s.p_aligned for s in res.scores], [s["p_aligned"] for s in record["scores"]], atol=P_ATOL)

@@ -2,8 +2,9 @@
 
 ``huggingface_hub.ModelHubMixin`` with this project's checkpoint format (``reranker.scorer.checkpoint``):
 
-- ``save_pretrained(folder)`` writes ``model.safetensors`` (weights, config and digest in its metadata),
-  ``config.json``, the calibration / metrics / dataset card of the checkpoint it was loaded from, and a
+- ``save_pretrained(folder)`` writes ``model.safetensors`` (weights, config, the calibration of the
+  checkpoint it was loaded from, and the digest over all of them in its metadata), ``config.json``,
+  ``calibration.json``, the metrics / dataset card of the checkpoint it was loaded from, and a
   ``README.md`` model card with YAML metadata (library, license, pipeline tag, tags);
 - ``from_pretrained(name_or_path)`` takes a checkpoint folder, its ``model.safetensors``, or a Hub repo
   id already in the local Hub cache (``reranker.hub.resolve_pretrained``: nothing is downloaded);
@@ -30,7 +31,7 @@ USAGE = """## Use
 import reranker
 
 rr = reranker.Reranker.from_pretrained("{ref}")  # feasibility filter + this scorer + Ruckig timing
-result = rr.select(image, "put the coke can in the bowl", candidates)  # image uint8 (H, W, 3); N x (T, 8)
+result = rr.select(image, "put the coke can in the bowl", candidates, q_start=q)  # uint8 (H, W, 3); N x (T, 8); q [rad]
 
 from reranker.scorer.model import PMAPScorer
 p = PMAPScorer.from_pretrained("{ref}").score(image, "put the coke can in the bowl", candidates)  # (N,)
@@ -55,14 +56,22 @@ class ScorerHubMixin(ModelHubMixin, library_name=LIBRARY_NAME, license=LICENSE, 
         return scorer
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        from reranker.scorer.checkpoint import save_checkpoint
+        from reranker.scorer.checkpoint import (
+            CALIBRATION_FILE,
+            embed_calibration,
+            read_calibration,
+            save_checkpoint,
+        )
 
         out = Path(save_directory)
-        save_checkpoint(out, self.model, self.model.cfg)
         src = self.pretrained_dir
+        calibration = read_calibration(src) if src is not None else None  # validated, before anything is written
+        save_checkpoint(out, self.model, self.model.cfg)
+        if calibration is not None:  # into the weights' metadata (covered by the digest) and calibration.json
+            embed_calibration(out, calibration)
         if src is not None and src.resolve() != out.resolve():
             for name in SIDE_FILES:
-                if (src / name).is_file():
+                if name != CALIBRATION_FILE and (src / name).is_file():
                     shutil.copy2(src / name, out / name)
         (out / "README.md").write_text(self.model_card_text())
 

@@ -1,0 +1,157 @@
+"""Attribute heads (``model.attributes``; not in the paper): name what a glimpse shows and what the instruction
+asks for, and add how well the two agree to the classifier's logits.
+
+Glimpses let the scorer look where the gripper closes, but the object names of the instruction are learned
+as wholes: a model trained without the held-out "blue block" and "7up can" met them as strangers (top-1 59% on
+the grounding benchmark's held-out objects, against 92% on seen ones). Attributes compose where names do not,
+so the grounding is factored through them:
+
+- ``glimpse_heads``: per glimpse, logits over the colours (from its token ``h_g``) and the categories (from
+  a small CNN on its window's luminance: every training object has its own colour, and a category learned
+  from colour would call a green can a block) of ``AttributeConfig``, each plus "none" (no object there);
+- ``text_heads``: two learned queries attend over the instruction's tokens, one for its target and one for
+  its reference, and shared classifiers name each one's colour and category (so "blue", read as a
+  reference in "the blue plate", means blue in "the blue block" too);
+- ``agreement``: for the ``keyframe`` glimpse (the grasp), ``a_attr = log sum_c p_glimpse(c) p_text(c)`` for
+  colour and category (the probability that the two name the same value; "none" agrees with nothing), zero
+  for a glimpse outside the image;
+- ``gate``: a 2 x 2 linear map of ``(a_colour, a_category)`` added to Eq. 10's logits (zero at initialisation,
+  so the option starts as the plain model).
+
+In training the heads get their own cross-entropies (``attribute_targets``): the object whose centre projects
+nearest to each glimpse's centre, within half a window, names its colour and category, and the instruction's
+target (``metadata['target']``) the text heads'; samples record the objects (``objects_xyz``, ``objects_attr``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from reranker.scorer.camera import project_np
+from reranker.scorer.config import AttributeConfig, GlimpseConfig
+
+IGNORE = -100  # cross-entropy's ignore_index: a target this sample does not have
+AGREEMENT_FLOOR = 1e-4
+
+
+SHAPE_CHANNELS = (16, 32, 64)  # the category head's own CNN on the windows' luminance
+
+
+class AttributeHeads(nn.Module):
+    def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int) -> None:
+        super().__init__()
+        C, K = len(cfg.colours), len(cfg.categories)
+        self.k = keyframes.index(cfg.keyframe)
+        self.glimpse_colour = nn.Linear(d, C + 1)  # + "none"
+        layers: list[nn.Module] = []
+        c_in = 1
+        for c in SHAPE_CHANNELS:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(min(8, c), c), nn.GELU()]
+            c_in = c
+        self.shape = nn.Sequential(*layers)
+        self.glimpse_category = nn.Linear(c_in, K + 1)
+        self.queries = nn.Parameter(torch.zeros(2, d))  # the target's and the reference's (set by reset)
+        self.text_colour, self.text_category = nn.Linear(d, C), nn.Linear(d, K)
+        self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
+
+    def reset(self, generator: torch.Generator) -> None:
+        """After the model's weight init: the gate at zero (the option starts as the plain model), the two
+        text queries small and distinct."""
+        nn.init.zeros_(self.gate.weight)
+        nn.init.zeros_(self.gate.bias)
+        with torch.no_grad():
+            self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
+
+    def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor):
+        """(B, S, d'), (B, S) -> ((colour (B, C), category (B, K)) of the target, the same of the reference):
+        each a learned query's attention over the instruction's tokens, then the shared classifiers, so a word
+        read in one role ("the blue plate") names the same value in the other ("the blue block")."""
+        scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
+        scores = scores.masked_fill(~txt_mask[:, None, :], float("-inf"))
+        pooled = torch.softmax(scores, -1) @ h_txt  # (B, 2, d')
+        col, cat = self.text_colour(pooled), self.text_category(pooled)  # (B, 2, C), (B, 2, K)
+        return (col[:, 0], cat[:, 0]), (col[:, 1], cat[:, 1])
+
+    def glimpse_heads(self, h_g: torch.Tensor, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Glimpse tokens (N, K, d') and their windows (N, K, 3, p, p) -> colour (N, K, C + 1) and category
+        (N, K, Kc + 1) logits; the category from the windows' luminance alone, so that a shape is not learned
+        as a colour (every training object has its own colour)."""
+        N, K = h_g.shape[:2]
+        lum = windows.mean(2, keepdim=True).reshape(N * K, 1, *windows.shape[-2:])  # (N K, 1, p, p)
+        shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
+        return self.glimpse_colour(h_g), self.glimpse_category(shape)
+
+    def agreement(self, g_colour, g_category, t_colour, t_category, visible: torch.Tensor) -> torch.Tensor:
+        """``(a_colour, a_category)`` (N, 2) of the keyframe glimpse against the text (batch 1 or N)."""
+        out = []
+        for g, t in ((g_colour, t_colour), (g_category, t_category)):
+            p_g = torch.softmax(g[:, self.k], -1)[:, :-1]  # (N, C): "none" agrees with no value
+            p_t = torch.softmax(t, -1)  # (1 or N, C)
+            out.append(torch.log((p_g * p_t).sum(-1).clamp(min=AGREEMENT_FLOOR)))  # (N,)
+        return torch.stack(out, -1) * visible[:, self.k, None].to(g_colour.dtype)  # (N, 2)
+
+
+def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]:
+    """(name, colour, category, centre [m]) of every object a sample records (``objects_attr``: "name=colour,
+    category;...", ``objects_xyz``: "name=x,y,z;..."); [] when it records none."""
+    xyz = {k: np.array([float(v) for v in p.split(",")]) for k, p in
+           (item.split("=") for item in metadata.get("objects_xyz", "").split(";") if item)}
+    out = []
+    for item in metadata.get("objects_attr", "").split(";"):
+        if item:
+            name, attrs = item.split("=")
+            colour, category = attrs.split(",")
+            if name in xyz:
+                out.append((name, colour, category, xyz[name]))
+    return out
+
+
+def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConfig, glimpse: GlimpseConfig):
+    """Targets of the four heads: glimpse colour and category (B, K) (``len(names)`` = none, ``IGNORE`` where a
+    sample records no objects or an attribute outside the vocabulary) from the object whose centre projects
+    nearest to each glimpse centre ``uv`` (B, K, 2) within half a window; the text heads' (B, 2) from the
+    instruction's target and reference (``IGNORE`` without one)."""
+    B, K, _ = uv.shape
+    colours = {c: i for i, c in enumerate(cfg.colours)}
+    categories = {c: i for i, c in enumerate(cfg.categories)}
+    g_col = torch.full((B, K), IGNORE, dtype=torch.long)
+    g_cat = torch.full((B, K), IGNORE, dtype=torch.long)
+    t_col = torch.full((B, 2), IGNORE, dtype=torch.long)  # the target's and the reference's
+    t_cat = torch.full((B, 2), IGNORE, dtype=torch.long)
+    H, W = glimpse.source_size
+    aspect = W / H
+    uv_np = uv.detach().cpu().numpy()
+    for b, m in enumerate(metadata):
+        objs = parse_objects_attr(m)
+        if not objs:
+            continue
+        for name, colour, category, _ in objs:
+            for r, role in enumerate(("target", "reference")):
+                if name == m.get(role):
+                    t_col[b, r], t_cat[b, r] = colours.get(colour, IGNORE), categories.get(category, IGNORE)
+        centres, front = project_np(glimpse.camera, np.stack([o[3] for o in objs]), aspect)  # (n, 2)
+        d = np.hypot((uv_np[b, :, None, 0] - centres[None, :, 0]) * aspect, uv_np[b, :, None, 1] - centres[None, :, 1])
+        d[:, ~front] = np.inf  # (K, n) distances in units of the image height
+        for k in range(K):
+            j = int(np.argmin(d[k]))
+            if d[k, j] <= glimpse.crop_frac / 2:
+                g_col[b, k] = colours.get(objs[j][1], IGNORE)
+                g_cat[b, k] = categories.get(objs[j][2], IGNORE)
+            else:
+                g_col[b, k], g_cat[b, k] = len(colours), len(categories)
+    return g_col, g_cat, t_col, t_cat
+
+
+def attribute_loss(aux: dict, targets) -> torch.Tensor:
+    """Sum of the four heads' cross-entropies (each 0 when it has no target in the batch)."""
+    g_col, g_cat, t_col, t_cat = (t.to(aux["glimpse_colour"].device) for t in targets)
+    loss = aux["glimpse_colour"].new_zeros(())
+    for logits, target in ((aux["glimpse_colour"], g_col), (aux["glimpse_category"], g_cat),
+                           (aux["text_colour"], t_col[:, 0]), (aux["text_category"], t_cat[:, 0]),
+                           (aux["reference_colour"], t_col[:, 1]), (aux["reference_category"], t_cat[:, 1])):
+        if (target != IGNORE).any():
+            loss = loss + F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=IGNORE)
+    return loss
