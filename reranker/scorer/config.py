@@ -216,7 +216,8 @@ class AttributeConfig:
     what the instruction asks for, in named attributes, and how well they agree.
 
     Two heads read every glimpse token and name the colour and the category of the object under it (or
-    none); two read the instruction (its tokens' mean) and name the colour and category of its target. The
+    none); two learned queries over the instruction's tokens find its target and its reference, whose colour
+    and category shared classifiers name. The
     agreement of the ``keyframe`` glimpse with the instruction, ``log sum_c p_glimpse(c) p_text(c)`` per
     attribute, enters the classifier through a learned 2 x 2 map added to Eq. 10's logits. In training the
     heads are supervised from the objects' positions and attributes that simulated samples record
