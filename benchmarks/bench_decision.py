@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-TARGET_S = 0.100  # N = 64, T = 64
+TARGETS_S = {64: (0.030, 0.040), 16: (0.015, None)}  # issue 18, T = 64: (median over scenes, worst scene)
 
 
 def machine() -> str:
@@ -52,6 +52,30 @@ def scene(seed: int, N: int, T: int):
     return env, image, env.current_task.instruction, [resample(c.trajectory, T) for c in cands], t_sample
 
 
+def floor_ms(rr, image, text, cands, q0) -> tuple[float, float, float]:
+    """The arithmetic floors of one decision [ms]: Pinocchio frame FK + Jacobian once per waypoint of every
+    candidate (``reranker.feasibility.bench.floor_time``), the scorer's FLOPs at the float32 GEMM rate measured
+    now, and that rate [GFLOP/s]."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from reranker.feasibility.bench import floor_time
+    from reranker.scorer.bench import matmul_rate
+    from reranker.scorer.data import pad_trajectories
+    from reranker.trajectory import as_batch
+
+    reports = rr.checker.check(cands, q0)
+    Q = [r.q_path for r in reports if r.q_path is not None and len(r.q_path)]
+    t_fk = floor_time(rr.checker.robot, np.concatenate(Q), 3) if Q else float("nan")
+    scorer = rr.scorer
+    ctx = scorer.context(rr._resize(image), text)
+    x, lengths = pad_trajectories(as_batch(cands))
+    with torch.inference_mode(), FlopCounterMode(display=False) as fc:
+        scorer.model.score_candidates(ctx, x, lengths)
+    rate = matmul_rate()
+    return 1e3 * t_fk, fc.get_total_flops() / (rate * 1e9) * 1e3, rate
+
+
 def main() -> None:
     from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
     from reranker.reports import default_report, write_report
@@ -67,14 +91,17 @@ def main() -> None:
     ap.add_argument("--report", type=Path, default=default_report("decision"),
                     help="Markdown report file (benchmarks/results/decision.md updates the tracked figures)")
     args = ap.parse_args()
+    load_start = os.getloadavg()
     rr = Reranker.from_pretrained(args.scorer)
     modes = ("process", "thread", "serial")
-    rows = []
+    rows, floors = [], {}
     for N in [int(n) for n in args.ns.split(",")]:
         per_scene = []  # per scene: {mode: median timings}, sampling time, execution time, success, n_infeasible
         for k in range(args.scenes):
             env, image, text, cands, t_sample = scene(args.seed + k, N, args.T)
             q0 = env.joint_positions()
+            if k == 0:
+                floors[N] = floor_ms(rr, image, text, cands, q0)
             res = {}
             for mode in modes:
                 rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=mode == "thread",
@@ -106,8 +133,10 @@ def main() -> None:
     seeds = f"{args.seed}" + (f"-{args.seed + args.scenes - 1}" if args.scenes > 1 else "")
     lines = ["# Time per decision", "",
              f"`.venv/bin/python benchmarks/bench_decision.py --repeats {args.repeats} --T {args.T} --ns {args.ns} "
-             f"--scenes {args.scenes}` (commit {commit}; checkpoint `{Path(args.checkpoint).name}`; scene seeds {seeds}).",
-             f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end of the run.", "",
+             f"--scenes {args.scenes}` (commit {commit}; checkpoint `{args.scorer}`; scene seeds {seeds}).",
+             f"Machine: {machine()}; scorer backend `{rr.scorer.backend}`; load average (1, 5, 15 min) "
+             + ", ".join(f"{x:.2f}" for x in load_start) + " at the start, "
+             + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + " at the end of the run.", "",
              "Wall times [ms]: the median over the repeats in each scene, then the median over the scenes (the worst "
              "scene in brackets). *Decision* = feasibility + scoring + Ruckig timing of the winner "
              "(sampling excluded), in three modes: the scorer in a worker process while the checker runs "
@@ -123,15 +152,23 @@ def main() -> None:
                      f"{1e3 * p['timing']:.1f} | **{1e3 * p['decision']:.1f}** ({1e3 * worst['process']:.1f}) | "
                      f"{1e3 * med['thread']['decision']:.1f} ({1e3 * worst['thread']:.1f}) | "
                      f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | {ok} |")
-    big = [r for r in rows if r[0] == 64]
-    if big:
-        _, _, med, worst, *_ = big[0]
+    lines += ["", "Floors (first scene of each N, measured in this run): Pinocchio frame FK + Jacobian once per "
+              "waypoint of every candidate; the scorer's FLOPs at the float32 1024^3 GEMM rate.", "",
+              "| N | FK + Jacobian floor [ms] | scorer floor [ms] | GEMM rate [GFLOP/s] |", "|---|---:|---:|---:|"]
+    lines += [f"| {N} | {fk:.1f} | {sc:.1f} | {rate:.1f} |" for N, (fk, sc, rate) in floors.items()]
+    for N, (t_med, t_worst) in TARGETS_S.items():
+        row = [r for r in rows if r[0] == N]
+        if not row:
+            continue
+        _, _, med, worst, *_ = row[0]
         verdict = []
         for m, label in (("process", "the scorer process"), ("thread", "the scorer thread (the default)")):
-            d = med[m]["decision"]
-            verdict.append(f"{'met' if d < TARGET_S else 'not met'} with {label} ({1e3 * d:.1f} ms median, "
-                           f"{1e3 * worst[m]:.1f} ms in the worst scene)")
-        lines += ["", f"Target: a decision at N = 64, T = 64 under {1e3 * TARGET_S:.0f} ms: " + "; ".join(verdict) + "."]
+            d, w = med[m]["decision"], worst[m]
+            ok = d <= t_med and (t_worst is None or w <= t_worst)
+            verdict.append(f"{'met' if ok else 'not met'} with {label} ({1e3 * d:.1f} ms median, {1e3 * w:.1f} ms in "
+                           "the worst scene)")
+        goal = f"median <= {1e3 * t_med:.0f} ms" + ("" if t_worst is None else f", worst <= {1e3 * t_worst:.0f} ms")
+        lines += ["", f"Target at N = {N}, T = {args.T} ({goal}): " + "; ".join(verdict) + "."]
     report = write_report(args.report, "\n".join(lines) + "\n")
     print(f"wrote {report}")
 

@@ -1,11 +1,320 @@
-"""Benchmark of the PMAP scorer's candidate scoring on this machine: the same as ``reranker scorer-bench``.
+"""Benchmark of the PMAP scorer's candidate scoring on this machine.
 
-Usage: ``python benchmarks/bench_scorer.py [--config CONFIG] [--repeats 30] [--report benchmarks/results/scorer.md]``.
+Without ``--checkpoint``: the random-weights latency table of ``reranker scorer-bench`` (d' and N sweep).
+
+With ``--checkpoint DIR``: the fast paths of a real model (issue 18), on one thread, against the reference
+(float32 eager PyTorch, the training graph: attribute heads on all K glimpses):
+
+- **agreement** on recorded decisions with real inputs: the grounding benchmark's cached scenes (``--grounding``,
+  their own candidates) and ``--vla-scenes`` seeded ``TabletopPanda-PickPlace-v0`` scenes with N = 64
+  candidates of T = 64 waypoints from the VLA-like sampler (as ``bench_decision.py`` builds them; cached under
+  ``outputs/benchmarks/``). Per variant: the share of decisions whose winner (argmax p) is the reference's,
+  the largest |p - p_ref| raw and calibrated (``--temperature``, else the checkpoint's calibration, else 1) and
+  the largest change of the logit margin;
+- **latency** at N = 64 and 16, T = 64: per-call medians over ``--repeats`` rounds, the variants interleaved
+  round by round in one process (so a change of machine load hits them all alike), on ``--timing-scenes`` of
+  the VLA decisions; with the floor (the reference's FLOPs at the GEMM rate measured in the same run).
+
+    .venv/bin/python benchmarks/bench_scorer.py --checkpoint reranker/checkpoints/default
+        [--grounding data/grounding] [--vla-scenes 400] [--repeats 15] [--compile]
+        [--report benchmarks/results/scorer_fast.md]
 """
 
-import sys
+from __future__ import annotations
 
-from reranker.cli import main
+import argparse
+import copy
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+VLA_SEED = 9_100_000  # disjoint from the datasets', the studies' (0-99), tuning (2,000,000+) and grounding seeds
+T = 64
+
+
+def _machine() -> str:
+    from reranker.scorer.bench import cpu_name
+
+    return f"{cpu_name()}, {os.cpu_count()} cores"
+
+
+def vla_decisions(n_scenes: int, seed: int, N: int = 64) -> list[dict]:
+    """``n_scenes`` decisions of N sampler candidates (T waypoints each), cached as npz + JSON (no pickle)."""
+    import json
+
+    from reranker.reports import REPORT_DIR
+
+    path = REPORT_DIR / f"scorer_vla_decisions_s{seed}_n{n_scenes}_N{N}"
+    if not path.with_suffix(".npz").exists():
+        import gymnasium as gym
+
+        import envs  # noqa: F401
+        from policies.candidates import Observation
+        from policies.vla_sampler import VLALikeSampler
+        from reranker.trajectory import resample
+
+        env, sampler = gym.make("TabletopPanda-PickPlace-v0").unwrapped, VLALikeSampler()
+        images, texts, cands = [], [], []
+        for k in range(n_scenes):
+            env.reset(seed=seed + k)
+            image = env.egocentric_image()
+            obs = Observation.from_env(env, image)
+            images.append(image)
+            texts.append(env.current_task.instruction)
+            cands.append(np.stack([resample(c.trajectory, T) for c in sampler.sample(obs, N, np.random.default_rng(seed + k))]))
+            if (k + 1) % 50 == 0:
+                print(f"  VLA scenes: {k + 1}/{n_scenes}", flush=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path.with_suffix(".npz"), images=np.stack(images), candidates=np.stack(cands))
+        path.with_suffix(".json").write_text(json.dumps({"instructions": texts}))
+    arr = np.load(path.with_suffix(".npz"), allow_pickle=False)
+    texts = json.loads(path.with_suffix(".json").read_text())["instructions"]
+    return [{"image": arr["images"][i], "instruction": texts[i], "candidates": list(arr["candidates"][i]),
+             "source": "vla"} for i in range(len(texts))]
+
+
+def grounding_decisions(folder: Path) -> list[dict]:
+    from benchmarks.bench_grounding import load_split
+
+    out = []
+    for path in sorted(folder.glob("*.json")):
+        for s in load_split(path.with_suffix(""))["scenes"]:
+            out.append({"image": s["image"], "instruction": s["instruction"], "candidates": s["candidates"],
+                        "source": "grounding"})
+    return out
+
+
+def variants(scorer, include_compile: bool) -> dict:
+    """name -> fn(ctx, x, lengths) -> logits (N, 2); ``reference`` first."""
+    import torch
+
+    from reranker.scorer.fast import OnnxCandidateGraph, onnx_available
+
+    model = scorer.model
+    out = {"reference": lambda ctx, x, lengths: model._logits(ctx, x, lengths)[0],
+           "eager": model.score_candidates}
+    if onnx_available():
+        graph = OnnxCandidateGraph(model, threads=1)
+        out["onnx"] = graph
+        out["onnx-int8"] = _OnnxInt8(graph)
+    q = copy.deepcopy(model)
+    for mod in q.modules():  # the S4 kernel caches are rebuilt on the copy
+        if hasattr(mod, "_cache"):
+            mod._cache = None
+    for name in ("mtf", "glimpse", "tci", "attributes"):  # the per-candidate modules; the context stays float32
+        if getattr(q, name, None) is not None:
+            setattr(q, name, torch.ao.quantization.quantize_dynamic(getattr(q, name), {torch.nn.Linear},
+                                                                    dtype=torch.qint8))
+    out["int8"] = q.eval().score_candidates
+    if include_compile:
+        out["compile"] = torch.compile(model.score_candidates)
+    return out
+
+
+class _OnnxInt8:
+    """The ONNX graph with ONNX Runtime's dynamic int8 quantisation of its MatMul / Gemm weights."""
+
+    def __init__(self, graph) -> None:
+        self.graph, self.sessions = graph, {}
+
+    def __call__(self, ctx, x, lengths):
+        import onnx
+        import onnxruntime as ort
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        self.graph(ctx, x, lengths)  # exports the float graph for this S if new
+        (key, sess), = [(k, s) for k, s in self.graph._graphs.items() if k[0] == -(-x.shape[1] // self.graph.L)][-1:]
+        if key not in self.sessions:
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as d:
+                src, dst = Path(d) / "f.onnx", Path(d) / "q.onnx"
+                onnx.save(onnx.load_from_string(sess._model_bytes), src)
+                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+                so = ort.SessionOptions()
+                so.intra_op_num_threads, so.inter_op_num_threads = 1, 1
+                self.sessions[key] = ort.InferenceSession(str(dst), so, providers=["CPUExecutionProvider"])
+        saved = self.graph._graphs[key]
+        self.graph._graphs[key] = self.sessions[key]
+        try:
+            return self.graph(ctx, x, lengths)
+        finally:
+            self.graph._graphs[key] = saved
+
+
+def agreement(scorer, fns: dict, decisions: list[dict], temperature: float) -> dict:
+    import torch
+
+    from reranker.scorer.data import pad_trajectories, resize_image
+    from reranker.scorer.model import as_lengths
+    from reranker.trajectory import as_batch
+
+    size = tuple(scorer.image_size)
+    stats = {k: {"n": 0, "same": 0, "dp": 0.0, "dp_cal": 0.0, "dmargin": 0.0} for k in fns if k != "reference"}
+    for i, d in enumerate(decisions):
+        ctx = scorer.context(resize_image(d["image"], size), d["instruction"])
+        x, lengths = pad_trajectories(as_batch(d["candidates"]))
+        lengths = as_lengths(lengths, x)
+        with torch.inference_mode():
+            out = {k: fn(ctx, x, lengths).float() for k, fn in fns.items()}
+        ref = out.pop("reference")
+        m_ref = ref[:, 1] - ref[:, 0]
+        for k, lg in out.items():
+            m = lg[:, 1] - lg[:, 0]
+            st = stats[k]
+            st["n"] += 1
+            st["same"] += int(int(m.argmax()) == int(m_ref.argmax()))
+            st["dp"] = max(st["dp"], float((torch.sigmoid(m) - torch.sigmoid(m_ref)).abs().max()))
+            st["dp_cal"] = max(st["dp_cal"], float((torch.sigmoid(m / temperature) - torch.sigmoid(m_ref / temperature)).abs().max()))
+            st["dmargin"] = max(st["dmargin"], float((m - m_ref).abs().max()))
+        if (i + 1) % 200 == 0:
+            print(f"  agreement: {i + 1}/{len(decisions)} decisions", flush=True)
+    return stats
+
+
+def latency(scorer, fns: dict, decisions: list[dict], repeats: int) -> dict:
+    """name -> {N: (median ms per call, min)} at T = 64, the variants interleaved round by round."""
+    import torch
+
+    from reranker.scorer.data import pad_trajectories, resize_image
+    from reranker.scorer.model import as_lengths
+    from reranker.trajectory import as_batch
+
+    size = tuple(scorer.image_size)
+    out = {}
+    for N in (64, 16):
+        calls = []
+        for d in decisions:
+            ctx = scorer.context(resize_image(d["image"], size), d["instruction"])
+            x, lengths = pad_trajectories(as_batch(d["candidates"][:N]))
+            calls.append((ctx, x, as_lengths(lengths, x)))
+        times: dict[str, list[float]] = {k: [] for k in fns}
+        with torch.inference_mode():
+            for fn in fns.values():  # warm-up (exports, compiles, caches)
+                for c in calls:
+                    fn(*c)
+            for _ in range(repeats):
+                for k, fn in fns.items():
+                    for c in calls:
+                        t0 = time.perf_counter()
+                        fn(*c)
+                        times[k].append(time.perf_counter() - t0)
+        for k, ts in times.items():
+            out.setdefault(k, {})[N] = (1e3 * statistics.median(ts), 1e3 * min(ts))
+    ctx_ms = []
+    for d in decisions:
+        img = resize_image(d["image"], size)
+        t0 = time.perf_counter()
+        scorer.context(img, d["instruction"])
+        ctx_ms.append(1e3 * (time.perf_counter() - t0))
+    out["context_ms"] = statistics.median(ctx_ms)
+    return out
+
+
+def flops_per_call(scorer, decision: dict) -> float:
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from reranker.scorer.data import pad_trajectories, resize_image
+    from reranker.trajectory import as_batch
+
+    ctx = scorer.context(resize_image(decision["image"], tuple(scorer.image_size)), decision["instruction"])
+    x, lengths = pad_trajectories(as_batch(decision["candidates"][:64]))
+    with torch.inference_mode(), FlopCounterMode(display=False) as fc:
+        scorer.model.score_candidates(ctx, x, lengths)
+    return float(fc.get_total_flops())
+
+
+def checkpoint_main(args) -> int:
+    import torch
+
+    from reranker.reports import write_report
+    from reranker.scorer.bench import matmul_rate
+    from reranker.scorer.checkpoint import read_calibration
+    from reranker.scorer.model import PMAPScorer
+
+    torch.set_num_threads(1)
+    load0 = os.getloadavg()
+    scorer = PMAPScorer.from_checkpoint(args.checkpoint, backend="eager")
+    temperature = args.temperature
+    if temperature is None:
+        cal = read_calibration(Path(args.checkpoint))
+        temperature = 1.0 if cal is None else float(cal["temperature"])
+    decisions = grounding_decisions(Path(args.grounding)) if args.grounding else []
+    decisions += vla_decisions(args.vla_scenes, VLA_SEED)
+    fns = variants(scorer, args.compile)
+    print(f"{len(decisions)} decisions; variants {list(fns)}", flush=True)
+    t0 = time.perf_counter()
+    stats = agreement(scorer, fns, decisions, temperature)
+    t_agree = time.perf_counter() - t0
+    vla = [d for d in decisions if d["source"] == "vla"][: args.timing_scenes]
+    rate = matmul_rate()
+    lat = latency(scorer, fns, vla, args.repeats)
+    flops = flops_per_call(scorer, vla[0])
+    rate_end = matmul_rate()
+    load1 = os.getloadavg()
+    n_g = sum(d["source"] == "grounding" for d in decisions)
+    lines = [
+        "# PMAP scorer: fast paths on the real model (one thread)", "",
+        f"Command: `{' '.join(['python', *sys.argv])}`  ",
+        f"Checkpoint: `{args.checkpoint}`; calibration temperature used for p_cal: {temperature:.3f}.  ",
+        f"Machine: {_machine()}; torch {torch.__version__} on 1 thread; load average (1, 5, 15 min) "
+        f"{load0[0]:.2f}, {load0[1]:.2f}, {load0[2]:.2f} at the start and {load1[0]:.2f}, {load1[1]:.2f}, "
+        f"{load1[2]:.2f} at the end.  ",
+        f"Floor: the eager graph's {flops / 64 / 1e6:.1f} MFLOP per candidate (matmuls, convolutions and attention, "
+        f"`torch.utils.flop_counter`) at the 1024^3 float32 GEMM rate measured in this run ({rate:.1f} GFLOP/s "
+        f"before the timing, {rate_end:.1f} after): **{flops / 64 / max(rate, rate_end) * 1e-6:.3f} ms per "
+        "candidate** at the better of the two rates.", "",
+        f"## Latency at T = {T} (median over {args.repeats} rounds x {len(vla)} VLA decisions, variants interleaved)",
+        "",
+        "| variant | N = 64 per call [ms] (min) | N = 64 per candidate [ms] | N = 16 per call [ms] (min) | "
+        "speed-up vs reference at N = 64 |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    ref64 = lat["reference"][64][0]
+    for k in fns:
+        (m64, n64), (m16, n16) = lat[k][64], lat[k][16]
+        lines.append(f"| {k} | {m64:.1f} ({n64:.1f}) | {m64 / 64:.3f} | {m16:.1f} ({n16:.1f}) | {ref64 / m64:.2f}x |")
+    lines += ["", f"Context (image CNN, text encoder, keys/values; once per decision): {lat['context_ms']:.1f} ms.", "",
+              f"## Agreement with the reference on {len(decisions)} recorded decisions "
+              f"({n_g} grounding-benchmark scenes with their own 2-6 candidates, {len(decisions) - n_g} VLA-sampler "
+              f"scenes with N = 64; {t_agree:.0f} s)", "",
+              "| variant | same winner | max abs(p - p_ref) raw | max abs(p - p_ref) calibrated | max logit-margin change |",
+              "|---|---:|---:|---:|---:|"]
+    for k, st in stats.items():
+        ok = st["same"] / st["n"] >= 0.99 and st["dp_cal"] <= 0.01
+        lines.append(f"| {k} | {st['same']}/{st['n']} ({100 * st['same'] / st['n']:.1f}%) | {st['dp']:.2e} | "
+                     f"{st['dp_cal']:.2e} | {st['dmargin']:.2e} |" + ("" if ok else " fails the criterion"))
+    lines += ["", "Criterion (issue 18): the same winner on >= 99% of the decisions and calibrated p within 0.01.", ""]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    print(f"wrote {write_report(args.report, text)}")
+    return 0
+
+
+def main() -> int:
+    if "--checkpoint" not in sys.argv:
+        from reranker.cli import main as cli
+
+        return cli(["scorer-bench", *sys.argv[1:]])
+    from reranker.reports import default_report
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", required=True, help="scorer checkpoint folder")
+    ap.add_argument("--grounding", default="data/grounding", help="grounding benchmark cache folder ('' for none)")
+    ap.add_argument("--vla-scenes", type=int, default=400, help="VLA-sampler decisions (N = 64, T = 64)")
+    ap.add_argument("--timing-scenes", type=int, default=3, help="VLA decisions timed per round")
+    ap.add_argument("--repeats", type=int, default=15, help="timing rounds")
+    ap.add_argument("--temperature", type=float, default=None, help="calibration temperature for p_cal")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
+    ap.add_argument("--report", type=Path, default=default_report("scorer_fast"), help="Markdown report")
+    return checkpoint_main(ap.parse_args())
+
 
 if __name__ == "__main__":
-    sys.exit(main(["scorer-bench", *sys.argv[1:]]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.exit(main())

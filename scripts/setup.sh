@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up a fresh machine: system libraries for headless MuJoCo rendering (only if missing),
-# a Python 3.11 virtual environment in .venv, and this project with its dev extras.
+# a Python 3.11 virtual environment in .venv, and this project with its dev and onnx extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,5 +18,5 @@ fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 echo "[setup] installing the project into .venv (the first time takes a few minutes: torch is large)"
-.venv/bin/python -m pip install -q -e ".[dev]" 2>&1 | grep -vE "is ignored: it is neither|does not provide the extra" || true
+.venv/bin/python -m pip install -q -e ".[dev,onnx]" 2>&1 | grep -vE "is ignored: it is neither|does not provide the extra" || true
 .venv/bin/python -c "import reranker, envs, policies, lerobot_policy_reranker" && echo "[setup] done"

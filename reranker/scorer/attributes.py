@@ -84,14 +84,27 @@ class AttributeHeads(nn.Module):
         shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
         return self.glimpse_colour(h_g), self.glimpse_category(shape)
 
+    def keyframe_heads(self, h_g: torch.Tensor, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``glimpse_heads`` of the ``keyframe`` glimpse alone, all that ``agreement`` reads (inference skips
+        the other K - 1 windows' category CNN): colour (N, C + 1) and category (N, Kc + 1) logits."""
+        k = slice(self.k, self.k + 1)
+        g_col, g_cat = self.glimpse_heads(h_g[:, k], windows[:, k])  # (N, 1, C + 1), (N, 1, Kc + 1)
+        return g_col[:, 0], g_cat[:, 0]
+
     def agreement(self, g_colour, g_category, t_colour, t_category, visible: torch.Tensor) -> torch.Tensor:
-        """``(a_colour, a_category)`` (N, 2) of the keyframe glimpse against the text (batch 1 or N)."""
+        """``(a_colour, a_category)`` (N, 2) of the keyframe glimpse (of K: (N, K, C + 1), (N, K, Kc + 1),
+        visible (N, K)) against the text (batch 1 or N)."""
+        return self.keyframe_agreement(g_colour[:, self.k], g_category[:, self.k], t_colour, t_category,
+                                       visible[:, self.k])
+
+    def keyframe_agreement(self, g_colour, g_category, t_colour, t_category, visible: torch.Tensor) -> torch.Tensor:
+        """``agreement`` from the keyframe glimpse's logits alone: (N, C + 1), (N, Kc + 1), visible (N,) -> (N, 2)."""
         out = []
         for g, t in ((g_colour, t_colour), (g_category, t_category)):
-            p_g = torch.softmax(g[:, self.k], -1)[:, :-1]  # (N, C): "none" agrees with no value
+            p_g = torch.softmax(g, -1)[:, :-1]  # (N, C): "none" agrees with no value
             p_t = torch.softmax(t, -1)  # (1 or N, C)
             out.append(torch.log((p_g * p_t).sum(-1).clamp(min=AGREEMENT_FLOOR)))  # (N,)
-        return torch.stack(out, -1) * visible[:, self.k, None].to(g_colour.dtype)  # (N, 2)
+        return torch.stack(out, -1) * visible[:, None].to(g_colour.dtype)  # (N, 2)
 
 
 def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]:

@@ -208,8 +208,24 @@ class PMAPModel(nn.Module):
         return logits, aux
 
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2)."""
-        return self._logits(ctx, x_trj, lengths)[0]
+        """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2).
+
+        The inference graph (``_branch_logits``): the attribute heads run on the keyframe glimpse only, all that
+        the logits read (``forward`` computes them for all K, as training needs; ``tests/test_scorer_fast.py``
+        compares the two)."""
+        return self._branch_logits(ctx, x_trj, as_lengths(lengths, x_trj))
+
+    def _branch_logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """``score_candidates`` on validated ``lengths`` (N,): the graph ``fast.OnnxCandidateGraph`` exports."""
+        h_trj, mask, glimpses = self.trajectory_tokens(ctx, x_trj, lengths)
+        logits = self.tci(ctx, h_trj, mask)  # (N, 2)
+        if self.attributes is not None:
+            h_g, visible, _, windows = glimpses
+            g_col, g_cat = self.attributes.keyframe_heads(h_g, windows)  # (N, C + 1), (N, Kc + 1)
+            (t_col, t_cat), _ = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc)
+            agree = self.attributes.keyframe_agreement(g_col, g_cat, t_col, t_cat, visible[:, self.attributes.k])
+            logits = logits + self.attributes.gate(agree)  # (N, 2)
+        return logits
 
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None, with_aux: bool = False):
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2), and with ``with_aux``
@@ -250,21 +266,28 @@ class PMAPScorer(ScorerHubMixin):
 
     ``from_pretrained`` / ``save_pretrained`` / ``push_to_hub``: Hugging Face conventions (``reranker.scorer.hub``)."""
 
-    def __init__(self, model: PMAPModel, extractor: FeatureExtractor, device: str | torch.device = "cpu") -> None:
+    def __init__(self, model: PMAPModel, extractor: FeatureExtractor, device: str | torch.device = "cpu",
+                 backend: str = "auto") -> None:
+        """``backend`` of the per-candidate branch (``reranker.scorer.fast``): ``eager`` (PyTorch, the
+        reference), ``onnx`` (ONNX Runtime, CPU; the ``[onnx]`` extra) or ``auto`` (onnx when installed)."""
+        from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
+
         self.model = model.to(device).eval()
         self.extractor = extractor.to(device)
         self.device = torch.device(device)
         self.image_size = model.input_image_size
+        self.backend = resolve_backend(backend) if self.device.type == "cpu" else "eager"
+        self._graph = OnnxCandidateGraph(self.model) if self.backend == "onnx" else None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None,
-                        trust_remote_code: bool = False) -> PMAPScorer:
+                        trust_remote_code: bool = False, backend: str = "auto") -> PMAPScorer:
         from reranker.scorer.checkpoint import load_model
 
         cfg, model_state = load_model(path)
         extractor = build_extractor(cfg, cache_dir, trust_remote_code=trust_remote_code)
         model = model_state(feature_spec(cfg, extractor))
-        return cls(model, extractor, device)
+        return cls(model, extractor, device, backend)
 
     def context(self, image: np.ndarray, instruction: str) -> TCIContext:
         """The shared side of one decision, reusable across calls of ``score_with_context``."""
@@ -278,8 +301,12 @@ class PMAPScorer(ScorerHubMixin):
 
     def score_with_context(self, ctx: TCIContext, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
         x, lengths = pad_trajectories(as_batch(candidates))  # (N, T_max, 8), (N,)
+        x, lengths = x.to(self.device), as_lengths(lengths, x).to(self.device)
         with torch.inference_mode():
-            logits = self.model.score_candidates(ctx, x.to(self.device), lengths.to(self.device))
+            if self._graph is not None and self._graph.supports(ctx, x):
+                logits = self._graph(ctx, x, lengths)  # (N, 2), the same graph on ONNX Runtime
+            else:
+                logits = self.model.score_candidates(ctx, x, lengths)
         return torch.softmax(logits.float(), -1)[:, 1].cpu().numpy()  # (N,)
 
     def score(self, image: np.ndarray, instruction: str, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:

@@ -1,0 +1,168 @@
+"""The scorer's per-candidate branch on ONNX Runtime: the same graph as ``PMAPModel.score_candidates``, faster.
+
+``PMAPModel.score_candidates`` (float32 PyTorch, eager) is the reference. ``OnnxCandidateGraph`` exports that
+branch, for one decision's context (batch 1) and any number of candidates N, with the legacy TorchScript
+exporter and runs it with ONNX Runtime's CPU provider (``pip install -e .[onnx]``). Why it wins on the CPU
+(``benchmarks/results/scorer_fast.md``): the work is ~250 small operators on 256-wide tensors, and ONNX
+Runtime fuses the element-wise ones (GELU, LayerNorm, GroupNorm, the residual adds) into its GEMMs and
+convolutions and pays less per operator. The measured alternatives (int8 dynamic quantisation of the linear
+layers, in torch and in ONNX Runtime; ``torch.compile``) are in the same report, with why they lost.
+
+What the exported graph fixes and what stays free:
+
+- **dynamic**: the number of candidates N, the number of instruction tokens, the candidates' lengths;
+- **fixed per graph**: the number of sub-trajectory tokens ``S = ceil(T_max / L)`` (the S4 Toeplitz matrix,
+  cached at inference, is a constant of size ``8 S L``) and which context tensors exist (set by the config).
+  One graph is exported per ``S`` on first use (about 1-3 s) and kept. Trajectories are edge-padded to
+  ``S L`` waypoints first, which is what ``mtf.pad_to_segments`` does anyway: the result is the same.
+
+Every new graph is checked against the eager branch on the inputs it was exported from; a graph that
+disagrees (max |logit difference| above ``CHECK_ATOL``) is not used, and the eager branch is used instead.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import logging
+import warnings
+
+import torch
+from torch import nn
+
+from reranker.scorer.layers import Memory, Queries
+from reranker.scorer.tci import TCIContext
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("auto", "eager", "onnx")  # auto: onnx when onnxruntime is installed, else eager
+OPSET = 17  # grid_sample needs >= 16
+CHECK_ATOL = 1e-3  # [logit] a new graph's agreement with the eager branch on its own export inputs
+
+# The context tensors the per-candidate branch reads (TCI.forward, the glimpses, the attribute gate).
+CONTEXT_FIELDS = ("mem_it.k", "mem_it.v", "mem_it.mask", "q_itl.x", "q_itl.q", "q_itl.mask",
+                  "mem_itl.k", "mem_itl.v", "mem_itl.mask", "glimpse_source", "text_colour", "text_category")
+SEQ_AXIS = {"k": 2, "v": 2, "mask": 1, "x": 1, "q": 2}  # the token axis of each Memory / Queries tensor
+
+
+def onnx_available() -> bool:
+    return importlib.util.find_spec("onnxruntime") is not None and importlib.util.find_spec("onnx") is not None
+
+
+def resolve_backend(backend: str) -> str:
+    """``auto`` -> ``onnx`` when onnxruntime is installed, else ``eager``; a bad name raises ValueError."""
+    if backend not in BACKENDS:
+        raise ValueError(f"scorer backend must be one of {BACKENDS}; got {backend!r}")
+    if backend == "auto":
+        return "onnx" if onnx_available() else "eager"
+    if backend == "onnx" and not onnx_available():
+        raise ValueError("scorer backend 'onnx' needs onnxruntime and onnx: pip install -e .[onnx]")
+    return backend
+
+
+def context_tensors(ctx: TCIContext) -> dict[str, torch.Tensor]:
+    """The present ``CONTEXT_FIELDS`` of ``ctx`` by name (a missing Memory / mask / field is left out)."""
+    out: dict[str, torch.Tensor | None] = {}
+    for holder in ("mem_it", "q_itl", "mem_itl"):
+        obj = getattr(ctx, holder)
+        for part in (("k", "v", "mask") if holder.startswith("mem") else ("x", "q", "mask")):
+            out[f"{holder}.{part}"] = None if obj is None else getattr(obj, part)
+    out["glimpse_source"] = ctx.glimpse_source
+    if ctx.text_attributes is not None:
+        (out["text_colour"], out["text_category"]), _ = ctx.text_attributes
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def context_from_tensors(t: dict[str, torch.Tensor]) -> TCIContext:
+    """The inverse of ``context_tensors`` (the fields the per-candidate branch does not read stay None)."""
+    def memory(h):
+        return Memory(t[f"{h}.k"], t[f"{h}.v"], t.get(f"{h}.mask")) if f"{h}.k" in t else None
+
+    q = Queries(t["q_itl.x"], t["q_itl.q"], t.get("q_itl.mask")) if "q_itl.x" in t else None
+    attrs = ((t["text_colour"], t["text_category"]), None) if "text_colour" in t else None
+    return TCIContext(None, None, None, mem_it=memory("mem_it"), q_itl=q, mem_itl=memory("mem_itl"),
+                      glimpse_source=t.get("glimpse_source"), text_attributes=attrs)
+
+
+class _Branch(nn.Module):
+    """``score_candidates`` on flat tensors (what the exporter traces); lengths are validated by the caller."""
+
+    def __init__(self, model: nn.Module, names: tuple[str, ...]) -> None:
+        super().__init__()
+        self.model, self.names = model, names
+
+    def forward(self, x_trj: torch.Tensor, lengths: torch.Tensor, *ctx: torch.Tensor) -> torch.Tensor:
+        return self.model._branch_logits(context_from_tensors(dict(zip(self.names, ctx, strict=True))), x_trj, lengths)
+
+
+class OnnxCandidateGraph:
+    """``PMAPModel.score_candidates`` for batch-1 contexts on ONNX Runtime, one exported graph per ``S``."""
+
+    def __init__(self, model: nn.Module, threads: int | None = None) -> None:
+        self.model = model
+        self.threads = int(threads or torch.get_num_threads())
+        self.L = model.cfg.model.mtf.segment_length
+        self._graphs: dict[tuple, object] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
+
+    def supports(self, ctx: TCIContext, x_trj: torch.Tensor) -> bool:
+        return ctx.batch_size == 1 and x_trj.device.type == "cpu" and not self.model.training
+
+    def __call__(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """Logits (N, 2) of ``x_trj`` (N, T_max, J) with ``lengths`` (N,) (validated) against ``ctx`` (batch 1)."""
+        tensors = context_tensors(ctx)
+        S = -(-x_trj.shape[1] // self.L)
+        x = pad_steps(x_trj, S * self.L)  # (N, S L, J): what pad_to_segments reads, so the result is the same
+        key = (S, tuple(tensors), tuple(p._version for p in self.model.parameters()))  # new weights: new graph
+        if key not in self._graphs:
+            self._graphs[key] = self._export(tensors, x, lengths)
+        sess = self._graphs[key]
+        if sess is None:  # rejected at export: the eager branch
+            return self.model._branch_logits(ctx, x_trj, lengths)
+        feed = {"x_trj": x.numpy(), "lengths": lengths.numpy()}
+        feed.update({_onnx_name(k): v.numpy() for k, v in tensors.items()})
+        return torch.from_numpy(sess.run(None, feed)[0])  # (N, 2)
+
+    def _export(self, tensors: dict[str, torch.Tensor], x: torch.Tensor, lengths: torch.Tensor):
+        import onnxruntime as ort
+
+        names = tuple(tensors)
+        # Trace with N = 2 so that every batch-1-context broadcast (``layers.attend``) takes its N > 1 path.
+        x2, l2 = x[:1].expand(2, -1, -1).clone(), lengths[:1].expand(2).clone()
+        args = (x2, l2, *tensors.values())
+        inputs = ["x_trj", "lengths", *(_onnx_name(k) for k in names)]
+        dynamic = {"x_trj": {0: "N"}, "lengths": {0: "N"}, "logits": {0: "N"}}
+        for k in names:
+            part = k.rsplit(".", 1)[-1]
+            if part in SEQ_AXIS:
+                dynamic[_onnx_name(k)] = {SEQ_AXIS[part]: f"tokens_{k.split('.')[0]}"}
+        branch = _Branch(self.model, names).eval()
+        buf = io.BytesIO()
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape-dependent branches: checked below
+            args = tuple(a.clone() for a in args)  # the exporter traces ordinary tensors
+            ref = branch(*args)
+            torch.onnx.export(branch, args, buf, input_names=inputs, output_names=["logits"], opset_version=OPSET,
+                              dynamic_axes=dynamic, dynamo=False)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads, so.inter_op_num_threads = self.threads, 1
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        sess = ort.InferenceSession(buf.getvalue(), so, providers=["CPUExecutionProvider"])
+        out = sess.run(None, {n: a.numpy() for n, a in zip(inputs, args, strict=True)})[0]
+        err = float((torch.from_numpy(out) - ref).abs().max())
+        if not err <= CHECK_ATOL:
+            log.warning("the ONNX scorer graph (S = %d) disagrees with the eager one by %.3g logits; using eager",
+                        x.shape[1] // self.L, err)
+            return None
+        return sess
+
+
+def pad_steps(x_trj: torch.Tensor, T: int) -> torch.Tensor:
+    """Edge-pad (N, T_max, J) to (N, T, J) by repeating the last column (values past a length are never read)."""
+    extra = T - x_trj.shape[1]
+    if extra <= 0:
+        return x_trj.contiguous()
+    return torch.cat([x_trj, x_trj[:, -1:].expand(-1, extra, -1)], 1)
+
+
+def _onnx_name(field: str) -> str:
+    return field.replace(".", "_")

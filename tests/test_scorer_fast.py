@@ -1,0 +1,99 @@
+"""The scorer's fast paths against the reference (``reranker.scorer.fast``): the inference graph of
+``PMAPModel.score_candidates`` (attribute heads on the keyframe glimpse only) against the training graph's
+logits (all K glimpses), and the ONNX Runtime graph against eager PyTorch, on tiny models the tests build
+(glimpses and attribute heads on, the attribute gate given non-zero weights so that it matters)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from reranker.scorer.config import load_config
+from reranker.scorer.data import SYNTHETIC_CAMERA, SyntheticAlignmentDataset
+from reranker.scorer.fast import BACKENDS, pad_steps, resolve_backend
+from reranker.scorer.model import PMAPModel, PMAPScorer, build_extractor, feature_spec
+
+from .test_scorer_helpers import TINY
+
+
+def _cfg(ordering: str = "trj-img/txt-it", attributes: bool = True):
+    cam = SYNTHETIC_CAMERA
+    glimpse = {"enabled": True, "source_size": [64, 64], "crop_frac": 0.16, "patch_px": 12, "channels": [16, 32],
+               "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg,
+                          "up": list(cam.up)}}
+    over = {"model": {"glimpse": glimpse, "attributes": {"enabled": attributes}, "tci": {"ordering": ordering}},
+            "encoders": {"image_size": [32, 32]}}
+    return load_config(TINY, over)
+
+
+def _scorer(cfg, backend: str, seed: int = 0) -> PMAPScorer:
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=seed)
+    if model.attributes is not None:  # the gate starts at zero; give it weight so that the heads count
+        g = torch.Generator().manual_seed(seed + 1)
+        with torch.no_grad():
+            model.attributes.gate.weight.copy_(torch.randn(2, 2, generator=g))
+            model.attributes.gate.bias.copy_(torch.randn(2, generator=g))
+    return PMAPScorer(model, ex, backend=backend)
+
+
+def _decision(seed: int, n: int):
+    """An image, an instruction and n candidates of random lengths (T_max not a multiple of L)."""
+    ds = SyntheticAlignmentDataset(max(n, 2), seed=seed, image_size=(64, 64))
+    rng = np.random.default_rng(seed)
+    cands = [ds[i].trajectory[: int(rng.integers(5, len(ds[i].trajectory) + 1))] for i in range(n)]
+    return ds[0].image, ds[0].instruction, cands
+
+
+def test_inference_graph_equals_the_training_graph():
+    """``score_candidates`` (keyframe-only attribute heads) gives the logits of ``_logits`` (all K heads, as
+    training computes them), and the gate really moves the logits (so the heads are exercised)."""
+    scorer = _scorer(_cfg(), "eager")
+    model = scorer.model
+    image, text, cands = _decision(3, 7)
+    ctx = scorer.context(image, text)
+    from reranker.scorer.data import pad_trajectories
+    from reranker.trajectory import as_batch
+
+    x, lengths = pad_trajectories(as_batch(cands))
+    with torch.no_grad():
+        fast = model.score_candidates(ctx, x, lengths)
+        ref, aux = model._logits(ctx, x, lengths)
+    torch.testing.assert_close(fast, ref, atol=1e-5, rtol=0)
+    assert float(model.attributes.gate(aux["agreement"]).abs().max()) > 1e-2
+
+
+@pytest.mark.parametrize("ordering, attributes", [("trj-img/txt-it", True), ("txt-img/trj-it", False),
+                                                  ("trj-txt/img-it", True)])
+def test_onnx_graph_matches_eager(ordering, attributes):
+    """ONNX Runtime's graph gives eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
+    lengths, two instructions (different token counts) and two images, through one graph per S."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    cfg = _cfg(ordering, attributes)
+    fast, ref = _scorer(cfg, "onnx"), _scorer(cfg, "eager")
+    assert fast.backend == "onnx" and ref.backend == "eager"
+    for seed, n in ((11, 1), (12, 5), (13, 9)):
+        image, text, cands = _decision(seed, n)
+        for instruction in (text, text + " and then stop there"):
+            np.testing.assert_allclose(fast.score(image, instruction, cands), ref.score(image, instruction, cands),
+                                       atol=1e-5, rtol=0)
+    graphs = fast._graph._graphs
+    assert graphs and all(g is not None for g in graphs.values())  # none fell back to eager
+    # new weights (a different seed's, loaded in place): a new graph, not the stale one
+    other = _scorer(cfg, "eager", seed=5)
+    fast.model.load_state_dict(other.model.state_dict())
+    image, text, cands = _decision(14, 4)
+    np.testing.assert_allclose(fast.score(image, text, cands), other.score(image, text, cands), atol=1e-5, rtol=0)
+
+
+def test_backend_names_and_padding():
+    assert resolve_backend("eager") == "eager"
+    assert resolve_backend("auto") in BACKENDS
+    with pytest.raises(ValueError, match="backend must be one of"):
+        resolve_backend("tensorrt")
+    x = torch.arange(2 * 3 * 2, dtype=torch.float32).view(2, 3, 2)
+    y = pad_steps(x, 5)
+    assert y.shape == (2, 5, 2) and torch.equal(y[:, :3], x) and torch.equal(y[:, 3], x[:, 2])
+    assert torch.equal(pad_steps(x, 3), x)
