@@ -140,7 +140,8 @@ def save_split(path: Path, data: dict) -> None:
 
 
 def load_split(path: Path) -> dict:
-    arr = np.load(path.with_suffix(".npz"), allow_pickle=False)
+    with np.load(path.with_suffix(".npz"), allow_pickle=False) as npz:
+        arr = {k: npz[k] for k in npz.files}  # each array read once (an NpzFile decompresses it on every access)
     meta = json.loads(path.with_suffix(".json").read_text())
     starts = np.concatenate([[0], np.cumsum(arr["counts"])])
     for i, s in enumerate(meta["scenes"]):

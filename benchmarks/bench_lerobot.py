@@ -172,6 +172,8 @@ def main() -> int:
                     help="env steps held still after an abstention")
     ap.add_argument("--chunk-steps", type=int, default=None,
                     help="waypoints executed per decision (default: the base policy's n_action_steps)")
+    ap.add_argument("--denoising-steps", type=int, default=None,
+                    help="the Diffusion base's num_inference_steps in the reranked conditions (default: its own)")
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (below --policy.threshold)")
     ap.add_argument("--pmap-only", action="store_true",
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
@@ -189,7 +191,10 @@ def main() -> int:
                   episode_length=args.episode_length)
     conditions = [("base policy alone (N = 1)",
                    lerobot_eval_args(n=1, extra=(*extra, "--policy.feasibility=false"), **common)),
-                  (None, lerobot_eval_args(n=args.n, extra=extra, **common))]
+                  None]
+    if args.denoising_steps is not None:  # the reranked conditions only: the base alone keeps its own steps
+        extra = (*extra, f"--policy.denoising_steps={args.denoising_steps}")
+    conditions[1] = (None, lerobot_eval_args(n=args.n, extra=extra, **common))
     if args.pmap_only:
         conditions.append((None, lerobot_eval_args(n=args.n, extra=(*extra, "--policy.consensus_weight=0"), **common)))
     runs = []

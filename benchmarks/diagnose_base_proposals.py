@@ -27,6 +27,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=100, help="first scene seed (the demonstrations use >= 1000)")
     ap.add_argument("--scenes", type=int, default=5)
     ap.add_argument("--n", type=int, default=8, help="candidates per scene")
+    ap.add_argument("--denoising-steps", type=int, default=None,
+                    help="the Diffusion base's num_inference_steps (default: its own)")
     args = ap.parse_args()
 
     import bench_lerobot
@@ -39,7 +41,7 @@ def main() -> int:
     from reranker.executor import Executor
 
     torch.set_num_threads(1)
-    src = LeRobotSource.from_pretrained(args.base)
+    src = LeRobotSource.from_pretrained(args.base, denoising_steps=args.denoising_steps)
     if not src.target_first:
         raise SystemExit(f"{args.base} is not a target-first policy (reranker_source.json): its candidates name no object")
     env = gym.make("TabletopPanda-PickUp-v0")
@@ -62,8 +64,9 @@ def main() -> int:
             outcomes[key] = outcomes.get(key, 0) + 1
         print(f"seed {seed}: {hits}/{tried} so far", flush=True)
     env.close()
+    steps = src.diffusion.num_inference_steps if src.diffusion is not None else None
     print(f"{hits}/{tried} candidates proposed for a graspable object picked it up "
-          f"({100 * hits / max(tried, 1):.0f}%); outcomes: {outcomes}")
+          f"({100 * hits / max(tried, 1):.0f}%; denoising steps {steps}); outcomes: {outcomes}")
     return 0
 
 

@@ -115,6 +115,7 @@ class RerankedConfig(PreTrainedConfig):
     sampling: str = "auto"  # auto (ACT is deterministic: perturbed; others: sampled), stochastic or perturb
     planning_stride: int = 10  # env control steps per base-policy frame (50 Hz env / 5 Hz planning)
     chunk_steps: int | None = None  # waypoints of a chunk per candidate; None: the base's n_action_steps
+    denoising_steps: int | None = None  # a Diffusion base's num_inference_steps when sampling; None: its own
     # a base trained with the instruction's object in slot 0 of environment_state proposes for every object
     # (policies/lerobot_source.py); None: as recorded in the base's reranker_source.json (else False)
     target_first: bool | None = None  # propose for every object (a target-first base); None: as the base was trained
@@ -144,6 +145,9 @@ class RerankedConfig(PreTrainedConfig):
                 self._fail(f"{name} must be an integer >= 1; got {v!r}")
         if self.chunk_steps is not None and self.chunk_steps < 1:
             self._fail(f"chunk_steps must be >= 1 or None; got {self.chunk_steps!r}")
+        if self.denoising_steps is not None and (isinstance(self.denoising_steps, bool)
+                                                 or not isinstance(self.denoising_steps, int) or self.denoising_steps < 1):
+            self._fail(f"denoising_steps must be an integer >= 1 or None; got {self.denoising_steps!r}")
         if self.sampling not in SAMPLING_MODES:
             self._fail(f"sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
         if not 0.0 <= self.threshold <= 1.0:

@@ -113,7 +113,7 @@ class RerankedPolicy(PreTrainedPolicy):
         self.source = LeRobotSource(
             self.base, base_pre, base_post, robot=config.robot, sampling=config.sampling,
             perturbation=PerturbationConfig(config.perturb_pos_sigma_m, config.perturb_rot_sigma_rad),
-            chunk_steps=config.chunk_steps,
+            chunk_steps=config.chunk_steps, denoising_steps=config.denoising_steps,
             target_first=trained_target_first(config.base_policy_path, config.target_first))
         nq = self.source.robot.nq
         self._fill_features()

@@ -18,7 +18,11 @@ Sampling (``LeRobotSource.sample_history``):
 
 - **stochastic** policies (Diffusion, anything whose samples differ): the observation history is
   repeated N times and the policy predicts N chunks in one batch, under a torch RNG seeded from
-  the caller's ``np.random.Generator`` (``torch.random.fork_rng``: the global RNG is untouched);
+  the caller's ``np.random.Generator`` (``torch.random.fork_rng``: the global RNG is untouched).
+  A Diffusion policy's N initial noises are drawn row by row, each from its own generator
+  (``row_noise``), so row i of the batch is the chunk that one call with that noise gives (exactly,
+  with DDIM, whose steps add no noise; in distribution with DDPM). ``denoising_steps`` overrides
+  its ``num_inference_steps`` (fewer steps, less time; ``benchmarks/results/lerobot_steps.md``);
 - **deterministic** policies (ACT at inference: its latent is zero) give one chunk, whose
   trajectory goes through ``PerturbationSource`` (Gaussian perturbation around the plan).
 
@@ -190,7 +194,7 @@ class LeRobotSource:
 
     def __init__(self, policy, preprocessor, postprocessor, *, robot="panda", sampling: str = "auto",
                  perturbation: PerturbationConfig | None = None, chunk_steps: int | None = None,
-                 target_first: bool = False):
+                 target_first: bool = False, denoising_steps: int | None = None):
         if sampling not in SAMPLING_MODES:
             raise InvalidInputError(f"sampling must be one of {SAMPLING_MODES}; got {sampling!r}")
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
@@ -212,6 +216,13 @@ class LeRobotSource:
         if target_first and not self.needs_env_state:
             raise InvalidInputError("target_first needs a base policy that reads observation.environment_state")
         self.target_first = bool(target_first)
+        self.diffusion = getattr(policy, "diffusion", None) if cfg.type == "diffusion" else None
+        if denoising_steps is not None:
+            if self.diffusion is None or isinstance(denoising_steps, bool) or int(denoising_steps) != denoising_steps \
+                    or not 1 <= denoising_steps <= self.diffusion.noise_scheduler.config.num_train_timesteps:
+                raise InvalidInputError(f"denoising_steps must be an integer in [1, num_train_timesteps] for a "
+                                        f"Diffusion policy; got {denoising_steps!r} for a '{cfg.type}' policy")
+            self.diffusion.num_inference_steps = int(denoising_steps)
 
     @classmethod
     def from_pretrained(cls, path: str | Path, *, device: str = "cpu", target_first: bool | None = None,
@@ -259,10 +270,28 @@ class LeRobotSource:
     @torch.no_grad()
     def chunks(self, frames: Sequence[dict[str, torch.Tensor]], n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, H, A) un-normalised action chunks for the observation window ``frames`` (oldest first)."""
+        seed = int(rng.integers(0, 2**63 - 1))
+        return self.chunks_from_noise(frames, n, seed, self.row_noise(n, seed))
+
+    def row_noise(self, n: int, seed: int) -> torch.Tensor | None:
+        """A Diffusion policy's initial noise (n, horizon, A), row i from its own generator (seeded from
+        ``seed``), so a row does not depend on how many rows are drawn with it; None for other policies."""
+        if self.diffusion is None:
+            return None
+        cfg = self.policy.config
+        device = next(self.policy.parameters()).device
+        shape = (cfg.horizon, int(cfg.output_features["action"].shape[0]))
+        seeds = np.random.default_rng(seed).integers(0, 2**63 - 1, n)
+        return torch.stack([torch.randn(shape, generator=torch.Generator(device).manual_seed(int(s)), device=device)
+                            for s in seeds])
+
+    @torch.no_grad()
+    def chunks_from_noise(self, frames: Sequence[dict[str, torch.Tensor]], n: int, seed: int,
+                          noise: torch.Tensor | None) -> np.ndarray:
+        """``chunks`` with the torch seed and (for Diffusion) the initial noise (n, horizon, A) given."""
         policy = self.policy
         normed = [self._normalise(f) for f in frames]
         batch = {key: v.expand(n, *v.shape[1:]) for key, v in normed[-1].items()}  # (n, ...): (1, ...) or (n, ...)
-        seed = int(rng.integers(0, 2**63 - 1))
         device = next(policy.parameters()).device
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             torch.manual_seed(seed)
@@ -278,7 +307,8 @@ class LeRobotSource:
                     populate_queues(policy._queues, step, exclude_keys=["action"])
                 if self.image_keys:
                     batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.image_keys], dim=-4)
-            actions = policy.predict_action_chunk(batch)  # (n, H', A), normalised
+            kwargs = {} if noise is None else {"noise": noise}
+            actions = policy.predict_action_chunk(batch, **kwargs)  # (n, H', A), normalised
         if self.chunk_steps:
             actions = actions[:, : self.chunk_steps]
         actions = self.postprocessor(actions)

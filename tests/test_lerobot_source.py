@@ -102,6 +102,31 @@ def test_samples_are_seeded_diverse_and_leave_the_global_rng_alone(base_dir, sce
     assert {x.family for x in a} == {"sampled"}
 
 
+def test_batched_sampling_equals_one_call_per_row_and_denoising_steps(base_dir, scene):
+    """One batched pass over N rows gives, row by row, the chunks of N separate calls with the same
+    per-row noise (the tiny base uses DDIM: deterministic given the noise); a row's noise does not depend
+    on N; ``denoising_steps`` sets the sampler's step count and changes the chunks."""
+    from policies.lerobot_source import observation_to_frame
+
+    _, obs, info = scene
+    src = LeRobotSource.from_pretrained(base_dir)
+    o = LeRobotObservation(obs["pixels"], obs["agent_pos"], info["task"], None, obs["environment_state"])
+    frames = [observation_to_frame(o, src.needs_env_state)] * src.n_obs_steps
+    noise = src.row_noise(5, seed=123)
+    assert noise.shape == (5, src.policy.config.horizon, 8)
+    torch.testing.assert_close(src.row_noise(3, seed=123), noise[:3], rtol=0, atol=0)
+    batched = src.chunks_from_noise(frames, 5, 0, noise)
+    separate = np.concatenate([src.chunks_from_noise(frames, 1, 0, noise[i:i + 1]) for i in range(5)])
+    np.testing.assert_allclose(batched, separate, atol=1e-5, rtol=0)
+    assert np.abs(batched[0] - batched[1]).max() > 1e-3
+    assert src.diffusion.num_inference_steps == 2
+    more = LeRobotSource.from_pretrained(base_dir, denoising_steps=5)
+    assert more.diffusion.num_inference_steps == 5
+    assert np.abs(more.chunks_from_noise(frames, 5, 0, noise) - batched).max() > 1e-4
+    with pytest.raises(Exception, match="denoising_steps"):
+        LeRobotSource.from_pretrained(base_dir, denoising_steps=0)
+
+
 def test_history_window_and_plain_observation_with_env(base_dir, scene):
     env, obs, info = scene
     src = LeRobotSource.from_pretrained(base_dir)

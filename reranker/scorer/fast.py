@@ -139,6 +139,7 @@ class OnnxCandidateGraph:
         buf = io.BytesIO()
         with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape-dependent branches: checked below
+            warnings.simplefilter("ignore", DeprecationWarning)  # the legacy exporter, chosen: dynamo needs onnxscript
             args = tuple(a.clone() for a in args)  # the exporter traces ordinary tensors
             ref = branch(*args)
             torch.onnx.export(branch, args, buf, input_names=inputs, output_names=["logits"], opset_version=OPSET,
