@@ -71,7 +71,8 @@ def vla_decisions(n_scenes: int, seed: int, N: int = 64) -> list[dict]:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path.with_suffix(".npz"), images=np.stack(images), candidates=np.stack(cands))
         path.with_suffix(".json").write_text(json.dumps({"instructions": texts}))
-    arr = np.load(path.with_suffix(".npz"), allow_pickle=False)
+    with np.load(path.with_suffix(".npz"), allow_pickle=False) as npz:
+        arr = {k: npz[k] for k in npz.files}  # each array read once (an NpzFile decompresses it on every access)
     texts = json.loads(path.with_suffix(".json").read_text())["instructions"]
     return [{"image": arr["images"][i], "instruction": texts[i], "candidates": list(arr["candidates"][i]),
              "source": "vla"} for i in range(len(texts))]

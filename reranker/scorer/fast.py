@@ -146,6 +146,7 @@ class OnnxCandidateGraph:
                               dynamic_axes=dynamic, dynamo=False)
         so = ort.SessionOptions()
         so.intra_op_num_threads, so.inter_op_num_threads = self.threads, 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads yield the core
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         sess = ort.InferenceSession(buf.getvalue(), so, providers=["CPUExecutionProvider"])
         out = sess.run(None, {n: a.numpy() for n, a in zip(inputs, args, strict=True)})[0]
