@@ -88,6 +88,20 @@ def test_onnx_graph_matches_eager(ordering, attributes):
     np.testing.assert_allclose(fast.score(image, text, cands), other.score(image, text, cands), atol=1e-5, rtol=0)
 
 
+def test_long_trajectories_use_the_eager_branch():
+    """Beyond ``toeplitz_max_len`` the S4 convolves by FFT, which has no ONNX export: the ONNX backend hands
+    those decisions to the eager branch (same probabilities, no graph built)."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    cfg = _cfg()
+    fast, ref = _scorer(cfg, "onnx"), _scorer(cfg, "eager")
+    image, text, cands = _decision(21, 3)
+    T = cfg.model.mtf.s4.toeplitz_max_len + 10
+    long = [np.concatenate([c, np.repeat(c[-1:], T - len(c), 0)]) for c in cands]
+    np.testing.assert_allclose(fast.score(image, text, long), ref.score(image, text, long), atol=1e-6, rtol=0)
+    assert not fast._graph._graphs
+
+
 def test_backend_names_and_padding():
     assert resolve_backend("eager") == "eager"
     assert resolve_backend("auto") in BACKENDS

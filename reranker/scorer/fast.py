@@ -105,7 +105,13 @@ class OnnxCandidateGraph:
         self._graphs: dict[tuple, object] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
 
     def supports(self, ctx: TCIContext, x_trj: torch.Tensor) -> bool:
-        return ctx.batch_size == 1 and x_trj.device.type == "cpu" and not self.model.training
+        """A batch-1 context on the CPU in eval mode, and an S4 that convolves by its Toeplitz matrix (the FFT
+        path of long trajectories has no ONNX export)."""
+        s4 = self.model.cfg.model.mtf.s4
+        T = -(-x_trj.shape[1] // self.L) * self.L
+        toeplitz = s4.conv_mode == "toeplitz" or (s4.conv_mode == "auto" and T <= s4.toeplitz_max_len)
+        return (ctx.batch_size == 1 and x_trj.device.type == "cpu" and not self.model.training
+                and (toeplitz or not self.model.cfg.model.mtf.use_s4))
 
     def __call__(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """Logits (N, 2) of ``x_trj`` (N, T_max, J) with ``lengths`` (N,) (validated) against ``ctx`` (batch 1)."""
@@ -123,6 +129,15 @@ class OnnxCandidateGraph:
         return torch.from_numpy(sess.run(None, feed)[0])  # (N, 2)
 
     def _export(self, tensors: dict[str, torch.Tensor], x: torch.Tensor, lengths: torch.Tensor):
+        """An ONNX Runtime session of the branch, or None (logged) when it cannot be exported or disagrees."""
+        try:
+            return self._export_checked(tensors, x, lengths)
+        except Exception as e:  # noqa: BLE001 - an operator without an ONNX export: the eager branch serves
+            log.warning("the ONNX scorer graph (S = %d) could not be built (%s: %s); using eager",
+                        x.shape[1] // self.L, type(e).__name__, e)
+            return None
+
+    def _export_checked(self, tensors: dict[str, torch.Tensor], x: torch.Tensor, lengths: torch.Tensor):
         import onnxruntime as ort
 
         names = tuple(tensors)
