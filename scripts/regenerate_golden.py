@@ -78,7 +78,7 @@ def main() -> None:
     rr = Reranker.from_pretrained(args.checkpoint)
     res = rr.select(obs["pixels"], info["task"], [c.trajectory for c in cands], q_start=q0)
     record = {"seed": GOLDEN_SEED, "instruction": info["task"], "families": [c.family for c in cands],
-              **decision_record(res, args.checkpoint, rr.config.temperature)}
+              **decision_record(res, args.checkpoint, rr.temperature)}
     args.out.with_suffix(".json").write_text(json.dumps(record, indent=1) + "\n")
     print(f"{args.out.with_suffix('.json')}: {info['task']!r}, winner {res.index} "
           f"({'abstained: ' + res.abstain_reason.value if res.abstained else cands[res.index].family}), "

@@ -48,7 +48,8 @@ def test_the_golden_file_was_made_for_the_shipped_checkpoint(golden):
 
 def test_the_calibration_is_loaded(shipped, golden):
     temperature = json.loads((DEFAULT_CHECKPOINT / CALIBRATION_FILE).read_text())["temperature"]
-    assert shipped.config.temperature == temperature == golden[0]["temperature"] and temperature != 1.0
+    assert shipped.config.temperature is None  # None: the checkpoint's own calibration
+    assert shipped.temperature == temperature == golden[0]["temperature"] and temperature != 1.0
 
 
 def _assert_golden(res, record):

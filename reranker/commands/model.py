@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     from reranker.hub import card as model_card
     from reranker.scorer.hub import TAGS, USAGE
 
-    (ship / "README.md").write_text(model_card(_card_markdown(card) + "\n" + USAGE.format(ref=str(ship)), tags=TAGS))
+    ref = "reranker/checkpoints/default" if ship.resolve() == DEFAULT_CHECKPOINT.resolve() else str(args.ship)
+    (ship / "README.md").write_text(model_card(_card_markdown(card) + "\n" + USAGE.format(ref=ref), tags=TAGS))
     print((ship / "README.md").read_text())
     return 0
 
