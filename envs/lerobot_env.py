@@ -28,7 +28,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
 from envs import FAMILY_IDS
-from reranker.errors import RerankerError
+from reranker.errors import RerankerError, config_error
 
 NAMESPACE = "lerobot_tabletop"
 
@@ -84,8 +84,6 @@ class TabletopEnvConfig(EnvConfig):
     })
 
     def __post_init__(self):
-        from lerobot_policy_reranker.configuration_reranked import config_error
-
         ids = sorted(FAMILY_IDS.values())
         if self.task not in ids:
             raise config_error(TabletopConfigError(f"tabletop: unknown task {self.task!r}; valid gym ids: {ids}"))

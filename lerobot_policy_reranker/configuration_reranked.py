@@ -23,15 +23,17 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot.configs.parser import get_path_arg
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamConfig
 
-from reranker.errors import RerankerError
+from reranker.decision import DEFAULT_CHECKPOINT
+from reranker.errors import RerankerError, config_error
+from reranker.hub import resolve_pretrained
 
 SAMPLING_MODES = ("auto", "stochastic", "perturb")  # = policies.lerobot_source.SAMPLING_MODES
 BASE_DIR, SCORER_DIR = "base", "scorer"  # inside a saved reranked policy (reranker lerobot-wrap)
@@ -41,16 +43,6 @@ class RerankedConfigError(RerankerError):
     """A bad ``reranked`` policy config. Deliberately not a ``ValueError``: draccus (LeRobot's CLI parser)
     replaces a ``ValueError`` raised in ``__post_init__`` by "Couldn't instantiate class ...", losing the
     message, while any other exception's message reaches the user."""
-
-
-def config_error(error: RerankerError) -> BaseException:
-    """``error`` itself in Python code; under a LeRobot command, a ``SystemExit`` that prints it as one line
-    (``lerobot-eval: error: ...``, exit status 2) instead of draccus' traceback. ``raise config_error(E(...))``."""
-    command = Path(sys.argv[0]).name.replace("_", "-") if sys.argv and sys.argv[0] else ""
-    if command.startswith("lerobot-"):
-        print(f"{command.removesuffix('.py')}: error: {error}", file=sys.stderr)
-        return SystemExit(2)
-    return error
 
 
 _SAVED_POLICY_DIR: contextvars.ContextVar[Path | None] = contextvars.ContextVar("reranked_saved_dir", default=None)
@@ -72,12 +64,10 @@ def _saved_policy_dir() -> Path | None:
     folder = _SAVED_POLICY_DIR.get()
     if folder is not None:
         return folder
-    from lerobot.configs.parser import get_path_arg
 
     path = get_path_arg("policy")
     if not path:
         return None
-    from reranker.hub import resolve_pretrained
 
     try:
         return resolve_pretrained(path, required="config.json", what="saved policy")
@@ -87,8 +77,6 @@ def _saved_policy_dir() -> Path | None:
 
 def resolve_folder(name: str, value: str, required: str, what: str) -> str:
     """The absolute folder ``value`` names (see the module docstring), holding ``required``."""
-    from reranker.hub import resolve_pretrained
-
     path = Path(value).expanduser()
     saved = _saved_policy_dir()
     inside_saved = saved is not None and not path.is_absolute()
@@ -159,11 +147,11 @@ class RerankedConfig(PreTrainedConfig):
         self.base_policy_path = resolve_folder("base_policy_path", self.base_policy_path, "config.json",
                                                "saved LeRobot policy")
         if self.scorer_path is None:
-            from reranker.decision import DEFAULT_CHECKPOINT
-
             self.scorer_path = str(DEFAULT_CHECKPOINT)
         self.scorer_path = resolve_folder("scorer_path", self.scorer_path, "model.safetensors", "PMAP scorer checkpoint")
-        from reranker.robots import available_robots  # lazy: only when a config is built
+        from reranker.robots import (
+            available_robots,  # here, not at the top: it imports Pinocchio, and the plugin loads with every LeRobot command
+        )
 
         robots = available_robots()
         if self.robot not in robots:

@@ -45,17 +45,24 @@ from pathlib import Path
 import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from lerobot_policy_reranker.card import reranked_card
 from lerobot_policy_reranker.configuration_reranked import (
     BASE_DIR,
     SCORER_DIR,
     RerankedConfig,
+    RerankedConfigError,
     loading_saved_policy,
 )
+from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
 from policies.candidates import PerturbationConfig
 from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
+from reranker.decision import Reranker, SelectConfig
+from reranker.errors import RerankerError, config_error
+from reranker.hub import resolve_pretrained
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +107,6 @@ class RerankedPolicy(PreTrainedPolicy):
         """``kwargs`` (``dataset_stats``, ``dataset_meta`` from ``make_policy``) are unused: the base
         policy brings its own normalisation stats."""
         super().__init__(config)
-        from reranker.decision import Reranker, SelectConfig
 
         self.config = config
         device = config.device or "cpu"
@@ -136,8 +142,6 @@ class RerankedPolicy(PreTrainedPolicy):
     def _fill_features(self) -> None:
         """Features when no env or dataset set them (a policy built in Python): the base's inputs plus the image
         the scorer reads; the action is always the env's, joint targets + gripper."""
-        from lerobot.configs.types import FeatureType, PolicyFeature
-
         cfg = self.config
         if not cfg.input_features:
             cfg.input_features = {**self.base.config.input_features}
@@ -152,10 +156,6 @@ class RerankedPolicy(PreTrainedPolicy):
         """A saved ``reranked`` policy: its folder (wherever it was moved) or a Hub repo id in the local Hub
         cache (nothing is downloaded). ``config``: an already parsed config (``lerobot-eval`` passes one);
         ``policy_kwargs`` go to the constructor, as LeRobot's ``from_pretrained`` passes them."""
-        from lerobot_policy_reranker.configuration_reranked import RerankedConfigError, config_error
-        from reranker.errors import RerankerError
-        from reranker.hub import resolve_pretrained
-
         try:
             folder = resolve_pretrained(pretrained_name_or_path, required="config.json", what="saved reranked policy",
                                         revision=revision, cache_dir=cache_dir)
@@ -171,8 +171,6 @@ class RerankedPolicy(PreTrainedPolicy):
         return policy
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
-
         out = Path(save_directory)
         _copy_folder(self.config.base_policy_path, out / BASE_DIR)
         _copy_folder(self.config.scorer_path, out / SCORER_DIR)
@@ -188,8 +186,6 @@ class RerankedPolicy(PreTrainedPolicy):
 
     def model_card_text(self, ref: str = "<this folder or owner/name>") -> str:
         """The model card ``save_pretrained`` writes: YAML metadata, what the policy does, how to evaluate it."""
-        from lerobot_policy_reranker.card import reranked_card
-
         return reranked_card(self, ref)
 
     # ------------------------------------------------------------------ PreTrainedPolicy surface

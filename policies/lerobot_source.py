@@ -2,7 +2,7 @@
 
 The base policy's action is a waypoint at its own planning rate (``reranker.lerobot_data.record``:
 5 Hz), either joint-space (``joint``: 7 joint targets [rad] + gripper in [0, 1]) or end-effector
-(``ee``: xyz [m] + 6D rotation + gripper, ``reranker.lerobot_data.actions``); the action's length
+(``ee``: xyz [m] + 6D rotation + gripper, ``policies.lerobot_actions``); the action's length
 says which. One sampled action chunk ``a_1 .. a_H`` becomes one candidate end-effector trajectory
 (``chunk_to_trajectory``):
 
@@ -35,6 +35,7 @@ un-normalised by its saved postprocessor; the caller deals in physical units onl
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,9 +44,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from envs.tabletop.env import MAX_OBJECTS, SLOT, low_dim_obs, object_first
 from policies.candidates import Candidate, Observation, PerturbationConfig, PerturbationSource, check_n
+from policies.lerobot_actions import EE_DIM, action_space_of, ee_to_xyzquat
 from reranker.errors import InvalidInputError
-from reranker.lerobot_data.actions import EE_DIM, action_space_of, ee_to_xyzquat
 from reranker.robots import load_robot
 
 OBS_STATE = "observation.state"
@@ -117,8 +119,6 @@ def observation_to_frame(observation: Observation, needs_env_state: bool) -> dic
     if needs_env_state:
         env_state = getattr(observation, "environment_state", None)
         if env_state is None and observation.env is not None:
-            from reranker.lerobot_data.record import low_dim_obs
-
             env_state = low_dim_obs(observation.env)["environment_state"]
         if env_state is None:
             raise InvalidInputError("the base policy reads observation.environment_state: pass a "
@@ -127,14 +127,33 @@ def observation_to_frame(observation: Observation, needs_env_state: bool) -> dic
     return frame
 
 
+SOURCE_INFO = "reranker_source.json"  # beside a dataset's meta/ or in a policy's pretrained_model folder
+
+
+def write_source_info(folder: str | Path, *, target_first: bool) -> Path:
+    """Record how ``environment_state`` is laid out, for the candidate source of a policy trained on it."""
+    path = Path(folder) / SOURCE_INFO
+    path.write_text(json.dumps({"target_first": bool(target_first)}) + "\n")
+    return path
+
+
+def read_source_info(folder: str | Path) -> dict:
+    path = Path(folder) / SOURCE_INFO
+    if not path.is_file():
+        return {}
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InvalidInputError(f"{path} is not valid JSON ({e}); expected e.g. {{\"target_first\": true}}") from None
+    if not isinstance(info, dict) or not isinstance(info.get("target_first", False), bool):
+        raise InvalidInputError(f"{path} must hold {{\"target_first\": true|false}}; got {info!r}")
+    return info
+
+
 def source_info(path: str | Path) -> dict:
     """How a base policy saved at ``path`` reads ``environment_state``: ``reranker_source.json`` in the
     policy folder, else beside the dataset its ``train_config.json`` names (lerobot-train saves one in
     every checkpoint), else ``{}`` (scene order)."""
-    import json
-
-    from reranker.lerobot_data.record import SOURCE_INFO, read_source_info
-
     path = Path(path)
     if (path / SOURCE_INFO).is_file():
         return read_source_info(path)
@@ -154,8 +173,6 @@ def trained_target_first(path: str | Path, override: bool | None = None) -> bool
 def deal_objects(environment_state: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """(n,) scene indices of the objects present in ``environment_state`` (presence flag = a slot's last
     float), dealt in a random order: each object ``n // k`` or ``n // k + 1`` times."""
-    from envs.tabletop.env import MAX_OBJECTS, SLOT
-
     present = np.flatnonzero(np.asarray(environment_state).reshape(MAX_OBJECTS, SLOT)[:, -1] > 0.5)
     if len(present) == 0:
         raise InvalidInputError("environment_state has no object (every presence flag is 0): nothing to propose for")
@@ -165,8 +182,6 @@ def deal_objects(environment_state: np.ndarray, n: int, rng: np.random.Generator
 
 def target_first_rows(frame: dict[str, torch.Tensor], objects: np.ndarray) -> dict[str, torch.Tensor]:
     """``frame`` ((1, ...) tensors) as len(objects) rows, row i with object ``objects[i]`` in slot 0."""
-    from reranker.lerobot_data.record import object_first
-
     env = frame[OBS_ENV_STATE][0].cpu().numpy()
     rows = torch.as_tensor(np.stack([object_first(env, int(k)) for k in objects]), dtype=frame[OBS_ENV_STATE].dtype)
     return {**frame, OBS_ENV_STATE: rows.to(frame[OBS_ENV_STATE].device)}

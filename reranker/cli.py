@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = (
     "reranker.scorer.cli",
     "reranker.dataset.cli",
     "reranker.lerobot_data.cli",
+    "lerobot_policy_reranker.cli",
 )
 
 

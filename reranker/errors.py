@@ -5,6 +5,9 @@ public API validates its input and raises one of these with a message that
 names what was wrong and what is valid.
 """
 
+import sys
+from pathlib import Path
+
 
 class RerankerError(Exception):
     """Base class of every error this project raises on purpose."""
@@ -48,3 +51,13 @@ class EnvStateError(RerankerError, RuntimeError):
 class RerankerWarning(UserWarning):
     """Something the user should know that does not stop the call (a missing calibration, an input
     that looks like it follows another convention)."""
+
+
+def config_error(error: RerankerError) -> BaseException:
+    """``error`` itself in Python code; under a LeRobot command, a ``SystemExit`` that prints it as one line
+    (``lerobot-eval: error: ...``, exit status 2) instead of draccus' traceback. ``raise config_error(E(...))``."""
+    command = Path(sys.argv[0]).name.replace("_", "-") if sys.argv and sys.argv[0] else ""
+    if command.startswith("lerobot-"):
+        print(f"{command.removesuffix('.py')}: error: {error}", file=sys.stderr)
+        return SystemExit(2)
+    return error

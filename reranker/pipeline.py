@@ -5,7 +5,7 @@ Strategies (the selection-strategy study of the ablation scripts):
 - ``first``: the first candidate (no reranking);
 - ``random``: a uniformly random candidate (the control: reranking must beat it);
 - ``feasibility``: a random candidate among the feasible ones;
-- ``consensus``: the feasible candidate closest to the others (``select.consensus_log_density``), no scorer;
+- ``consensus``: the feasible candidate closest to the others (``reranker.consensus.consensus_log_density``), no scorer;
 - ``scorer``: the highest scorer probability, no feasibility filter;
 - ``reranker``: feasibility filter + scorer (``reranker.select`` (``reranker.decision``)), with abstention;
 - ``oracle``: executes every candidate from the same initial state and succeeds when any does
@@ -112,7 +112,7 @@ class Pipeline:
             ok = [i for i, r in enumerate(reports) if r.feasible]
             chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
         elif strategy == "consensus":
-            from reranker.decision import consensus_log_density
+            from reranker.consensus import consensus_log_density
 
             ok = np.array([r.feasible for r in reports])
             if ok.any():

@@ -140,7 +140,7 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
 
 
 def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
-    from reranker.decision import consensus_log_density
+    from reranker.consensus import consensus_log_density
 
     image, text, cands, q0 = decision
     good = cands[1]

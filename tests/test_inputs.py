@@ -13,13 +13,8 @@ import envs  # noqa: F401
 import reranker
 from policies.candidates import Candidate
 from policies.scripted_expert import ScriptedExpert
-from reranker.decision import (
-    CONSENSUS_MAX_NEIGHBOURS,
-    Reranker,
-    SelectConfig,
-    consensus_distances,
-    consensus_log_density,
-)
+from reranker.consensus import CONSENSUS_MAX_NEIGHBOURS, consensus_distances, consensus_log_density
+from reranker.decision import Reranker, SelectConfig
 from reranker.errors import InvalidInputError, InvalidTrajectoryError, RerankerWarning
 from reranker.trajectory import MAX_BATCH_WAYPOINTS, MAX_CANDIDATES
 

@@ -27,7 +27,7 @@ def _run(args, cwd, timeout=240):
 
 @pytest.mark.slow
 def test_lerobot_train_then_lerobot_eval_of_the_reranked_policy(tmp_path):
-    from reranker.lerobot_data.cli import save_reranked
+    from lerobot_policy_reranker.cli import save_reranked
     from reranker.lerobot_data.record import record
 
     repo = Path(__file__).resolve().parent.parent

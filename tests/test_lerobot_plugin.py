@@ -183,8 +183,8 @@ def test_a_saved_reranked_policy_is_self_contained_and_loads_after_a_move(paths,
     from huggingface_hub import ModelCard
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_policy_reranker.cli import save_reranked
     from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
-    from reranker.lerobot_data.cli import save_reranked
 
     base, scorer = paths
     out = save_reranked(tmp_path / "reranked", base_policy_path=str(base), scorer_path=str(scorer), num_candidates=5,

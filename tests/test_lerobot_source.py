@@ -137,7 +137,7 @@ def test_bad_inputs(base_dir, scene):
 
 
 def test_recorder_low_dim_obs_matches_the_env(scene):
-    from reranker.lerobot_data.record import low_dim_obs
+    from envs.tabletop.env import low_dim_obs
 
     env, _, _ = scene
     env.unwrapped.apply_action(np.append(env.unwrapped.joint_positions() + 0.05, 0.5))
@@ -148,8 +148,7 @@ def test_recorder_low_dim_obs_matches_the_env(scene):
 
 
 def test_end_effector_actions_round_trip_and_become_the_trajectory():
-    from reranker.errors import InvalidInputError
-    from reranker.lerobot_data.actions import (
+    from policies.lerobot_actions import (
         EE_DIM,
         action_space_of,
         ee_action,
@@ -157,6 +156,7 @@ def test_end_effector_actions_round_trip_and_become_the_trajectory():
         matrix_from_rot6d,
         rot6d,
     )
+    from reranker.errors import InvalidInputError
 
     robot = load_robot("panda")
     rng = np.random.default_rng(3)
@@ -199,8 +199,8 @@ def test_end_effector_actions_round_trip_and_become_the_trajectory():
 def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_ones(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from policies.lerobot_actions import EE_NAMES, ee_action
     from reranker.errors import InvalidInputError
-    from reranker.lerobot_data.actions import EE_NAMES, ee_action
     from reranker.lerobot_data.record import record
 
     robot = load_robot("panda")
@@ -232,7 +232,7 @@ def test_recorded_end_effector_actions_are_the_forward_kinematics_of_the_joint_o
 
     record(tmp_path / "ee6", episodes=1, seed=6, progress=False)
     assert merge([tmp_path / "ee", tmp_path / "ee6"], tmp_path / "merged") == 2
-    from reranker.lerobot_data.record import read_source_info
+    from policies.lerobot_source import read_source_info
 
     assert read_source_info(tmp_path / "merged") == {"target_first": True}  # the layout travels with the data
     both = LeRobotDataset("local/m", root=tmp_path / "merged")
@@ -253,9 +253,9 @@ def test_target_first_layout_and_the_objects_dealt_to_the_rows(base_dir, scene, 
     scene to the N rows (seeded), so the candidates cover them all and say which one each is for."""
     import json
 
-    from policies.lerobot_source import deal_objects, source_info
+    from envs.tabletop.env import object_first
+    from policies.lerobot_source import deal_objects, source_info, write_source_info
     from reranker.errors import InvalidInputError
-    from reranker.lerobot_data.record import object_first, write_source_info
 
     env, obs, info = scene
     es = obs["environment_state"]

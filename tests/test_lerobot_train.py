@@ -79,8 +79,8 @@ def test_the_shipped_checkpoint_normalises_every_input_and_output(key):
 def test_the_shipped_checkpoint_is_a_target_first_end_effector_policy():
     """What the candidate source reads from the folder: the action (end-effector waypoints, (10,)) and the
     environment_state layout (reranker_source.json, copied by train_base.sh from the dataset)."""
+    from policies.lerobot_actions import EE_DIM
     from policies.lerobot_source import source_info
-    from reranker.lerobot_data.actions import EE_DIM
 
     cfg = json.loads((SHIPPED / "config.json").read_text())
     assert cfg["output_features"]["action"]["shape"] == [EE_DIM]

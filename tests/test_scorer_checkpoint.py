@@ -10,10 +10,10 @@ import torch
 
 from reranker.cli import main as cli_main
 from reranker.errors import CheckpointError
-from reranker.scorer.checkpoint import MODEL_FILE, load_model, save_checkpoint
+from reranker.scorer.checkpoint import MODEL_FILE, save_checkpoint
 from reranker.scorer.config import load_config
 from reranker.scorer.data import SyntheticAlignmentDataset
-from reranker.scorer.model import PMAPModel, PMAPScorer, build_extractor, feature_spec
+from reranker.scorer.model import PMAPModel, PMAPScorer, build_extractor, feature_spec, load_model
 from reranker.scorer.train import train
 
 from .test_scorer_helpers import TINY

@@ -54,7 +54,7 @@ def test_seed_summary() -> None:
 def test_multiseed_reports_mean_and_std(tmp_path) -> None:
     from reranker.scorer.config import load_config
     from reranker.scorer.data import SyntheticAlignmentDataset
-    from reranker.scorer.evaluate import multiseed
+    from reranker.scorer.train import multiseed
 
     from .test_scorer_helpers import TINY
 

@@ -22,7 +22,8 @@ from reranker.robustness.faults import (
     _pickled_dinov2_dir,
     _planted_pickle,
 )
-from reranker.scorer.checkpoint import embed_calibration, load_model, read_calibration, upgrade_checkpoint
+from reranker.scorer.checkpoint import embed_calibration, read_calibration, upgrade_checkpoint
+from reranker.scorer.model import load_model
 
 
 @pytest.fixture

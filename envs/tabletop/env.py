@@ -86,6 +86,31 @@ def object_poses(environment_state) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return slots[..., :3], slots[..., [4, 5, 6, 3]], slots[..., 7] > 0.5
 
 
+def object_first(environment_state: np.ndarray, k: int) -> np.ndarray:
+    """``environment_state`` (..., MAX_OBJECTS * SLOT) with object ``k``'s slot moved to the front, the
+    others after it in scene order: the layout of a policy told which object to act on, not why."""
+    x = np.asarray(environment_state)
+    if x.shape[-1] != MAX_OBJECTS * SLOT:
+        raise InvalidInputError(f"environment_state must end in {MAX_OBJECTS * SLOT}; got {x.shape}")
+    if not 0 <= k < MAX_OBJECTS:
+        raise InvalidInputError(f"object index must be in 0..{MAX_OBJECTS - 1}; got {k}")
+    slots = x.reshape(*x.shape[:-1], MAX_OBJECTS, SLOT)
+    order = [k] + [j for j in range(MAX_OBJECTS) if j != k]
+    return slots[..., order, :].reshape(x.shape)
+
+
+def low_dim_obs(env) -> dict[str, np.ndarray]:
+    """``agent_pos`` and ``environment_state`` of a ``TabletopEnv`` (or a wrapper of one) as it observes them,
+    without rendering: the head camera costs ~30 ms on these CPUs, 10x the physics of a control step."""
+    u = env.unwrapped
+    agent = np.append(u.joint_positions(), np.clip(u.gripper_closedness(), 0, 1)).astype(np.float32)
+    env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
+    for k, o in enumerate(u.objects):
+        b = u._obj_body[o.spec.name]
+        env_state[k * SLOT: (k + 1) * SLOT] = [*u.data.xpos[b], *u.data.xquat[b], 1.0]
+    return {"agent_pos": agent, "environment_state": env_state}
+
+
 def _update_sleep(m: mujoco.MjModel, d: mujoco.MjData) -> None:
     """MuJoCo's ``mj_updateSleep`` (public C API, not wrapped by the Python bindings): recompute the awake
     lists from ``d.tree_asleep`` after it was written, as ``mj_setState`` does for the state vector."""
@@ -630,12 +655,8 @@ class TabletopEnv(gym.Env):
         return self.data.qpos[self._qadr].copy()
 
     def _obs(self) -> dict:
-        agent = np.append(self.joint_positions(), np.clip(self.gripper_closedness(), 0, 1)).astype(np.float32)
-        env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
-        for k, o in enumerate(self.objects):
-            b = self._obj_body[o.spec.name]
-            env_state[k * SLOT: (k + 1) * SLOT] = [*self.data.xpos[b], *self.data.xquat[b], 1.0]
-        return {"pixels": self.egocentric_image(), "agent_pos": agent, "environment_state": env_state}
+        low = low_dim_obs(self)
+        return {"pixels": self.egocentric_image(), **low}
 
     def _info(self, *, is_success: bool) -> dict:
         t = self.current_task

@@ -13,7 +13,7 @@ at a lower *planning rate*, one frame every ``stride`` control steps (default 10
   ``(q_cmd[s_i + stride], gripper[s_i + stride])``: a *waypoint* of the executed joint trajectory,
   stored as the joint targets (``action_space="joint"``, (8,)) or as their forward kinematics, the
   end-effector pose (``action_space="ee"``, the default, (10,) = xyz + 6D rotation + gripper; see
-  ``reranker.lerobot_data.actions`` for why a small policy needs it).
+  ``policies.lerobot_actions`` for why a small policy needs it).
 
 A policy trained on these frames with an action chunk of ``H`` steps predicts the next ``H``
 waypoints, ``H * stride * 0.02`` s of motion (H = 28 at 5 Hz: 5.6 s, a whole pick-up). A
@@ -31,11 +31,21 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
+import envs
+from envs.tabletop.env import low_dim_obs, object_first
+from policies.lerobot_actions import ACTION_SPACES, action_names, ee_action
+from policies.lerobot_source import read_source_info, write_source_info
+from policies.scripted_expert import ScriptedExpert
 from reranker.errors import InvalidInputError
-from reranker.lerobot_data.actions import ACTION_SPACES, action_names, ee_action
+from reranker.executor import Executor
+from reranker.progress import quiet_library_bars
 
+# LeRobot's datasets package (pyarrow, Hugging Face datasets: seconds to import) is imported inside ``record``
+# and ``merge``, so the episode helpers load without it.
 STATE_NAMES = [f"joint_{i}" for i in range(1, 8)] + ["gripper"]
 DEFAULT_STRIDE = 10  # control steps per dataset frame: 50 Hz / 10 = 5 Hz
 CONTROL_HZ = 50
@@ -64,23 +74,6 @@ class RecordStats:
     seconds: float = 0.0
 
 
-def low_dim_obs(env) -> dict[str, np.ndarray]:
-    """``agent_pos`` and ``environment_state`` exactly as ``TabletopEnv`` observes them, without rendering.
-
-    Rendering the head camera costs ~30 ms on these CPUs, 10x the physics of a control step; a
-    test checks this against the env's own observation.
-    """
-    from envs.tabletop.env import MAX_OBJECTS, SLOT
-
-    u = env.unwrapped
-    agent = np.append(u.joint_positions(), np.clip(u.gripper_closedness(), 0, 1)).astype(np.float32)
-    env_state = np.zeros(MAX_OBJECTS * SLOT, dtype=np.float32)
-    for k, o in enumerate(u.objects):
-        b = u._obj_body[o.spec.name]
-        env_state[k * SLOT: (k + 1) * SLOT] = [*u.data.xpos[b], *u.data.xquat[b], 1.0]
-    return {"agent_pos": agent, "environment_state": env_state}
-
-
 def _fresh(folder: str | Path, overwrite: bool) -> Path:
     """``folder`` as a Path that does not exist (removed first when ``overwrite``)."""
     folder = Path(folder)
@@ -89,21 +82,6 @@ def _fresh(folder: str | Path, overwrite: bool) -> Path:
             raise InvalidInputError(f"{folder} exists; pass overwrite=True (--overwrite) to replace it")
         shutil.rmtree(folder)
     return folder
-
-
-def object_first(environment_state: np.ndarray, k: int) -> np.ndarray:
-    """``environment_state`` (..., MAX_OBJECTS * SLOT) with object ``k``'s slot moved to the front, the
-    others after it in scene order: the layout of a policy told which object to act on, not why."""
-    from envs.tabletop.env import MAX_OBJECTS, SLOT
-
-    x = np.asarray(environment_state)
-    if x.shape[-1] != MAX_OBJECTS * SLOT:
-        raise InvalidInputError(f"environment_state must end in {MAX_OBJECTS * SLOT}; got {x.shape}")
-    if not 0 <= k < MAX_OBJECTS:
-        raise InvalidInputError(f"object index must be in 0..{MAX_OBJECTS - 1}; got {k}")
-    slots = x.reshape(*x.shape[:-1], MAX_OBJECTS, SLOT)
-    order = [k] + [j for j in range(MAX_OBJECTS) if j != k]
-    return slots[..., order, :].reshape(x.shape)
 
 
 def episode_frames(env, expert, executor, seed: int, stride: int, images: bool,
@@ -154,14 +132,7 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
            overwrite: bool = False, progress: bool = True) -> RecordStats:
     """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``, with one
     progress bar over the episodes (``progress``; LeRobot's per-episode bars are silenced)."""
-    import gymnasium as gym
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from tqdm import tqdm
-
-    import envs
-    from policies.scripted_expert import ScriptedExpert
-    from reranker.executor import Executor
-    from reranker.progress import quiet_library_bars
 
     if episodes < 1 or stride < 1:
         raise InvalidInputError(f"episodes and stride must be >= 1; got episodes={episodes}, stride={stride}")
@@ -199,33 +170,6 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
     env.close()
     stats.seconds = time.perf_counter() - t0
     return stats
-
-
-SOURCE_INFO = "reranker_source.json"  # beside a dataset's meta/ or in a policy's pretrained_model folder
-
-
-def write_source_info(folder: str | Path, *, target_first: bool) -> Path:
-    """Record how ``environment_state`` is laid out, for the candidate source of a policy trained on it."""
-    import json
-
-    path = Path(folder) / SOURCE_INFO
-    path.write_text(json.dumps({"target_first": bool(target_first)}) + "\n")
-    return path
-
-
-def read_source_info(folder: str | Path) -> dict:
-    import json
-
-    path = Path(folder) / SOURCE_INFO
-    if not path.is_file():
-        return {}
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InvalidInputError(f"{path} is not valid JSON ({e}); expected e.g. {{\"target_first\": true}}") from None
-    if not isinstance(info, dict) or not isinstance(info.get("target_first", False), bool):
-        raise InvalidInputError(f"{path} must hold {{\"target_first\": true|false}}; got {info!r}")
-    return info
 
 
 def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tabletop_expert",

@@ -13,7 +13,8 @@ A checkpoint is a directory:
 - ``train_state.safetensors`` (optional): the optimiser's tensors, the RNG state, and in its metadata the
   epoch, step, best validation accuracy and history: what ``train --resume`` needs.
 
-``load_model`` refuses, with a ``CheckpointError`` that says what is wrong: a missing or unreadable file,
+``read_checkpoint`` and ``reranker.scorer.model.load_model`` refuse, with a ``CheckpointError`` that says what
+is wrong: a missing or unreadable file,
 a foreign format, a digest mismatch (corruption, or an edited config or calibration), a ``config.json``
 that disagrees with the weights or is not valid UTF-8 JSON, a config that fails validation, encoders whose
 features differ from those the model was trained on, and weights whose names or shapes do not fit the
@@ -236,46 +237,26 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix}: {a!r} vs {b!r}"]
 
 
-def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict_encoders: bool = True):
-    """-> (cfg, build(spec) -> PMAPModel with the weights loaded).
+def read_checkpoint(path: str | Path, *, expected: ScorerConfig | None = None
+                    ) -> tuple[ScorerConfig, dict[str, Any], dict[str, torch.Tensor]]:
+    """-> (cfg, the stored feature spec as a dict, the weights) of a validated checkpoint file; the model is
+    built from them by ``reranker.scorer.model.load_model``.
 
-    ``expected``: refuse a checkpoint whose architecture differs from this config. ``build`` checks that
-    the live encoders' ``FeatureSpec`` equals the stored one (names carry weight fingerprints; pass
-    ``strict_encoders=False`` to accept other encoder weights of the same widths).
+    ``expected``: refuse a checkpoint whose architecture differs from this config.
     """
-    from reranker.scorer.model import FeatureSpec, PMAPModel
-
     path = Path(path)
     meta, tensors = _read_model_file(path)
     cfg = _parse_config(path, meta)
     if expected is not None and expected.architecture_dict() != cfg.architecture_dict():
         raise CheckpointError(f"checkpoint {path} was built with another config: "
                               f"{_diff(expected.architecture_dict(), cfg.architecture_dict())}")
-    try:
-        stored_spec = FeatureSpec(**_loads(meta["feature_spec"], f"checkpoint {path} metadata 'feature_spec'"))
-    except (KeyError, TypeError) as e:
-        raise CheckpointError(f"checkpoint {path} has no valid feature_spec: {e}") from e
-
-    def build(spec: FeatureSpec) -> PMAPModel:
-        fields = ("text_dim", "image_dim", "n_image_tokens") + (("text_encoder", "image_encoder") if strict_encoders else ())
-        bad = [f"{f}: checkpoint {getattr(stored_spec, f)!r} vs now {getattr(spec, f)!r}"
-               for f in fields if getattr(stored_spec, f) != getattr(spec, f)]
-        if bad:
-            raise CheckpointError(f"checkpoint {path} was trained on other encoder features: {bad}")
-        # The config is checked against the weights on the meta device first (no memory): a config that asks
-        # for a far larger model than the file holds is refused before anything that size is allocated.
-        with torch.device("meta"):
-            probe = PMAPModel(cfg, stored_spec).state_dict()
-        _check_fits(path, probe, tensors)
-        model = PMAPModel(cfg, stored_spec)
-        _check_fits(path, model.state_dict(), tensors)
-        model.load_state_dict(tensors)
-        return model
-
-    return cfg, build
+    if "feature_spec" not in meta:
+        raise CheckpointError(f"checkpoint {path} has no valid feature_spec: 'feature_spec'")
+    spec = _loads(meta["feature_spec"], f"checkpoint {path} metadata 'feature_spec'")
+    return cfg, spec, tensors
 
 
-def _check_fits(path: Path, want: dict[str, torch.Tensor], tensors: dict[str, torch.Tensor]) -> None:
+def check_fits(path: Path, want: dict[str, torch.Tensor], tensors: dict[str, torch.Tensor]) -> None:
     missing, unexpected = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
     shapes = [f"{k}: {tuple(tensors[k].shape)} vs {tuple(want[k].shape)}" for k in sorted(set(want) & set(tensors))
               if tuple(tensors[k].shape) != tuple(want[k].shape)]

@@ -82,7 +82,7 @@ def _evaluate(args) -> int:
 
 def _multiseed(args) -> int:
     from reranker.scorer.data import load_split
-    from reranker.scorer.evaluate import multiseed
+    from reranker.scorer.train import multiseed
 
     cfg = _config(args)
     size = cfg.input_image_size

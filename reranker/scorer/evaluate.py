@@ -1,4 +1,5 @@
-"""Evaluation of the scorer: metrics, prediction over a dataset, per-family error analysis, multi-seed runs.
+"""Evaluation of the scorer: metrics, prediction over a dataset, per-family error analysis, seed summaries
+(the multi-seed runs themselves: ``reranker.scorer.train.multiseed``).
 
 Metrics (``compute_metrics``) at the decision threshold 0.5 on p(aligned): accuracy, precision,
 recall, F1, ROC-AUC (the Mann-Whitney U statistic, ties counted 1/2), the expected calibration error
@@ -9,7 +10,6 @@ and the confusion matrix TP / TN / FP / FN with positive = aligned (the paper's 
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from reranker.errors import UnknownNameError
-from reranker.scorer.data import PMAPDataset, collate
+from reranker.scorer.data import PMAPDataset, as_sample, collate
 from reranker.scorer.encoders import FeatureExtractor
+from reranker.scorer.model import PMAPScorer
 
 ECE_BINS = 15
 
@@ -137,8 +138,6 @@ class _Substituted:
         return len(self.dataset)
 
     def __getitem__(self, i: int):
-        from reranker.scorer.data import as_sample
-
         s = as_sample(self.dataset[i])
         return dataclasses.replace(s, **{self.field: self.value(i, s)})
 
@@ -146,8 +145,6 @@ class _Substituted:
 def substituted(dataset: PMAPDataset, variant: str, seed: int = 0) -> PMAPDataset:
     """``dataset`` under one ``RELIANCE_VARIANTS`` entry: an input shuffled across samples (a permutation
     from ``seed``) or blanked (grey image, instruction ``"."``, the first waypoint held: no motion)."""
-    from reranker.scorer.data import as_sample
-
     if variant not in RELIANCE_VARIANTS:
         raise UnknownNameError(f"unknown input-reliance variant {variant!r}; valid: {list(RELIANCE_VARIANTS)}")
     field, how = RELIANCE_VARIANTS[variant]
@@ -230,8 +227,6 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: PMAPDataset, *, family_
                         reliance: bool = True) -> dict[str, Any]:
     """Metrics (and the per-family accuracy when the data carries ``family_key``) of a checkpoint, with
     ``input_reliance`` (accuracy with each input shuffled and blanked) unless ``reliance`` is False."""
-    from reranker.scorer.model import PMAPScorer
-
     scorer = PMAPScorer.from_checkpoint(checkpoint, cache_dir=cache_dir)
     probs, labels, metadata = predict(scorer.model, dataset, scorer.extractor, image_size=scorer.image_size,
                                       batch_size=batch_size, device=scorer.device)
@@ -255,23 +250,3 @@ def summarize_seeds(results: Sequence[dict[str, float]]) -> dict[str, dict[str, 
         v = np.array([r[k] for r in results], dtype=np.float64)
         out[k] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0}
     return out
-
-
-def multiseed(cfg, train_ds: PMAPDataset, val_ds: PMAPDataset, test_ds: PMAPDataset, out_dir: str | Path,
-              seeds: Sequence[int] = (0, 1, 2, 3, 4), *, progress: bool = True, log=print) -> dict[str, Any]:
-    """Train once per seed (model selection on val), evaluate each best model on test; mean +- std (Table 2)."""
-    from reranker.scorer.train import train
-
-    out_dir = Path(out_dir)
-    runs = []
-    for seed in seeds:
-        run_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=int(seed)))
-        result = train(run_cfg, train_ds, val_ds, out_dir / f"seed{seed}", progress=progress, log=log)
-        ev = evaluate_checkpoint(result.best_dir, test_ds)
-        runs.append({"seed": int(seed), **ev["metrics"]})
-        log(f"seed {seed}: test accuracy {ev['metrics']['accuracy'] * 100:.1f}%")
-    summary = {"runs": runs, "summary": summarize_seeds([{k: v for k, v in r.items() if k != "seed"} for r in runs])}
-    (out_dir / "multiseed.json").write_text(json.dumps(summary, indent=2) + "\n")
-    acc = summary["summary"]["accuracy"]
-    log(f"accuracy over {len(runs)} seeds: {acc['mean'] * 100:.1f} +- {acc['std'] * 100:.2f} %")
-    return summary

@@ -19,8 +19,14 @@ from pathlib import Path
 from huggingface_hub import ModelCard, ModelHubMixin
 
 from reranker.hub import LIBRARY_NAME, LICENSE, card, resolve_pretrained, strip_front_matter
+from reranker.scorer.checkpoint import (
+    CALIBRATION_FILE,
+    MODEL_FILE,
+    embed_calibration,
+    read_calibration,
+    save_checkpoint,
+)
 
-MODEL_FILE = "model.safetensors"
 SIDE_FILES = ("calibration.json", "metrics.json", "DATASET.md")  # travel with the weights
 TAGS = ["robotics", "lerobot", "trajectory-reranking", "pmap"]
 TRAIN_HINT = "train a scorer with `reranker build-model` or `reranker scorer-train`"
@@ -56,13 +62,6 @@ class ScorerHubMixin(ModelHubMixin, library_name=LIBRARY_NAME, license=LICENSE, 
         return scorer
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        from reranker.scorer.checkpoint import (
-            CALIBRATION_FILE,
-            embed_calibration,
-            read_calibration,
-            save_checkpoint,
-        )
-
         out = Path(save_directory)
         src = self.pretrained_dir
         calibration = read_calibration(src) if src is not None else None  # validated, before anything is written

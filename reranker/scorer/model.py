@@ -26,8 +26,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from reranker.errors import InvalidInputError
+from reranker.errors import CheckpointError, InvalidInputError
 from reranker.scorer.attributes import AttributeHeads
+from reranker.scorer.checkpoint import check_fits, read_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import pad_trajectories, resize_images, validate_image
 from reranker.scorer.encoders import (
@@ -245,6 +246,39 @@ def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None, *,
                             build_frozen_image_encoder(cfg.encoders), cache)
 
 
+def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict_encoders: bool = True):
+    """-> (cfg, build(spec) -> PMAPModel with the weights of the checkpoint ``path`` loaded).
+
+    ``expected``: refuse a checkpoint whose architecture differs from this config (``read_checkpoint``).
+    ``build`` checks that the live encoders' ``FeatureSpec`` equals the stored one (names carry weight
+    fingerprints; pass ``strict_encoders=False`` to accept other encoder weights of the same widths).
+    """
+    path = Path(path)
+    cfg, stored, tensors = read_checkpoint(path, expected=expected)
+    try:
+        stored_spec = FeatureSpec(**stored)
+    except TypeError as e:
+        raise CheckpointError(f"checkpoint {path} has no valid feature_spec: {e}") from e
+
+    def build(spec: FeatureSpec) -> PMAPModel:
+        fields = ("text_dim", "image_dim", "n_image_tokens") + (("text_encoder", "image_encoder") if strict_encoders else ())
+        bad = [f"{f}: checkpoint {getattr(stored_spec, f)!r} vs now {getattr(spec, f)!r}"
+               for f in fields if getattr(stored_spec, f) != getattr(spec, f)]
+        if bad:
+            raise CheckpointError(f"checkpoint {path} was trained on other encoder features: {bad}")
+        # The config is checked against the weights on the meta device first (no memory): a config that asks
+        # for a far larger model than the file holds is refused before anything that size is allocated.
+        with torch.device("meta"):
+            probe = PMAPModel(cfg, stored_spec).state_dict()
+        check_fits(path, probe, tensors)
+        model = PMAPModel(cfg, stored_spec)
+        check_fits(path, model.state_dict(), tensors)
+        model.load_state_dict(tensors)
+        return model
+
+    return cfg, build
+
+
 class PMAPScorer(ScorerHubMixin):
     """Scores N candidate trajectories for one (image, instruction): the public inference API.
 
@@ -259,8 +293,6 @@ class PMAPScorer(ScorerHubMixin):
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None,
                         trust_remote_code: bool = False) -> PMAPScorer:
-        from reranker.scorer.checkpoint import load_model
-
         cfg, model_state = load_model(path)
         extractor = build_extractor(cfg, cache_dir, trust_remote_code=trust_remote_code)
         model = model_state(feature_spec(cfg, extractor))

@@ -6,7 +6,7 @@ at N = 64 the two overlapped by only ~10% (``benchmarks/results/decision.md``). 
 the scorer runs truly in parallel. ``ScorerProcess(path)`` starts a ``spawn`` worker that loads the
 checkpoint at ``path`` once; ``submit(image, text, candidates)`` sends one request and ``result()`` waits
 for its probabilities (uncalibrated, as ``PMAPScorer.score`` returns them); it can also compute the
-consensus term's candidate distances (``decision.consensus_distances``), which need no feasibility verdict.
+consensus term's candidate distances (``reranker.consensus.consensus_distances``), which need no feasibility verdict.
 
 Faults are bounded. Every wait has a deadline (``start_timeout_s`` for loading, ``timeout_s`` from
 ``submit`` to the answer); a worker that misses it, dies, or breaks the pipe is killed by its pid
@@ -28,9 +28,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from reranker import errors
+from reranker.consensus import consensus_distances
 from reranker.errors import CheckpointError, ScorerWorkerError
+from reranker.scorer.model import PMAPScorer
 
 START_TIMEOUT_S = 120.0  # importing torch and loading the encoders on a loaded 2-core machine takes 5-30 s
 RESULT_TIMEOUT_S = 30.0  # from submit to the answer; a decision at the largest supported batch takes ~1 s
@@ -41,11 +44,6 @@ _SENDER_WAIT_S = 0.1  # for the helper thread, unblocked by the closed pipe
 
 
 def _worker(conn, path: str, device: str, threads: int) -> None:
-    import torch
-
-    from reranker.decision import consensus_distances
-    from reranker.scorer.model import PMAPScorer
-
     torch.set_num_threads(threads)
     try:
         scorer = PMAPScorer.from_checkpoint(path, device=device)
@@ -151,7 +149,7 @@ class ScorerProcess:
     # --- requests ------------------------------------------------------------------------------------------
     def submit(self, image: np.ndarray, text: str, candidates, *, consensus: bool = False) -> None:
         """Send one request (from a helper thread: a worker that stops reading cannot block the caller);
-        ``consensus``: also compute ``decision.consensus_distances`` (``last_distances`` after ``result``)."""
+        ``consensus``: also compute ``reranker.consensus.consensus_distances`` (``last_distances`` after ``result``)."""
         if self._pending:
             raise ScorerWorkerError("ScorerProcess.submit: the previous request has no result() yet")
         if self._closed or not self._proc.is_alive():

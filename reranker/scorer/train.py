@@ -15,9 +15,11 @@ inside ``torch.random.fork_rng``, seeded per run and process, so the caller's RN
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,12 +31,12 @@ from tqdm import tqdm
 
 from reranker.errors import InvalidInputError
 from reranker.scorer.attributes import attribute_loss, attribute_targets
-from reranker.scorer.checkpoint import load_model, load_train_state, save_checkpoint
+from reranker.scorer.checkpoint import load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import PMAPDataset, collate, resize_images
 from reranker.scorer.encoders import FeatureExtractor
-from reranker.scorer.evaluate import compute_metrics, predict
-from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+from reranker.scorer.evaluate import compute_metrics, evaluate_checkpoint, predict, summarize_seeds
+from reranker.scorer.model import PMAPModel, build_extractor, feature_spec, load_model
 
 
 @dataclass
@@ -179,3 +181,21 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
     if is_main:
         (out_dir / "history.json").write_text(json.dumps(history, indent=2) + "\n")
     return TrainResult(best_dir, last_dir, best, history)
+
+
+def multiseed(cfg, train_ds: PMAPDataset, val_ds: PMAPDataset, test_ds: PMAPDataset, out_dir: str | Path,
+              seeds: Sequence[int] = (0, 1, 2, 3, 4), *, progress: bool = True, log=print) -> dict[str, Any]:
+    """Train once per seed (model selection on val), evaluate each best model on test; mean +- std (Table 2)."""
+    out_dir = Path(out_dir)
+    runs = []
+    for seed in seeds:
+        run_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=int(seed)))
+        result = train(run_cfg, train_ds, val_ds, out_dir / f"seed{seed}", progress=progress, log=log)
+        ev = evaluate_checkpoint(result.best_dir, test_ds)
+        runs.append({"seed": int(seed), **ev["metrics"]})
+        log(f"seed {seed}: test accuracy {ev['metrics']['accuracy'] * 100:.1f}%")
+    summary = {"runs": runs, "summary": summarize_seeds([{k: v for k, v in r.items() if k != "seed"} for r in runs])}
+    (out_dir / "multiseed.json").write_text(json.dumps(summary, indent=2) + "\n")
+    acc = summary["summary"]["accuracy"]
+    log(f"accuracy over {len(runs)} seeds: {acc['mean'] * 100:.1f} +- {acc['std'] * 100:.2f} %")
+    return summary

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train the base candidate source: a small state-only LeRobot DiffusionPolicy on the scripted-expert
 # pick-up demonstrations (5 Hz end-effector waypoints, see reranker/lerobot_data/record.py and
-# reranker/lerobot_data/actions.py), offline, on the CPU.
+# policies/lerobot_actions.py), offline, on the CPU.
 #
 #   bash scripts/lerobot/train_base.sh [DATASET_ROOT] [OUTPUT_DIR] [STEPS] [extra lerobot-train flags]
 #

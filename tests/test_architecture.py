@@ -1,0 +1,53 @@
+"""The layers of ARCHITECTURE.md hold: the import-linter contracts in pyproject.toml are kept.
+
+The same check from a shell, with its full report: ``lint-imports`` in the repository root.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def lint_imports(root: Path, config: Path) -> subprocess.CompletedProcess:
+    """``lint-imports --config CONFIG`` on the packages under ``root`` (first on the path, so this tree is the one
+    analysed, not an installed copy), without a cache."""
+    code = (f"from importlinter.cli import lint_imports; "
+            f"raise SystemExit(lint_imports(config_filename={str(config)!r}, cache_dir=None, no_logo=True))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_the_layers_and_acyclic_packages_hold():
+    run = lint_imports(REPO, REPO / "pyproject.toml")
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "Contracts: 2 kept, 0 broken." in run.stdout, run.stdout
+
+
+def test_an_upward_import_breaks_the_build(tmp_path):
+    """The check fails on what it should: a core module importing the simulation, and a cycle."""
+    for name, text in {"core/__init__.py": "", "core/a.py": "import core.b\n", "core/b.py": "import core.a\n",
+                       "sim/__init__.py": "", "sim/env.py": "", "core/c.py": "from sim import env\n"}.items():
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text(text)
+    config = tmp_path / "pyproject.toml"
+    config.write_text(textwrap.dedent("""
+        [tool.importlinter]
+        root_packages = ["core", "sim"]
+        [[tool.importlinter.contracts]]
+        name = "layers"
+        type = "layers"
+        layers = ["sim", "core"]
+        [[tool.importlinter.contracts]]
+        name = "acyclic"
+        type = "acyclic_siblings"
+        ancestors = ["core"]
+    """))
+    run = lint_imports(tmp_path, config)
+    assert run.returncode != 0
+    assert "core.c -> sim.env" in run.stdout and "Contracts: 0 kept, 2 broken." in run.stdout, run.stdout
