@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from reranker.config_io import from_dict, read_yaml
 from reranker.errors import InvalidInputError
 from reranker.pipeline import NEEDS_RERANKER, STRATEGIES
+from reranker.resources import config_path
 
 EVAL_SEED_OFFSET = 1_000_000  # evaluation scenes; dataset scenes use smaller seeds
 Z95 = 1.959963984540054
@@ -65,17 +66,7 @@ class StudyConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> StudyConfig:
         """A file, or the name of a shipped study (``configs/ablations/strategy.yaml``, ``reranker.resources``)."""
-        from reranker.resources import config_path
-
-        data = yaml.safe_load(config_path(path).read_text()) or {}
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise InvalidInputError(f"{path}: unknown keys {unknown}; valid: {sorted(names)}")
-        for key in ("strategies", "n_values"):
-            if key in data:
-                data[key] = tuple(data[key])
-        return cls(**data)
+        return from_dict(cls, read_yaml(config_path(path)))
 
 
 FIELDS = ["arm", "checkpoint", "strategy", "n", "seed", "task_family", "success", "abstained", "failure_reason",

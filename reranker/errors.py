@@ -28,6 +28,10 @@ class UnknownNameError(RerankerError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class UnknownKeyError(InvalidInputError, UnknownNameError):
+    """A config holds a key its dataclass does not define (``reranker.config_io.from_dict``)."""
+
+
 class AssetNotFoundError(RerankerError, FileNotFoundError):
     """A file that an installed package should provide could not be found."""
 

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-import yaml
 
 from reranker.assets import example_robot_data_dir, robot_file
+from reranker.config_io import from_dict, read_yaml
 from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.inputs import real_array
 from reranker.resources import CONFIGS
@@ -94,11 +94,7 @@ def load_robot_config(name: str) -> RobotConfig:
     """Read ``configs/robots/<name>.yaml``; raise ``UnknownNameError`` listing the valid names."""
     path = _CONFIG_DIR / f"{name}.yaml"
     if path.is_file():
-        raw = yaml.safe_load(path.read_text())
-        try:
-            return RobotConfig(**raw)
-        except TypeError as e:
-            raise InvalidInputError(f"robot config {path} has unknown or missing keys: {e}") from e
+        return from_dict(RobotConfig, read_yaml(path))
     raise UnknownNameError(f"unknown robot '{name}'; valid names: {available_robots()}")
 
 

@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -51,3 +52,13 @@ def test_an_upward_import_breaks_the_build(tmp_path):
     run = lint_imports(tmp_path, config)
     assert run.returncode != 0
     assert "core.c -> sim.env" in run.stdout and "Contracts: 0 kept, 2 broken." in run.stdout, run.stdout
+
+
+def test_every_module_has_a_layer():
+    """A new module of ``reranker`` is placed in a layer (unplaced modules are not checked by the contract)."""
+    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    layers = next(c["layers"] for c in config if c["type"] == "layers")
+    placed = {m.strip() for layer in layers for m in layer.replace("|", ":").split(":")}
+    top = {p.stem for p in (REPO / "reranker").glob("*.py") if p.stem != "__init__"}
+    top |= {p.parent.name for p in (REPO / "reranker").glob("*/__init__.py")}
+    assert sorted(f"reranker.{m}" for m in top if f"reranker.{m}" not in placed) == []

@@ -16,10 +16,7 @@ heldout_objects: [7up can, blue block]
 hindsight_splits: [train]
 hindsight_positives: 3
 hindsight_negatives: 2
-sampler:
-  rates: {correct: 0.40, noisy: 0.15, wrong_object: 0.08, wrong_destination: 0.07, wrong_action: 0.07,
-          grasp_miss: 0.05, release_error: 0.05, rotated_grasp: 0.04, through_table: 0.03,
-          out_of_reach: 0.03, too_fast: 0.03}
+# sampler: the candidate families' default rates (policies/vla_sampler.py: DEFAULT_RATES)
 repo_id_prefix: local/pmap-sim-hs
 backend: local
 workers: 2

@@ -19,12 +19,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-import yaml
-
 from envs.tabletop.catalogue import CATALOGUE
 from envs.tabletop.tasks import FAMILIES as TASK_FAMILIES
 from policies.vla_sampler import SamplerConfig
+from reranker.config_io import from_dict, read_yaml
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.resources import config_path
 
 SPLIT_KINDS = {"train": "seen", "val": "seen", "test": "seen",
                "test_unseen_templates": "unseen_templates", "test_unseen_objects": "unseen_objects"}
@@ -145,28 +145,15 @@ class DatasetConfig:
     @classmethod
     def from_dict(cls, d: dict) -> DatasetConfig:
         d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise UnknownNameError(f"unknown DatasetConfig key {unknown}; valid: {sorted(known)}")
-        if "sampler" in d:
-            s = dict(d["sampler"] or {})
-            if "rates" in s:
-                s["rates"] = {str(k): float(v) for k, v in s["rates"].items()}
-            d["sampler"] = SamplerConfig(**s)
-        for key in ("task_families", "seen_template_groups", "heldout_template_groups", "heldout_objects",
-                    "hindsight_splits", "twin_splits"):
-            if d.get(key) is not None:
-                d[key] = tuple(d[key])
-        return cls(**d)
+        sampler = d.get("sampler")
+        if isinstance(sampler, dict) and isinstance(sampler.get("rates"), dict):  # YAML may write a rate as 1
+            d["sampler"] = {**sampler, "rates": {str(k): float(v) for k, v in sampler["rates"].items()}}
+        return from_dict(cls, d)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> DatasetConfig:
         """A file, or the name of a shipped config (``configs/dataset/default.yaml``, ``reranker.resources``)."""
-        from reranker.resources import config_path
-
-        path = config_path(path)
-        return cls.from_dict(yaml.safe_load(path.read_text()) or {})
+        return cls.from_dict(read_yaml(config_path(path)))
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self)}

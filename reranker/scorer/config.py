@@ -24,14 +24,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from reranker import config_io
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.resources import config_path
 
 S4_INITS = ("s4d-lin", "s4d-inv")
 TCI_ORDERINGS = ("trj-img/txt-it", "txt-img/trj-it", "trj-txt/img-it")
@@ -340,10 +341,8 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 REMOVED_SECTIONS = {"ModelConfig": ("spatial", "grounding", "identity")}
 
 
-def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
-    """Build dataclass ``cls`` from a nested dict; unknown keys raise with the valid names."""
-    if not isinstance(data, dict):
-        raise InvalidInputError(f"config section '{where or cls.__name__}' must be a mapping; got {type(data).__name__}")
+def _drop_removed_sections(cls: type, data: dict[str, Any], where: str) -> dict[str, Any]:
+    """``data`` without the ``REMOVED_SECTIONS`` of ``cls`` that are switched off; one switched on is refused."""
     for key in REMOVED_SECTIONS.get(cls.__name__, ()):
         if key in data:
             section = data[key]
@@ -351,24 +350,13 @@ def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
                 raise InvalidInputError(f"config section '{where}.{key}' is enabled, but model.{key} was removed "
                                         "(see CHANGELOG.md); retrain without it or use an older release")
             data = {k: v for k, v in data.items() if k != key}
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise InvalidInputError(
-            f"unknown key(s) {unknown} in config section '{where or cls.__name__}'; valid keys: {sorted(names)}"
-        )
-    kwargs = {}
-    for key, value in data.items():
-        hint = hints[key]
-        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-            kwargs[key] = from_dict(hint, value, where=f"{where}.{key}".lstrip("."))
-        else:
-            kwargs[key] = value
-    try:
-        return cls(**kwargs)
-    except TypeError as e:
-        raise InvalidInputError(f"config section '{where or cls.__name__}': {e}") from e
+    return data
+
+
+def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
+    """Build the config dataclass ``cls`` from a nested dict (``reranker.config_io.from_dict``: an unknown key
+    raises ``UnknownKeyError`` with the valid names), dropping the removed research options."""
+    return config_io.from_dict(cls, data, where=where, prepare=_drop_removed_sections)
 
 
 REPLACED_KEYS = ("options",)  # free-form dicts owned by another key (data.source): replaced, not merged
@@ -405,8 +393,6 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = (), follow_base: bool = True
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ScorerConfig:
     """Read a YAML config (following ``base:``), apply nested ``overrides``, validate, return it. ``path``: a
     file, or the name of a shipped config (``configs/scorer/tiny.yaml``, ``reranker.resources``)."""
-    from reranker.resources import config_path
-
     data = _read_yaml(config_path(path))
     if overrides:
         data = _deep_merge(data, overrides)
@@ -416,8 +402,6 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Sc
 def read_overlay(path: str | Path) -> dict[str, Any]:
     """An overlay file (``configs/scorer/ablations/*.yaml``): the values a variant changes, applied on top of
     whichever base config is given (``load_config(base, read_overlay(path))``); it names no ``base:``."""
-    from reranker.resources import config_path
-
     path = config_path(path)
     data = _read_yaml(path, follow_base=False)  # (refuses a missing or malformed file)
     if "base" in data:
