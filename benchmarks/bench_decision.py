@@ -1,4 +1,4 @@
-"""Time per decision, by stage (issue 6): ``reranker.Reranker.select`` on N candidates of T waypoints.
+"""Time per decision, by stage: ``reranker.Reranker.select`` on N candidates of T waypoints.
 
     .venv/bin/python benchmarks/bench_decision.py [--scorer DIR] [--repeats 10] [--report benchmarks/results/decision.md]
 

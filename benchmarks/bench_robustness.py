@@ -52,7 +52,7 @@ def main() -> int:
 
     from reranker.robots import Robot
 
-    # q_start outside the joint limits is refused by Robot.validate_q_start (issue 16's q_start check);
+    # q_start outside the joint limits is refused by Robot.validate_q_start;
     # in a tree without it those cases would run the checker from 1e4 rad for minutes each
     limits = hasattr(Robot, "validate_q_start")
     rng = np.random.default_rng(args.seed)

@@ -8,8 +8,8 @@ it run there (``pytest -x``, the default markers: slow tests included), and the 
 *killed* when a test fails (or errors). The test files of every mutant first run unmutated: they must pass, or
 the check stops. Writes ``benchmarks/results/mutation.md`` (kill rate, the killing test of each mutant).
 
-Scope: the modules issue 20 names (``decision.py`` (formerly ``select.py``), ``feasibility/``, ``timing.py``,
-``executor.py``, ``ik.py``) and ``robots.py``'s start-configuration check. The mutants are the ones the issue lists
+Scope: the safety-critical modules (``decision.py``, ``feasibility/``, ``timing.py``, ``executor.py``, ``ik.py``)
+and ``robots.py``'s start-configuration check. The mutants are the ones the plan-safety work named
 (the executor planning at 4x the acceleration and jerk limits, a swept-motion bound 10x too small, the
 feasibility filter removed from the winner choice) and others judged critical (sign flips in margins, an
 off-by-one first failing waypoint, no abstention threshold, swapped quaternion order, the timed plan unchecked,

@@ -7,8 +7,8 @@
    time-parameterised by Ruckig from rest to rest within the robot's velocity, acceleration and
    jerk limits (``reranker.timing``, state-to-state calls only);
 3. between runs the gripper moves at rest: the arm holds while the command ramps linearly, for
-   ``gripper_time`` seconds per full stroke (the Panda hand closes 8 cm in about 0.5 s at its
-   0.2 m/s... per finger 0.04 m at 0.1 m/s: ``GRIPPER_TIME`` = 0.5 s).
+   ``gripper_time`` seconds per full stroke (each Panda finger travels 0.04 m at up to 0.1 m/s, 0.4 s:
+   ``GRIPPER_TIME`` = 0.5 s).
 
 A plan is only returned when every sample keeps the limits it was timed for (``check_plan_limits``:
 positions within the URDF limits, velocities, accelerations and jerks within the scaled limits, both as

@@ -1,7 +1,7 @@
 """The damped-least-squares iterations of ``reranker.ik`` for one row at a time, compiled with numba.
 
-The vectorised numpy form of the same iteration (``BatchKinematics.transforms``, ``_world_errors``, a
-batch-last 6x6 solve) pays about a hundred numpy calls per iteration, whatever the batch: 0.6 ms per
+The vectorised numpy form this kernel replaced (``BatchKinematics.transforms``, a batched pose error, a
+batch-last 6x6 solve) paid about a hundred numpy calls per iteration, whatever the batch: 0.6 ms per
 iteration on the 64 keyframes of a decision, 25 ms of its 85. Compiled, one row-iteration (forward
 kinematics, the world-aligned Jacobian, the pose error, ``J J^T + lambda I``, a 6x6 Cholesky solve and
 the capped step) costs well under a microsecond, and the kernel releases the GIL, so the scorer's thread
@@ -11,7 +11,7 @@ Per row (``reranker.ik`` module docstring for the method)::
 
     for it in 0 .. iters:
         E, J  = forward kinematics and world-aligned Jacobian at q
-        pos, rot, e_w = pose error towards (R_des, p_des)       (``reranker.ik._world_errors``)
+        pos, rot, e_w = pose error towards (R_des, p_des)       (``_pose_error``)
         stop when it == iters, or pos, rot under refine_fraction of the tolerances,
              or (early_exit) the row stalls (``reranker.ik._STALL_*``)
         dq = J^T (J J^T + lambda I)^-1 e_w,  capped at max_step_rad,  q <- clip(q + dq)
@@ -75,7 +75,8 @@ def _fk_jacobian(q, parents, H, prismatic, ee_joint, H_ee, moves_ee, F, R, p, J)
 
 @njit(cache=True, nogil=True)
 def _pose_error(R, p, R_des, p_des, e):
-    """``reranker.ik._world_errors`` for one row: returns (pos [m], rot [rad]) and fills ``e (6,)``."""
+    """The world-aligned pose error of one row, ``reranker.kinematics.log6`` of the step (R_des R^T, p_des - p)
+    written out: returns (pos [m], rot [rad]) and fills ``e (6,)``."""
     dp0, dp1, dp2 = p_des[0] - p[0], p_des[1] - p[1], p_des[2] - p[2]
     pos = np.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2)
     M = np.empty((3, 3))  # R_des R^T

@@ -171,7 +171,7 @@ Q_START = [
     ("q_start: torch", True, lambda r, s: _torch(s.q0)),
     ("q_start: near the start, inside the limits", True, lambda r, s: s.q0 + r.uniform(-0.02, 0.02, 7)),
 ]
-# q_start outside the joint limits: validated by the q_start check of issue 16 (the safety branch)
+# q_start outside the joint limits: refused by Robot.validate_q_start
 Q_START_LIMITS = [
     ("q_start: 1e4 rad", False, lambda r, s: np.full(7, 1e4)),
     ("q_start: degrees", False, lambda r, s: np.degrees(s.q0)),
