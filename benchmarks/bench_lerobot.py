@@ -63,10 +63,10 @@ def lerobot_eval_args(*, base: str = SHIPPED_BASE, scorer: str = SHIPPED_SCORER,
 def picked_objects(env) -> list[str]:
     """The objects of the scene that the pick-up predicate counts as picked up now (hindsight: as if each
     had been the instruction's target), so a failure can be told apart: nothing picked, or another object."""
-    from envs.tabletop import tasks as T
+    from envs.tabletop import tasks
 
     u = env.unwrapped
-    picks = [t for t in T.all_tasks(u.objects, np.random.default_rng(0)) if t.family == "pick_up"]
+    picks = [t for t in tasks.all_tasks(u.objects, np.random.default_rng(0)) if t.family == "pick_up"]
     return [u.objects[t.target].spec.name for t in picks if u.outcome_for(t).success]
 
 

@@ -34,7 +34,7 @@ def main() -> int:
     import torch
 
     import envs  # noqa: F401
-    from envs.tabletop import tasks as T
+    from envs.tabletop import tasks
     from policies.lerobot_source import LeRobotObservation, LeRobotSource
     from reranker.executor import Executor
 
@@ -49,7 +49,7 @@ def main() -> int:
         obs, info = env.reset(seed=seed)
         u = env.unwrapped
         saved = u.save_state()
-        graspable = {t.target for t in T.all_tasks(u.objects, np.random.default_rng(0)) if t.family == "pick_up"}
+        graspable = {t.target for t in tasks.all_tasks(u.objects, np.random.default_rng(0)) if t.family == "pick_up"}
         o = LeRobotObservation(obs["pixels"], obs["agent_pos"], info["task"], u, obs["environment_state"])
         for c in src.sample(o, args.n, np.random.default_rng(seed)):
             if c.info["object"] not in graspable:

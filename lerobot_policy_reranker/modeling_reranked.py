@@ -276,21 +276,22 @@ class RerankedPolicy(PreTrainedPolicy):
         seconds = {"sample": t1 - t0, **res.timings, "total": time.perf_counter() - t0}
         n_feasible = sum(s.feasible for s in res.scores)
         objects = tuple(int(c.info["object"]) for c in cands if "object" in c.info)
-        dt = 1.0 / 50.0
+        dt = self.reranker.executor.config.control_dt  # [s] the plan's sample period: the env's control period
         if res.abstained or res.plan is None or len(res.plan.q) < 2:
             reason = res.abstain_reason.value if res.abstain_reason is not None else "empty_plan"
             hold = self._last_action[b]
             if hold is None:
                 hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
             n = self.config.abstain_hold_steps
-            self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds, objects))
+            self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=True, reason=reason, winner=None,
+                                           n_feasible=n_feasible, duration=n * dt, seconds=seconds, objects=objects))
             log.warning("reranked: env %d step %d: abstained (%s, %d/%d feasible): holding still for %d steps",
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
-        self.decisions.append(Decision(b, self._steps[b], False, None, res.index, n_feasible, plan.duration, seconds,
-                                       objects))
+        self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=False, reason=None, winner=res.index,
+                                       n_feasible=n_feasible, duration=plan.duration, seconds=seconds, objects=objects))
         log.info("reranked: env %d step %d: executing candidate %d of %d (%d feasible, p(aligned) %.2f): %.1f s of "
                  "motion, decided in %.2f s", b, self._steps[b], res.index, len(cands), n_feasible,
                  res.scores[res.index].p_aligned, plan.duration, seconds["total"])

@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from envs.tabletop import tasks as T
+from envs.tabletop import tasks
 from envs.tabletop.catalogue import Category
 from reranker.trajectory import GRIPPER, POS
 
@@ -59,7 +59,7 @@ def plateau(T: int, rise_end: int, fall_start: int, fall_end: int) -> np.ndarray
 
 
 @contextmanager
-def pretend_task(env, task: T.Task):
+def pretend_task(env, task: tasks.Task):
     """Temporarily make ``task`` the env's current task (the expert plans for ``env.current_task``)."""
     saved = env.current_task
     env.current_task = task
@@ -69,7 +69,7 @@ def pretend_task(env, task: T.Task):
         env.current_task = saved
 
 
-def plan_surrogate(expert, env, task: T.Task) -> np.ndarray:
+def plan_surrogate(expert, env, task: tasks.Task) -> np.ndarray:
     with pretend_task(env, task):
         return expert.plan(env).data.copy()
 
@@ -77,7 +77,7 @@ def plan_surrogate(expert, env, task: T.Task) -> np.ndarray:
 # --- re-planned failures: grounding, referring expression, action comprehension ---------------------------
 
 
-def wrong_object_task(env, rng) -> T.Task | None:
+def wrong_object_task(env, rng) -> tasks.Task | None:
     """Same verb and destination, another object (object grounding error)."""
     task, objs = env.current_task, env.objects
     if task.family == "push":
@@ -89,11 +89,11 @@ def wrong_object_task(env, rng) -> T.Task | None:
     return replace(task, target=int(rng.choice(ok)))
 
 
-def wrong_destination_task(env, rng) -> T.Task | None:
+def wrong_destination_task(env, rng) -> tasks.Task | None:
     """The right object to the wrong place or relation (referring-expression error)."""
     task, objs = env.current_task, env.objects
     if task.family == "push":  # the wrong direction word
-        return replace(task, direction=str(rng.choice([d for d in T.DIRECTIONS if d != task.direction])))
+        return replace(task, direction=str(rng.choice([d for d in tasks.DIRECTIONS if d != task.direction])))
     if task.family == "pick_up":
         return None
     others = [k for k in range(len(objs)) if k not in (task.target, task.reference)]
@@ -110,7 +110,7 @@ def wrong_destination_task(env, rng) -> T.Task | None:
     return replace(task, family=family, reference=int(ref))
 
 
-def wrong_action_task(env, rng) -> T.Task | None:
+def wrong_action_task(env, rng) -> tasks.Task | None:
     """The right object, the wrong verb (action-comprehension error)."""
     task, objs = env.current_task, env.objects
     X = objs[task.target]
@@ -119,7 +119,7 @@ def wrong_action_task(env, rng) -> T.Task | None:
     if task.family != "pick_up":
         options.append(("pick_up", None, None))
     if task.family != "push" and pushable:
-        dirs = [d for d in sorted(T.DIRECTIONS) if T._inside_push_bounds(X.init_pos[:2] + T.PUSH_REACH * np.array(T.DIRECTIONS[d]))]
+        dirs = [d for d in sorted(tasks.DIRECTIONS) if tasks._inside_push_bounds(X.init_pos[:2] + tasks.PUSH_REACH * np.array(tasks.DIRECTIONS[d]))]
         if dirs:
             options.append(("push", None, str(rng.choice(dirs))))
     if task.family in ("pick_up", "push") and X.spec.graspable:
@@ -145,7 +145,7 @@ def grasp_miss(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict] | None:
     if task.family == "push":
         if ph["close"] is None:
             return None
-        u = np.array(T.DIRECTIONS[task.direction])
+        u = np.array(tasks.DIRECTIONS[task.direction])
         side = np.array([-u[1], u[0]]) * rng.choice([-1.0, 1.0])
         d = X.spec.footprint_radius + rng.uniform(0.03, 0.05)  # [m] the paddle passes beside the object
         w = plateau(Tn, ph["closed"] or 1, Tn, Tn)

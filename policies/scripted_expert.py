@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.tabletop import tasks as T
+from envs.tabletop import tasks
 from envs.tabletop.catalogue import Category, Shape
 from envs.tabletop.env import WORKSPACE_X, WORKSPACE_Y, TabletopEnv
 from reranker.ik import IKConfig, solve_path_ik
@@ -99,7 +99,7 @@ class ScriptedExpert:
         pX = env.data.xpos[env._obj_body[X.spec.name]].copy()
         yaw0 = yaw_of_topdown(env.data.body("panda_hand_tcp").xmat.reshape(3, 3))
         if task.family == "push":  # the paddle faces the push either way round
-            u = T.DIRECTIONS[task.direction]
+            u = tasks.DIRECTIONS[task.direction]
             y = _wrap_near(float(np.arctan2(u[1], u[0])), yaw0, np.pi)
             return [y, y - np.pi, y + np.pi]
         return self._grasp_yaws(env, task, X, pX, yaw0)
@@ -132,7 +132,7 @@ class ScriptedExpert:
         else:
             frames += self._pick(pX, X, yaw_grasp, carry)
             if task.family == "pick_up":
-                lift = pX + [0, 0, T.LIFT_HEIGHT + 0.07]
+                lift = pX + [0, 0, tasks.LIFT_HEIGHT + 0.07]
                 frames += [Keyframe(lift, yaw_grasp, 1.0)]
             else:
                 goal = self._place_point(env, task, X, pX)
@@ -159,8 +159,8 @@ class ScriptedExpert:
 
         def clearance(yaw: float) -> float:
             axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the hand's y axis (Rz(yaw) Rx(pi) e_y = -this)
-            a, b = pX[:2] - T.HAND_HALF_WIDTH * axis, pX[:2] + T.HAND_HALF_WIDTH * axis
-            return min((T._segment_distance(o.init_pos[:2], a, b) - o.spec.footprint_radius for o in others),
+            a, b = pX[:2] - tasks.HAND_HALF_WIDTH * axis, pX[:2] + tasks.HAND_HALF_WIDTH * axis
+            return min((tasks._segment_distance(o.init_pos[:2], a, b) - o.spec.footprint_radius for o in others),
                        default=np.inf)
 
         return sorted(options, key=lambda y: (-min(clearance(y), 0.03), abs(y - yaw0)))
@@ -206,7 +206,7 @@ class ScriptedExpert:
             if not (WORKSPACE_X[0] <= q[0] <= WORKSPACE_X[1] and WORKSPACE_Y[0] <= q[1] <= WORKSPACE_Y[1]):
                 continue
             if any(np.linalg.norm(q - o.init_pos[:2]) < o.spec.footprint_radius + (
-                    T.HAND_HALF_WIDTH if o.spec.half_height > TALL else X.spec.footprint_radius + 0.02)
+                    tasks.HAND_HALF_WIDTH if o.spec.half_height > TALL else X.spec.footprint_radius + 0.02)
                    for o in others):
                 continue
             dist = np.linalg.norm(q - pX[:2])
@@ -221,7 +221,7 @@ class ScriptedExpert:
     def _push(env, task, X, pX, yaw) -> list[Keyframe]:
         # Fingers close along the hand's y axis; ``yaw`` (from ``_yaw_options``) puts that axis
         # perpendicular to u, so the closed fingers are a paddle as wide as the pads.
-        u = np.array([*T.DIRECTIONS[task.direction], 0.0])
+        u = np.array([*tasks.DIRECTIONS[task.direction], 0.0])
         r = X.spec.footprint_radius if X.spec.category is not Category.BLOCK else X.spec.size[0]
         start = pX - u * (r + PUSH_BACKOFF)
         start[2] = PUSH_Z

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from policies import failure_modes as F
+from policies import failure_modes
 from policies.candidates import Candidate, Observation, check_n, rotate_waypoints, smooth_noise
 from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.trajectory import POS, validate_trajectory
@@ -54,10 +54,10 @@ DEFAULT_RATES = {
     "too_fast": 0.03,
 }
 FAMILIES = tuple(DEFAULT_RATES)
-REPLANNED = {"wrong_object": F.wrong_object_task, "wrong_destination": F.wrong_destination_task,
-             "wrong_action": F.wrong_action_task}
-EDITED = {"grasp_miss": F.grasp_miss, "release_error": F.release_error, "rotated_grasp": F.rotated_grasp,
-          "through_table": F.through_table, "out_of_reach": F.out_of_reach, "too_fast": F.too_fast}
+REPLANNED = {"wrong_object": failure_modes.wrong_object_task, "wrong_destination": failure_modes.wrong_destination_task,
+             "wrong_action": failure_modes.wrong_action_task}
+EDITED = {"grasp_miss": failure_modes.grasp_miss, "release_error": failure_modes.release_error, "rotated_grasp": failure_modes.rotated_grasp,
+          "through_table": failure_modes.through_table, "out_of_reach": failure_modes.out_of_reach, "too_fast": failure_modes.too_fast}
 EXPECTED_OUTCOME = {f: ("success" if f in ("correct", "noisy") else "infeasible" if f in ("out_of_reach", "too_fast")
                         else "failure") for f in FAMILIES}
 
@@ -154,7 +154,7 @@ class VLALikeSampler:
             task = REPLANNED[family](env, rng)
             if task is None:
                 return None
-            x = F.plan_surrogate(self.expert, env, task)
+            x = failure_modes.plan_surrogate(self.expert, env, task)
             info = {"surrogate_family": task.family, "surrogate_target": env.objects[task.target].spec.name,
                     "surrogate_reference": None if task.reference is None else env.objects[task.reference].spec.name,
                     "surrogate_direction": task.direction}

@@ -368,11 +368,11 @@ class Reranker:
                 terms["consensus"] = float(cfg.consensus_weight * log_density[i])
             margins = {} if rep is None else {k: float(v) for k, v in _margins(rep).items()}
             reasons = () if rep is None else tuple(r.name for r in rep.reasons)
-            scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
-                                         float(sum(terms.values()))))
+            scores.append(CandidateScore(index=i, p_aligned=float(p), p_raw=float(pr), feasible=feasible,
+                                         reasons=reasons, margins=margins, terms=terms, total=float(sum(terms.values()))))
         order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
-        result = SelectionResult(None, None, True, None, scores, timings=timings, feasibility=list(reports),
-                                 q_start=q0)
+        result = SelectionResult(index=None, trajectory=None, abstained=True, abstain_reason=None, scores=scores,
+                                 timings=timings, feasibility=list(reports), q_start=q0)
         feasible_order = [i for i in order if scores[i].feasible]
         result.warnings = _hints(cands, q0, self.robot, any_feasible=bool(feasible_order))
         if not feasible_order:

@@ -267,8 +267,8 @@ class Executor:
             gs.append(np.full(len(seg.q) - 1, g[j]))
             i = j
         q = np.concatenate(qs)
-        plan = JointPlan(np.arange(len(q)) * dt, q, np.concatenate(qds), np.concatenate(qdds), np.concatenate(gs),
-                         (len(q) - 1) * dt, False)
+        plan = JointPlan(t=np.arange(len(q)) * dt, q=q, qd=np.concatenate(qds), qdd=np.concatenate(qdds),
+                         gripper=np.concatenate(gs), duration=(len(q) - 1) * dt, limits_ok=False)
         report.timings["timing"] = time.perf_counter() - t1
         if plan.duration > cfg.max_duration:
             report.status = ExecStatus.TIMING_FAILED

@@ -274,8 +274,9 @@ def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
     jump_index = sol.steps.argmax(axis=1)
     jump = sol.steps[np.arange(N), jump_index]
     return [
-        PathIKResult(sol.q[n], sol.pos_err[n], sol.rot_err[n], sol.status[n], float(jump[n]), int(jump_index[n]),
-                     bool(jump[n] <= config.max_joint_jump_rad))
+        PathIKResult(q=sol.q[n], pos_err=sol.pos_err[n], rot_err=sol.rot_err[n], status=sol.status[n],
+                     max_joint_jump=float(jump[n]), jump_index=int(jump_index[n]),
+                     jump_ok=bool(jump[n] <= config.max_joint_jump_rad))
         for n in range(N)
     ]
 
@@ -321,4 +322,5 @@ def solve_path_ik_reference(robot: Robot, trajectory: np.ndarray, q_start: np.nd
     status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)
     steps = np.abs(np.diff(np.vstack([q_start, q]), axis=0)).max(axis=1)
     j = int(steps.argmax())
-    return PathIKResult(q, pos_err, rot_err, status, float(steps[j]), j, bool(steps[j] <= config.max_joint_jump_rad))
+    return PathIKResult(q=q, pos_err=pos_err, rot_err=rot_err, status=status, max_joint_jump=float(steps[j]),
+                        jump_index=j, jump_ok=bool(steps[j] <= config.max_joint_jump_rad))

@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from policies.candidates import Observation
+from reranker.consensus import consensus_log_density
 from reranker.errors import InvalidInputError, UnknownNameError
+from reranker.executor import Executor
 
 STRATEGIES = ("first", "random", "feasibility", "consensus", "scorer", "reranker", "oracle")
 NEEDS_RERANKER = ("feasibility", "consensus", "scorer", "reranker")
@@ -65,8 +67,6 @@ class Pipeline:
     """
 
     def __init__(self, source, reranker=None, executor=None):
-        from reranker.executor import Executor
-
         self.source = source
         self.reranker = reranker
         self.executor = executor or Executor(reranker.robot if reranker is not None else "panda")
@@ -102,28 +102,8 @@ class Pipeline:
             reports = self.reranker.checker.check(trajs, q0)
             timings["feasibility"] = time.perf_counter() - t1
         n_infeasible = 0 if reports is None or reports[0] is None else sum(not r.feasible for r in reports)
-        pick_rng = np.random.default_rng([seed, n, 1])
-        chosen, p_chosen, abstained = None, None, False
-        if strategy == "first":
-            chosen = 0
-        elif strategy == "random":
-            chosen = int(pick_rng.integers(n))
-        elif strategy == "feasibility":
-            ok = [i for i, r in enumerate(reports) if r.feasible]
-            chosen = int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))
-        elif strategy == "consensus":
-            from reranker.consensus import consensus_log_density
-
-            ok = np.array([r.feasible for r in reports])
-            if ok.any():
-                ld = consensus_log_density(trajs, ok, self.reranker.config.consensus_bandwidth_m)
-                chosen = int(np.flatnonzero(ok)[np.argmax(ld[ok])])
-            else:
-                chosen = int(pick_rng.integers(n))
-        elif strategy == "scorer":
-            chosen = int(np.argmax([s.p_raw for s in sel.scores]))
-        elif strategy == "reranker":
-            abstained, chosen = sel.abstained, sel.index
+        chosen, abstained = self._pick(strategy, n, trajs, reports, sel, np.random.default_rng([seed, n, 1]))
+        p_chosen = None
         if sel is not None and chosen is not None:
             p_chosen = sel.scores[chosen].p_aligned
         if strategy == "oracle":
@@ -146,6 +126,28 @@ class Pipeline:
                             None if chosen is None else cands[chosen].family, p_chosen, abstained,
                             bool(success), reason or "none", timings)
         return Decision(res, cands, obs["pixels"], sel, report)
+
+    def _pick(self, strategy: str, n: int, trajs, reports, sel,
+              pick_rng: np.random.Generator) -> tuple[int | None, bool]:
+        """(the candidate ``strategy`` picks among the ``n``, or None; whether it abstained)."""
+        if strategy == "first":
+            return 0, False
+        if strategy == "random":
+            return int(pick_rng.integers(n)), False
+        if strategy == "feasibility":
+            ok = [i for i, r in enumerate(reports) if r.feasible]
+            return (int(pick_rng.choice(ok)) if ok else int(pick_rng.integers(n))), False
+        if strategy == "consensus":
+            feasible = np.array([r.feasible for r in reports])
+            if not feasible.any():
+                return int(pick_rng.integers(n)), False
+            ld = consensus_log_density(trajs, feasible, self.reranker.config.consensus_bandwidth_m)
+            return int(np.flatnonzero(feasible)[np.argmax(ld[feasible])]), False
+        if strategy == "scorer":
+            return int(np.argmax([s.p_raw for s in sel.scores])), False
+        if strategy == "reranker":
+            return sel.index, sel.abstained
+        return None, False  # the oracle executes every candidate itself
 
     def _oracle(self, env, seed, n, cands, info, timings):
         u = env.unwrapped

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401
-from policies import failure_modes as F
+from policies import failure_modes
 from policies.candidates import (
     ExpertPlanSource,
     Observation,
@@ -136,7 +136,7 @@ def test_correct_plans_succeed_and_phases(env, sampler):
     env.reset(seed=1)
     saved = env.save_state()
     c = sampler.sample_family(Observation.from_env(env), "correct", np.random.default_rng(1))
-    ph = F.phases(c.trajectory)
+    ph = failure_modes.phases(c.trajectory)
     assert ph["close"] is not None and ph["closed"] > ph["close"]
     assert Executor().execute(env, c.trajectory).success
     env.restore_state(saved)

@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.tabletop import tasks as T
+from envs.tabletop import tasks
 from envs.tabletop.catalogue import CATALOGUE, get_object
 from envs.tabletop.env import HOME_Q, MAX_OBJECTS, SLOT, TabletopEnv
 from envs.tabletop.scene import ARM_JOINTS, EE_BODY, PANDA_URDF
@@ -104,10 +104,10 @@ def test_pinocchio_and_mujoco_hand_frames_agree():
 
 
 def test_at_least_twenty_templates_in_two_groups():
-    all_t = [t for ts in T.TEMPLATES.values() for t in ts]
+    all_t = [t for ts in tasks.TEMPLATES.values() for t in ts]
     assert len(all_t) >= 20
     assert len({t.template_id for t in all_t}) == len(all_t)
-    for fam, ts in T.TEMPLATES.items():
+    for fam, ts in tasks.TEMPLATES.items():
         assert {t.group for t in ts} == {"A", "B"}, fam
 
 
@@ -121,18 +121,18 @@ def test_held_out_template_group_is_respected():
 
 def test_referring_expressions_disambiguate():
     rng = np.random.default_rng(0)
-    objs = [T.SceneObject(get_object("coke can"), np.array([0.5, 0.2, 0.055]), 0.0),
-            T.SceneObject(get_object("pepsi can"), np.array([0.5, -0.2, 0.055]), 0.0),
-            T.SceneObject(get_object("white bowl"), np.array([0.6, 0.25, 0.025]), 0.0)]
-    seen = {T._noun_phrase(objs, 0, rng) for _ in range(100)}
+    objs = [tasks.SceneObject(get_object("coke can"), np.array([0.5, 0.2, 0.055]), 0.0),
+            tasks.SceneObject(get_object("pepsi can"), np.array([0.5, -0.2, 0.055]), 0.0),
+            tasks.SceneObject(get_object("white bowl"), np.array([0.6, 0.25, 0.025]), 0.0)]
+    seen = {tasks._noun_phrase(objs, 0, rng) for _ in range(100)}
     assert ("can", "noun") not in seen
     assert seen <= {("coke can", "name"), ("can next to the bowl", "landmark"), ("can on the left", "side")}
     assert len(seen) >= 2
-    bowl = {T._noun_phrase(objs, 2, rng) for _ in range(50)}
+    bowl = {tasks._noun_phrase(objs, 2, rng) for _ in range(50)}
     assert bowl == {("bowl", "noun"), ("white bowl", "name")}
-    task = T.realise_task("pick_place", (0, 2, None), objs, rng)
+    task = tasks.realise_task("pick_place", (0, 2, None), objs, rng)
     assert len(task.expressions) == 2 and task.refers_by_identity == all(
-        k in T.IDENTITY_EXPRESSIONS for k in task.expressions)
+        k in tasks.IDENTITY_EXPRESSIONS for k in task.expressions)
 
 
 def test_bad_configuration_is_rejected():

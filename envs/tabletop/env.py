@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from envs.tabletop import tasks as T
+from envs.tabletop import tasks
 from envs.tabletop.catalogue import CATALOGUE, Category, ObjectSpec, body_name
 from envs.tabletop.scene import (
     ARM_JOINTS,
@@ -131,7 +131,7 @@ _MJ_UPDATE_SLEEP = None
 @dataclass(frozen=True)
 class Outcome:
     success: bool
-    failure_reason: T.FailureReason
+    failure_reason: tasks.FailureReason
     family: str
 
 
@@ -147,8 +147,8 @@ class TabletopEnv(gym.Env):
                  objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
                  physics_dt: float = PHYSICS_TIMESTEP, physics_sleep: bool = PHYSICS_SLEEP,
                  same_category_share: float | None = None):
-        if task_family is not None and task_family not in T.FAMILIES:
-            raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(T.FAMILIES)} or None (any)")
+        if task_family is not None and task_family not in tasks.FAMILIES:
+            raise UnknownNameError(f"unknown task_family '{task_family}'; valid: {list(tasks.FAMILIES)} or None (any)")
         lo, hi = n_objects
         if not (2 <= lo <= hi <= MAX_OBJECTS):
             raise InvalidInputError(f"n_objects must satisfy 2 <= lo <= hi <= {MAX_OBJECTS}; got {n_objects}")
@@ -206,15 +206,15 @@ class TabletopEnv(gym.Env):
             "environment_state": spaces.Box(-STATE_BOUND, STATE_BOUND, shape=(MAX_OBJECTS * SLOT,), dtype=np.float32),
         })
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
-        self.objects: list[T.SceneObject] = []
-        self.current_task: T.Task | None = None
+        self.objects: list[tasks.SceneObject] = []
+        self.current_task: tasks.Task | None = None
         self.task = ""
         self.task_description = ""
         self.seed_used: int | None = None
         self._episode_over: bool | None = None  # None: never reset; True: terminated or truncated
 
     # ------------------------------------------------------------------ scene sampling
-    def _sample_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
+    def _sample_scene(self, rng: np.random.Generator) -> list[tasks.SceneObject]:
         """3-6 objects (``n_objects``) at non-overlapping places; a draw that could not place at least the
         minimum number (about 1 in 100: a large tray leaves no room) is drawn again."""
         for _ in range(100):
@@ -223,7 +223,7 @@ class TabletopEnv(gym.Env):
                 return placed
         raise InvalidInputError(f"could not place {self.n_objects[0]} objects from {len(self._catalogue)} in 100 draws")
 
-    def _draw_scene(self, rng: np.random.Generator) -> list[T.SceneObject]:
+    def _draw_scene(self, rng: np.random.Generator) -> list[tasks.SceneObject]:
         n = int(rng.integers(self.n_objects[0], self.n_objects[1] + 1))
         receptacles = [o for o in self._catalogue if o.category is Category.RECEPTACLE]
         items = [o for o in self._catalogue if o.category is not Category.RECEPTACLE]
@@ -234,7 +234,7 @@ class TabletopEnv(gym.Env):
         chosen: list[ObjectSpec] = [receptacles[k] for k in rng.permutation(len(receptacles))[:n_rec]]
         chosen += self._draw_items(items, n - n_rec, pair, rng)
         chosen = [chosen[k] for k in rng.permutation(len(chosen))]
-        placed: list[T.SceneObject] = []
+        placed: list[tasks.SceneObject] = []
         for spec in chosen:
             for _ in range(200):
                 xy = np.array([rng.uniform(*WORKSPACE_X), rng.uniform(*WORKSPACE_Y)])
@@ -244,7 +244,7 @@ class TabletopEnv(gym.Env):
             else:
                 continue  # no room for this one
             yaw = float(rng.uniform(-np.pi, np.pi)) if spec.category is Category.BLOCK else 0.0
-            placed.append(T.SceneObject(spec, np.array([xy[0], xy[1], spec.half_height]), yaw))
+            placed.append(tasks.SceneObject(spec, np.array([xy[0], xy[1], spec.half_height]), yaw))
         return placed
 
     def _pair_category(self, items: list[ObjectSpec], rng: np.random.Generator) -> Category | None:
@@ -268,7 +268,7 @@ class TabletopEnv(gym.Env):
         rest = [o for o in items if o not in first]
         return first + [rest[k] for k in rng.permutation(len(rest))[: n - 2]]
 
-    def scene_is_clear(self, objects: list[T.SceneObject]) -> bool:
+    def scene_is_clear(self, objects: list[tasks.SceneObject]) -> bool:
         """Whether ``objects`` keep the sampler's clearance from each other and lie in the workspace."""
         for i, a in enumerate(objects):
             if not (WORKSPACE_X[0] - 1e-9 <= a.init_pos[0] <= WORKSPACE_X[1] + 1e-9
@@ -281,7 +281,7 @@ class TabletopEnv(gym.Env):
         return True
 
     @staticmethod
-    def swapped(objects: list[T.SceneObject], a: int, b: int) -> list[T.SceneObject]:
+    def swapped(objects: list[tasks.SceneObject], a: int, b: int) -> list[tasks.SceneObject]:
         """A copy of ``objects`` in which objects ``a`` and ``b`` trade places (and yaws); each rests at its own
         height. The image twin of a scene: the same trajectory now meets the other object."""
         out = copy.deepcopy(objects)
@@ -342,10 +342,10 @@ class TabletopEnv(gym.Env):
         rng = self.np_random
         # The family is drawn once, then scenes are drawn until one hosts it, so every family keeps its
         # share (re-drawing it per try would starve push, whose corridor constraint rejects most scenes).
-        family = self.task_family or str(rng.choice(T.FAMILIES))
+        family = self.task_family or str(rng.choice(tasks.FAMILIES))
         for _ in range(200):
             self.objects = self._sample_scene(rng)
-            task = T.make_task(family, self.objects, rng, self.template_groups)
+            task = tasks.make_task(family, self.objects, rng, self.template_groups)
             if task is not None:
                 break
         else:
@@ -353,12 +353,12 @@ class TabletopEnv(gym.Env):
         self.current_task = task
         self.task = self.task_description = task.instruction
         self._place()
-        self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
+        self.object_trackers = [tasks.EpisodeTracker() for _ in self.objects]
         self._steps = 0
         self._episode_over = False
         return self._obs(), self._info(is_success=False)
 
-    def reset_to(self, objects: list[T.SceneObject], task: T.Task):
+    def reset_to(self, objects: list[tasks.SceneObject], task: tasks.Task):
         """Reset to exactly this scene and task (objects placed at their ``init_pos`` / ``init_yaw`` and let
         settle, the arm at home), without drawing anything: image twins and the grounding benchmark build
         their scenes with it. Returns ``(observation, info)`` like ``reset``."""
@@ -369,7 +369,7 @@ class TabletopEnv(gym.Env):
         self.current_task = task
         self.task = self.task_description = task.instruction
         self._place()
-        self.object_trackers = [T.EpisodeTracker() for _ in self.objects]
+        self.object_trackers = [tasks.EpisodeTracker() for _ in self.objects]
         self._steps = 0
         self._episode_over = False
         return self._obs(), self._info(is_success=False)
@@ -566,7 +566,7 @@ class TabletopEnv(gym.Env):
                 tr.update(robot_table_contact=rt, target_held=bool(held[j, k]), gripper_cmd=g,
                           target_rise=float(rise[j, k]))
 
-    def _scene_state(self, target: int | None = None) -> T.SceneState:
+    def _scene_state(self, target: int | None = None) -> tasks.SceneState:
         X = self.current_task.target if target is None else target
         ids = [self._obj_body[o.spec.name] for o in self.objects]
         pos = self.data.xpos[ids].copy()
@@ -575,15 +575,15 @@ class TabletopEnv(gym.Env):
             mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, b, vel[k], 0)
         both, anyf = self._finger_contacts()
         held = bool(both[X]) and pos[X, 2] > self.objects[X].init_pos[2] + 0.01
-        return T.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, bool(anyf[X]))
+        return tasks.SceneState(pos, np.linalg.norm(vel[:, 3:], axis=1), held, bool(anyf[X]))
 
     @property
-    def tracker(self) -> T.EpisodeTracker:
+    def tracker(self) -> tasks.EpisodeTracker:
         """The events of the task's target (one of ``object_trackers``)."""
         return self.object_trackers[self.current_task.target]
 
-    def _evaluate(self, timed_out: bool = False) -> tuple[bool, T.FailureReason]:
-        return T.evaluate(self.current_task, self.objects, self._scene_state(), self.tracker, timed_out=timed_out)
+    def _evaluate(self, timed_out: bool = False) -> tuple[bool, tasks.FailureReason]:
+        return tasks.evaluate(self.current_task, self.objects, self._scene_state(), self.tracker, timed_out=timed_out)
 
     def outcome(self, timed_out: bool = False) -> Outcome:
         """Evaluate the task's success predicate now (call it after a trajectory has finished)."""
@@ -591,7 +591,7 @@ class TabletopEnv(gym.Env):
         ok, reason = self._evaluate(timed_out)
         return Outcome(ok, reason, self.current_task.family)
 
-    def outcome_for(self, task: T.Task, timed_out: bool = False) -> Outcome:
+    def outcome_for(self, task: tasks.Task, timed_out: bool = False) -> Outcome:
         """Evaluate another task of this scene (``tasks.all_tasks``) on what has happened so far, as if it
         had been the instruction: hindsight relabelling. The events are tracked per object from the
         reset on, so this equals ``outcome()`` of an episode whose task was ``task``."""
@@ -599,7 +599,7 @@ class TabletopEnv(gym.Env):
         if not (0 <= task.target < n) or (task.reference is not None and not 0 <= task.reference < n):
             raise InvalidInputError(f"task {task.instruction!r} indexes objects outside this scene's {n}")
         mujoco.mj_forward(self.model, self.data)
-        ok, reason = T.evaluate(task, self.objects, self._scene_state(task.target), self.object_trackers[task.target],
+        ok, reason = tasks.evaluate(task, self.objects, self._scene_state(task.target), self.object_trackers[task.target],
                                 timed_out=timed_out)
         return Outcome(ok, reason, task.family)
 
