@@ -251,3 +251,42 @@ def test_attribute_agreement_starts_switched_off_and_measures_agreement():
     a_other = heads.agreement(sure, sure[..., :6], text_other, text_other[:, :5], vis)
     assert a_same.abs().max() < 1e-6 and (a_other < -9).all()  # log 1 vs the floor log 1e-4
     assert (heads.agreement(sure, sure[..., :6], text_other, text_other[:, :5], ~vis) == 0).all()  # unseen glimpse
+
+
+def test_colour_invariant_training_permutes_the_main_path_and_not_the_colour_head():
+    from reranker.scorer.data import collate
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec, permute_channels, random_channel_orders
+
+    torch.manual_seed(0)
+    order, inverse = random_channel_orders(64, "cpu")
+    assert len({tuple(o) for o in order.tolist()}) == 6  # every order is drawn
+    x = torch.randint(0, 256, (64, 5, 4, 3), dtype=torch.uint8)
+    swapped = permute_channels(x, order)
+    assert torch.equal(permute_channels(swapped, inverse), x)
+    assert torch.equal(swapped[..., 0], torch.gather(x, 3, order[:, None, None, :1].expand(64, 5, 4, 1))[..., 0])
+
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "colour_invariant": True}})
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+    ds = SyntheticAlignmentDataset(6, seed=3, image_size=(64, 64))
+    b = collate([ds[i] for i in range(6)], (64, 64))
+    inputs = ex.model_inputs(b, "cpu")
+    seen = {}
+    glimpse_forward, heads_forward = model.glimpse.forward, model.attributes.glimpse_heads
+    model.glimpse.forward = lambda src, *a: (seen.setdefault("source", src), glimpse_forward(src, *a))[1]
+    model.attributes.glimpse_heads = lambda h, w: (seen.setdefault("windows", w), heads_forward(h, w))[1]
+    model.train()
+    torch.manual_seed(1)
+    logits, aux = model(*inputs, with_aux=True)
+    true_source = model.glimpse.prepare(b.images)
+    assert not torch.equal(seen["source"], true_source)  # the main path saw permuted colours...
+    assert sorted(seen["source"].sum((2, 3)).flatten().tolist()) == pytest.approx(
+        sorted(true_source.sum((2, 3)).flatten().tolist()), rel=1e-5)  # ...of the same image (channels reordered)
+    _, _, uv, w_true = glimpse_forward(true_source, b.trajectories, b.lengths)
+    torch.testing.assert_close(seen["windows"], w_true)  # the colour head reads the true colours
+    assert torch.isfinite(logits).all() and aux["glimpse_colour"].shape[-1] == len(cfg.model.attributes.colours) + 1
+    seen.clear()
+    model.eval()
+    with torch.no_grad():
+        model(*inputs)
+    assert torch.equal(seen["source"], true_source)  # no permutation outside training

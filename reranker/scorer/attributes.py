@@ -40,19 +40,27 @@ AGREEMENT_FLOOR = 1e-4
 SHAPE_CHANNELS = (16, 32, 64)  # the category head's own CNN on the windows' luminance
 
 
+def _small_cnn(c_in: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for c in SHAPE_CHANNELS:
+        layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(min(8, c), c), nn.GELU()]
+        c_in = c
+    return nn.Sequential(*layers)
+
+
 class AttributeHeads(nn.Module):
     def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int) -> None:
         super().__init__()
         C, K = len(cfg.colours), len(cfg.categories)
         self.k = keyframes.index(cfg.keyframe)
-        self.glimpse_colour = nn.Linear(d, C + 1)  # + "none"
-        layers: list[nn.Module] = []
-        c_in = 1
-        for c in SHAPE_CHANNELS:
-            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(min(8, c), c), nn.GELU()]
-            c_in = c
-        self.shape = nn.Sequential(*layers)
-        self.glimpse_category = nn.Linear(c_in, K + 1)
+        self.colour_from_windows = cfg.colour_invariant
+        if self.colour_from_windows:  # the windows' true colours, through a CNN of its own
+            self.colour_net = _small_cnn(3)
+            self.glimpse_colour = nn.Linear(SHAPE_CHANNELS[-1], C + 1)  # + "none"
+        else:  # from the glimpse token
+            self.glimpse_colour = nn.Linear(d, C + 1)
+        self.shape = _small_cnn(1)
+        self.glimpse_category = nn.Linear(SHAPE_CHANNELS[-1], K + 1)
         self.queries = nn.Parameter(torch.zeros(2, d))  # the target's and the reference's (set by reset)
         self.text_colour, self.text_category = nn.Linear(d, C), nn.Linear(d, K)
         self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
@@ -82,6 +90,9 @@ class AttributeHeads(nn.Module):
         N, K = h_g.shape[:2]
         lum = windows.mean(2, keepdim=True).reshape(N * K, 1, *windows.shape[-2:])  # (N K, 1, p, p)
         shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
+        if self.colour_from_windows:
+            col = self.colour_net(windows.reshape(N * K, *windows.shape[2:])).mean((2, 3)).view(N, K, -1)
+            return self.glimpse_colour(col), self.glimpse_category(shape)
         return self.glimpse_colour(h_g), self.glimpse_category(shape)
 
     def agreement(self, g_colour, g_category, t_colour, t_category, visible: torch.Tensor) -> torch.Tensor:

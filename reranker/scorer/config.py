@@ -230,6 +230,12 @@ class AttributeConfig:
     categories: tuple[str, ...] = ("block", "can", "bottle", "fruit", "receptacle")
     keyframe: str = "grasp"  # the glimpse matched to the instruction's target
     weight: float = 0.5  # of the heads' cross-entropies, next to the classifier's
+    # Colour reaches the classifier only through the attribute heads: in training, the colour channels of each
+    # sample's image (the image encoder's and the glimpses') are permuted at random (one of the 6 orders) for
+    # the main path, while the colour head reads the windows in their true colours with a CNN of its own. Every
+    # training object is one colour, so a main path that sees colours learns names as colours and calls a
+    # held-out blue block a pepsi can; permuted, a red block is also shown blue and a coke can green.
+    colour_invariant: bool = False
 
     def __post_init__(self) -> None:
         self.colours = tuple(str(c) for c in self.colours)  # type: ignore[assignment]

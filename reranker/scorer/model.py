@@ -18,6 +18,7 @@ numpy inputs, and loads from a checkpoint.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,14 +193,18 @@ class PMAPModel(nn.Module):
             h_trj, mask = torch.cat([h_trj, glimpses[0]], 1), torch.cat([mask, glimpses[1]], 1)
         return h_trj, mask, glimpses
 
-    def _logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Logits (N, 2) and the auxiliary outputs (the attribute heads' logits, the glimpses' ``uv``)."""
+    def _logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor,
+                true_colours: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+        """Logits (N, 2) and the auxiliary outputs (the attribute heads' logits, the glimpses' ``uv``);
+        ``true_colours`` (N, 3): the channel order that undoes a training permutation of ``ctx``'s image."""
         lengths = as_lengths(lengths, x_trj)
         h_trj, mask, glimpses = self.trajectory_tokens(ctx, x_trj, lengths)
         logits = self.tci(ctx, h_trj, mask)  # (N, 2)
         aux: dict = {}
         if self.attributes is not None:
             h_g, visible, uv, windows = glimpses
+            if true_colours is not None:  # resampling is per channel, so the windows' colours permute back
+                windows = torch.gather(windows, 2, true_colours[:, None, :, None, None].expand_as(windows))
             g_col, g_cat = self.attributes.glimpse_heads(h_g, windows)  # (N, K, C + 1), (N, K, Kc + 1)
             (t_col, t_cat), ref = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc); the reference's
             agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
@@ -215,8 +220,13 @@ class PMAPModel(nn.Module):
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None, with_aux: bool = False):
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2), and with ``with_aux``
         the auxiliary outputs too (so that a DDP-wrapped model can be asked for them)."""
+        true_colours = None
+        if self.training and self.attributes is not None and self.cfg.model.attributes.colour_invariant:
+            order, true_colours = random_channel_orders(image.shape[0], image.device)  # (B, 3) each
+            image = permute_channels(image, order)
+            raw_image = None if raw_image is None else permute_channels(raw_image, order)
         ctx = self.encode_context(image, txt_tokens, txt_mask, raw_image)
-        logits, aux = self._logits(ctx, x_trj, lengths)
+        logits, aux = self._logits(ctx, x_trj, lengths, true_colours)
         return (logits, aux) if with_aux else logits
 
     def score(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None) -> torch.Tensor:
@@ -225,6 +235,24 @@ class PMAPModel(nn.Module):
             raise InvalidInputError("score() takes one image and one instruction (batch 1) with N candidates")
         logits = self.score_candidates(self.encode_context(image, txt_tokens, txt_mask, raw_image), x_trj, lengths)
         return torch.softmax(logits, -1)[:, 1]  # (N,)
+
+
+CHANNEL_ORDERS = torch.tensor(list(itertools.permutations(range(3))))  # (6, 3)
+
+
+def random_channel_orders(batch: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """One of the 6 colour-channel orders per sample (torch's RNG, which training seeds) and its inverse:
+    (B, 3), (B, 3) with ``permute_channels(permute_channels(x, order), inverse) == x``."""
+    order = CHANNEL_ORDERS[torch.randint(len(CHANNEL_ORDERS), (batch,))]
+    return order.to(device), torch.argsort(order, -1).to(device)
+
+
+def permute_channels(images: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """Channel-last images (B, H, W, 3) with each sample's channels taken in ``order`` (B, 3)."""
+    if images.ndim != 4 or images.shape[-1] != 3:
+        raise InvalidInputError(f"attributes.colour_invariant needs (B, H, W, 3) images; got {tuple(images.shape)} "
+                                "(a frozen image encoder's features cannot be colour-permuted)")
+    return torch.gather(images, 3, order[:, None, None, :].expand_as(images))
 
 
 def feature_spec(cfg: ScorerConfig, extractor: FeatureExtractor) -> FeatureSpec:
