@@ -9,7 +9,7 @@ produced them and the machine); this script puts them together in a fixed order:
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
-ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "agreement", "reference", "plan_safety", "mutation", "scorer", "dataset_default", "dataset", "decision", "robustness", "ablation_strategy", "ablation_n_candidates", "model_ablations", "model_ablations_dev", "scorer_identity", "lerobot", "lerobot_same_command", "lerobot_seeds20", "lerobot_seeds30", "lerobot_train_seeds"]
+ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "agreement", "reference", "plan_safety", "mutation", "scorer", "grounding", "dataset_default", "dataset", "decision", "robustness", "ablation_strategy", "ablation_n_candidates", "model_ablations", "lerobot", "lerobot_same_command", "lerobot_train_seeds"]
 HEADER = """# Benchmarks
 
 Latest figures of every benchmark, each with the command that produced it and the machine.

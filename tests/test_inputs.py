@@ -160,10 +160,16 @@ def test_consensus_is_exact_below_the_neighbour_cap_and_bounded_above():
 
 @pytest.mark.slow
 def test_select_with_a_config_keeps_the_checkpoints_calibration(scene):
-    """Issue 17.4: overriding one field of SelectConfig keeps the shipped temperature (3.77)."""
+    """Issue 17.4: overriding one field of SelectConfig keeps the shipped temperature (the one build-model fitted
+    and recorded in the model's metrics.json)."""
+    import json
+
+    from reranker.decision import DEFAULT_CHECKPOINT
+
     image, text, cands, q0 = scene
     default = Reranker.from_pretrained()
-    assert default.temperature == pytest.approx(3.771, abs=1e-3)
+    fitted = json.loads((DEFAULT_CHECKPOINT / "metrics.json").read_text())["calibration"]["temperature"]
+    assert default.temperature == pytest.approx(fitted, abs=1e-9) and abs(fitted - 1.0) > 0.1
     ref = default.select(image, text, cands, q_start=q0)
     res = reranker.select(image, text, cands, q_start=q0, config=SelectConfig(threshold=0.3))
     np.testing.assert_allclose([s.p_aligned for s in res.scores], [s.p_aligned for s in ref.scores], rtol=1e-9)

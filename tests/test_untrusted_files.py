@@ -115,7 +115,8 @@ def test_the_shipped_checkpoint_is_version_2_and_calibrated():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_model(DEFAULT_CHECKPOINT)
-    assert read_calibration(DEFAULT_CHECKPOINT)["temperature"] == pytest.approx(3.771, abs=1e-3)
+    fitted = json.loads((DEFAULT_CHECKPOINT / "metrics.json").read_text())["calibration"]["temperature"]
+    assert read_calibration(DEFAULT_CHECKPOINT)["temperature"] == pytest.approx(fitted, abs=1e-9) != 1.0
 
 
 def test_a_config_asking_for_a_huge_model_is_refused_before_allocating_it(ckpt):
