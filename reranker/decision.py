@@ -36,13 +36,18 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from reranker.consensus import consensus_log_density
-from reranker.errors import InvalidInputError, RerankerWarning, ScorerWorkerError
+from reranker.errors import InvalidInputError, RerankerWarning
 from reranker.inputs import check_text, to_numpy
+from reranker.scorer.backends import InlineScoring, ProcessScoring, ScoringBackend, ThreadScoring, WorkerSettings
 from reranker.trajectory import as_batch, valid_stack
+
+if TYPE_CHECKING:
+    from reranker.scorer.service import ScorerProcess
 
 # Supported inputs (larger ones are refused with an InvalidInputError / InvalidTrajectoryError): N <= 256
 # candidates and N x T <= 65,536 waypoints in all (reranker.trajectory.MAX_CANDIDATES, MAX_BATCH_WAYPOINTS),
@@ -214,11 +219,12 @@ class Reranker:
         self.checker = FeasibilityChecker(robot, scene)
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
-        self._executor_pool = None  # the one-thread pool of concurrent scoring, created on first use
         self._scorer_path: Path | None = None  # the checkpoint on disk (from_pretrained), for scorer_process
         self._device = "cpu"
-        self._service = None  # the ScorerProcess, started on the first decision that asks for it
         self._trust_remote_code = False
+        # the scoring back-ends (reranker.scorer.backends), one per mode, created on the first decision that asks
+        # for it; a copy of this reranker (select(config=...)) shares them, so a worker it starts stays here
+        self._backends: dict[str, ScoringBackend] = {}
 
     @property
     def temperature(self) -> float:
@@ -259,62 +265,49 @@ class Reranker:
         rr._scorer_path, rr._device, rr._trust_remote_code = path, device, bool(trust_remote_code)
         return rr
 
-    def _scorer_service(self, restart: bool = False):
-        """The scorer's worker process (``SelectConfig.scorer_process``), started on first use and again
-        whenever the last one died or was killed (``restart``: kill the current one first)."""
-        if restart and self._service is not None:
-            self._service.close()
-        if self._service is None or not self._service.alive:
-            if self._scorer_path is None:
-                raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
-                                        "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
-            if self._trust_remote_code:
-                raise InvalidInputError("SelectConfig.scorer_process does not run encoders with trust_remote_code; "
-                                        "set scorer_process=False")
-            from reranker.scorer.service import ScorerProcess
-
-            self._service = None
-            self._service = ScorerProcess(self._scorer_path, device=self._device,
-                                          start_timeout_s=self.config.scorer_start_timeout_s,
-                                          timeout_s=self.config.scorer_timeout_s)
-        return self._service
-
-    def _check_and_score_in_worker(self, small, text, cands, q0):
-        """Submit to the worker, check here meanwhile, collect; a worker fault (timeout, death) kills it,
-        starts a fresh one and scores again, up to ``scorer_retries`` times. -> reports, p_raw, s, distances."""
+    def _scoring(self) -> ScoringBackend:
+        """The back-end of this decision's mode: the scorer in a worker process while the checker runs
+        (``scorer_process``), on a second thread (``concurrent``), or after the checker (also whenever the
+        filter is off)."""
         cfg = self.config
-        consensus = cfg.consensus_weight > 0
-        reports, errors = None, []
-        for attempt in range(cfg.scorer_retries + 1):
-            try:
-                service = self._scorer_service(restart=attempt > 0)
-                service.submit(small, text, cands, consensus=consensus)
-                if reports is None:
-                    reports = self.checker.check(cands, q0)
-                return reports, service.result(), service.last_seconds, service.last_distances
-            except ScorerWorkerError as e:
-                errors.append(str(e))
-        self.close()
-        raise ScorerWorkerError(f"scoring failed {len(errors)} time(s) in the worker process: {' | '.join(errors)}; "
-                                "nothing was selected (raise SelectConfig.scorer_timeout_s, or score in-process with "
-                                "scorer_process=False)")
+        mode = "inline"
+        if cfg.feasibility and (cfg.scorer_process or cfg.concurrent):
+            mode = "process" if cfg.scorer_process else "thread"
+        settings = WorkerSettings(timeout_s=cfg.scorer_timeout_s, start_timeout_s=cfg.scorer_start_timeout_s,
+                                  retries=cfg.scorer_retries)
+        backend = self._backends.get(mode)
+        if backend is None:
+            if mode == "process":
+                backend = ProcessScoring(self._worker_checkpoint(), device=self._device, settings=settings)
+            else:
+                backend = (ThreadScoring if mode == "thread" else InlineScoring)(self.scorer)
+            self._backends[mode] = backend
+        if isinstance(backend, ProcessScoring):
+            backend.settings = settings  # the config may have changed since the last decision
+        return backend
+
+    def _worker_checkpoint(self) -> Path:
+        """The checkpoint a scorer worker loads: the one ``from_pretrained`` read, without remote code."""
+        if self._scorer_path is None:
+            raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
+                                    "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
+        if self._trust_remote_code:
+            raise InvalidInputError("SelectConfig.scorer_process does not run encoders with trust_remote_code; "
+                                    "set scorer_process=False")
+        return self._scorer_path
+
+    @property
+    def scorer_worker(self) -> ScorerProcess | None:
+        """The scorer's worker process (``SelectConfig.scorer_process``): the last one started, alive or not;
+        None before the first and after ``close``."""
+        backend = self._backends.get("process")
+        return backend.worker if isinstance(backend, ProcessScoring) else None
 
     def close(self) -> None:
-        """Stop the scorer's worker process (within a second, nothing left running) and thread, if any."""
-        if self._service is not None:
-            service, self._service = self._service, None
-            service.close()
-        if self._executor_pool is not None:
-            self._executor_pool.shutdown(wait=False)
-            self._executor_pool = None
-
-    def _pool(self):
-        """The one-thread pool that scores while the checker runs (created on first use)."""
-        if self._executor_pool is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._executor_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
-        return self._executor_pool
+        """Stop the scorer's worker process (within a second, nothing left running) and thread, if any; the next
+        decision starts them again."""
+        for backend in self._backends.values():
+            backend.close()
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
         """Resize to the scorer's input size, with the same preprocessing as its training data."""
@@ -342,19 +335,15 @@ class Reranker:
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
-        distances = None  # consensus_distances, when the scorer process computed them
-        if cfg.feasibility and cfg.scorer_process:
-            reports, p_raw, timings["scoring"], distances = self._check_and_score_in_worker(small, text, cands, q0)
-            timings["feasibility"] = time.perf_counter() - t0
-        elif cfg.feasibility and cfg.concurrent:
-            scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
-            reports = self.checker.check(cands, q0)
-            timings["feasibility"] = time.perf_counter() - t0
-            p_raw, timings["scoring"] = scoring.result()
-        else:
+
+        def check() -> list:
             reports = self.checker.check(cands, q0) if cfg.feasibility else [None] * len(cands)
             timings["feasibility"] = time.perf_counter() - t0
-            p_raw, timings["scoring"] = _timed(self.scorer.score, small, text, cands)  # (N,)
+            return reports
+
+        reports, scored = self._scoring().score(small, text, cands, meanwhile=check,
+                                                consensus=cfg.consensus_weight > 0)
+        p_raw, timings["scoring"], distances = scored.p_raw, scored.seconds, scored.distances  # (N,)
         timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
         p_cal = calibrate(p_raw, self.temperature)
         feasible_mask = np.array([True if rep is None else bool(rep.feasible) for rep in reports])
@@ -443,12 +432,6 @@ def _path_failure(verdict) -> str:
     return f"{where} (closest distance {verdict.collision_distance:.4f} m)"
 
 
-def _timed(fn, *args):
-    t = time.perf_counter()
-    out = fn(*args)
-    return out, time.perf_counter() - t
-
-
 def _margins(report) -> dict[str, float]:
     m = report.margins
     if isinstance(m, dict):
@@ -482,7 +465,4 @@ def select(image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | No
     if config is not None:  # same loaded scorer, checker, executor and calibration; another decision policy
         rr = copy.copy(base)
         rr.config = config
-    try:
-        return rr.select(image, text, candidates, q_start=q_start)
-    finally:
-        base._service = rr._service  # a worker the copy started (or restarted) stays with the cached reranker
+    return rr.select(image, text, candidates, q_start=q_start)  # a worker the copy starts stays in base._backends

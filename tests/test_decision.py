@@ -124,7 +124,7 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
     rr.config = SelectConfig(threshold=0.0, scorer_process=True)
     a = rr.select(image, text, cands, q_start=q0)
     b = rr.select(image, text, cands, q_start=q0)  # the same worker, a second request
-    service = rr._service
+    service = rr.scorer_worker
     assert service.alive and a.index == b.index == ref.index and a.timings["scoring"] > 0
     np.testing.assert_allclose([s.p_aligned for s in a.scores], [s.p_aligned for s in ref.scores], rtol=1e-6)
     # the consensus term from the distances the worker computed equals the one computed here

@@ -284,9 +284,9 @@ def worker_cases(checkpoint: Path, scene, root: Path, *, timed_close: bool) -> l
         return r.select(scene.image, scene.text, scene.cands, q_start=scene.q0)
 
     def worker(r):
-        if r._service is None or not r._service.alive:
+        if r.scorer_worker is None or not r.scorer_worker.alive:
             decide(r)  # start one
-        return r._service
+        return r.scorer_worker
 
     def recovered(old_pid):
         def check(res):
@@ -360,7 +360,7 @@ def worker_cases(checkpoint: Path, scene, root: Path, *, timed_close: bool) -> l
         try:
             decide(r)  # a healthy worker
             (d / "model.safetensors").write_bytes(b"corrupt")
-            os.kill(r._service.pid, signal.SIGKILL)  # the restart has to load the bad file
+            os.kill(r.scorer_worker.pid, signal.SIGKILL)  # the restart has to load the bad file
             return decide(r)
         finally:
             r.close()

@@ -11,8 +11,8 @@ consensus term's candidate distances (``reranker.consensus.consensus_distances``
 Faults are bounded. Every wait has a deadline (``start_timeout_s`` for loading, ``timeout_s`` from
 ``submit`` to the answer); a worker that misses it, dies, or breaks the pipe is killed by its pid
 (SIGKILL, which also ends a stopped process), reaped, and reported as a ``ScorerWorkerError``; the object
-is then dead (``alive`` False) and the ``Reranker`` starts a new one and retries the decision
-(``SelectConfig.scorer_retries``). Requests are sent from a helper thread, so a worker that stops reading
+is then dead (``alive`` False) and ``reranker.scorer.backends.ProcessScoring`` starts a new one and retries
+the scoring (``SelectConfig.scorer_retries``). Requests are sent from a helper thread, so a worker that stops reading
 cannot block the caller. ``close()`` returns within ``CLOSE_TIMEOUT_S`` and leaves no process behind.
 An error the scorer raises on purpose (a ``RerankerError``) is raised again in the caller as the same type.
 
