@@ -6,11 +6,12 @@ registers this config (``--env.discover_packages_path=envs`` still works, and is
 Importing this module registers, besides, one gym id per task family in the ``lerobot_tabletop`` namespace
 (``lerobot_tabletop/TabletopPanda-PickUp-v0``), and does nothing else: no MuJoCo, no env is built.
 
-Why a second gym id: LeRobot reads the instruction with ``hasattr(env.envs[0], "task_description")``
-and the step limit with ``env.call("_max_episode_steps")``, and Gymnasium >= 1.0 wrappers no longer
-forward attributes, so the env it gets from ``gym.make`` must be the bare ``TabletopEnv``: these ids
-are registered without ``TimeLimit`` / ``OrderEnforcing`` (the env truncates at its own
-``max_episode_steps``), and ``make_env`` sets ``_max_episode_steps`` on it.
+Why a second gym id: LeRobot builds the env with ``gym.make(gym_id, **gym_kwargs)`` and runs no
+``OrderEnforcing`` or env checker; these ids are registered without them, and, like the plain ids, with
+Gymnasium's ``TimeLimit`` (``gym_kwargs`` passes ``max_episode_steps = episode_length``: LeRobot reads it as
+``env.call("_max_episode_steps")``) and ``envs.tabletop.episode.EpisodeEnd`` outermost, which gives the
+instruction as ``task`` / ``task_description`` (LeRobot reads them with ``hasattr`` on ``env.envs[0]``, and
+Gymnasium >= 1.0 wrappers forward no attributes), the failure reason at the end and no step after it.
 
     lerobot-eval --env.type=tabletop --env.task=TabletopPanda-PickUp-v0 --env.episode_length=400 ...
 
@@ -27,7 +28,7 @@ import gymnasium
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from envs import FAMILY_IDS
+from envs import ENTRY_POINT, EPISODE_END, FAMILY_IDS, MAX_EPISODE_STEPS
 from reranker.errors import RerankerError, config_error
 
 NAMESPACE = "lerobot_tabletop"
@@ -35,25 +36,14 @@ NAMESPACE = "lerobot_tabletop"
 ACTION_DIM = 8  # 7 joint targets + gripper
 STATE_DIM = 8  # 7 joints + gripper closedness (0 open, 1 closed)
 ENV_STATE_DIM = 48  # = envs.tabletop.env.MAX_OBJECTS * SLOT (literal: importing the env would import MuJoCo)
-MAX_STEPS = 600  # = envs.tabletop.env.MAX_EPISODE_STEPS: the env truncates there itself
 EPISODE_LENGTH = 400  # the LeRobot evaluations' horizon (8 s; benchmarks/bench_lerobot.py, the README)
 MAX_OBJECTS = 6
 
-
-def make_env(*, task_family: str | None, episode_length: int = MAX_STEPS, **kwargs):
-    """A bare ``TabletopEnv`` that truncates after ``episode_length`` steps, with LeRobot's
-    ``_max_episode_steps`` attribute (see the module docstring); ``kwargs`` go to ``TabletopEnv``."""
-    from envs.tabletop.env import TabletopEnv
-
-    env = TabletopEnv(task_family=task_family, max_episode_steps=episode_length, **kwargs)
-    env._max_episode_steps = int(episode_length)
-    return env
-
-
 for _family, _id in FAMILY_IDS.items():
     if f"{NAMESPACE}/{_id}" not in gymnasium.registry:
-        gymnasium.register(id=f"{NAMESPACE}/{_id}", entry_point="envs.lerobot_env:make_env", order_enforce=False,
-                           disable_env_checker=True, kwargs={"task_family": _family})
+        gymnasium.register(id=f"{NAMESPACE}/{_id}", entry_point=ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS,
+                           additional_wrappers=(EPISODE_END,), order_enforce=False, disable_env_checker=True,
+                           kwargs={"task_family": _family})
 
 
 class TabletopConfigError(RerankerError):
@@ -87,9 +77,9 @@ class TabletopEnvConfig(EnvConfig):
         ids = sorted(FAMILY_IDS.values())
         if self.task not in ids:
             raise config_error(TabletopConfigError(f"tabletop: unknown task {self.task!r}; valid gym ids: {ids}"))
-        if not 1 <= self.episode_length <= MAX_STEPS:
+        if not 1 <= self.episode_length <= MAX_EPISODE_STEPS:
             raise config_error(TabletopConfigError(
-                f"tabletop: episode_length must be in [1, {MAX_STEPS}]; got {self.episode_length}"))
+                f"tabletop: episode_length must be in [1, {MAX_EPISODE_STEPS}]; got {self.episode_length}"))
         if not 2 <= self.min_objects <= self.max_objects <= MAX_OBJECTS:
             raise config_error(TabletopConfigError(f"tabletop: need 2 <= min_objects <= max_objects <= {MAX_OBJECTS}; "
                                                    f"got {self.min_objects}, {self.max_objects}"))
@@ -114,7 +104,7 @@ class TabletopEnvConfig(EnvConfig):
     @property
     def gym_kwargs(self) -> dict:
         return {
-            "episode_length": self.episode_length,  # not max_episode_steps: gym.make would add a TimeLimit
+            "max_episode_steps": self.episode_length,  # gym.make's TimeLimit truncates there
             "terminate_on_success": self.terminate_on_success,
             "n_objects": (self.min_objects, self.max_objects),
             "image_size": (self.image_height, self.image_width),

@@ -321,10 +321,11 @@ def test_step_follows_gymnasium_conventions():
     """Issue 16: no silent clipping, no stepping before reset or after the episode ended, clear messages."""
     from reranker.errors import EnvStateError
 
-    e = TabletopEnv(max_episode_steps=2)
     with pytest.raises(EnvStateError, match=r"step\(\) before reset\(\)"):
-        e.step(np.zeros(8))
-    e.reset(seed=0)
+        TabletopEnv().step(np.zeros(8))
+    made = gym.make("TabletopPanda-Push-v0", max_episode_steps=2)  # push: an unmoved target reads "timeout"
+    e = made.unwrapped
+    made.reset(seed=0)
     hold = np.append(e.joint_positions(), 0.0)
     beyond = hold.copy()
     beyond[0] = e.joint_upper[0] + 0.01
@@ -338,11 +339,13 @@ def test_step_follows_gymnasium_conventions():
         e.step(hold + 1j)
     edge = hold.copy()
     edge[0] = e.joint_upper[0] + 1e-6  # float32 rounding of the bound: accepted
-    e.step(edge)
-    *_, truncated, _ = e.step(hold)
-    assert truncated
+    made.step(edge)
+    *_, truncated, info = made.step(hold)
+    assert truncated and info["failure_reason"] == "timeout"  # truncated by TimeLimit, the target never moved
     with pytest.raises(EnvStateError, match=r"after the episode ended .* call reset\(\)"):
-        e.step(hold)
+        made.step(hold)
+    made.reset(seed=0)  # a new episode steps again
+    assert made.step(hold)[3] is False
     e.reset(seed=1)
     clipped = gym.wrappers.ClipAction(e)  # clipping is the user's explicit choice
     clipped.step(beyond)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from reranker.errors import EnvStateError
 from tests.test_lerobot_source import make_tiny_base, make_tiny_scorer
 
 SHIPPED_BASE = Path(__file__).resolve().parent.parent / "reranker" / "lerobot_data" / "checkpoints" / "diffusion_pickup"
@@ -95,13 +96,18 @@ def test_env_config_features_and_a_bare_env_with_task_and_step_limit():
     assert feats["action"].shape == (8,) and feats["observation.state"].shape == (8,)
     assert feats["observation.environment_state"].shape == (48,) and feats["observation.image"].shape == (3, 224, 224)
     env = gym.make(cfg.gym_id, disable_env_checker=True, **cfg.gym_kwargs)
-    assert hasattr(env, "task_description") and env._max_episode_steps == 5  # what lerobot-eval reads
+    # what lerobot-eval reads: hasattr(env.envs[0], "task_description"), env.call("_max_episode_steps")
+    assert hasattr(env, "task_description") and env.get_wrapper_attr("_max_episode_steps") == 5
     obs, info = env.reset(seed=0)
-    assert env.task and set(obs) == {"pixels", "agent_pos", "environment_state"}
-    for _ in range(5):
-        obs, _, terminated, truncated, info = env.step(np.append(env.joint_positions(), 0.0))
-        assert "is_success" in info
-    assert truncated and env.render().ndim == 3
+    assert env.task and env.task == env.unwrapped.task and set(obs) == {"pixels", "agent_pos", "environment_state"}
+    hold = np.append(env.unwrapped.joint_positions(), 0.0)
+    for k in range(5):
+        obs, _, terminated, truncated, info = env.step(hold)
+        assert "is_success" in info and truncated == (k == 4)  # Gymnasium's TimeLimit, at episode_length
+    assert info["failure_reason"] == env.unwrapped.failure_reason(timed_out=True) != "none"
+    assert env.render().ndim == 3
+    with pytest.raises(EnvStateError, match="after the episode ended"):
+        env.step(hold)
     env.close()
 
 

@@ -14,6 +14,7 @@ import sys
 if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules:
     os.environ["MUJOCO_GL"] = "egl"
 
-from envs.tabletop.env import MAX_EPISODE_STEPS, Outcome, TabletopEnv  # noqa: E402
+from envs import MAX_EPISODE_STEPS  # noqa: E402
+from envs.tabletop.env import Outcome, TabletopEnv  # noqa: E402
 
 __all__ = ["MAX_EPISODE_STEPS", "Outcome", "TabletopEnv"]

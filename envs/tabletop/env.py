@@ -16,7 +16,7 @@ gripper command in [0, 1]. ``step`` follows Gymnasium's conventions: an action o
 ``ACTION_TOL``, float32 rounding), of the wrong shape or type, or non-finite is refused with an
 ``InvalidInputError`` naming the component and its bounds (never clipped silently: wrap the env in
 ``gymnasium.wrappers.ClipAction`` to clip); stepping before ``reset`` or after the episode ended
-(terminated or truncated) raises ``EnvStateError``. ``apply_action`` / ``apply_actions``, the executor's
+raises ``EnvStateError``. ``apply_action`` / ``apply_actions``, the executor's
 interface, clamp joint targets to the limits (as the servos' control range would). The default control rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics
 substeps of 4 ms: ``physics_dt``): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
 (joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
@@ -26,9 +26,15 @@ the servos track a smooth joint trajectory with a small error. Objects at rest s
 ``mjENBL_SLEEP``, ``physics_sleep``) until something awake touches them; the arm never sleeps.
 
 The instruction is ``env.task`` / ``env.task_description`` (read by LeRobot) and ``info["task"]``.
-``info`` carries ``is_success`` every step, ``task_family``, and, once the episode ends
-(terminated or truncated) without success, ``failure_reason``. ``outcome()`` evaluates the
+``info`` carries ``is_success`` every step and ``task_family``. ``outcome()`` evaluates the
 success predicate at any time (the executor calls it after a trajectory has run).
+
+Episodes end by success (``terminate_on_success``) or by truncation, which is Gymnasium's ``TimeLimit``'s
+(``max_episode_steps`` of the registered ids, ``envs.MAX_EPISODE_STEPS`` by default), as in Gymnasium's
+MuJoCo envs: this class counts no steps toward a limit. The ids' outermost wrapper
+(``envs.tabletop.episode.EpisodeEnd``) adds ``info["failure_reason"]`` to the step that ends an episode
+without success and refuses a step after the end (until ``reset``); this class alone refuses a step after
+a terminating success.
 """
 
 from __future__ import annotations
@@ -68,7 +74,6 @@ WORKSPACE_Y = (-0.26, 0.26)  # [m]
 CLEARANCE = 0.03  # [m] minimum gap between object footprints
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what mujoco.rollout starts from
 SCENE_MODEL_CACHE = 64  # compiled per-object-set physics models kept
-MAX_EPISODE_STEPS = 600  # 12 s at 50 Hz: the scripted expert's longest plan takes about 8 s
 STATE_BOUND = 5.0  # [m] bound of environment_state entries (positions within the room, unit quaternions)
 SETTLE_STEPS = 50  # physics steps after placing objects, so they rest before the first frame
 ACTION_TOL = 1e-5  # [rad] / [1] how far outside the action Box ``step`` accepts (float32 rounding of the bounds)
@@ -144,7 +149,7 @@ class TabletopEnv(gym.Env):
                  control_dt: float = 0.02, image_size: tuple[int, int] = (224, 224),
                  render_size: tuple[int, int] = (240, 320), render_mode: str = "rgb_array",
                  template_groups: tuple[str, ...] = ("A", "B"), terminate_on_success: bool = False,
-                 objects: tuple[str, ...] | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
+                 objects: tuple[str, ...] | None = None,
                  physics_dt: float = PHYSICS_TIMESTEP, physics_sleep: bool = PHYSICS_SLEEP,
                  same_category_share: float | None = None):
         if task_family is not None and task_family not in tasks.FAMILIES:
@@ -163,7 +168,6 @@ class TabletopEnv(gym.Env):
         self.n_objects = (int(lo), int(hi))
         self.template_groups = tuple(template_groups)
         self.terminate_on_success = terminate_on_success
-        self.max_episode_steps = int(max_episode_steps)
         self.render_mode = render_mode
         self.image_size = tuple(image_size)
         self.render_size = tuple(render_size)
@@ -211,7 +215,7 @@ class TabletopEnv(gym.Env):
         self.task = ""
         self.task_description = ""
         self.seed_used: int | None = None
-        self._episode_over: bool | None = None  # None: never reset; True: terminated or truncated
+        self._episode_over: bool | None = None  # None: never reset; True: terminated (success, terminate_on_success)
 
     # ------------------------------------------------------------------ scene sampling
     def _sample_scene(self, rng: np.random.Generator) -> list[tasks.SceneObject]:
@@ -375,19 +379,22 @@ class TabletopEnv(gym.Env):
         return self._obs(), self._info(is_success=False)
 
     def step(self, action):
+        """One control step; ``truncated`` is always False here: the step limit is ``TimeLimit``'s (``envs``)."""
         if self._episode_over:
-            raise EnvStateError(f"step() after the episode ended (terminated or truncated after {self._steps} steps); "
+            raise EnvStateError(f"step() after the episode ended (terminated after {self._steps} steps); "
                                 "call reset() to start a new episode")
         self._require_reset("step")
         self.apply_action(self.check_action(action))
-        truncated = self._steps >= self.max_episode_steps
-        success, reason = self._evaluate(timed_out=truncated)
+        success, _ = self._evaluate()
         terminated = bool(success and self.terminate_on_success)
-        info = self._info(is_success=success)
-        if (terminated or truncated) and not success:
-            info["failure_reason"] = reason.value
-        self._episode_over = bool(terminated or truncated)
-        return self._obs(), float(success), terminated, truncated, info
+        self._episode_over = terminated
+        return self._obs(), float(success), terminated, False, self._info(is_success=success)
+
+    def failure_reason(self, *, timed_out: bool) -> str:
+        """Why the task has not succeeded in the state the last step left (``"none"`` if it has), as the
+        episode's end reports it (``envs.tabletop.episode.EpisodeEnd``); ``timed_out``: the episode was
+        truncated, so a target never moved reads ``"timeout"``."""
+        return self._evaluate(timed_out=timed_out)[1].value
 
     def _require_reset(self, what: str) -> None:
         if self._episode_over is None:

@@ -307,9 +307,13 @@ def config_cases() -> list[Case]:
 
 def env_cases(rng: np.random.Generator, n: int) -> list[Case]:
     """``n`` cases of ``TabletopEnv.step`` (bad actions, order of calls) and a few valid steps."""
-    from envs.tabletop.env import TabletopEnv
+    import gymnasium as gym
 
-    env = TabletopEnv(max_episode_steps=3)
+    from envs.tabletop.env import TabletopEnv
+    from envs.tabletop.episode import EpisodeEnd
+
+    steps = 3
+    env = EpisodeEnd(gym.wrappers.TimeLimit(TabletopEnv(), steps))  # what gym.make(id, max_episode_steps=3) builds
     lo, hi = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
 
     def fresh():
@@ -348,13 +352,13 @@ def env_cases(rng: np.random.Generator, n: int) -> list[Case]:
             name, f = good[j - len(bad)]
             cases.append(Case("env", name, lambda f=f: fresh().step(f(rng)), True))
         elif j == len(bad) + len(good):
-            cases.append(Case("env", "step before reset", lambda: TabletopEnv().step(np.r_[env.joint_lower * 0, 0]),
+            cases.append(Case("env", "step before reset", lambda: TabletopEnv().step(np.zeros(8)),
                               False))
         elif j == len(bad) + len(good) + 1:
             def after_truncation():
                 e = fresh()
-                a = np.append(e.joint_positions(), 0.0)
-                for _ in range(e.max_episode_steps + 1):
+                a = np.append(e.unwrapped.joint_positions(), 0.0)
+                for _ in range(steps + 1):
                     e.step(a)
             cases.append(Case("env", "step after truncation", after_truncation, False))
         else:
