@@ -46,7 +46,11 @@ from reranker.inputs import check_text, to_numpy
 from reranker.scorer.backends import InlineScoring, ProcessScoring, ScoringBackend, ThreadScoring, WorkerSettings
 from reranker.trajectory import as_batch, valid_stack
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the executor, the checker and the worker load with a Reranker (see Reranker.__init__)
+    from reranker.executor import Executor, JointPlan
+    from reranker.feasibility import FeasibilityChecker
+    from reranker.feasibility.report import FeasibilityReport, PathReport
+    from reranker.robots import Robot
     from reranker.scorer.service import ScorerProcess
 
 # Supported inputs (larger ones are refused with an InvalidInputError / InvalidTrajectoryError): N <= 256
@@ -148,8 +152,8 @@ class SelectionResult:
     abstained: bool
     abstain_reason: AbstainReason | None
     scores: list[CandidateScore]
-    plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
-    feasibility: list = field(default_factory=list)  # FeasibilityReport per candidate (None when skipped)
+    plan: JointPlan | None = None  # the winner's timed joint trajectory
+    feasibility: list[FeasibilityReport | None] = field(default_factory=list)  # per candidate (None when skipped)
     timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
     q_start: np.ndarray | None = None  # (nq,) [rad] the configuration every candidate was checked and timed from
     warnings: tuple[str, ...] = ()  # hints about inputs that look like another convention (reranker.plausibility)
@@ -336,8 +340,10 @@ class Reranker:
         t0 = time.perf_counter()
         small = self._resize(image)
 
-        def check() -> list:
-            reports = self.checker.check(cands, q0) if cfg.feasibility else [None] * len(cands)
+        def check() -> list[FeasibilityReport | None]:
+            reports: list[FeasibilityReport | None] = [None] * len(cands)  # the filter off: no verdicts
+            if cfg.feasibility:
+                reports = list(self.checker.check(cands, q0))
             timings["feasibility"] = time.perf_counter() - t0
             return reports
 
@@ -386,11 +392,13 @@ class Reranker:
         timings["timing"] = time.perf_counter() - t3
         return result
 
-    def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+    def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray,
+                      report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
         return checked_plan(self.executor, self.checker, trajectory, q0, report)
 
 
-def checked_plan(executor, checker, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np.ndarray, q0: np.ndarray,
+                 report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
     """Stage 5 for one candidate: (its timed plan or None, whether it was retimed on the path, why not).
 
     The plan crosses the checker's joint path ``report.q_path`` and keeps every limit (``Executor.plan``); its
@@ -416,7 +424,7 @@ def checked_plan(executor, checker, trajectory: np.ndarray, q0: np.ndarray, repo
     return None, True, f"blended plan: {blended}; rest-to-rest plan: {_path_failure(verdict)}"
 
 
-def _hints(cands, q0, robot, *, any_feasible: bool) -> tuple[str, ...]:
+def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *, any_feasible: bool) -> tuple[str, ...]:
     """``reranker.plausibility.convention_hints``, each also issued as a ``RerankerWarning``."""
     from reranker.plausibility import convention_hints
 
@@ -426,7 +434,7 @@ def _hints(cands, q0, robot, *, any_feasible: bool) -> tuple[str, ...]:
     return hints
 
 
-def _path_failure(verdict) -> str:
+def _path_failure(verdict: PathReport) -> str:
     """What a failed ``PathReport`` says, e.g. ``scene_collision at sample 212 (distance 0.0012 m)``."""
     where = ", ".join(f"{r.value} at sample {k}" for r, k in verdict.reason_samples.items())
     return f"{where} (closest distance {verdict.collision_distance:.4f} m)"

@@ -33,7 +33,7 @@ from enum import Enum, IntEnum
 import numpy as np
 
 from reranker.errors import InvalidInputError
-from reranker.ik import IKConfig, batch_kinematics, solve_path_ik
+from reranker.ik import IKConfig, solve_path_ik
 from reranker.robots import Q_LIMIT_TOL_RAD, Robot, load_robot
 from reranker.timing import LIMIT_TOL, JointLimits, TimingResult, time_parameterize
 from reranker.trajectory import GRIPPER, validate_trajectory
@@ -182,8 +182,8 @@ class ExecutionReport:
     success: bool = False
     failure_reason: str = ""
     message: str = ""
-    timings: dict = field(default_factory=dict)  # [s] per stage
-    frames: list = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
+    frames: list[np.ndarray] = field(default_factory=list)  # (H, W, 3) uint8 renders, when recording
 
 
 class Executor:
@@ -240,7 +240,11 @@ class Executor:
         g = np.concatenate([x[:1, GRIPPER], x[:, GRIPPER]])  # (T + 1,)
         dt = cfg.control_dt
         nq = q_path.shape[1]
-        qs, qds, qdds, gs = [q_path[:1]], [np.zeros((1, nq))], [np.zeros((1, nq))], [g[:1]]
+        # the timed pieces, (K_i, nq) [rad, rad/s, rad/s^2] and (K_i,) gripper, concatenated at the end
+        qs: list[np.ndarray] = [q_path[:1]]
+        qds: list[np.ndarray] = [np.zeros((1, nq))]
+        qdds: list[np.ndarray] = [np.zeros((1, nq))]
+        gs: list[np.ndarray] = [g[:1]]
         i = 0
         T = len(q_path)
         while i < T - 1:
@@ -252,7 +256,8 @@ class Executor:
                 n_hold = int(np.ceil(abs(g[i + 1] - g[i]) * cfg.gripper_time / dt))
                 still = np.zeros((n_hold, nq))
                 qs.append(np.concatenate([seg.q[1:], np.repeat(seg.q[-1:], n_hold, axis=0)]))
-                qds.append(np.concatenate([seg.qd[1:], still])), qdds.append(np.concatenate([seg.qdd[1:], still]))
+                qds.append(np.concatenate([seg.qd[1:], still]))
+                qdds.append(np.concatenate([seg.qdd[1:], still]))
                 gs.append(np.linspace(g[i], g[i + 1], len(qs[-1]) + 1)[1:])
                 i += 1
                 continue
@@ -263,7 +268,9 @@ class Executor:
             if seg.result != TimingResult.OK:
                 report.status, report.message = ExecStatus.TIMING_FAILED, f"Ruckig: {seg.result.name}"
                 return None, report
-            qs.append(seg.q[1:]), qds.append(seg.qd[1:]), qdds.append(seg.qdd[1:])
+            qs.append(seg.q[1:])
+            qds.append(seg.qd[1:])
+            qdds.append(seg.qdd[1:])
             gs.append(np.full(len(seg.q) - 1, g[j]))
             i = j
         q = np.concatenate(qs)
@@ -310,7 +317,7 @@ class Executor:
         limit = self.config.max_tracking_error_m
         # The plan's samples, then its last sample held while the scene settles.
         actions = np.column_stack([plan.q, plan.gripper])[np.minimum(np.arange(1, steps + 1 + n_settle), steps)]
-        kin = batch_kinematics(self.robot)
+        kin = self.robot.kinematics
         errors = []  # (joint [rad], TCP [m]) tracking errors of the plan samples run so far
 
         def protective_stop(q_meas: np.ndarray, start: int) -> int | None:
@@ -324,7 +331,7 @@ class Executor:
             # TCPs by batched forward kinematics (equal to Pinocchio's and MuJoCo's to 1e-6 m)
             tcp = kin.ee_transform(kin.transforms(np.vstack([q_meas[:n], q_cmd])))[:, 3]  # (3, 2 n)
             err_tcp = np.linalg.norm(tcp[:, :n] - tcp[:, n:], axis=0)
-            over = np.flatnonzero(err_tcp > limit) if limit is not None else ()
+            over = np.flatnonzero(err_tcp > limit) if limit is not None else np.zeros(0, dtype=np.intp)
             k = int(over[0]) if len(over) else None
             errors.append((err_joint[: None if k is None else k + 1], err_tcp[: None if k is None else k + 1]))
             return k
@@ -333,7 +340,7 @@ class Executor:
         # simulating the plan twice) and the arm holds where it is while the scene settles.
         q_meas, k = self._run(env, actions, record_every, report, protective_stop)
         blocked = k is not None
-        if blocked:
+        if k is not None and limit is not None:  # protective_stop stops only where a limit is set
             e = errors[-1][1][-1]
             report.message = (f"protective stop at sample {k + 1}/{steps}: TCP {1e3 * e:.0f} mm from its "
                               f"command (limit {1e3 * limit:.0f} mm)")

@@ -31,7 +31,6 @@ import numpy as np
 import pinocchio as pin
 
 from reranker.errors import InvalidInputError
-from reranker.kinematics import BatchKinematics
 from reranker.robots import Robot
 from reranker.trajectory import POS, QUAT, validate_trajectory
 
@@ -103,14 +102,6 @@ class PathIKResult:
         """First waypoint that did not converge, or None."""
         bad = np.flatnonzero(self.status != IKStatus.CONVERGED)
         return int(bad[0]) if bad.size else None
-
-
-def batch_kinematics(robot: Robot) -> BatchKinematics:
-    kin = getattr(robot, "_batch_kinematics", None)
-    if kin is None:
-        kin = BatchKinematics(robot.model, robot.ee_frame_id)
-        robot._batch_kinematics = kin
-    return kin
 
 
 def targets_from_trajectories(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +179,7 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
     """``solve_batch_ik`` on arrays: ``X (N, T, 8)`` validated, ``q0 (N, nq)``."""
     N, T = X.shape[:2]
     nq = robot.nq
-    kin = batch_kinematics(robot)
+    kin = robot.kinematics
     lo, hi = robot.q_lower, robot.q_upper
     sink = _Sink(nq, N * T)
     R_des, p_des = targets_from_trajectories(X)  # (N, T, 3, 3), (N, T, 3)
@@ -237,9 +228,10 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
         w = (fill - t0) / (t1 - t0)  # (F,)
         qa = sink.q[:, col0[:, None] + t0]  # (nq, N, F)
         qb = sink.q[:, col0[:, None] + t1]
-        guess = (1 - w) * qa + w * qb  # (nq, N, F)
         F = fill.size
-        guess, R_f, p_f = guess.reshape(nq, N * F), R_des[:, :, :, fill].reshape(3, 3, N * F), p_des[:, :, fill].reshape(3, N * F)
+        guess = ((1 - w) * qa + w * qb).reshape(nq, N * F)  # (nq, N F): the waypoints interpolated
+        R_f: np.ndarray = R_des[:, :, :, fill].reshape(3, 3, N * F)  # (3, 3, N F)
+        p_f: np.ndarray = p_des[:, :, fill].reshape(3, N * F)  # (3, N F)
         cols = (col0[:, None] + fill).ravel()
         if t_last is not None:  # only the waypoints before each path's failure
             keep = (fill[None, :] < t_last[:, None]).ravel()

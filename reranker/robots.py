@@ -22,6 +22,7 @@ from reranker.assets import example_robot_data_dir, robot_file
 from reranker.config_io import from_dict, read_yaml
 from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.inputs import real_array
+from reranker.kinematics import BatchKinematics
 from reranker.resources import CONFIGS
 
 _CONFIG_DIR = CONFIGS / "robots"  # package data (reranker.resources)
@@ -107,6 +108,8 @@ class Robot:
         geom_model: collision geometry (coal) attached to the reduced model; ``collisionPairs``
             holds every pair the SRDF does not disable.
         ee_frame_id: Pinocchio frame id of the end-effector frame.
+        kinematics: the batched forward kinematics (``reranker.kinematics.BatchKinematics``), built on first use
+            and shared by the IK, the collision check and the executor.
         q_lower, q_upper: position limits [rad] ``(nq,)``; v_max, a_max, j_max ``(nq,)``; q_start ``(nq,)``.
     """
 
@@ -149,9 +152,13 @@ class Robot:
         self.q_start = np.asarray(config.q_start, dtype=np.float64)  # (nq,) [rad]
         self.validate_q(self.q_start, name=f"robot '{config.name}' q_start")
 
+    @functools.cached_property
+    def kinematics(self) -> BatchKinematics:
+        return BatchKinematics(self.model, self.ee_frame_id)
+
     def _add_ee_frame(self) -> None:
         cfg = self.config
-        if cfg.ee_parent_frame is None:
+        if cfg.ee_parent_frame is None or cfg.ee_offset_xyz_rpy is None:  # RobotConfig: both or neither
             if not self.model.existFrame(cfg.ee_frame):
                 frames = [f.name for f in self.model.frames]
                 raise InvalidInputError(

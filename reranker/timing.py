@@ -194,8 +194,9 @@ def _sample(q: np.ndarray, segments, dt: float):
     durations = np.array([s.duration for s in segments])
     starts = np.concatenate([[0.0], np.cumsum(durations)])  # (T,)
     total = float(starts[-1])
-    t = np.arange(0.0, total, dt)
-    t = np.append(t, total) if (len(t) == 0 or total - t[-1] > 1e-9) else t
+    t: np.ndarray = np.arange(0.0, total, dt)
+    if len(t) == 0 or total - t[-1] > 1e-9:
+        t = np.append(t, total)
     seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1)
     Q, QD, QDD = (np.empty((len(t), q.shape[1])) for _ in range(3))
     local = np.minimum(t - starts[seg], durations[seg])  # time into each sample's segment

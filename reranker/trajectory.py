@@ -197,6 +197,7 @@ def valid_stack(candidates) -> np.ndarray | None:
     candidates = to_numpy(candidates)
     if isinstance(candidates, (list, tuple)):
         candidates = [unwrap(c) for c in candidates]
+    arr: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...]  # (N, T, 8) or N arrays (T, 8)
     if isinstance(candidates, np.ndarray):
         if candidates.ndim != 3 or candidates.dtype.kind not in "iuf":
             return None

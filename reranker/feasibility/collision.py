@@ -22,14 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from reranker.feasibility.scene import StaticScene
-from reranker.kinematics import BatchKinematics
 from reranker.robots import Robot
-
-
-def _shared_kinematics(robot: Robot) -> BatchKinematics:
-    from reranker.ik import batch_kinematics  # the IK's instance (one per robot)
-
-    return batch_kinematics(robot)
 
 _EPS = 1e-12
 _BLOCK = 1024  # configurations per block of the coarse bounds
@@ -150,7 +143,7 @@ class CollisionModel:
 
     def __init__(self, robot: Robot, scene: StaticScene) -> None:
         self.robot, self.scene = robot, scene
-        self.kin = _shared_kinematics(robot)
+        self.kin = robot.kinematics  # the IK's instance (one per robot)
         gm = robot.geom_model
         self.joints, self.shapes, self.local, self.caps, self.radii, self.reach = [], [], [], [], [], []
         for g in gm.geometryObjects:
