@@ -123,17 +123,6 @@ class _Sink:
         self.pos, self.rot = np.empty(M), np.empty(M)
 
 
-def _kernel_model(kin):
-    """The constant arrays of ``ik_kernel.dls_rows`` for ``kin`` (cached on it)."""
-    arrays = getattr(kin, "_kernel_arrays", None)
-    if arrays is None:
-        H = np.ascontiguousarray(np.stack([h.T for h in kin._HT]))  # (nj, 4, 4) [[C_i, t_i], [0, 1]]
-        arrays = (np.asarray(kin.parents, dtype=np.int64), H, np.asarray(kin.prismatic, dtype=np.bool_),
-                  int(kin.ee_joint), np.ascontiguousarray(kin._H_ee_T.T), np.ascontiguousarray(kin.support[kin.ee_joint]))
-        kin._kernel_arrays = arrays
-    return arrays
-
-
 def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink, cols) -> None:
     """Iterate damped least squares on a batch-last batch ``qT (nq, B)`` towards ``R_des (3,3,B)``,
     ``p_des (3,B)``; every row's final q and errors go to ``sink`` columns ``cols (B,)``.
@@ -149,7 +138,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
              np.ascontiguousarray(p_des, dtype=np.float64), int(iters), cfg.pos_tol_m, cfg.rot_tol_rad,
              cfg.refine_fraction, cfg.damping, cfg.max_step_rad, np.ascontiguousarray(lower, dtype=np.float64),
              np.ascontiguousarray(upper, dtype=np.float64), bool(cfg.early_exit), _STALL_ERROR, _STALL_RATE,
-             *_kernel_model(kin), out_q, out_pos, out_rot)
+             *kin.kernel_arrays, out_q, out_pos, out_rot)
     sink.q[:, cols], sink.pos[cols], sink.rot[cols] = out_q, out_pos, out_rot
 
 
@@ -164,8 +153,8 @@ _FILL_BLOCK = 2048
 
 
 @dataclass(frozen=True)
-class _BatchSolution:
-    """Arrays of ``_solve_batch``: q ``(N, T, nq)``, errors ``(N, T)``, status ``(N, T)`` int8 and the
+class BatchSolution:
+    """Arrays of ``solve_batch_arrays``: q ``(N, T, nq)``, errors ``(N, T)``, status ``(N, T)`` int8 and the
     joint steps ``|q[t] - q[t-1]|_inf`` ``(N, T)`` (``q[-1]`` = q_start)."""
 
     q: np.ndarray
@@ -175,8 +164,9 @@ class _BatchSolution:
     steps: np.ndarray
 
 
-def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) -> _BatchSolution:
-    """``solve_batch_ik`` on arrays: ``X (N, T, 8)`` validated, ``q0 (N, nq)``."""
+def solve_batch_arrays(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) -> BatchSolution:
+    """``solve_batch_ik`` on arrays, for callers that validated them (the feasibility checker): ``X (N, T, 8)``,
+    ``q0 (N, nq)``; the solution as arrays, not one ``PathIKResult`` per path."""
     N, T = X.shape[:2]
     nq = robot.nq
     kin = robot.kinematics
@@ -253,7 +243,7 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
     np.subtract(q[:, 0], q0, out=d[:, 0])
     np.abs(d, out=d)
     d.max(axis=2, out=steps)
-    return _BatchSolution(q, pos_err, rot_err, status, steps)
+    return BatchSolution(q, pos_err, rot_err, status, steps)
 
 
 def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
@@ -262,7 +252,7 @@ def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
     X = np.asarray(trajectories, dtype=np.float64)
     N = X.shape[0]
     q0 = np.broadcast_to(np.asarray(q_start, dtype=np.float64), (N, robot.nq)).copy()
-    sol = _solve_batch(robot, X, q0, config)
+    sol = solve_batch_arrays(robot, X, q0, config)
     jump_index = sol.steps.argmax(axis=1)
     jump = sol.steps[np.arange(N), jump_index]
     return [

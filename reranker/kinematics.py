@@ -16,6 +16,8 @@ joint costs one small gemm (``[R_par | p_par] @ [[C_i, t_i], [0, 1]]``) plus fou
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pinocchio as pin
 
@@ -81,6 +83,17 @@ class BatchKinematics:
         self._H0 = np.hstack([np.eye(3), np.zeros((3, 1))])[:, :, None]  # the universe frame
         self._prismatic_idx = np.flatnonzero(self.prismatic)
         self._off_support = [np.flatnonzero(~row) for row in self.support]
+
+    @functools.cached_property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]:
+        """This model as the plain arrays of the compiled IK kernel (``reranker.ik_kernel.dls_rows``): the
+        parents ``(nj,)`` int64, the joint placements ``[[C_i, t_i], [0, 1]]`` ``(nj, 4, 4)``, prismatic
+        ``(nj,)`` bool, the end-effector's joint, its placement ``[[R, p], [0, 1]]`` ``(4, 4)`` and that joint's
+        support ``(nj,)`` bool."""
+        H = np.ascontiguousarray(np.stack([h.T for h in self._HT]))  # (nj, 4, 4)
+        return (np.asarray(self.parents, dtype=np.int64), H, np.asarray(self.prismatic, dtype=np.bool_),
+                int(self.ee_joint), np.ascontiguousarray(self._H_ee_T.T),
+                np.ascontiguousarray(self.support[self.ee_joint]))
 
     @staticmethod
     def _homogeneous_T(R: np.ndarray, p: np.ndarray) -> np.ndarray:

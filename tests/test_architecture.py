@@ -62,3 +62,21 @@ def test_every_module_has_a_layer():
     top = {p.stem for p in (REPO / "reranker").glob("*.py") if p.stem != "__init__"}
     top |= {p.parent.name for p in (REPO / "reranker").glob("*/__init__.py")}
     assert sorted(f"reranker.{m}" for m in top if f"reranker.{m}" not in placed) == []
+
+
+def _loaded_after(statement: str, modules: tuple[str, ...]) -> list[str]:
+    """Which of ``modules`` a fresh interpreter has in ``sys.modules`` after running ``statement``."""
+    code = f"import sys; {statement}; print(' '.join(m for m in {modules!r} if m in sys.modules))"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    run = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    return run.stdout.split()
+
+
+def test_importing_the_package_and_the_plugin_stays_light():
+    """ARCHITECTURE.md's 'Imports inside functions': ``import reranker`` loads neither torch nor Pinocchio nor
+    MuJoCo, and the LeRobot plugin (which LeRobot's CLIs import) loads no Pinocchio, MuJoCo or scorer model
+    (torch comes with LeRobot itself)."""
+    heavy = ("torch", "pinocchio", "mujoco", "reranker.scorer.model", "reranker.feasibility.checker")
+    assert _loaded_after("import reranker", heavy) == []
+    assert _loaded_after("import lerobot_policy_reranker", heavy) == ["torch"]

@@ -35,12 +35,11 @@ def test_batch_kinematics_matches_pinocchio(name):
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])
 def test_compiled_kernel_kinematics_and_pose_error_match_pinocchio(name):
-    from reranker.ik import _kernel_model
     from reranker.ik_kernel import _fk_jacobian, _pose_error
 
     robot = load_robot(name)
     kin = BatchKinematics(robot.model, robot.ee_frame_id)
-    arrays = _kernel_model(kin)
+    arrays = kin.kernel_arrays
     rng = np.random.default_rng(3)
     F = np.zeros((kin.nj + 1, 3, 4))
     F[0, :, :3] = np.eye(3)

@@ -19,7 +19,7 @@ from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, PathReport, Reason, make_report
 from reranker.feasibility.scene import StaticScene
-from reranker.ik import IKStatus, _solve_batch
+from reranker.ik import IKStatus, solve_batch_arrays
 from reranker.robots import Q_LIMIT_TOL_RAD, Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
 from reranker.trajectory import as_batch, valid_stack
@@ -118,7 +118,7 @@ class FeasibilityChecker:
         cfg, robot, cm = self.config, self.robot, self.collision
         N, T = X.shape[:2]
         nq = robot.nq
-        ik = _solve_batch(robot, X, np.broadcast_to(q0, (N, nq)), cfg.ik)
+        ik = solve_batch_arrays(robot, X, np.broadcast_to(q0, (N, nq)), cfg.ik)
         Q = ik.q  # (N, T, nq)
         # every configuration at once: column 0 = q_start, then the waypoints (n, t) -> 1 + n T + t
         Qall = np.empty((nq, 1 + N * T))
