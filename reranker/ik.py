@@ -31,7 +31,6 @@ import numpy as np
 import pinocchio as pin
 
 from reranker.errors import InvalidInputError
-from reranker.kinematics import BatchKinematics
 from reranker.robots import Robot
 from reranker.trajectory import POS, QUAT, validate_trajectory
 
@@ -105,14 +104,6 @@ class PathIKResult:
         return int(bad[0]) if bad.size else None
 
 
-def batch_kinematics(robot: Robot) -> BatchKinematics:
-    kin = getattr(robot, "_batch_kinematics", None)
-    if kin is None:
-        kin = BatchKinematics(robot.model, robot.ee_frame_id)
-        robot._batch_kinematics = kin
-    return kin
-
-
 def targets_from_trajectories(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(..., 8)`` rows -> ``R_base_des (..., 3, 3)`` and ``p_base_des (..., 3)`` [m]."""
     qx, qy, qz, qw = (X[..., QUAT][..., k] for k in range(4))
@@ -132,17 +123,6 @@ class _Sink:
         self.pos, self.rot = np.empty(M), np.empty(M)
 
 
-def _kernel_model(kin):
-    """The constant arrays of ``ik_kernel.dls_rows`` for ``kin`` (cached on it)."""
-    arrays = getattr(kin, "_kernel_arrays", None)
-    if arrays is None:
-        H = np.ascontiguousarray(np.stack([h.T for h in kin._HT]))  # (nj, 4, 4) [[C_i, t_i], [0, 1]]
-        arrays = (np.asarray(kin.parents, dtype=np.int64), H, np.asarray(kin.prismatic, dtype=np.bool_),
-                  int(kin.ee_joint), np.ascontiguousarray(kin._H_ee_T.T), np.ascontiguousarray(kin.support[kin.ee_joint]))
-        kin._kernel_arrays = arrays
-    return arrays
-
-
 def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink, cols) -> None:
     """Iterate damped least squares on a batch-last batch ``qT (nq, B)`` towards ``R_des (3,3,B)``,
     ``p_des (3,B)``; every row's final q and errors go to ``sink`` columns ``cols (B,)``.
@@ -158,7 +138,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
              np.ascontiguousarray(p_des, dtype=np.float64), int(iters), cfg.pos_tol_m, cfg.rot_tol_rad,
              cfg.refine_fraction, cfg.damping, cfg.max_step_rad, np.ascontiguousarray(lower, dtype=np.float64),
              np.ascontiguousarray(upper, dtype=np.float64), bool(cfg.early_exit), _STALL_ERROR, _STALL_RATE,
-             *_kernel_model(kin), out_q, out_pos, out_rot)
+             *kin.kernel_arrays, out_q, out_pos, out_rot)
     sink.q[:, cols], sink.pos[cols], sink.rot[cols] = out_q, out_pos, out_rot
 
 
@@ -173,8 +153,8 @@ _FILL_BLOCK = 2048
 
 
 @dataclass(frozen=True)
-class _BatchSolution:
-    """Arrays of ``_solve_batch``: q ``(N, T, nq)``, errors ``(N, T)``, status ``(N, T)`` int8 and the
+class BatchSolution:
+    """Arrays of ``solve_batch_arrays``: q ``(N, T, nq)``, errors ``(N, T)``, status ``(N, T)`` int8 and the
     joint steps ``|q[t] - q[t-1]|_inf`` ``(N, T)`` (``q[-1]`` = q_start)."""
 
     q: np.ndarray
@@ -184,11 +164,12 @@ class _BatchSolution:
     steps: np.ndarray
 
 
-def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) -> _BatchSolution:
-    """``solve_batch_ik`` on arrays: ``X (N, T, 8)`` validated, ``q0 (N, nq)``."""
+def solve_batch_arrays(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) -> BatchSolution:
+    """``solve_batch_ik`` on arrays, for callers that validated them (the feasibility checker): ``X (N, T, 8)``,
+    ``q0 (N, nq)``; the solution as arrays, not one ``PathIKResult`` per path."""
     N, T = X.shape[:2]
     nq = robot.nq
-    kin = batch_kinematics(robot)
+    kin = robot.kinematics
     lo, hi = robot.q_lower, robot.q_upper
     sink = _Sink(nq, N * T)
     R_des, p_des = targets_from_trajectories(X)  # (N, T, 3, 3), (N, T, 3)
@@ -237,9 +218,10 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
         w = (fill - t0) / (t1 - t0)  # (F,)
         qa = sink.q[:, col0[:, None] + t0]  # (nq, N, F)
         qb = sink.q[:, col0[:, None] + t1]
-        guess = (1 - w) * qa + w * qb  # (nq, N, F)
         F = fill.size
-        guess, R_f, p_f = guess.reshape(nq, N * F), R_des[:, :, :, fill].reshape(3, 3, N * F), p_des[:, :, fill].reshape(3, N * F)
+        guess = ((1 - w) * qa + w * qb).reshape(nq, N * F)  # (nq, N F): the waypoints interpolated
+        R_f: np.ndarray = R_des[:, :, :, fill].reshape(3, 3, N * F)  # (3, 3, N F)
+        p_f: np.ndarray = p_des[:, :, fill].reshape(3, N * F)  # (3, N F)
         cols = (col0[:, None] + fill).ravel()
         if t_last is not None:  # only the waypoints before each path's failure
             keep = (fill[None, :] < t_last[:, None]).ravel()
@@ -261,7 +243,7 @@ def _solve_batch(robot: Robot, X: np.ndarray, q0: np.ndarray, config: IKConfig) 
     np.subtract(q[:, 0], q0, out=d[:, 0])
     np.abs(d, out=d)
     d.max(axis=2, out=steps)
-    return _BatchSolution(q, pos_err, rot_err, status, steps)
+    return BatchSolution(q, pos_err, rot_err, status, steps)
 
 
 def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
@@ -270,7 +252,7 @@ def solve_batch_ik(robot: Robot, trajectories: np.ndarray, q_start: np.ndarray,
     X = np.asarray(trajectories, dtype=np.float64)
     N = X.shape[0]
     q0 = np.broadcast_to(np.asarray(q_start, dtype=np.float64), (N, robot.nq)).copy()
-    sol = _solve_batch(robot, X, q0, config)
+    sol = solve_batch_arrays(robot, X, q0, config)
     jump_index = sol.steps.argmax(axis=1)
     jump = sol.steps[np.arange(N), jump_index]
     return [
