@@ -2,15 +2,16 @@
 # waypoints where the gripper closes and opens, and the last one, projected with the head camera into the
 # 224 x 224 input image; a 27-pixel window around each becomes a token beside MTF's sub-trajectory tokens)
 # and attribute heads (model.attributes: the colour and category under the grasp glimpse and of the
-# instruction's target, their agreement added to the logits through a gate that starts at zero),
+# instruction's target, their agreement added to the logits through a gate that starts at zero; in training
+# the main path sees each image with its colour channels permuted, so colour enters only through the heads),
 # trained on the default-size simulated dataset (configs/dataset/default.yaml: hindsight relabels, image
 # twins, same-category scenes) on a 2-core CPU:
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 #   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
 # Departures from the paper's settings (configs/scorer/default.yaml), forced by a 2-core CPU: d' = 256
 # (slim.yaml), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr
-# 3e-4 with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. Without the attribute heads:
-# --set model.attributes.enabled=false (the model ablations' "no attributes" row); the paper's configuration
+# 3e-4 with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. Without the colour
+# permutation: ablations/no_colour_invariant.yaml; without the attribute heads: ablations/no_attributes.yaml; the paper's configuration
 # without glimpses: configs/scorer/ablations/no_glimpse.yaml (the "no glimpses" row).
 base: slim.yaml
 model:
@@ -23,6 +24,7 @@ model:
     channels: [32, 64, 128]
   attributes:
     enabled: true
+    colour_invariant: true  # colour reaches the classifier only through the attribute heads (training)
 encoders:
   image_size: [64, 64]
   cnn_channels: [32, 64, 128]

@@ -25,7 +25,8 @@ from reranker.resources import config_path
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer, trj-img then txt-it, with glimpses and attribute heads (shipped)"),
+    "full": ("3-5", "S4 + transformer, trj-img then txt-it, glimpses, colour-invariant attribute heads (shipped)"),
+    "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
     "no_attributes": ("-", "glimpses without the attribute heads"),
     "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),
     "mtf_s4_only": ("3", "MTF: S4 only"),
