@@ -45,17 +45,24 @@ from pathlib import Path
 import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from lerobot_policy_reranker.card import reranked_card
 from lerobot_policy_reranker.configuration_reranked import (
     BASE_DIR,
     SCORER_DIR,
     RerankedConfig,
+    RerankedConfigError,
     loading_saved_policy,
 )
+from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
 from policies.candidates import PerturbationConfig
 from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
+from reranker.decision import Reranker, SelectConfig
+from reranker.errors import RerankerError, config_error
+from reranker.hub import resolve_pretrained
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +107,6 @@ class RerankedPolicy(PreTrainedPolicy):
         """``kwargs`` (``dataset_stats``, ``dataset_meta`` from ``make_policy``) are unused: the base
         policy brings its own normalisation stats."""
         super().__init__(config)
-        from reranker.decision import Reranker, SelectConfig
 
         self.config = config
         device = config.device or "cpu"
@@ -136,8 +142,6 @@ class RerankedPolicy(PreTrainedPolicy):
     def _fill_features(self) -> None:
         """Features when no env or dataset set them (a policy built in Python): the base's inputs plus the image
         the scorer reads; the action is always the env's, joint targets + gripper."""
-        from lerobot.configs.types import FeatureType, PolicyFeature
-
         cfg = self.config
         if not cfg.input_features:
             cfg.input_features = {**self.base.config.input_features}
@@ -152,10 +156,6 @@ class RerankedPolicy(PreTrainedPolicy):
         """A saved ``reranked`` policy: its folder (wherever it was moved) or a Hub repo id in the local Hub
         cache (nothing is downloaded). ``config``: an already parsed config (``lerobot-eval`` passes one);
         ``policy_kwargs`` go to the constructor, as LeRobot's ``from_pretrained`` passes them."""
-        from lerobot_policy_reranker.configuration_reranked import RerankedConfigError, config_error
-        from reranker.errors import RerankerError
-        from reranker.hub import resolve_pretrained
-
         try:
             folder = resolve_pretrained(pretrained_name_or_path, required="config.json", what="saved reranked policy",
                                         revision=revision, cache_dir=cache_dir)
@@ -171,8 +171,6 @@ class RerankedPolicy(PreTrainedPolicy):
         return policy
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
-
         out = Path(save_directory)
         _copy_folder(self.config.base_policy_path, out / BASE_DIR)
         _copy_folder(self.config.scorer_path, out / SCORER_DIR)
@@ -188,8 +186,6 @@ class RerankedPolicy(PreTrainedPolicy):
 
     def model_card_text(self, ref: str = "<this folder or owner/name>") -> str:
         """The model card ``save_pretrained`` writes: YAML metadata, what the policy does, how to evaluate it."""
-        from lerobot_policy_reranker.card import reranked_card
-
         return reranked_card(self, ref)
 
     # ------------------------------------------------------------------ PreTrainedPolicy surface
@@ -280,21 +276,22 @@ class RerankedPolicy(PreTrainedPolicy):
         seconds = {"sample": t1 - t0, **res.timings, "total": time.perf_counter() - t0}
         n_feasible = sum(s.feasible for s in res.scores)
         objects = tuple(int(c.info["object"]) for c in cands if "object" in c.info)
-        dt = 1.0 / 50.0
+        dt = self.reranker.executor.config.control_dt  # [s] the plan's sample period: the env's control period
         if res.abstained or res.plan is None or len(res.plan.q) < 2:
             reason = res.abstain_reason.value if res.abstain_reason is not None else "empty_plan"
             hold = self._last_action[b]
             if hold is None:
                 hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
             n = self.config.abstain_hold_steps
-            self.decisions.append(Decision(b, self._steps[b], True, reason, None, n_feasible, n * dt, seconds, objects))
+            self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=True, reason=reason, winner=None,
+                                           n_feasible=n_feasible, duration=n * dt, seconds=seconds, objects=objects))
             log.warning("reranked: env %d step %d: abstained (%s, %d/%d feasible): holding still for %d steps",
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
-        self.decisions.append(Decision(b, self._steps[b], False, None, res.index, n_feasible, plan.duration, seconds,
-                                       objects))
+        self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=False, reason=None, winner=res.index,
+                                       n_feasible=n_feasible, duration=plan.duration, seconds=seconds, objects=objects))
         log.info("reranked: env %d step %d: executing candidate %d of %d (%d feasible, p(aligned) %.2f): %.1f s of "
                  "motion, decided in %.2f s", b, self._steps[b], res.index, len(cands), n_feasible,
                  res.scores[res.index].p_aligned, plan.duration, seconds["total"])

@@ -36,12 +36,22 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from reranker.errors import InvalidInputError, RerankerWarning, ScorerWorkerError
+from reranker.consensus import consensus_log_density
+from reranker.errors import InvalidInputError, RerankerWarning
 from reranker.inputs import check_text, to_numpy
+from reranker.scorer.backends import InlineScoring, ProcessScoring, ScoringBackend, ThreadScoring, WorkerSettings
 from reranker.trajectory import as_batch, valid_stack
+
+if TYPE_CHECKING:  # the executor, the checker and the worker load with a Reranker (see Reranker.__init__)
+    from reranker.executor import Executor, JointPlan
+    from reranker.feasibility import FeasibilityChecker
+    from reranker.feasibility.report import FeasibilityReport, PathReport
+    from reranker.robots import Robot
+    from reranker.scorer.service import ScorerProcess
 
 # Supported inputs (larger ones are refused with an InvalidInputError / InvalidTrajectoryError): N <= 256
 # candidates and N x T <= 65,536 waypoints in all (reranker.trajectory.MAX_CANDIDATES, MAX_BATCH_WAYPOINTS),
@@ -89,7 +99,7 @@ class SelectConfig:
     scorer_retries: int = 1
     # Consensus term (not in the paper): ``consensus_weight * log density`` with density = mean over the other
     # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
-    # ``CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
+    # ``reranker.consensus.CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
     # A policy's samples concentrate on its mode; a plan far from every other sample is more often a
     # failure. 0 turns it off (the ranking is PMAP alone). 1.0 is the smallest of {0.5, 1, 2, 4} that reached
     # the best success rate on the tuning episodes (seeds 2,000,000+, disjoint from the reported ones).
@@ -142,8 +152,8 @@ class SelectionResult:
     abstained: bool
     abstain_reason: AbstainReason | None
     scores: list[CandidateScore]
-    plan: object | None = None  # the winner's timed joint trajectory (reranker.executor.JointPlan)
-    feasibility: list = field(default_factory=list)  # FeasibilityReport per candidate (None when skipped)
+    plan: JointPlan | None = None  # the winner's timed joint trajectory
+    feasibility: list[FeasibilityReport | None] = field(default_factory=list)  # per candidate (None when skipped)
     timings: dict[str, float] = field(default_factory=dict)  # [s] per stage
     q_start: np.ndarray | None = None  # (nq,) [rad] the configuration every candidate was checked and timed from
     warnings: tuple[str, ...] = ()  # hints about inputs that look like another convention (reranker.plausibility)
@@ -213,11 +223,12 @@ class Reranker:
         self.checker = FeasibilityChecker(robot, scene)
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
-        self._executor_pool = None  # the one-thread pool of concurrent scoring, created on first use
         self._scorer_path: Path | None = None  # the checkpoint on disk (from_pretrained), for scorer_process
         self._device = "cpu"
-        self._service = None  # the ScorerProcess, started on the first decision that asks for it
         self._trust_remote_code = False
+        # the scoring back-ends (reranker.scorer.backends), one per mode, created on the first decision that asks
+        # for it; a copy of this reranker (select(config=...)) shares them, so a worker it starts stays here
+        self._backends: dict[str, ScoringBackend] = {}
 
     @property
     def temperature(self) -> float:
@@ -258,62 +269,49 @@ class Reranker:
         rr._scorer_path, rr._device, rr._trust_remote_code = path, device, bool(trust_remote_code)
         return rr
 
-    def _scorer_service(self, restart: bool = False):
-        """The scorer's worker process (``SelectConfig.scorer_process``), started on first use and again
-        whenever the last one died or was killed (``restart``: kill the current one first)."""
-        if restart and self._service is not None:
-            self._service.close()
-        if self._service is None or not self._service.alive:
-            if self._scorer_path is None:
-                raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
-                                        "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
-            if self._trust_remote_code:
-                raise InvalidInputError("SelectConfig.scorer_process does not run encoders with trust_remote_code; "
-                                        "set scorer_process=False")
-            from reranker.scorer.service import ScorerProcess
-
-            self._service = None
-            self._service = ScorerProcess(self._scorer_path, device=self._device,
-                                          start_timeout_s=self.config.scorer_start_timeout_s,
-                                          timeout_s=self.config.scorer_timeout_s)
-        return self._service
-
-    def _check_and_score_in_worker(self, small, text, cands, q0):
-        """Submit to the worker, check here meanwhile, collect; a worker fault (timeout, death) kills it,
-        starts a fresh one and scores again, up to ``scorer_retries`` times. -> reports, p_raw, s, distances."""
+    def _scoring(self) -> ScoringBackend:
+        """The back-end of this decision's mode: the scorer in a worker process while the checker runs
+        (``scorer_process``), on a second thread (``concurrent``), or after the checker (also whenever the
+        filter is off)."""
         cfg = self.config
-        consensus = cfg.consensus_weight > 0
-        reports, errors = None, []
-        for attempt in range(cfg.scorer_retries + 1):
-            try:
-                service = self._scorer_service(restart=attempt > 0)
-                service.submit(small, text, cands, consensus=consensus)
-                if reports is None:
-                    reports = self.checker.check(cands, q0)
-                return reports, service.result(), service.last_seconds, service.last_distances
-            except ScorerWorkerError as e:
-                errors.append(str(e))
-        self.close()
-        raise ScorerWorkerError(f"scoring failed {len(errors)} time(s) in the worker process: {' | '.join(errors)}; "
-                                "nothing was selected (raise SelectConfig.scorer_timeout_s, or score in-process with "
-                                "scorer_process=False)")
+        mode = "inline"
+        if cfg.feasibility and (cfg.scorer_process or cfg.concurrent):
+            mode = "process" if cfg.scorer_process else "thread"
+        settings = WorkerSettings(timeout_s=cfg.scorer_timeout_s, start_timeout_s=cfg.scorer_start_timeout_s,
+                                  retries=cfg.scorer_retries)
+        backend = self._backends.get(mode)
+        if backend is None:
+            if mode == "process":
+                backend = ProcessScoring(self._worker_checkpoint(), device=self._device, settings=settings)
+            else:
+                backend = (ThreadScoring if mode == "thread" else InlineScoring)(self.scorer)
+            self._backends[mode] = backend
+        if isinstance(backend, ProcessScoring):
+            backend.settings = settings  # the config may have changed since the last decision
+        return backend
+
+    def _worker_checkpoint(self) -> Path:
+        """The checkpoint a scorer worker loads: the one ``from_pretrained`` read, without remote code."""
+        if self._scorer_path is None:
+            raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
+                                    "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")
+        if self._trust_remote_code:
+            raise InvalidInputError("SelectConfig.scorer_process does not run encoders with trust_remote_code; "
+                                    "set scorer_process=False")
+        return self._scorer_path
+
+    @property
+    def scorer_worker(self) -> ScorerProcess | None:
+        """The scorer's worker process (``SelectConfig.scorer_process``): the last one started, alive or not;
+        None before the first and after ``close``."""
+        backend = self._backends.get("process")
+        return backend.worker if isinstance(backend, ProcessScoring) else None
 
     def close(self) -> None:
-        """Stop the scorer's worker process (within a second, nothing left running) and thread, if any."""
-        if self._service is not None:
-            service, self._service = self._service, None
-            service.close()
-        if self._executor_pool is not None:
-            self._executor_pool.shutdown(wait=False)
-            self._executor_pool = None
-
-    def _pool(self):
-        """The one-thread pool that scores while the checker runs (created on first use)."""
-        if self._executor_pool is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._executor_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
-        return self._executor_pool
+        """Stop the scorer's worker process (within a second, nothing left running) and thread, if any; the next
+        decision starts them again."""
+        for backend in self._backends.values():
+            backend.close()
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
         """Resize to the scorer's input size, with the same preprocessing as its training data."""
@@ -341,19 +339,17 @@ class Reranker:
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
-        distances = None  # consensus_distances, when the scorer process computed them
-        if cfg.feasibility and cfg.scorer_process:
-            reports, p_raw, timings["scoring"], distances = self._check_and_score_in_worker(small, text, cands, q0)
+
+        def check() -> list[FeasibilityReport | None]:
+            reports: list[FeasibilityReport | None] = [None] * len(cands)  # the filter off: no verdicts
+            if cfg.feasibility:
+                reports = list(self.checker.check(cands, q0))
             timings["feasibility"] = time.perf_counter() - t0
-        elif cfg.feasibility and cfg.concurrent:
-            scoring = self._pool().submit(_timed, self.scorer.score, small, text, cands)
-            reports = self.checker.check(cands, q0)
-            timings["feasibility"] = time.perf_counter() - t0
-            p_raw, timings["scoring"] = scoring.result()
-        else:
-            reports = self.checker.check(cands, q0) if cfg.feasibility else [None] * len(cands)
-            timings["feasibility"] = time.perf_counter() - t0
-            p_raw, timings["scoring"] = _timed(self.scorer.score, small, text, cands)  # (N,)
+            return reports
+
+        reports, scored = self._scoring().score(small, text, cands, meanwhile=check,
+                                                consensus=cfg.consensus_weight > 0)
+        p_raw, timings["scoring"], distances = scored.p_raw, scored.seconds, scored.distances  # (N,)
         timings["feasibility_and_scoring"] = time.perf_counter() - t0  # wall time of both (they may overlap)
         p_cal = calibrate(p_raw, self.temperature)
         feasible_mask = np.array([True if rep is None else bool(rep.feasible) for rep in reports])
@@ -367,11 +363,11 @@ class Reranker:
                 terms["consensus"] = float(cfg.consensus_weight * log_density[i])
             margins = {} if rep is None else {k: float(v) for k, v in _margins(rep).items()}
             reasons = () if rep is None else tuple(r.name for r in rep.reasons)
-            scores.append(CandidateScore(i, float(p), float(pr), feasible, reasons, margins, terms,
-                                         float(sum(terms.values()))))
+            scores.append(CandidateScore(index=i, p_aligned=float(p), p_raw=float(pr), feasible=feasible,
+                                         reasons=reasons, margins=margins, terms=terms, total=float(sum(terms.values()))))
         order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
-        result = SelectionResult(None, None, True, None, scores, timings=timings, feasibility=list(reports),
-                                 q_start=q0)
+        result = SelectionResult(index=None, trajectory=None, abstained=True, abstain_reason=None, scores=scores,
+                                 timings=timings, feasibility=list(reports), q_start=q0)
         feasible_order = [i for i in order if scores[i].feasible]
         result.warnings = _hints(cands, q0, self.robot, any_feasible=bool(feasible_order))
         if not feasible_order:
@@ -396,11 +392,13 @@ class Reranker:
         timings["timing"] = time.perf_counter() - t3
         return result
 
-    def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+    def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray,
+                      report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
         return checked_plan(self.executor, self.checker, trajectory, q0, report)
 
 
-def checked_plan(executor, checker, trajectory: np.ndarray, q0: np.ndarray, report) -> tuple[object | None, bool, str]:
+def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np.ndarray, q0: np.ndarray,
+                 report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
     """Stage 5 for one candidate: (its timed plan or None, whether it was retimed on the path, why not).
 
     The plan crosses the checker's joint path ``report.q_path`` and keeps every limit (``Executor.plan``); its
@@ -426,7 +424,7 @@ def checked_plan(executor, checker, trajectory: np.ndarray, q0: np.ndarray, repo
     return None, True, f"blended plan: {blended}; rest-to-rest plan: {_path_failure(verdict)}"
 
 
-def _hints(cands, q0, robot, *, any_feasible: bool) -> tuple[str, ...]:
+def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *, any_feasible: bool) -> tuple[str, ...]:
     """``reranker.plausibility.convention_hints``, each also issued as a ``RerankerWarning``."""
     from reranker.plausibility import convention_hints
 
@@ -436,70 +434,10 @@ def _hints(cands, q0, robot, *, any_feasible: bool) -> tuple[str, ...]:
     return hints
 
 
-CONSENSUS_WAYPOINTS = 32
-GRIPPER_DISTANCE_M = 0.05  # [m] per unit of mean gripper-command mismatch
-# The density is a mean over at most this many feasible neighbours (evenly spaced by index when there are
-# more), so the term costs O(N * min(F, 64) * K) instead of O(N^2 K); below 65 feasible candidates it is exact.
-CONSENSUS_MAX_NEIGHBOURS = 64
-_DISTANCE_ROWS = 64  # rows of the (N, C) distance matrix computed at once: bounds the (rows, C, K, 3) temporary
-
-
-def consensus_distances(cands, columns: np.ndarray | None = None) -> np.ndarray:
-    """(N, C) distances [m] of the consensus term between every candidate and the candidates ``columns``
-    (default: all): mean waypoint distance after resampling both to ``CONSENSUS_WAYPOINTS``, plus
-    ``GRIPPER_DISTANCE_M`` per unit of mean gripper mismatch."""
-    from reranker.trajectory import resample_position_gripper
-
-    PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
-    P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
-    cols = np.arange(len(P)) if columns is None else np.asarray(columns)
-    Pc, Gc = P[cols], G[cols]  # (C, K, 3), (C, K)
-    d = np.empty((len(P), len(cols)))
-    for r in range(0, len(P), _DISTANCE_ROWS):
-        rows = slice(r, r + _DISTANCE_ROWS)
-        d[rows] = np.linalg.norm(P[rows, None] - Pc[None], axis=-1).mean(-1)  # mean waypoint distance [m]
-        d[rows] += GRIPPER_DISTANCE_M * np.abs(G[rows, None] - Gc[None]).mean(-1)
-    return d
-
-
-def consensus_neighbours(feasible: np.ndarray) -> np.ndarray:
-    """Indices of the feasible candidates the density is averaged over: all of them, or
-    ``CONSENSUS_MAX_NEIGHBOURS`` evenly spaced by index when there are more."""
-    idx = np.flatnonzero(feasible)
-    if len(idx) <= CONSENSUS_MAX_NEIGHBOURS:
-        return idx
-    return idx[np.unique(np.linspace(0, len(idx) - 1, CONSENSUS_MAX_NEIGHBOURS).round().astype(int))]
-
-
-def consensus_log_density(cands, feasible: np.ndarray, bandwidth: float,
-                          distances: np.ndarray | None = None) -> np.ndarray:
-    """log of each candidate's mean Gaussian-kernel similarity to the *other* feasible candidates (N,) (at
-    most ``CONSENSUS_MAX_NEIGHBOURS`` of them: ``consensus_neighbours``); 0 for all when fewer than two are
-    feasible; floored at log(1e-3). ``distances``: ``consensus_distances(cands)`` if already computed (the
-    scorer process computes it while the checker runs)."""
-    N = len(cands)
-    out = np.zeros(N)
-    if np.count_nonzero(feasible) < 2:
-        return out
-    idx = consensus_neighbours(feasible)
-    d = consensus_distances(cands, idx) if distances is None else distances[:, idx]
-    k = np.exp(-0.5 * (d / bandwidth) ** 2)
-    self_col = idx[None, :] == np.arange(N)[:, None]  # (N, F) a candidate is not its own neighbour
-    k[self_col] = 0.0
-    dens = k.sum(1) / np.maximum((~self_col).sum(1), 1)
-    return np.log(np.maximum(dens, 1e-3))
-
-
-def _path_failure(verdict) -> str:
+def _path_failure(verdict: PathReport) -> str:
     """What a failed ``PathReport`` says, e.g. ``scene_collision at sample 212 (distance 0.0012 m)``."""
     where = ", ".join(f"{r.value} at sample {k}" for r, k in verdict.reason_samples.items())
     return f"{where} (closest distance {verdict.collision_distance:.4f} m)"
-
-
-def _timed(fn, *args):
-    t = time.perf_counter()
-    out = fn(*args)
-    return out, time.perf_counter() - t
 
 
 def _margins(report) -> dict[str, float]:
@@ -535,7 +473,4 @@ def select(image: np.ndarray, text: str, candidates, *, q_start: np.ndarray | No
     if config is not None:  # same loaded scorer, checker, executor and calibration; another decision policy
         rr = copy.copy(base)
         rr.config = config
-    try:
-        return rr.select(image, text, candidates, q_start=q_start)
-    finally:
-        base._service = rr._service  # a worker the copy started (or restarted) stays with the cached reranker
+    return rr.select(image, text, candidates, q_start=q_start)  # a worker the copy starts stays in base._backends

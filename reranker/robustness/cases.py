@@ -171,7 +171,7 @@ Q_START = [
     ("q_start: torch", True, lambda r, s: _torch(s.q0)),
     ("q_start: near the start, inside the limits", True, lambda r, s: s.q0 + r.uniform(-0.02, 0.02, 7)),
 ]
-# q_start outside the joint limits: validated by the q_start check of issue 16 (the safety branch)
+# q_start outside the joint limits: refused by Robot.validate_q_start
 Q_START_LIMITS = [
     ("q_start: 1e4 rad", False, lambda r, s: np.full(7, 1e4)),
     ("q_start: degrees", False, lambda r, s: np.degrees(s.q0)),
@@ -307,9 +307,13 @@ def config_cases() -> list[Case]:
 
 def env_cases(rng: np.random.Generator, n: int) -> list[Case]:
     """``n`` cases of ``TabletopEnv.step`` (bad actions, order of calls) and a few valid steps."""
-    from envs.tabletop.env import TabletopEnv
+    import gymnasium as gym
 
-    env = TabletopEnv(max_episode_steps=3)
+    from envs.tabletop.env import TabletopEnv
+    from envs.tabletop.episode import EpisodeEnd
+
+    steps = 3
+    env = EpisodeEnd(gym.wrappers.TimeLimit(TabletopEnv(), steps))  # what gym.make(id, max_episode_steps=3) builds
     lo, hi = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
 
     def fresh():
@@ -348,13 +352,13 @@ def env_cases(rng: np.random.Generator, n: int) -> list[Case]:
             name, f = good[j - len(bad)]
             cases.append(Case("env", name, lambda f=f: fresh().step(f(rng)), True))
         elif j == len(bad) + len(good):
-            cases.append(Case("env", "step before reset", lambda: TabletopEnv().step(np.r_[env.joint_lower * 0, 0]),
+            cases.append(Case("env", "step before reset", lambda: TabletopEnv().step(np.zeros(8)),
                               False))
         elif j == len(bad) + len(good) + 1:
             def after_truncation():
                 e = fresh()
-                a = np.append(e.joint_positions(), 0.0)
-                for _ in range(e.max_episode_steps + 1):
+                a = np.append(e.unwrapped.joint_positions(), 0.0)
+                for _ in range(steps + 1):
                     e.step(a)
             cases.append(Case("env", "step after truncation", after_truncation, False))
         else:

@@ -18,6 +18,7 @@ numpy inputs, and loads from a checkpoint.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,8 +27,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from reranker.errors import InvalidInputError
+from reranker.errors import CheckpointError, InvalidInputError
 from reranker.scorer.attributes import AttributeHeads
+from reranker.scorer.checkpoint import check_fits, read_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import pad_trajectories, resize_images, validate_image
 from reranker.scorer.encoders import (
@@ -191,14 +193,18 @@ class PMAPModel(nn.Module):
             h_trj, mask = torch.cat([h_trj, glimpses[0]], 1), torch.cat([mask, glimpses[1]], 1)
         return h_trj, mask, glimpses
 
-    def _logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Logits (N, 2) and the auxiliary outputs (the attribute heads' logits, the glimpses' ``uv``)."""
+    def _logits(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor,
+                true_colours: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+        """Logits (N, 2) and the auxiliary outputs (the attribute heads' logits, the glimpses' ``uv``);
+        ``true_colours`` (N, 3): the channel order that undoes a training permutation of ``ctx``'s image."""
         lengths = as_lengths(lengths, x_trj)
         h_trj, mask, glimpses = self.trajectory_tokens(ctx, x_trj, lengths)
         logits = self.tci(ctx, h_trj, mask)  # (N, 2)
         aux: dict = {}
         if self.attributes is not None:
             h_g, visible, uv, windows = glimpses
+            if true_colours is not None:  # resampling is per channel, so the windows' colours permute back
+                windows = torch.gather(windows, 2, true_colours[:, None, :, None, None].expand_as(windows))
             g_col, g_cat = self.attributes.glimpse_heads(h_g, windows)  # (N, K, C + 1), (N, K, Kc + 1)
             (t_col, t_cat), ref = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc); the reference's
             agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
@@ -230,8 +236,13 @@ class PMAPModel(nn.Module):
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None, with_aux: bool = False):
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2), and with ``with_aux``
         the auxiliary outputs too (so that a DDP-wrapped model can be asked for them)."""
+        true_colours = None
+        if self.training and self.attributes is not None and self.cfg.model.attributes.colour_invariant:
+            order, true_colours = random_channel_orders(image.shape[0], image.device)  # (B, 3) each
+            image = permute_channels(image, order)
+            raw_image = None if raw_image is None else permute_channels(raw_image, order)
         ctx = self.encode_context(image, txt_tokens, txt_mask, raw_image)
-        logits, aux = self._logits(ctx, x_trj, lengths)
+        logits, aux = self._logits(ctx, x_trj, lengths, true_colours)
         return (logits, aux) if with_aux else logits
 
     def score(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None) -> torch.Tensor:
@@ -240,6 +251,24 @@ class PMAPModel(nn.Module):
             raise InvalidInputError("score() takes one image and one instruction (batch 1) with N candidates")
         logits = self.score_candidates(self.encode_context(image, txt_tokens, txt_mask, raw_image), x_trj, lengths)
         return torch.softmax(logits, -1)[:, 1]  # (N,)
+
+
+CHANNEL_ORDERS = torch.tensor(list(itertools.permutations(range(3))))  # (6, 3)
+
+
+def random_channel_orders(batch: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """One of the 6 colour-channel orders per sample (torch's RNG, which training seeds) and its inverse:
+    (B, 3), (B, 3) with ``permute_channels(permute_channels(x, order), inverse) == x``."""
+    order = CHANNEL_ORDERS[torch.randint(len(CHANNEL_ORDERS), (batch,))]
+    return order.to(device), torch.argsort(order, -1).to(device)
+
+
+def permute_channels(images: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """Channel-last images (B, H, W, 3) with each sample's channels taken in ``order`` (B, 3)."""
+    if images.ndim != 4 or images.shape[-1] != 3:
+        raise InvalidInputError(f"attributes.colour_invariant needs (B, H, W, 3) images; got {tuple(images.shape)} "
+                                "(a frozen image encoder's features cannot be colour-permuted)")
+    return torch.gather(images, 3, order[:, None, None, :].expand_as(images))
 
 
 def feature_spec(cfg: ScorerConfig, extractor: FeatureExtractor) -> FeatureSpec:
@@ -259,6 +288,39 @@ def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None, *,
     cache = FeatureCache(cache_dir if cache_dir is not None else cfg.encoders.cache_dir)
     return FeatureExtractor(build_text_encoder(cfg.encoders, trust_remote_code=trust_remote_code),
                             build_frozen_image_encoder(cfg.encoders), cache)
+
+
+def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict_encoders: bool = True):
+    """-> (cfg, build(spec) -> PMAPModel with the weights of the checkpoint ``path`` loaded).
+
+    ``expected``: refuse a checkpoint whose architecture differs from this config (``read_checkpoint``).
+    ``build`` checks that the live encoders' ``FeatureSpec`` equals the stored one (names carry weight
+    fingerprints; pass ``strict_encoders=False`` to accept other encoder weights of the same widths).
+    """
+    path = Path(path)
+    cfg, stored, tensors = read_checkpoint(path, expected=expected)
+    try:
+        stored_spec = FeatureSpec(**stored)
+    except TypeError as e:
+        raise CheckpointError(f"checkpoint {path} has no valid feature_spec: {e}") from e
+
+    def build(spec: FeatureSpec) -> PMAPModel:
+        fields = ("text_dim", "image_dim", "n_image_tokens") + (("text_encoder", "image_encoder") if strict_encoders else ())
+        bad = [f"{f}: checkpoint {getattr(stored_spec, f)!r} vs now {getattr(spec, f)!r}"
+               for f in fields if getattr(stored_spec, f) != getattr(spec, f)]
+        if bad:
+            raise CheckpointError(f"checkpoint {path} was trained on other encoder features: {bad}")
+        # The config is checked against the weights on the meta device first (no memory): a config that asks
+        # for a far larger model than the file holds is refused before anything that size is allocated.
+        with torch.device("meta"):
+            probe = PMAPModel(cfg, stored_spec).state_dict()
+        check_fits(path, probe, tensors)
+        model = PMAPModel(cfg, stored_spec)
+        check_fits(path, model.state_dict(), tensors)
+        model.load_state_dict(tensors)
+        return model
+
+    return cfg, build
 
 
 class PMAPScorer(ScorerHubMixin):
@@ -282,8 +344,6 @@ class PMAPScorer(ScorerHubMixin):
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None,
                         trust_remote_code: bool = False, backend: str = "auto") -> PMAPScorer:
-        from reranker.scorer.checkpoint import load_model
-
         cfg, model_state = load_model(path)
         extractor = build_extractor(cfg, cache_dir, trust_remote_code=trust_remote_code)
         model = model_state(feature_spec(cfg, extractor))
