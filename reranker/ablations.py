@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from reranker.config_io import from_dict, read_yaml
-from reranker.errors import InvalidInputError
+from reranker.errors import InvalidInputError, ResumeError
 from reranker.pipeline import NEEDS_RERANKER, STRATEGIES
 from reranker.resources import config_path
 
@@ -86,13 +86,21 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    checkpoints = cfg.checkpoints or {"shipped": ""}
     csv_path = out / "results.csv"
+    identity = study_identity(cfg, {k: Path(v) if v else DEFAULT_CHECKPOINT for k, v in checkpoints.items()})
+    id_path = out / STUDY_FILE
     done = set()
     if csv_path.exists():
+        recorded = json.loads(id_path.read_text()) if id_path.is_file() else None
+        if recorded != identity:
+            raise ResumeError(
+                f"{out} holds results of another study or scorer (recorded: {recorded}; now: {identity}); "
+                "resuming would mix them: pass another --out, or delete the folder to start again")
         with open(csv_path) as f:
             done = {(r["arm"], int(r["seed"])) for r in csv.DictReader(f)}
-    checkpoints = cfg.checkpoints or {"shipped": ""}
+    id_path.write_text(json.dumps(identity, indent=2))
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
     env = gym.make("TabletopPanda-v0")
     new = not csv_path.exists()
     with open(csv_path, "a", newline="") as f:
@@ -123,6 +131,23 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -
     env.close()
     summarize(out, cfg)
     return out
+
+
+STUDY_FILE = "study.json"
+
+
+def study_identity(cfg, checkpoints: dict[str, Path]) -> dict:
+    """What a study's results depend on besides its seeds: the config (without the episode count, so that a study
+    can be extended) and each scorer checkpoint's digest (format 2: weights, config and calibration)."""
+    from safetensors import safe_open
+
+    digests = {}
+    for label, path in checkpoints.items():
+        f = path / "model.safetensors" if path.is_dir() else path
+        with safe_open(str(f), "np") as st:
+            digests[label] = (st.metadata() or {}).get("sha256", "")
+    study = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "episodes"}
+    return {"study": json.loads(json.dumps(study)), "checkpoints": digests}
 
 
 def _arm(label: str, strategy: str, n: int) -> str:

@@ -1,11 +1,15 @@
 """Success-rate studies: Wilson intervals, output files, resumption, the oracle as the ceiling."""
 
 import csv
+import dataclasses
+import shutil
 
 import pytest
+from safetensors import safe_open
+from safetensors.numpy import save_file
 
 from reranker.ablations import StudyConfig, run_study, wilson_interval
-from reranker.errors import InvalidInputError
+from reranker.errors import InvalidInputError, ResumeError
 
 
 def test_wilson_interval_matches_known_values():
@@ -43,9 +47,23 @@ def test_small_strategy_study_writes_outputs_and_oracle_is_the_ceiling(tmp_path,
         assert res["oracle"] >= max(res.values()), (seed, res)
     md = (out / "results.md").read_text()
     assert "| tiny | oracle | 3 |" in md and "95% Wilson" in md
-    # resuming runs nothing new
+    # resuming runs nothing new; one more episode runs only that one
     run_study(cfg, tmp_path / "study", progress=False)
     assert len(list(csv.DictReader(open(out / "results.csv")))) == 2 * 4
+    run_study(dataclasses.replace(cfg, episodes=3), tmp_path / "study", progress=False)
+    assert len(list(csv.DictReader(open(out / "results.csv")))) == 3 * 4
+    # another scorer under the same label, or another study, is not mixed into the old results
+    other = tmp_path / "other_scorer"
+    shutil.copytree(checkpoint, other)
+    (other / "model.safetensors").write_bytes((checkpoint / "model.safetensors").read_bytes())
+    with safe_open(str(checkpoint / "model.safetensors"), "np") as f:
+        tensors, meta = {k: f.get_tensor(k) for k in f.keys()}, dict(f.metadata())
+    save_file(tensors, str(other / "model.safetensors"), {**meta, "sha256": "0" * 64})
+    with pytest.raises(ResumeError, match="another study or scorer"):
+        run_study(dataclasses.replace(cfg, checkpoints={"tiny": str(other)}), tmp_path / "study", progress=False)
+    with pytest.raises(ResumeError, match="another study or scorer"):
+        run_study(dataclasses.replace(cfg, threshold=0.5), tmp_path / "study", progress=False)
+    assert len(list(csv.DictReader(open(out / "results.csv")))) == 3 * 4
 
 
 def test_every_model_ablation_config_loads_and_has_a_table_row():
