@@ -21,16 +21,6 @@ Q_SELF = np.array([-1.816, 0.526, -0.803, -2.906, -0.25, 1.565, -2.071])
 Q_SELF_FREE = np.array([-1.816, 0.526, -0.803, -2.2, -0.25, 1.565, -2.071])  # same, elbow open
 
 
-@pytest.fixture(scope="module")
-def panda():
-    return load_robot("panda")
-
-
-@pytest.fixture(scope="module")
-def checker(panda):
-    return FeasibilityChecker(panda)
-
-
 def along(robot, q_a, q_b, T=T):
     """``(T, 8)`` FK of the joint-linear path q_a (excluded) -> q_b."""
     X = np.zeros((T, 8))

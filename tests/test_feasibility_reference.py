@@ -20,17 +20,6 @@ from policies.candidates import Observation
 from policies.vla_sampler import VLALikeSampler
 from reranker.feasibility import FeasibilityChecker, FeasibilityConfig, Reason, ReferenceChecker
 from reranker.feasibility.reference import compare_reports
-from reranker.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def panda():
-    return load_robot("panda")
-
-
-@pytest.fixture(scope="module")
-def checker(panda):
-    return FeasibilityChecker(panda)
 
 
 @pytest.fixture(scope="module")

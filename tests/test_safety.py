@@ -32,13 +32,8 @@ from reranker.errors import InvalidInputError
 from reranker.executor import ExecStatus, Executor, ExecutorConfig, PlanLimit, check_plan_limits
 from reranker.feasibility import FeasibilityChecker, ReferenceChecker
 from reranker.feasibility.reference import compare_reports, plan_violations
-from reranker.robots import Q_LIMIT_TOL_RAD, load_robot
+from reranker.robots import Q_LIMIT_TOL_RAD
 from reranker.timing import JointLimits, rest_to_rest_duration
-
-
-@pytest.fixture(scope="module")
-def panda():
-    return load_robot("panda")
 
 
 @pytest.fixture(scope="module")
