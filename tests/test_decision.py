@@ -172,3 +172,24 @@ def test_ties_go_to_the_larger_collision_margin(checkpoint, decision):
     margins = [s.margins["collision_distance"] for s in res.scores]
     assert all(s.feasible for s in res.scores) and margins[1] > margins[0] + 1e-3, margins
     assert res.index == 1
+
+
+@pytest.mark.parametrize("field, bad, good", [
+    ("threshold", -0.01, 0.0), ("threshold", 1.01, 1.0), ("tie_tolerance", -1e-9, 0.0),
+    ("consensus_weight", -0.1, 0.0), ("consensus_bandwidth_m", 0.0, 1e-3), ("scorer_timeout_s", 0.0, 0.5),
+    ("scorer_start_timeout_s", 0.0, 1.0), ("temperature", 0.0, 0.1), ("threshold", float("nan"), 0.5),
+    ("scorer_retries", 11, 10), ("scorer_retries", -1, 0), ("scorer_retries", True, 1), ("abstain", 1, True),
+])
+def test_select_config_bounds_are_exact(field, bad, good):
+    """Each bound of SelectConfig, just outside (refused, naming the field) and on it (accepted)."""
+    with pytest.raises(InvalidInputError, match=field):
+        SelectConfig(**{field: bad})
+    assert getattr(SelectConfig(**{field: good}), field) == good
+
+
+def test_an_untimed_decision_has_no_plan_and_is_not_retimed(checkpoint, decision):
+    image, text, cands, q0 = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
+    res = rr.select(image, text, cands, q_start=q0, time_winner=False)
+    assert not res.abstained and res.index == 1 and res.plan is None and res.retimed is False
+    assert res.dropped == {}
