@@ -104,9 +104,9 @@ def main() -> None:
              f"--per-scene {args.per_scene} --seed {args.seed} --report {args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (other jobs shared the cores).", "",
-             f"{n} VLA-like sampler candidates in {args.scenes} scenes, each checked and then executed in MuJoCo from the "
-             f"same reset state ({sum(r[1] for r in rows)} accepted, {sum(not r[1] for r in rows)} rejected); every "
-             "count is an observed execution outcome.", "",
+             f"{n} VLA-like sampler candidates in {args.scenes} scenes, each checked and then executed in MuJoCo from "
+             f"the same reset state ({sum(r[1] for r in rows)} accepted, {sum(not r[1] for r in rows)} rejected); "
+             "every count is an observed execution outcome.", "",
              "| | count |", "|---|---|",
              f"| accepted and succeeded | {len(ok)} |",
              f"| infeasible but succeeded (false alarm) | {len(fa)} |",
@@ -117,12 +117,14 @@ def main() -> None:
              "False alarms by family and reason: "
              + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[3]) for r in fa).most_common()) or "none") + ".", "",
              "Misses by family and outcome: "
-             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[2]) for r in miss).most_common()) or "none") + ".", "",
+             + (", ".join(f"{k}: {v}" for k, v in Counter((r[0], r[2]) for r in miss).most_common()) or "none") + ".",
+             "",
              "Stopped, by family: "
              + (", ".join(f"{k}: {v}" for k, v in Counter(r[0] for r in stopped).most_common()) or "none") + ".", "",
              f"Accepted candidates whose blended plan failed its timed-sample check and were retimed: {len(retimed)}; "
              "outcome of the retimed plan vs the blended one: "
-             + (", ".join(f"{k}: {v}" for k, v in Counter((r[1], r[2]) for r in retimed).most_common()) or "none") + "."]
+             + (", ".join(f"{k}: {v}" for k, v in Counter((r[1], r[2]) for r in retimed).most_common()) or "none")
+             + "."]
     write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -55,7 +55,8 @@ def main(argv=None) -> int:
             rows.append(("ray (local cluster)", rcfg.workers, sum(s_r["samples"].values()), s_r["simulated"], wall_r))
     shutil.rmtree(tmp, ignore_errors=True)
     lines = ["# Dataset generation", "",
-             f"Command: `.venv/bin/python benchmarks/bench_dataset.py --config {args.config} --ray-size {args.ray_size}`",
+             f"Command: `.venv/bin/python benchmarks/bench_dataset.py --config {args.config} --ray-size "
+             f"{args.ray_size}`",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared with other jobs: "
              f"load average {os.getloadavg()[0]:.1f} at the end), Python {sys.version.split()[0]}", "",
              f"{cfg.candidates_per_scene} candidates per scene, every candidate executed; wall time of the whole "

@@ -1,6 +1,7 @@
 """Time per decision, by stage: ``reranker.Reranker.select`` on N candidates of T waypoints.
 
-    .venv/bin/python benchmarks/bench_decision.py [--scorer DIR] [--repeats 10] [--report benchmarks/results/decision.md]
+    .venv/bin/python benchmarks/bench_decision.py [--scorer DIR] [--repeats 10] \\
+        [--report benchmarks/results/decision.md]
 
 Inputs are real: a seeded ``TabletopPanda-v0`` scene, its egocentric image and instruction, and N
 candidates from the VLA-like sampler (its default failure rates), each resampled to exactly T waypoints
@@ -125,9 +126,9 @@ def main() -> None:
         rows.append((N, float(np.median([sc[1] for sc in per_scene])), med, worst, per_scene[0][2], per_scene[0][3],
                      int(np.median([sc[4] for sc in per_scene]))))
         print(f"N={N}: decision {1e3 * med['process']['decision']:.1f} ms scorer process / "
-              f"{1e3 * med['thread']['decision']:.1f} ms scorer thread / {1e3 * med['serial']['decision']:.1f} ms serial "
-              f"(median of {args.scenes} scenes; worst {1e3 * worst['process']:.1f} / {1e3 * worst['thread']:.1f} / "
-              f"{1e3 * worst['serial']:.1f})")
+              f"{1e3 * med['thread']['decision']:.1f} ms scorer thread / {1e3 * med['serial']['decision']:.1f} ms "
+              f"serial (median of {args.scenes} scenes; worst {1e3 * worst['process']:.1f} / "
+              f"{1e3 * worst['thread']:.1f} / {1e3 * worst['serial']:.1f})")
     rr.close()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     seeds = f"{args.seed}" + (f"-{args.seed + args.scenes - 1}" if args.scenes > 1 else "")
@@ -143,15 +144,16 @@ def main() -> None:
              "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
              "time), on a second thread (`concurrent=True`, the default), and one after the other. Execution = "
              "simulating the winner of the first scene in MuJoCo (no rendering), once.", "",
-             "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer thread) "
-             "| decision (serial) | execution | infeasible | winner succeeded |",
+             "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer "
+             "thread) | decision (serial) | execution | infeasible | winner succeeded |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for N, ts, med, worst, te, ok, ninf in rows:
         p = med["process"]
         lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * p['feasibility']:.1f} | {1e3 * p['scoring']:.1f} | "
                      f"{1e3 * p['timing']:.1f} | **{1e3 * p['decision']:.1f}** ({1e3 * worst['process']:.1f}) | "
                      f"{1e3 * med['thread']['decision']:.1f} ({1e3 * worst['thread']:.1f}) | "
-                     f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | {ok} |")
+                     f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | "
+                     f"{ok} |")
     lines += ["", "Floors (first scene of each N, measured in this run): Pinocchio frame FK + Jacobian once per "
               "waypoint of every candidate; the scorer's FLOPs at the float32 1024^3 GEMM rate.", "",
               "| N | FK + Jacobian floor [ms] | scorer floor [ms] | GEMM rate [GFLOP/s] |", "|---|---:|---:|---:|"]

@@ -197,14 +197,17 @@ def markdown(results: dict, args) -> str:
              "object the verb can act on, exactly one aligned (checked by executing every candidate). Wilson 95% "
              "intervals; n = scenes (top-1) or pairs (pairwise).", "",
              "| split | top-1 | chance | top-1, same-category scenes | pairwise vs same category | "
-             "pairwise vs other category | top-1, images shuffled | top-1, blank image |", "|---|---|---|---|---|---|---|---|"]
+             "pairwise vs other category | top-1, images shuffled | top-1, blank image |",
+             "|---|---|---|---|---|---|---|---|"]
     for split, r in results.items():
         real = r["scores"]["real"]
-        lines.append(f"| {split} | {_fmt(real['top1'])} | {100 * real['chance']:.1f}% | {_fmt(real['top1_same_scenes'])} | "
-                     f"{_fmt(real['pairwise_same'])} | {_fmt(real['pairwise_other'])} | "
-                     f"{_fmt(r['scores']['images_shuffled']['top1'])} | {_fmt(r['scores']['image_blank']['top1'])} |")
+        lines.append(f"| {split} | {_fmt(real['top1'])} | {100 * real['chance']:.1f}% | "
+                     f"{_fmt(real['top1_same_scenes'])} | {_fmt(real['pairwise_same'])} | "
+                     f"{_fmt(real['pairwise_other'])} | {_fmt(r['scores']['images_shuffled']['top1'])} | "
+                     f"{_fmt(r['scores']['image_blank']['top1'])} |")
     lines += ["", "Scenes simulated and dropped per split: "
-              + "; ".join(f"{s}: seeds {r['seeds'][0]}-{r['seeds'][1]}, dropped {r['dropped']}" for s, r in results.items())]
+              + "; ".join(f"{s}: seeds {r['seeds'][0]}-{r['seeds'][1]}, dropped {r['dropped']}"
+                          for s, r in results.items())]
     return "\n".join(lines) + "\n"
 
 

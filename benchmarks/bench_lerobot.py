@@ -1,4 +1,4 @@
-"""A trained LeRobot policy alone vs reranked (N candidates) on ``TabletopPanda``: the README's ``lerobot-eval`` command.
+"""A LeRobot policy alone vs reranked (N candidates) on ``TabletopPanda``: the README's ``lerobot-eval`` command.
 
 Every condition is a ``lerobot-eval`` command line (``lerobot_eval_args``; the reranked one is the README's,
 character for character, ``tests/test_lerobot_readme.py``), parsed into lerobot-eval's own
@@ -16,8 +16,8 @@ were picked up at each episode's end, for the "picked any object" column.
 
 Usage (the README's figures; writes outputs/benchmarks/lerobot.md unless ``--report`` says otherwise)::
 
-    OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --episodes 20 --seed 0 --pmap-only \\
-        [--base DIR --scorer DIR --n 16 --episode-length 400] [--report benchmarks/results/lerobot.md]
+    OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_lerobot.py --episodes 20 --seed 0 \\
+        --pmap-only [--base DIR --scorer DIR --n 16 --episode-length 400] [--report benchmarks/results/lerobot.md]
 """
 
 from __future__ import annotations
@@ -162,7 +162,8 @@ def main() -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--base", default=SHIPPED_BASE, help="the base policy's folder (a checkpoint's pretrained_model)")
     ap.add_argument("--scorer", default=SHIPPED_SCORER, help="PMAP scorer checkpoint folder")
-    ap.add_argument("--episodes", type=int, default=20, help="episodes per condition (seeds seed .. seed + episodes - 1)")
+    ap.add_argument("--episodes", type=int, default=20,
+                    help="episodes per condition (seeds seed .. seed + episodes - 1)")
     ap.add_argument("--seed", type=int, default=0,
                     help="first env seed (the shipped base's demonstrations used seeds >= 1000)")
     ap.add_argument("--n", type=int, default=policy["num_candidates"], help="candidates per decision (reranked)")

@@ -10,7 +10,8 @@ scenes (validation seeds, neither the demonstrations' nor the test episodes'),
   reset state; the share that picks its object up (as ``diagnose_base_proposals.py`` counts).
 
     .venv/bin/python benchmarks/bench_lerobot_steps.py [--base reranker/lerobot_data/checkpoints/diffusion_pickup]
-        [--scorer reranker/checkpoints/default] [--steps 10,5,3,2] [--n 16] [--report benchmarks/results/lerobot_steps.md]
+        [--scorer reranker/checkpoints/default] [--steps 10,5,3,2] [--n 16]
+        [--report benchmarks/results/lerobot_steps.md]
 """
 
 from __future__ import annotations
@@ -109,8 +110,8 @@ def main() -> int:
              f"Machine: {cpu_name()}, {os.cpu_count()} cores; torch on 1 thread; load average (1, 5, 15 min) "
              + ", ".join(f"{x:.2f}" for x in load0) + " at the start, "
              + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + " at the end.  ",
-             f"Scenes: `TabletopPanda-PickUp-v0` seeds {args.seed}-{args.seed + args.scenes - 1}; times are medians over "
-             f"{args.repeats} decisions per scene, all scenes pooled. Floor: the base policy's own decision "
+             f"Scenes: `TabletopPanda-PickUp-v0` seeds {args.seed}-{args.seed + args.scenes - 1}; times are medians "
+             f"over {args.repeats} decisions per scene, all scenes pooled. Floor: the base policy's own decision "
              f"(one chunk at {own} steps): **{1e3 * base:.0f} ms**.", "",
              f"| denoising steps | reranked decision at N = {args.n} [ms] | ratio to the base's decision | "
              f"proposals that picked their object |", "|---:|---:|---:|---:|"]

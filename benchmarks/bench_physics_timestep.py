@@ -30,7 +30,8 @@ def run(physics_dt: float, sleep: bool, scenes: range, n: int) -> tuple[list[int
     from policies.vla_sampler import SamplerConfig, VLALikeSampler
     from reranker.executor import Executor
 
-    env, ex, sampler = TabletopEnv(physics_dt=physics_dt, physics_sleep=sleep), Executor("panda"), VLALikeSampler(SamplerConfig())
+    env, ex, sampler = (TabletopEnv(physics_dt=physics_dt, physics_sleep=sleep), Executor("panda"),
+                        VLALikeSampler(SamplerConfig()))
     labels, families, t_exec = [], [], 0.0
     for seed in scenes:
         obs, _ = env.reset(seed=seed)
@@ -77,7 +78,8 @@ def main(argv=None) -> int:
              f"| {name[0]} | {100 * a.mean():.1f}% | {1e3 * t_a:.0f} ms |",
              f"| {name[1]} | {100 * b.mean():.1f}% | {1e3 * t_b:.0f} ms |", "",
              f"Label agreement: **{100 * (a == b).mean():.1f}%** ({int((a != b).sum())} of {len(a)} differ: "
-             f"{int(((a == 0) & (b == 1)).sum())} fail -> succeed, {int(((a == 1) & (b == 0)).sum())} succeed -> fail).", ""]
+             f"{int(((a == 0) & (b == 1)).sum())} fail -> succeed, {int(((a == 1) & (b == 0)).sum())} succeed -> "
+             "fail).", ""]
     if flips:
         lines += ["| candidate family | change | count |", "|---|---|---|"]
         lines += [f"| {f} | {c} | {k} |" for (f, c), k in sorted(flips.items())]

@@ -1,6 +1,7 @@
 """Every plan the decision's timing stage returns is safe: the property test of tests/test_safety.py at scale.
 
-    .venv/bin/python benchmarks/bench_plan_safety.py --scenes 200 --generated 2000 --corners 150 --report benchmarks/results/plan_safety.md
+    .venv/bin/python benchmarks/bench_plan_safety.py --scenes 200 --generated 2000 --corners 150 \\
+        --report benchmarks/results/plan_safety.md
 
 Candidates: the VLA-like sampler's (16 per env scene, seeds ``0 .. scenes-1``), the adversarial generator's
 (``policies.adversarial.generate``: joint walks, table grazes, low skims, far moves, near-limit moves,
@@ -187,7 +188,8 @@ def main() -> None:
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (other jobs shared the cores).", "",
              f"{s['candidates']} candidates ({16 * args.scenes} from the VLA-like sampler in {args.scenes} scenes, "
-             f"{args.generated} generated, {args.corners} walks over the table); {s['feasible']} accepted by the checker.",
+             f"{args.generated} generated, {args.corners} walks over the table); {s['feasible']} accepted by the "
+             "checker.",
              "", "| | count |", "|---|---|",
              f"| blended plan (the timing alone) within the {1e3 * margin:.0f} mm margin at a sample | "
              f"{s['blended_margin']} (closest {1e3 * worst['blended_low']:.2f} mm) |",
@@ -200,11 +202,12 @@ def main() -> None:
              f"| decisions with the adversarial scorer / its favourite rejected by the filter | {s['decisions']} / "
              f"{s['rejected_on_top']} |",
              f"| winners / winners infeasible or with a violation | {s['winners']} / **{s['winner_violations']}** |",
-             f"| measured joint velocity in MuJoCo, winners of {min(args.execute, args.scenes)} scenes: largest fraction "
-             f"of the limit while the hand follows its command (TCP within {1e3 * FREE_LAG_M:.0f} mm) | "
+             f"| measured joint velocity in MuJoCo, winners of {min(args.execute, args.scenes)} scenes: largest "
+             f"fraction of the limit while the hand follows its command (TCP within {1e3 * FREE_LAG_M:.0f} mm) | "
              f"{worst['free']:.3f} |",
              f"| ... largest at any sample | {worst['velocity']:.3f} (joint {worst.get('joint', -1) + 1}, commanded "
-             f"{worst.get('commanded', float('nan')):.2f} of its limit there, TCP {1e3 * worst.get('lag', float('nan')):.0f} "
+             f"{worst.get('commanded', float('nan')):.2f} of its limit there, TCP "
+             f"{1e3 * worst.get('lag', float('nan')):.0f} "
              "mm from its command) |", "",
              f"Checking a blended plan's samples (`check_joint_path`, {len(check_ms)} plans): median "
              f"{np.median(check_ms):.1f} ms, 95th percentile {np.percentile(check_ms, 95):.1f} ms.",

@@ -1,6 +1,7 @@
 """The batched feasibility checker against the independent reference (``reranker.feasibility.reference``).
 
-    .venv/bin/python benchmarks/bench_reference.py --generated 1200 --scenes 25 --dips 200 --report benchmarks/results/reference.md
+    .venv/bin/python benchmarks/bench_reference.py --generated 1200 --scenes 25 --dips 200 \\
+        --report benchmarks/results/reference.md
 
 Three sets, every candidate checked by both from the same start configuration:
 
@@ -95,7 +96,8 @@ def main() -> None:
 
     lines = ["# Batched feasibility checker vs the independent reference", "",
              f"Command: `.venv/bin/python benchmarks/bench_reference.py --generated {args.generated} "
-             f"--scenes {args.scenes} --per-scene {args.per_scene} --dips {args.dips} --seed {args.seed} --report {args.report}`  ",
+             f"--scenes {args.scenes} --per-scene {args.per_scene} --dips {args.dips} --seed {args.seed} --report "
+             f"{args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{minutes:.1f} min (the reference samples every segment every 1 mrad and asks coal for every pair).", "",
              "The reference (`reranker/feasibility/reference.py`) shares no code with the checker beyond the robot "

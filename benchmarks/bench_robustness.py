@@ -106,7 +106,8 @@ def main() -> int:
     if memory:
         lines += [f"Peak memory of one decision (`python -m reranker.robustness.memory N T`, each in a fresh process; "
                   f"bound {MEMORY_BOUND_MIB} MiB above the loaded reranker):", "",
-                  "| N x T | peak RSS before [MiB] | after [MiB] | increase [MiB] | decision [s] |", "|---|---|---|---|---|"]
+                  "| N x T | peak RSS before [MiB] | after [MiB] | increase [MiB] | decision [s] |",
+                  "|---|---|---|---|---|"]
         lines += [f"| {m['N']} x {m['T']} | {m['peak_rss_before_mib']:.0f} | {m['peak_rss_after_mib']:.0f} | "
                   f"{m['increase_mib']:.0f} | {m['seconds']:.2f} |" for m in memory]
         lines.append("")

@@ -65,7 +65,8 @@ def vla_decisions(n_scenes: int, seed: int, N: int = 64) -> list[dict]:
             obs = Observation.from_env(env, image)
             images.append(image)
             texts.append(env.current_task.instruction)
-            cands.append(np.stack([resample(c.trajectory, T) for c in sampler.sample(obs, N, np.random.default_rng(seed + k))]))
+            cands.append(np.stack([resample(c.trajectory, T)
+                                   for c in sampler.sample(obs, N, np.random.default_rng(seed + k))]))
             if (k + 1) % 50 == 0:
                 print(f"  VLA scenes: {k + 1}/{n_scenes}", flush=True)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,7 +140,8 @@ class _OnnxInt8:
             with tempfile.TemporaryDirectory() as d:
                 src, dst = Path(d) / "f.onnx", Path(d) / "q.onnx"
                 onnx.save(onnx.load_from_string(sess._model_bytes), src)
-                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8,
+                                 op_types_to_quantize=["MatMul", "Gemm"])
                 so = ort.SessionOptions()
                 so.intra_op_num_threads, so.inter_op_num_threads = 1, 1
                 self.sessions[key] = ort.InferenceSession(str(dst), so, providers=["CPUExecutionProvider"])
@@ -174,7 +176,8 @@ def agreement(scorer, fns: dict, decisions: list[dict], temperature: float) -> d
             st["n"] += 1
             st["same"] += int(int(m.argmax()) == int(m_ref.argmax()))
             st["dp"] = max(st["dp"], float((torch.sigmoid(m) - torch.sigmoid(m_ref)).abs().max()))
-            st["dp_cal"] = max(st["dp_cal"], float((torch.sigmoid(m / temperature) - torch.sigmoid(m_ref / temperature)).abs().max()))
+            st["dp_cal"] = max(st["dp_cal"],
+                               float((torch.sigmoid(m / temperature) - torch.sigmoid(m_ref / temperature)).abs().max()))
             st["dmargin"] = max(st["dmargin"], float((m - m_ref).abs().max()))
         if (i + 1) % 200 == 0:
             print(f"  agreement: {i + 1}/{len(decisions)} decisions", flush=True)
@@ -243,7 +246,8 @@ def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
            f"{lat['reference'][64][0] / lat[best][64][0]:.2f}x the reference), the fastest variant that keeps the "
            "decisions; it is the default (`PMAPScorer(backend='auto')`) when the `[onnx]` extra is installed.",
            "- `eager` is the reference's own graph with the attribute heads' category CNN run on the keyframe "
-           "glimpse only (the logits read nothing else): the same numbers to the last bit in float32, a few % less work.",
+           "glimpse only (the logits read nothing else): the same numbers to the last bit in float32, a few % less "
+           "work.",
            "- `onnx`: the same graph on ONNX Runtime, which fuses the element-wise operators (GELU, LayerNorm, "
            "GroupNorm, residual adds) into its GEMMs and convolutions and pays less per operator; agreement to ~1e-5.",
            ]
@@ -251,15 +255,16 @@ def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
         if k in stats and k not in ok:
             st = stats[k]
             out.append(f"- `{k}` (dynamic int8 weights of the linear layers) is rejected: the winner changes in "
-                       f"{st['n'] - st['same']} of {st['n']} decisions and calibrated p moves by up to {st['dp_cal']:.2f}; "
-                       "on this AVX2 CPU (no VNNI) the int8 GEMMs of 256-wide layers also gain little over float32 "
-                       "once the activations are quantised per call.")
+                       f"{st['n'] - st['same']} of {st['n']} decisions and calibrated p moves by up to "
+                       f"{st['dp_cal']:.2f}; on this AVX2 CPU (no VNNI) the int8 GEMMs of 256-wide layers also gain "
+                       "little over float32 once the activations are quantised per call.")
     if "compile" in lat:
         out.append(f"- `compile` (`torch.compile`, inductor): {lat['compile'][64][0]:.1f} ms per call at N = 64.")
     else:
         out.append("- `torch.compile` (run with `--compile`): measured once on this model (load ~3.9, 1 thread): 175 s "
                    "to compile, then no gain over eager (100-119 ms vs 91-108 ms per call at N = 64, interleaved): the "
-                   "time is in GEMMs and convolutions, which inductor hands to the same MKL / oneDNN kernels. Rejected.")
+                   "time is in GEMMs and convolutions, which inductor hands to the same MKL / oneDNN kernels. "
+                   "Rejected.")
     out += [f"- The target (<= 0.2 ms per candidate at N = 64 on one thread) is below this model's arithmetic floor "
             f"({floor_ms:.3f} ms per candidate at the measured float32 GEMM rate): the glimpse CNN, MTF and TCI of "
             "the shipped config need ~30 MFLOP per candidate. Reaching 0.2 ms on this core needs a model of about "
@@ -321,8 +326,8 @@ def checkpoint_main(args) -> int:
               f"## Agreement with the reference on {len(decisions)} recorded decisions "
               f"({n_g} grounding-benchmark scenes with their own 2-6 candidates, {len(decisions) - n_g} VLA-sampler "
               f"scenes with N = 64; {t_agree:.0f} s)", "",
-              "| variant | same winner | max abs(p - p_ref) raw | max abs(p - p_ref) calibrated | max logit-margin change "
-              "| meets the criterion |", "|---|---:|---:|---:|---:|---|"]
+              "| variant | same winner | max abs(p - p_ref) raw | max abs(p - p_ref) calibrated | max logit-margin "
+              "change | meets the criterion |", "|---|---:|---:|---:|---:|---|"]
     for k, st in stats.items():
         ok = st["same"] / st["n"] >= 0.99 and st["dp_cal"] <= 0.01
         lines.append(f"| {k} | {st['same']}/{st['n']} ({100 * st['same'] / st['n']:.1f}%) | {st['dp']:.2e} | "

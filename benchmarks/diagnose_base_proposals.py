@@ -43,7 +43,8 @@ def main() -> int:
     torch.set_num_threads(1)
     src = LeRobotSource.from_pretrained(args.base, denoising_steps=args.denoising_steps)
     if not src.target_first:
-        raise SystemExit(f"{args.base} is not a target-first policy (reranker_source.json): its candidates name no object")
+        raise SystemExit(f"{args.base} is not a target-first policy (reranker_source.json): its candidates name no "
+                         "object")
     env = gym.make("TabletopPanda-PickUp-v0")
     executor = Executor()
     hits, tried, outcomes = 0, 0, {}

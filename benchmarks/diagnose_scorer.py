@@ -44,7 +44,8 @@ def main() -> None:
     print(f"accuracy {acc(p):.3f}; images shuffled {acc(p_img):.3f} (mean |dp| {np.abs(p_img - p).mean():.3f}); "
           f"instructions shuffled {acc(p_txt):.3f} (mean |dp| {np.abs(p_txt - p).mean():.3f})")
     ws = within_scene_ranking(y, p, [s.metadata for s in samples])
-    print(f"within-scene pairwise accuracy {ws['pairwise_accuracy']:.3f} over {ws['pairs']} pairs in {ws['scenes']} scenes")
+    print(f"within-scene pairwise accuracy {ws['pairwise_accuracy']:.3f} over {ws['pairs']} pairs in {ws['scenes']} "
+          "scenes")
     fam = defaultdict(list)
     for s, q in zip(samples, p, strict=True):
         fam[s.metadata.get("candidate_family", "?")].append((s.label, q))

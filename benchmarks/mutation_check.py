@@ -39,7 +39,8 @@ from reranker.reports import default_report, write_report
 
 ROOT = Path(__file__).resolve().parent.parent
 SAFETY, REFERENCE, FEAS = "tests/test_safety.py", "tests/test_feasibility_reference.py", "tests/test_feasibility.py"
-DECISION, EXECUTOR, TIMING, IK = "tests/test_decision.py", "tests/test_executor.py", "tests/test_timing.py", "tests/test_ik.py"
+DECISION, EXECUTOR = "tests/test_decision.py", "tests/test_executor.py"
+TIMING, IK = "tests/test_timing.py", "tests/test_ik.py"
 GOLDEN = "tests/test_shipped_model.py"
 
 
@@ -55,8 +56,10 @@ class Mutant:
 MUTANTS = (
     # --- the mutants
     Mutant("M01", "executor plans at 4x the acceleration and jerk limits", "reranker/executor.py",
-           (("self.robot.a_max * config.acceleration_scale,\n                                  self.robot.j_max * config.jerk_scale)",
-             "self.robot.a_max * config.acceleration_scale * 4,\n                                  self.robot.j_max * config.jerk_scale * 4)"),),
+           (("self.robot.a_max * config.acceleration_scale,\n                                  self.robot.j_max * "
+             "config.jerk_scale)",
+             "self.robot.a_max * config.acceleration_scale * 4,\n                                  self.robot.j_max * "
+             "config.jerk_scale * 4)"),),
            (SAFETY, EXECUTOR)),
     Mutant("M02", "swept-motion bound 10x too small", "reranker/feasibility/collision.py",
            (("self.rho[g, k - 1] = chain + self.reach[g]", "self.rho[g, k - 1] = 0.1 * (chain + self.reach[g])"),),
@@ -67,34 +70,41 @@ MUTANTS = (
            (SAFETY, DECISION)),
     # --- the timed plan
     Mutant("M04", "the winner's timed samples are not checked", "reranker/decision.py",
-           (("    verdict = checker.check_joint_path(plan.q)\n    if verdict.feasible:\n        return plan, False, \"\"",
+           (("    verdict = checker.check_joint_path(plan.q)\n    if verdict.feasible:\n        return plan, False, "
+             "\"\"",
              "    verdict = checker.check_joint_path(plan.q)\n    if True:\n        return plan, False, \"\""),),
            (SAFETY,)),
     Mutant("M05", "check_joint_path skips the segments between samples", "reranker/feasibility/checker.py",
            (("            if len(Q) > 1:  # segment s", "            if False:  # segment s"),), (REFERENCE, SAFETY)),
-    Mutant("M06", "check_joint_path checks the samples against 0 instead of the margin", "reranker/feasibility/checker.py",
-           (("                hit = (d < cfg.collision_margin_m).any(axis=0)", "                hit = (d < 0.0).any(axis=0)"),),
+    Mutant("M06", "check_joint_path checks the samples against 0 instead of the margin",
+           "reranker/feasibility/checker.py",
+           (("                hit = (d < cfg.collision_margin_m).any(axis=0)",
+             "                hit = (d < 0.0).any(axis=0)"),),
            (SAFETY, REFERENCE)),
     Mutant("M07", "Executor.plan returns a plan that breaks a limit", "reranker/executor.py",
            (("        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if not verdict.ok:",
-             "        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if False:"),), (SAFETY, EXECUTOR)),
+             "        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if False:"),),
+           (SAFETY, EXECUTOR)),
     Mutant("M08", "check_plan_limits ignores accelerations", "reranker/executor.py",
            (("    for status, lim, values, atol in checks:", "    for status, lim, values, atol in checks[::2]:"),),
            (SAFETY,)),
     Mutant("M09", "Executor.execute runs a given plan from anywhere", "reranker/executor.py",
            (("        if gap > PLAN_START_TOL_RAD:", "        if False:"),), (SAFETY,)),
     Mutant("M10", "Executor.plan ignores the checked joint path", "reranker/executor.py",
-           (("        if q_path is None:\n            ik = solve_path_ik", "        if True:\n            ik = solve_path_ik"),),
+           (("        if q_path is None:\n            ik = solve_path_ik",
+             "        if True:\n            ik = solve_path_ik"),),
            (SAFETY, DECISION)),
     Mutant("M11", "the velocity scale back to 1.0", "reranker/executor.py",
            (("    velocity_scale: float = 0.85", "    velocity_scale: float = 1.0"),), (SAFETY,)),
     Mutant("M12", "the timing stage stops at the first failed winner", "reranker/decision.py",
-           (("                    result.dropped[i] = why\n                    continue", "                    result.dropped[i] = why\n                    break"),),
+           (("                    result.dropped[i] = why\n                    continue",
+             "                    result.dropped[i] = why\n                    break"),),
            (SAFETY, DECISION)),
     Mutant("M13", "timing ignores its deviation bound", "reranker/timing.py",
            (("        if kappa > 0.0 and dev > max_deviation_rad:", "        if False:"),), (TIMING, SAFETY)),
     Mutant("M14", "duration upper bound halved", "reranker/timing.py",
-           (("    upper = rest_to_rest_duration(L, v, a, j).sum(axis=-1)", "    upper = 0.5 * rest_to_rest_duration(L, v, a, j).sum(axis=-1)"),),
+           (("    upper = rest_to_rest_duration(L, v, a, j).sum(axis=-1)",
+             "    upper = 0.5 * rest_to_rest_duration(L, v, a, j).sum(axis=-1)"),),
            (TIMING, REFERENCE)),
     # --- the checker's rules and margins
     Mutant("M15", "sign flip in the joint-limit margin", "reranker/feasibility/common.py",
@@ -104,10 +114,12 @@ MUTANTS = (
            (("        coll_scene = (d_scene < cfg.collision_margin_m).any(axis=0)",
              "        coll_scene = (d_scene < -cfg.collision_margin_m).any(axis=0)"),), (FEAS, REFERENCE)),
     Mutant("M17", "off-by-one first failing waypoint", "reranker/feasibility/checker.py",
-           (("                note(int(n), reason, int(np.argmax(bad[n])))", "                note(int(n), reason, int(np.argmax(bad[n])) + 1)"),),
+           (("                note(int(n), reason, int(np.argmax(bad[n])))",
+             "                note(int(n), reason, int(np.argmax(bad[n])) + 1)"),),
            (FEAS, REFERENCE)),
     Mutant("M18", "off-by-one waypoint of a configuration's collision", "reranker/feasibility/checker.py",
-           (("            n, t = (0, 0) if b == 0 else divmod(b - 1, T)", "            n, t = (0, 0) if b == 0 else divmod(b, T)"),),
+           (("            n, t = (0, 0) if b == 0 else divmod(b - 1, T)",
+             "            n, t = (0, 0) if b == 0 else divmod(b, T)"),),
            (FEAS, REFERENCE)),
     Mutant("M19", "self-collisions at the waypoints ignored", "reranker/feasibility/checker.py",
            (("        coll_self = (d_self < cfg.collision_margin_m).any(axis=0)  # (B,)",
@@ -120,7 +132,8 @@ MUTANTS = (
              "        note_first(Reason.IK_JUMP, ik.steps > 2 * cfg.ik.max_joint_jump_rad)"),), (FEAS, REFERENCE)),
     Mutant("M22", "swept checks sample 10x more coarsely", "reranker/feasibility/checker.py",
            (("        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / cfg.swept_resolution_m).astype(np.int64)",
-             "        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / (10 * cfg.swept_resolution_m)).astype(np.int64)"),),
+             "        pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / (10 * "
+             "cfg.swept_resolution_m)).astype(np.int64)"),),
            (REFERENCE, FEAS)),
     Mutant("M23", "table contacts found inside segments dropped", "reranker/feasibility/checker.py",
            (("                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),\n"
@@ -135,11 +148,14 @@ MUTANTS = (
            (REFERENCE, SAFETY)),
     # --- IK and inputs
     Mutant("M24", "quaternion order swapped (w first)", "reranker/ik.py",
-           (("    qx, qy, qz, qw = (X[..., QUAT][..., k] for k in range(4))", "    qw, qx, qy, qz = (X[..., QUAT][..., k] for k in range(4))"),),
+           (("    qx, qy, qz, qw = (X[..., QUAT][..., k] for k in range(4))",
+             "    qw, qx, qy, qz = (X[..., QUAT][..., k] for k in range(4))"),),
            (IK, FEAS)),
     Mutant("M25", "IK accepts a 1 cm position error", "reranker/ik.py",
-           (("    ok = (pos_err <= config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))",
-             "    ok = (pos_err <= 10 * config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))"),),
+           (("    ok = (pos_err <= config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, "
+             "IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))",
+             "    ok = (pos_err <= 10 * config.pos_tol_m) & (rot_err <= config.rot_tol_rad)\n    status = np.where(ok, "
+             "IKStatus.CONVERGED, IKStatus.NOT_CONVERGED).astype(np.int8)\n    steps = np.empty((N, T))"),),
            (IK, REFERENCE)),
     Mutant("M26", "q_start outside the limits accepted", "reranker/robots.py",
            (("        if below.any() or above.any():", "        if False:"),), (SAFETY,)),
@@ -232,18 +248,20 @@ def main() -> None:
             finally:
                 path.write_text(original)
             rows.append((m, not passed, first, sec))
-            print(f"{m.id} {'killed' if not passed else 'SURVIVED'} by {first or '-'} ({sec:.0f} s): {m.what}", flush=True)
+            print(f"{m.id} {'killed' if not passed else 'SURVIVED'} by {first or '-'} ({sec:.0f} s): {m.what}",
+                  flush=True)
     killed = sum(r[1] for r in rows)
     lines = ["# Mutation check (targeted mutants)", "",
              f"Command: `.venv/bin/python benchmarks/mutation_check.py --report {args.report}`  ",
              f"Machine: {cpu_name()}, {os.cpu_count()} cores, no GPU, Python {platform.python_version()}; "
              f"{(time.perf_counter() - t0) / 60:.0f} min (one test run at a time).", "",
-             f"**{killed} of {len(rows)} mutants killed ({100 * killed / max(len(rows), 1):.0f}%)** by the default test run "
-             "of the files listed (slow tests included). Each mutant replaces exact snippets of one module "
+             f"**{killed} of {len(rows)} mutants killed ({100 * killed / max(len(rows), 1):.0f}%)** by the default "
+             "test run of the files listed (slow tests included). Each mutant replaces exact snippets of one module "
              "(`benchmarks/mutation_check.py` lists them); the unmutated test files pass first.", "",
              "| id | mutant | module | killed by | s |", "|---|---|---|---|---|"]
     for m, k, first, sec in rows:
-        lines.append(f"| {m.id} | {m.what} | `{m.file}` | {first.removeprefix('FAILED ').removeprefix('ERROR ') if k else '**survived**'} "
+        lines.append(f"| {m.id} | {m.what} | `{m.file}` | "
+                     f"{first.removeprefix('FAILED ').removeprefix('ERROR ') if k else '**survived**'} "
                      f"| {sec:.0f} |")
     write_report(args.report, "\n".join(lines) + "\n")
     print("\n".join(lines))

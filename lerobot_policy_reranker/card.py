@@ -27,6 +27,7 @@ def reranked_card(policy, ref: str) -> str:
     scorer_title = _title(scorer / "README.md") or scorer.name
     abstain = (f"on: below p(aligned) {cfg.threshold:g} the robot holds still for {cfg.abstain_hold_steps} steps"
                if cfg.abstain else "off: the best feasible candidate is always executed")
+    action_shape = tuple(base.output_features["action"].shape)
     body = f"""# Reranked policy: {base.type} + PMAP reranker
 
 A LeRobot policy of type `reranked` (plugin `lerobot_policy_reranker`). At each decision the base policy proposes
@@ -36,7 +37,7 @@ plus a consensus term (weight {cfg.consensus_weight:g}), times the winner with R
 
 | part | folder | what |
 |---|---|---|
-| base policy | `base/` | LeRobot `{base.type}`, {base.n_obs_steps} observation step(s), action {tuple(base.output_features["action"].shape)} |
+| base policy | `base/` | LeRobot `{base.type}`, {base.n_obs_steps} observation step(s), action {action_shape} |
 | scorer | `scorer/` | {scorer_title} |
 
 Abstention: {abstain}.

@@ -34,7 +34,8 @@ def _wrap(args) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("lerobot-wrap", help="save a saved LeRobot policy + a scorer as one portable `reranked` "
                               "policy folder for lerobot-eval --policy.path")
-    p.add_argument("--base", required=True, help="the base policy's folder (a lerobot-train checkpoint's pretrained_model)")
+    p.add_argument("--base", required=True,
+                   help="the base policy's folder (a lerobot-train checkpoint's pretrained_model)")
     p.add_argument("--scorer", default=None, help="PMAP scorer checkpoint folder (default: the shipped scorer)")
     p.add_argument("--out", required=True, help="output folder (the base and the scorer are copied into it)")
     p.add_argument("--n", type=int, default=16, help="candidate trajectories per decision")

@@ -98,7 +98,8 @@ class RerankedConfig(PreTrainedConfig):
     scorer, consensus term) picks one and Ruckig times it. Wrap a base once with `reranker lerobot-wrap`."""
 
     # --- the base policy (candidate source)
-    base_policy_path: str | None = None  # required: a saved LeRobot policy folder (…/pretrained_model) or a cached Hub repo id
+    # required: a saved LeRobot policy folder (…/pretrained_model) or a cached Hub repo id
+    base_policy_path: str | None = None
     num_candidates: int = 16  # N, candidate trajectories sampled from the base policy per decision
     sampling: str = "auto"  # auto (ACT is deterministic: perturbed; others: sampled), stochastic or perturb
     planning_stride: int = 10  # env control steps per base-policy frame (50 Hz env / 5 Hz planning)
@@ -134,7 +135,8 @@ class RerankedConfig(PreTrainedConfig):
         if self.chunk_steps is not None and self.chunk_steps < 1:
             self._fail(f"chunk_steps must be >= 1 or None; got {self.chunk_steps!r}")
         if self.denoising_steps is not None and (isinstance(self.denoising_steps, bool)
-                                                 or not isinstance(self.denoising_steps, int) or self.denoising_steps < 1):
+                                                 or not isinstance(self.denoising_steps, int)
+                                                 or self.denoising_steps < 1):
             self._fail(f"denoising_steps must be an integer >= 1 or None; got {self.denoising_steps!r}")
         if self.sampling not in SAMPLING_MODES:
             self._fail(f"sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
@@ -143,7 +145,8 @@ class RerankedConfig(PreTrainedConfig):
         if not self.consensus_weight >= 0:
             self._fail(f"consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:
-            self._fail(f"perturbation sigmas must be >= 0; got {self.perturb_pos_sigma_m}, {self.perturb_rot_sigma_rad}")
+            self._fail(f"perturbation sigmas must be >= 0; got {self.perturb_pos_sigma_m}, "
+                       f"{self.perturb_rot_sigma_rad}")
         if not self.base_policy_path:
             self._fail("--policy.base_policy_path is required: the folder of a saved LeRobot policy (e.g. "
                        "outputs/train/<run>/checkpoints/last/pretrained_model; the one shipped for the tabletop env: "
@@ -152,10 +155,10 @@ class RerankedConfig(PreTrainedConfig):
                                                "saved LeRobot policy")
         if self.scorer_path is None:
             self.scorer_path = str(DEFAULT_CHECKPOINT)
-        self.scorer_path = resolve_folder("scorer_path", self.scorer_path, "model.safetensors", "PMAP scorer checkpoint")
-        from reranker.robots import (
-            available_robots,  # here, not at the top: it imports Pinocchio, and the plugin loads with every LeRobot command
-        )
+        self.scorer_path = resolve_folder("scorer_path", self.scorer_path, "model.safetensors",
+                                          "PMAP scorer checkpoint")
+        # here, not at the top: it imports Pinocchio, and the plugin loads with every LeRobot command
+        from reranker.robots import available_robots
 
         robots = available_robots()
         if self.robot not in robots:

@@ -37,7 +37,8 @@ def env_side_steps(base_policy_path: str | Path, device: str | None) -> list:
 
 def make_reranked_pre_post_processors(
     config, dataset_stats: dict[str, dict[str, Any]] | None = None
-) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+           PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
     """(preprocessor, postprocessor) for a ``RerankedConfig``; ``dataset_stats`` is unused (see module doc)."""
     pre = PolicyProcessorPipeline[dict[str, Any], dict[str, Any]](
         steps=env_side_steps(config.base_policy_path, config.device), name=POLICY_PREPROCESSOR_DEFAULT_NAME)

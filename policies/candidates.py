@@ -71,7 +71,8 @@ def check_n(n: int) -> int:
 # --- smooth perturbations ------------------------------------------------------------------------------
 
 
-def smooth_noise(rng: np.random.Generator, T: int, dims: int, sigma: float | np.ndarray, n_knots: int = 6) -> np.ndarray:
+def smooth_noise(rng: np.random.Generator, T: int, dims: int, sigma: float | np.ndarray,
+                 n_knots: int = 6) -> np.ndarray:
     """Smooth random offsets (T, dims): Gaussian values at ``n_knots`` knots, joined by a Gaussian RBF.
 
     Each output is a weighted mean of knot values v_k ~ N(0, sigma^2) with weights exp(-(s - s_k)^2 / 2w^2),
@@ -87,7 +88,8 @@ def smooth_noise(rng: np.random.Generator, T: int, dims: int, sigma: float | np.
     return envelope[:, None] * (w @ v)  # (T, dims)
 
 
-def rotate_waypoints(x: np.ndarray, rotvec_world: np.ndarray | None = None, rotvec_local: np.ndarray | None = None) -> np.ndarray:
+def rotate_waypoints(x: np.ndarray, rotvec_world: np.ndarray | None = None, rotvec_local: np.ndarray
+                     | None = None) -> np.ndarray:
     """Apply per-waypoint rotations (T, 3) [rad]: R' = exp(world) R exp(local); returns a new (T, 8) array."""
     out = x.copy()
     R = Rotation.from_quat(x[:, QUAT])  # scipy's order (x, y, z, w) = the trajectory's

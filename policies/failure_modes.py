@@ -119,7 +119,8 @@ def wrong_action_task(env, rng) -> tasks.Task | None:
     if task.family != "pick_up":
         options.append(("pick_up", None, None))
     if task.family != "push" and pushable:
-        dirs = [d for d in sorted(tasks.DIRECTIONS) if tasks._inside_push_bounds(X.init_pos[:2] + tasks.PUSH_REACH * np.array(tasks.DIRECTIONS[d]))]
+        dirs = [d for d in sorted(tasks.DIRECTIONS)
+                if tasks._inside_push_bounds(X.init_pos[:2] + tasks.PUSH_REACH * np.array(tasks.DIRECTIONS[d]))]
         if dirs:
             options.append(("push", None, str(rng.choice(dirs))))
     if task.family in ("pick_up", "push") and X.spec.graspable:
@@ -205,7 +206,8 @@ def rotated_grasp(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict] | None:
     local[:, 0] = w * tilt
     world = np.zeros((Tn, 3))
     world[:, 2] = w * dyaw
-    return rotate_waypoints(x, rotvec_world=world, rotvec_local=local), {"tilt_rad": float(tilt), "yaw_rad": float(dyaw)}
+    return rotate_waypoints(x, rotvec_world=world, rotvec_local=local), {"tilt_rad": float(tilt),
+                                                                         "yaw_rad": float(dyaw)}
 
 
 def through_table(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict]:

@@ -194,7 +194,8 @@ class ScriptedExpert:
         pY = env.data.xpos[env._obj_body[Y.spec.name]].copy()
         grasp_offset = self._grasp_z(X, pX) - pX[2]  # the TCP sits this far above X's centre
         if task.family == "pick_place":
-            floor_top = pY[2] - Y.spec.half_height + (0.008 if Y.spec.shape is not Shape.PLATE else 2 * Y.spec.half_height)
+            floor_top = pY[2] - Y.spec.half_height + (0.008 if Y.spec.shape is not Shape.PLATE else 2
+                                                      * Y.spec.half_height)
             z = floor_top + X.spec.half_height + RELEASE_CLEARANCE + grasp_offset
             return np.array([pY[0], pY[1], z])
         # move_near: the free spot around Y, closest to X's start, at a footprint gap of NEAR_GAP.

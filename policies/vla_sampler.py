@@ -56,8 +56,10 @@ DEFAULT_RATES = {
 FAMILIES = tuple(DEFAULT_RATES)
 REPLANNED = {"wrong_object": failure_modes.wrong_object_task, "wrong_destination": failure_modes.wrong_destination_task,
              "wrong_action": failure_modes.wrong_action_task}
-EDITED = {"grasp_miss": failure_modes.grasp_miss, "release_error": failure_modes.release_error, "rotated_grasp": failure_modes.rotated_grasp,
-          "through_table": failure_modes.through_table, "out_of_reach": failure_modes.out_of_reach, "too_fast": failure_modes.too_fast}
+EDITED = {"grasp_miss": failure_modes.grasp_miss, "release_error": failure_modes.release_error,
+          "rotated_grasp": failure_modes.rotated_grasp,
+          "through_table": failure_modes.through_table, "out_of_reach": failure_modes.out_of_reach,
+          "too_fast": failure_modes.too_fast}
 EXPECTED_OUTCOME = {f: ("success" if f in ("correct", "noisy") else "infeasible" if f in ("out_of_reach", "too_fast")
                         else "failure") for f in FAMILIES}
 
@@ -73,7 +75,8 @@ class SamplerConfig:
 
     def __post_init__(self):
         if not isinstance(self.rates, dict) or not self.rates:
-            raise InvalidInputError(f"SamplerConfig.rates must be a non-empty mapping family -> rate; got {self.rates!r}")
+            raise InvalidInputError("SamplerConfig.rates must be a non-empty mapping family -> rate; got "
+                                    f"{self.rates!r}")
         unknown = sorted(set(self.rates) - set(FAMILIES))
         if unknown:
             raise UnknownNameError(f"unknown candidate family {unknown}; valid: {list(FAMILIES)}")

@@ -2,7 +2,8 @@
 
 With the 2-way softmax's logit difference ``z = logit(p)``, the calibrated probability is
 ``p_T = sigmoid(z / T)``; ``T`` minimises the negative log-likelihood of the validation labels
-(1-D, convex in 1/T; solved by bounded scalar minimisation over log T). ``T`` is stored in the checkpoint's metadata (covered by its digest) and in
+(1-D, convex in 1/T; solved by bounded scalar minimisation over log T). ``T`` is stored in the checkpoint's
+metadata (covered by its digest) and in
 ``<checkpoint>/calibration.json``, with the expected calibration error (ECE, 15 bins) before and
 after, on the validation split and, when given, the test split. ``Reranker.from_pretrained``
 reads and validates it (``checkpoint.read_calibration``).

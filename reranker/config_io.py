@@ -46,7 +46,8 @@ def from_dict(cls: type, data: dict[str, Any], *, where: str = "", prepare: Prep
     """Build dataclass ``cls`` from a nested mapping (see the module docstring); ``where`` names the section in
     messages (the top one: ``cls``'s name), ``prepare`` adapts each section before it is read."""
     if not isinstance(data, dict):
-        raise InvalidInputError(f"config section '{where or cls.__name__}' must be a mapping; got {type(data).__name__}")
+        raise InvalidInputError(f"config section '{where or cls.__name__}' must be a mapping; got "
+                                f"{type(data).__name__}")
     if prepare is not None:
         data = prepare(cls, data, where)
     hints = typing.get_type_hints(cls)

@@ -99,7 +99,8 @@ class SelectConfig:
     scorer_retries: int = 1
     # Consensus term (not in the paper): ``consensus_weight * log density`` with density = mean over the other
     # feasible candidates of exp(-d^2 / 2 sigma^2), d = mean waypoint distance [m] after resampling both to
-    # ``reranker.consensus.CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch), sigma = ``consensus_bandwidth_m``.
+    # ``reranker.consensus.CONSENSUS_WAYPOINTS`` (+ 5 cm per unit of mean gripper mismatch),
+    # sigma = ``consensus_bandwidth_m``.
     # A policy's samples concentrate on its mode; a plan far from every other sample is more often a
     # failure. 0 turns it off (the ranking is PMAP alone). 1.0 is the smallest of {0.5, 1, 2, 4} that reached
     # the best success rate on the tuning episodes (seeds 2,000,000+, disjoint from the reported ones).
@@ -263,7 +264,8 @@ class Reranker:
         if calibration is None and cfg.temperature is None:
             warnings.warn(f"the scorer checkpoint {path} has no calibration: p(aligned) is used uncalibrated "
                           "(temperature 1.0), which moves abstention and the ranking against the other terms; "
-                          "calibrate it (reranker.calibration.calibrate_checkpoint) or set SelectConfig(temperature=...)",
+                          "calibrate it (reranker.calibration.calibrate_checkpoint) or set "
+                          "SelectConfig(temperature=...)",
                           RerankerWarning, stacklevel=2)
         rr = cls(scorer, robot=robot, scene=scene, config=cfg, calibration=calibration)
         rr._scorer_path, rr._device, rr._trust_remote_code = path, device, bool(trust_remote_code)
@@ -364,7 +366,8 @@ class Reranker:
             margins = {} if rep is None else {k: float(v) for k, v in _margins(rep).items()}
             reasons = () if rep is None else tuple(r.name for r in rep.reasons)
             scores.append(CandidateScore(index=i, p_aligned=float(p), p_raw=float(pr), feasible=feasible,
-                                         reasons=reasons, margins=margins, terms=terms, total=float(sum(terms.values()))))
+                                         reasons=reasons, margins=margins, terms=terms,
+                                         total=float(sum(terms.values()))))
         order = sorted(range(len(scores)), key=lambda i: _rank_key(scores[i], cfg.tie_tolerance))
         result = SelectionResult(index=None, trajectory=None, abstained=True, abstain_reason=None, scores=scores,
                                  timings=timings, feasibility=list(reports), q_start=q0)
@@ -424,7 +427,8 @@ def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np
     return None, True, f"blended plan: {blended}; rest-to-rest plan: {_path_failure(verdict)}"
 
 
-def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *, any_feasible: bool) -> tuple[str, ...]:
+def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *,
+           any_feasible: bool) -> tuple[str, ...]:
     """``reranker.plausibility.convention_hints``, each also issued as a ``RerankerWarning``."""
     from reranker.plausibility import convention_hints
 

@@ -89,7 +89,8 @@ class ExecutorConfig:
             raise InvalidInputError(f"ExecutorConfig.settle_time and max_deviation_rad must be >= 0; got "
                                     f"{self.settle_time}, {self.max_deviation_rad}")
         if self.max_tracking_error_m is not None and not self.max_tracking_error_m > 0:
-            raise InvalidInputError(f"ExecutorConfig.max_tracking_error_m must be > 0 or None; got {self.max_tracking_error_m}")
+            raise InvalidInputError("ExecutorConfig.max_tracking_error_m must be > 0 or None; got "
+                                    f"{self.max_tracking_error_m}")
 
 
 @dataclass
@@ -192,7 +193,8 @@ class Executor:
     def __init__(self, robot: Robot | str = "panda", config: ExecutorConfig = ExecutorConfig()):
         self.robot = load_robot(robot)
         self.config = config
-        self.limits = JointLimits(self.robot.v_max * config.velocity_scale, self.robot.a_max * config.acceleration_scale,
+        self.limits = JointLimits(self.robot.v_max * config.velocity_scale,
+                                  self.robot.a_max * config.acceleration_scale,
                                   self.robot.j_max * config.jerk_scale)
 
     def plan(self, trajectory: np.ndarray, q_start: np.ndarray, *, q_path: np.ndarray | None = None,
@@ -303,7 +305,8 @@ class Executor:
         """
         env = env.unwrapped
         if abs(env.control_dt - self.config.control_dt) > 1e-12:
-            raise InvalidInputError(f"executor control_dt {self.config.control_dt} s != env control_dt {env.control_dt} s")
+            raise InvalidInputError(f"executor control_dt {self.config.control_dt} s != env control_dt "
+                                    f"{env.control_dt} s")
         if plan is None:
             plan, report = self.plan(trajectory, env.joint_positions(), q_path=q_path)
         else:

@@ -62,8 +62,8 @@ def _resolve(name_or_path, required: str, what: str, revision: str | None, cache
     except LocalEntryNotFoundError:
         cache = cache_dir or constants.HF_HUB_CACHE
         raise CheckpointError(
-            f"no {what} at {text!r}: no such folder here, and the Hub repo {text!r} (revision {revision or 'main'}) is not in "
-            f"the local Hub cache {cache}; nothing is downloaded at run time: fetch it once with "
+            f"no {what} at {text!r}: no such folder here, and the Hub repo {text!r} (revision {revision or 'main'}) is "
+            f"not in the local Hub cache {cache}; nothing is downloaded at run time: fetch it once with "
             f"`hf download {text}`" + (f" --revision {revision}" if revision else "") + ", or pass a local folder"
         ) from None
     if not (folder / required).is_file():

@@ -20,12 +20,14 @@ def tiny_checkpoint(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("tiny_scorer")
     cfg = load_config("configs/scorer/tiny.yaml")
-    return save_checkpoint(d / "ckpt", PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "cache")), seed=0), cfg)
+    return save_checkpoint(d / "ckpt", PMAPModel(cfg, feature_spec(cfg, build_extractor(cfg, d / "cache")), seed=0),
+                           cfg)
 
 
 @pytest.fixture(scope="session")
 def panda():
-    """The Panda of example-robot-data, loaded once for the test session (the feasibility, reference and safety tests)."""
+    """The Panda of example-robot-data, loaded once for the test session (the feasibility, reference and safety
+    tests)."""
     from reranker.robots import load_robot
 
     return load_robot("panda")

@@ -23,7 +23,8 @@ def test_scenes_hold_one_aligned_candidate_per_object_and_round_trip(tmp_path):
         assert s["objects"][s["correct"]] in bg.HELDOUT_OBJECTS and len(s["candidates"]) >= 2
         assert len(s["candidates"]) == len(s["objects"]) == len(s["same_category"])
         assert s["same_category"][s["correct"]]  # the target shares its own category
-        assert any(s["same_category"][j] for j in range(len(s["objects"])) if j != s["correct"]) == (s["kind"] == "same")
+        others = [j for j in range(len(s["objects"])) if j != s["correct"]]
+        assert any(s["same_category"][j] for j in others) == (s["kind"] == "same")
     bg.save_split(tmp_path / "u", data)
     back = bg.load_split(tmp_path / "u")
     for a, b in zip(data["scenes"], back["scenes"], strict=True):

@@ -58,8 +58,9 @@ def test_every_command_the_code_and_docs_name_exists():
     repo = Path(__file__).resolve().parent.parent
     known = set(_subcommands())
     named = re.compile(r"`(?:\.venv/bin/)?reranker ([a-z][a-z-]*)")
-    files = [*(p for p in repo.glob("*.md") if p.name != "CHANGELOG.md"), *[p for d in ("reranker", "policies", "envs", "lerobot_policy_reranker", "benchmarks",
-                                               "scripts") for p in (repo / d).rglob("*") if p.suffix in (".py", ".sh", ".md")]]
+    files = [*(p for p in repo.glob("*.md") if p.name != "CHANGELOG.md"),
+             *[p for d in ("reranker", "policies", "envs", "lerobot_policy_reranker", "benchmarks", "scripts")
+               for p in (repo / d).rglob("*") if p.suffix in (".py", ".sh", ".md")]]
     bad = sorted({(str(f.relative_to(repo)), m) for f in files if "results" not in f.parts
                   for m in named.findall(f.read_text()) if m not in known})
     assert not bad, bad

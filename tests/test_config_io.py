@@ -25,7 +25,8 @@ def test_a_config_file_with_an_unknown_key_is_refused(tmp_path, load, text, key,
 
 
 def test_every_loader_raises_the_same_error():
-    for build in (lambda: from_dict(RobotConfig, {"nam": "x"}), lambda: scorer_from_dict(ScorerConfig, {"model": {"d_modle": 3}}),
+    for build in (lambda: from_dict(RobotConfig, {"nam": "x"}),
+                  lambda: scorer_from_dict(ScorerConfig, {"model": {"d_modle": 3}}),
                   lambda: DatasetConfig.from_dict({"sizez": {}})):
         with pytest.raises(UnknownKeyError, match="valid keys") as info:
             build()

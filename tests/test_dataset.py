@@ -165,7 +165,7 @@ def test_image_twins_trade_two_objects_and_are_labelled_by_the_physics(tmp_path)
     ds = PMAPLeRobotDataset(tmp_path / "train")
     for i, (r, k, j) in enumerate(train):
         s = ds[i]
-        assert s.metadata["twin"] == str(j == "twin") and s.instruction == (r.instruction if j in (None, "twin")
-                                                                            else r.candidates[k].hindsight[j]["instruction"])
+        assert s.metadata["twin"] == str(j == "twin")
+        assert s.instruction == (r.instruction if j in (None, "twin") else r.candidates[k].hindsight[j]["instruction"])
         np.testing.assert_array_equal(s.image, r.twin.image if j == "twin" else r.image)
         np.testing.assert_array_equal(s.trajectory, r.candidates[k].trajectory)

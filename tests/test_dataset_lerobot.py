@@ -59,7 +59,8 @@ def _write_source(root, n_episodes=4, T=6):
     """A small 'real robot' LeRobotDataset: camera, EE state (xyz, quat, gripper), delta actions."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    feats = {"observation.images.cam": {"dtype": "image", "shape": (32, 40, 3), "names": ["height", "width", "channels"]},
+    feats = {"observation.images.cam": {"dtype": "image", "shape": (32, 40, 3),
+                                        "names": ["height", "width", "channels"]},
              "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
              "action": {"dtype": "float32", "shape": (7,), "names": None}}
     ds = LeRobotDataset.create("test/robot", fps=5, features=feats, root=root, use_videos=False, image_writer_threads=0)
@@ -170,9 +171,11 @@ def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_pa
     assert s.image.shape == (224, 224, 3)
     recorded = dict(item.split("=") for item in s.metadata["objects_xyz"].split(";"))
     assert set(recorded) == {o["name"] for o in rec.objects} and s.metadata["target"] in recorded
-    cfg = load_config("configs/scorer/tiny.yaml", {"model": {"glimpse": {"enabled": True}, "attributes": {"enabled": True}},
+    cfg = load_config("configs/scorer/tiny.yaml",
+                      {"model": {"glimpse": {"enabled": True}, "attributes": {"enabled": True}},
                                                    "train": {"epochs": 1, "batch_size": 2}})
-    assert set(s.metadata["objects_attr"].split(";")) == {f"{o['name']}={o['colour']},{o['category']}" for o in rec.objects}
+    assert set(s.metadata["objects_attr"].split(";")) == {f"{o['name']}={o['colour']},{o['category']}"
+                                                          for o in rec.objects}
     assert cfg.input_image_size == (224, 224) and cfg.encoders.image_size == (32, 32)
     val = load_split("val", (224, 224), root=str(out))
     res = train(cfg, ds, val, tmp_path / "run", progress=False, log=lambda *a: None)

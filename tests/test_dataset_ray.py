@@ -7,7 +7,8 @@ from reranker.dataset.generate import generate
 
 ray = pytest.importorskip("ray")
 
-CFG = DatasetConfig(sizes={"train": 3}, candidates_per_scene=2, backend="serial", workers=1, batch_scenes=2, base_seed=21)
+CFG = DatasetConfig(sizes={"train": 3}, candidates_per_scene=2, backend="serial", workers=1, batch_scenes=2,
+                    base_seed=21)
 
 
 def key(summary):

@@ -1,4 +1,5 @@
-"""``reranker.select`` / ``reranker.decision``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention, bad input."""
+"""``reranker.select`` / ``reranker.decision``: feasibility + PMAP scoring + Ruckig timing of the winner, abstention,
+bad input."""
 
 import gymnasium as gym
 import numpy as np
@@ -59,7 +60,8 @@ def test_abstains_when_nothing_is_feasible(checkpoint, decision):
 
 def test_abstains_below_threshold_and_not_when_abstention_is_off(checkpoint, decision):
     image, text, cands, q0 = decision
-    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0)).select(image, text, cands, q_start=q0)
+    res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0)).select(image, text, cands,
+                                                                                          q_start=q0)
     assert res.abstained and res.abstain_reason is AbstainReason.BELOW_THRESHOLD
     res = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=1.0, abstain=False)).select(
         image, text, cands, q_start=q0)

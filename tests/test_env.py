@@ -75,7 +75,8 @@ def test_objects_do_not_overlap_and_rest_on_the_table(env):
         for i, a in enumerate(objs):
             assert a.init_pos[2] == pytest.approx(a.spec.half_height, abs=0.004)
             for b in objs[i + 1:]:
-                gap = np.linalg.norm(a.init_pos[:2] - b.init_pos[:2]) - a.spec.footprint_radius - b.spec.footprint_radius
+                gap = (np.linalg.norm(a.init_pos[:2] - b.init_pos[:2])
+                       - a.spec.footprint_radius - b.spec.footprint_radius)
                 assert gap > 0.02
 
 

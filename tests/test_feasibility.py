@@ -73,7 +73,8 @@ def test_no_table_no_collision(panda):
 
 
 def test_extra_obstacle(panda):
-    shelf = StaticScene.table().with_obstacle("post", coal.Box(0.05, 0.05, 1.0), pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.5])))
+    shelf = StaticScene.table().with_obstacle("post", coal.Box(0.05, 0.05, 1.0),
+                                              pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.5])))
     X = cartesian_line(panda, panda.q_start, [0.6, 0.0, 0.45])
     rep = FeasibilityChecker(panda, shelf).check([X], panda.q_start)[0]
     assert Reason.SCENE_COLLISION in rep.reasons
@@ -121,7 +122,8 @@ def test_too_fast(panda):
 def test_branch_flip_bound(panda):
     from reranker.ik import IKConfig
     cfg = FeasibilityConfig(ik=IKConfig(max_joint_jump_rad=0.01))
-    rep = FeasibilityChecker(panda, config=cfg).check([along(panda, panda.q_start, panda.q_start + 0.3)], panda.q_start)[0]
+    rep = FeasibilityChecker(panda, config=cfg).check([along(panda, panda.q_start, panda.q_start + 0.3)],
+                                                      panda.q_start)[0]
     assert Reason.IK_JUMP in rep.reasons
 
 

@@ -54,17 +54,20 @@ def test_compiled_kernel_kinematics_and_pose_error_match_pinocchio(name):
         # the error is log6(oMf^-1 oMdes) in world axes, also for rotations near pi
         angle = np.pi - 1e-6 if k % 2 else rng.uniform(0.0, 3.0)
         axis = rng.normal(size=3)
-        oMdes = pin.SE3(oMf.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)), oMf.translation + rng.normal(0, 0.1, 3))
+        oMdes = pin.SE3(oMf.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)),
+                        oMf.translation + rng.normal(0, 0.1, 3))
         pos, rot = _pose_error(R, p, oMdes.rotation, oMdes.translation, e)
         body = pin.log6(oMf.actInv(oMdes)).vector
-        np.testing.assert_allclose(e, np.r_[oMf.rotation @ body[:3], oMf.rotation @ body[3:]], atol=1e-5 if k % 2 else 1e-9)
+        np.testing.assert_allclose(e, np.r_[oMf.rotation @ body[:3], oMf.rotation @ body[3:]],
+                                   atol=1e-5 if k % 2 else 1e-9)
         assert pos == pytest.approx(np.linalg.norm(oMdes.translation - oMf.translation), abs=1e-12)
         assert rot == pytest.approx(np.linalg.norm(body[3:]), abs=1e-9)
 
 
 def test_log6_near_pi():
     R = pin.exp3(np.array([0.0, np.pi - 1e-6, 0.0]))[None]
-    np.testing.assert_allclose(log6(R, np.array([[0.1, 0.2, 0.3]])), pin.log6(pin.SE3(R[0], np.array([0.1, 0.2, 0.3]))).vector[None], atol=1e-5)
+    np.testing.assert_allclose(log6(R, np.array([[0.1, 0.2, 0.3]])),
+                               pin.log6(pin.SE3(R[0], np.array([0.1, 0.2, 0.3]))).vector[None], atol=1e-5)
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])

@@ -36,7 +36,8 @@ def test_lerobot_train_then_lerobot_eval_of_the_reranked_policy(tmp_path):
           "--policy.type=diffusion", "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.horizon=8",
           "--policy.n_action_steps=6", "--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16",
           "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=2",
-          '--policy.normalization_mapping={"VISUAL": "MEAN_STD", "STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX"}',
+          '--policy.normalization_mapping={"VISUAL": "MEAN_STD", "STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": '
+          '"MIN_MAX"}',
           "--batch_size=4", "--steps=2", "--save_freq=2", "--num_workers=0", "--eval_freq=0", "--wandb.enable=false",
           f"--output_dir={tmp_path / 'train'}"], cwd=repo)
     base = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"

@@ -36,7 +36,8 @@ def make_tiny_base(d: Path) -> Path:
         n_obs_steps=2, horizon=8, n_action_steps=6, down_dims=(16, 32), diffusion_step_embed_dim=16,
         noise_scheduler_type="DDIM", num_inference_steps=2, device="cpu", push_to_hub=False,
         normalization_mapping={"VISUAL": NormalizationMode.MEAN_STD, "STATE": mm, "ENV": mm, "ACTION": mm},
-        input_features={STATE: PolicyFeature(FeatureType.STATE, (8,)), ENV_STATE: PolicyFeature(FeatureType.ENV, (48,))},
+        input_features={STATE: PolicyFeature(FeatureType.STATE, (8,)),
+                        ENV_STATE: PolicyFeature(FeatureType.ENV, (48,))},
         output_features={"action": PolicyFeature(FeatureType.ACTION, (8,))})
     torch.manual_seed(0)
     policy = DiffusionPolicy(cfg)
@@ -130,7 +131,8 @@ def test_batched_sampling_equals_one_call_per_row_and_denoising_steps(base_dir, 
 def test_history_window_and_plain_observation_with_env(base_dir, scene):
     env, obs, info = scene
     src = LeRobotSource.from_pretrained(base_dir)
-    frames = [{STATE: torch.as_tensor(obs["agent_pos"])[None], ENV_STATE: torch.as_tensor(obs["environment_state"])[None]}]
+    frames = [{STATE: torch.as_tensor(obs["agent_pos"])[None],
+               ENV_STATE: torch.as_tensor(obs["environment_state"])[None]}]
     assert len(src.sample_history(frames * 3, 2, np.random.default_rng(0))) == 2
     cands = src.sample(Observation.from_env(env), 2, np.random.default_rng(0))  # env state read from the env
     np.testing.assert_allclose(cands[0].trajectory[0, :3], load_robot("panda").fk(obs["agent_pos"][:7]).translation,

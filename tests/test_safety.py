@@ -192,7 +192,8 @@ def test_plans_use_the_limits_they_are_timed_for_and_no_more(panda):
     past = q_path.copy()
     past[1, 3] = panda.q_upper[3] + 0.05
     refused, report = ex.plan(x, panda.q_start, q_path=past)
-    assert refused is None and report.status is ExecStatus.TIMING_FAILED and "position limit of joint 3" in report.message
+    assert refused is None and report.status is ExecStatus.TIMING_FAILED
+    assert "position limit of joint 3" in report.message
 
 
 def _measured_velocities(env, plan) -> np.ndarray:

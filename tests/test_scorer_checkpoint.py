@@ -70,7 +70,8 @@ def test_mismatched_config_is_refused(saved) -> None:
 
 def test_training_resumes_and_selects_on_validation(tmp_path) -> None:
     cfg = load_config(TINY, {"train": {"epochs": 1, "batch_size": 16}})
-    tr, va = SyntheticAlignmentDataset(48, seed=0, image_size=(32, 32)), SyntheticAlignmentDataset(16, seed=1, image_size=(32, 32))
+    tr = SyntheticAlignmentDataset(48, seed=0, image_size=(32, 32))
+    va = SyntheticAlignmentDataset(16, seed=1, image_size=(32, 32))
     r1 = train(cfg, tr, va, tmp_path / "run", progress=False, log=lambda *a: None)
     assert (r1.best_dir / MODEL_FILE).is_file() and len(r1.history) == 1
     cfg2 = load_config(TINY, {"train": {"epochs": 2, "batch_size": 16}})
@@ -80,7 +81,8 @@ def test_training_resumes_and_selects_on_validation(tmp_path) -> None:
 
 
 def test_cli_train_and_evaluate(tmp_path, capsys) -> None:
-    common = ["--config", str(TINY), "--set", "train.epochs=1", "--set", "data.options.sizes={train: 32, val: 16, test: 16}"]
+    common = ["--config", str(TINY), "--set", "train.epochs=1", "--set",
+              "data.options.sizes={train: 32, val: 16, test: 16}"]
     assert cli_main(["scorer-train", *common, "--out", str(tmp_path / "r"), "--quiet"]) == 0
     out_json = tmp_path / "eval.json"
     assert cli_main(["scorer-eval", "--scorer", str(tmp_path / "r" / "best"), "--split", "test",

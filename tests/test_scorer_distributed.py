@@ -26,7 +26,8 @@ def test_two_cpu_processes_train(tmp_path) -> None:
         sys.executable, "-m", "accelerate.commands.launch", "--cpu", "--num_processes", "2", "--num_machines", "1",
         "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(_free_port()),
         "-m", "reranker.cli", "scorer-train", "--config", str(TINY), "--out", str(out), "--quiet",
-        "--set", "train.epochs=1", "--set", "train.batch_size=16", "--set", "data.options.sizes={train: 64, val: 20, test: 8}",
+        "--set", "train.epochs=1", "--set", "train.batch_size=16", "--set",
+        "data.options.sizes={train: 64, val: 20, test: 8}",
     ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)

@@ -20,7 +20,8 @@ from reranker.scorer.evaluate import (
 def test_confusion_matrix_and_rates() -> None:
     m = compute_metrics([1, 1, 0, 0, 1], [0.9, 0.2, 0.7, 0.1, 0.6])
     assert (m.tp, m.tn, m.fp, m.fn) == (2, 1, 1, 1)
-    assert m.accuracy == pytest.approx(3 / 5) and m.precision == pytest.approx(2 / 3) and m.recall == pytest.approx(2 / 3)
+    assert m.accuracy == pytest.approx(3 / 5)
+    assert m.precision == pytest.approx(2 / 3) and m.recall == pytest.approx(2 / 3)
 
 
 def test_roc_auc_matches_pairwise_definition() -> None:

@@ -125,7 +125,8 @@ def test_crop_grid_centres_and_scales():
 def _glimpse_cfg(**over):
     cam = SYNTHETIC_CAMERA
     glimpse = {"enabled": True, "source_size": [64, 64], "crop_frac": 0.16, "patch_px": 12, "channels": [16, 32],
-               "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg, "up": list(cam.up)}}
+               "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg,
+                          "up": list(cam.up)}}
     from reranker.scorer.config import _deep_merge
 
     return load_config(TINY, _deep_merge({"model": {"glimpse": glimpse}, "encoders": {"image_size": [32, 32]}}, over))
@@ -221,7 +222,8 @@ def test_attribute_targets_name_the_object_under_each_glimpse():
     red, blue, none = a.colours.index("red"), a.colours.index("blue"), len(a.colours)
     assert g_col[0].tolist() == [red, blue, none]
     assert g_cat[0].tolist() == [a.categories.index("can"), a.categories.index("receptacle"), len(a.categories)]
-    assert t_col[0].tolist() == [red, blue] and t_cat[0].tolist() == [a.categories.index(c) for c in ("can", "receptacle")]
+    assert t_col[0].tolist() == [red, blue]
+    assert t_cat[0].tolist() == [a.categories.index(c) for c in ("can", "receptacle")]
     assert (g_col[1] == IGNORE).all() and (t_col[1] == IGNORE).all()  # a sample that records no objects
 
 

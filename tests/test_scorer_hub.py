@@ -31,7 +31,8 @@ def _inputs():
 
 
 def _hub_cache(root, repo_id, folder, commit="0123456789abcdef0123456789abcdef01234567"):
-    """``folder`` laid out as huggingface_hub caches a downloaded repo: models--owner--name/{refs/main,snapshots/<commit>}."""
+    """``folder`` laid out as huggingface_hub caches a downloaded repo:
+    models--owner--name/{refs/main,snapshots/<commit>}."""
     repo = root / f"models--{repo_id.replace('/', '--')}"
     shutil.copytree(folder, repo / "snapshots" / commit)
     (repo / "refs").mkdir()
@@ -54,7 +55,8 @@ def test_save_pretrained_writes_a_model_card_and_the_round_trip_scores_the_same(
     assert "Reranker.from_pretrained" in (out / "README.md").read_text()  # how to load it
     np.testing.assert_allclose(PMAPScorer.from_pretrained(out).score(image, text, x), p, rtol=0, atol=1e-6)
     # the model.safetensors file itself works too (its folder, with the calibration beside it)
-    np.testing.assert_allclose(PMAPScorer.from_pretrained(out / "model.safetensors").score(image, text, x), p, atol=1e-6)
+    np.testing.assert_allclose(PMAPScorer.from_pretrained(out / "model.safetensors").score(image, text, x), p,
+                               atol=1e-6)
 
 
 def test_from_pretrained_reads_a_repo_id_from_the_local_hub_cache(scorer_dir, tmp_path):

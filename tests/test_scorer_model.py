@@ -122,7 +122,8 @@ def test_segments_edge_pad_partial_windows() -> None:
 @pytest.mark.parametrize("Bq,Bk", [(3, 3), (3, 1), (1, 3)])
 def test_fast_attention_matches_reference_with_broadcast(Bq, Bk) -> None:
     g = torch.Generator().manual_seed(0)
-    q, k, v = torch.randn(Bq, 2, 5, 4, generator=g), torch.randn(Bk, 2, 7, 4, generator=g), torch.randn(Bk, 2, 7, 4, generator=g)
+    q, k, v = torch.randn(Bq, 2, 5, 4, generator=g), torch.randn(Bk, 2, 7, 4, generator=g), torch.randn(Bk, 2, 7, 4,
+                                                                                                        generator=g)
     mask = torch.rand(Bk, 7, generator=g) > 0.3
     mask[:, 0] = True
     B = max(Bq, Bk)

@@ -62,7 +62,8 @@ def test_toeplitz_and_fft_agree_on_long_sequences() -> None:
 
 def test_recurrence_is_eq6_block_structure() -> None:
     """One channel, one mode: the recurrence is h_k = a h_{k-1} + b x_k, y_k = 2 Re(c h_k) + d x_k."""
-    a, b, c, d = torch.tensor([[0.9 + 0.1j]]), torch.tensor([[0.5 + 0.0j]]), torch.tensor([[[1.0 - 0.5j]]]), torch.tensor([[0.3]])
+    a, b = torch.tensor([[0.9 + 0.1j]]), torch.tensor([[0.5 + 0.0j]])
+    c, d = torch.tensor([[[1.0 - 0.5j]]]), torch.tensor([[0.3]])
     x = torch.tensor([[[1.0], [0.0], [2.0]]])
     y = ssm_recurrence_ref(x, a, b, c, d)[0, :, 0]
     h, ref = 0j, []

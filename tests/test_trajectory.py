@@ -62,7 +62,8 @@ def test_resample_keeps_ends_switches_and_unit_quaternions():
     T0 = 13
     x = np.zeros((T0, 8))
     x[:, :3] = np.cumsum(rng.normal(0, 0.01, (T0, 3)), 0) + [0.5, 0, 0.3]
-    x[:, 3:7] = Rotation.from_euler("xyz", np.c_[np.linspace(0, 1, T0), np.zeros(T0), np.linspace(0, -0.5, T0)]).as_quat()
+    x[:, 3:7] = Rotation.from_euler("xyz", np.c_[np.linspace(0, 1, T0), np.zeros(T0),
+                                                 np.linspace(0, -0.5, T0)]).as_quat()
     x[7:, 7] = 1.0
     y = resample(x, 64)
     assert y.shape == (64, 8)

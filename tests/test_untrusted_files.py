@@ -43,7 +43,8 @@ def test_the_digest_covers_the_embedded_config_and_calibration(ckpt):
     from safetensors.torch import load_file, safe_open, save_file
 
     embed_calibration(ckpt, {"temperature": 2.5})
-    assert _quiet_load(ckpt).temperature == 2.5 and json.loads((ckpt / "calibration.json").read_text())["temperature"] == 2.5
+    assert _quiet_load(ckpt).temperature == 2.5
+    assert json.loads((ckpt / "calibration.json").read_text())["temperature"] == 2.5
     f = ckpt / "model.safetensors"
     with safe_open(str(f), framework="pt") as fh:
         meta = dict(fh.metadata())
@@ -60,7 +61,8 @@ def test_the_digest_covers_the_embedded_config_and_calibration(ckpt):
 @pytest.mark.parametrize("text, match", [
     ('{"temperature": Infinity}', "not valid JSON"), ('{"temperature": 1e400}', "finite number"),
     ('{"temperature": -1}', "finite number"), ('{"temperature": "3"}', "finite number"),
-    ('{"T": 3}', "'temperature'"), ("[", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "nested too deeply"), ("[2.0]", "must be a JSON object"),
+    ('{"T": 3}', "'temperature'"), ("[", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ("[2.0]", "must be a JSON object"),
     ('{"temperature": 3.0}', "disagrees with the calibration the weights carry"),
 ])
 def test_calibration_json_is_validated(ckpt, text, match):
@@ -132,7 +134,8 @@ def _spec(ckpt):
     from reranker.scorer.config import load_config
     from reranker.scorer.model import build_extractor, feature_spec
 
-    return feature_spec(load_config("configs/scorer/tiny.yaml"), build_extractor(load_config("configs/scorer/tiny.yaml")))
+    return feature_spec(load_config("configs/scorer/tiny.yaml"),
+                        build_extractor(load_config("configs/scorer/tiny.yaml")))
 
 
 def test_a_checkpoint_cannot_run_the_code_of_an_encoder_folder(ckpt, tmp_path):

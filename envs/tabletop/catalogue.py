@@ -93,18 +93,22 @@ _CLEAR = (0.60, 0.80, 0.95, 1.0)
 CATALOGUE: tuple[ObjectSpec, ...] = (
     ObjectSpec("red block", Category.BLOCK, Shape.BOX, (0.022, 0.022, 0.022), _RED, "red", "small", 0.08, "block"),
     ObjectSpec("blue block", Category.BLOCK, Shape.BOX, (0.022, 0.022, 0.022), _BLUE, "blue", "small", 0.08, "block"),
-    ObjectSpec("green block", Category.BLOCK, Shape.BOX, (0.022, 0.022, 0.022), _GREEN, "green", "small", 0.08, "block"),
-    ObjectSpec("yellow block", Category.BLOCK, Shape.BOX, (0.028, 0.028, 0.028), _YELLOW, "yellow", "large", 0.12, "block"),
+    ObjectSpec("green block", Category.BLOCK, Shape.BOX, (0.022, 0.022, 0.022), _GREEN, "green", "small", 0.08,
+               "block"),
+    ObjectSpec("yellow block", Category.BLOCK, Shape.BOX, (0.028, 0.028, 0.028), _YELLOW, "yellow", "large", 0.12,
+               "block"),
     ObjectSpec("7up can", Category.CAN, Shape.CYLINDER, (0.030, 0.055), _GREEN, "green", "small", 0.15, "can"),
     ObjectSpec("coke can", Category.CAN, Shape.CYLINDER, (0.030, 0.055), _RED, "red", "small", 0.15, "can"),
     ObjectSpec("pepsi can", Category.CAN, Shape.CYLINDER, (0.030, 0.055), _BLUE, "blue", "small", 0.15, "can"),
-    ObjectSpec("water bottle", Category.BOTTLE, Shape.CYLINDER, (0.030, 0.085), _CLEAR, "clear", "large", 0.18, "bottle"),
+    ObjectSpec("water bottle", Category.BOTTLE, Shape.CYLINDER, (0.030, 0.085), _CLEAR, "clear", "large", 0.18,
+               "bottle"),
     ObjectSpec("apple", Category.FRUIT, Shape.SPHERE, (0.032,), _RED, "red", "small", 0.10, "apple"),
     ObjectSpec("orange", Category.FRUIT, Shape.SPHERE, (0.034,), _ORANGE, "orange", "small", 0.10, "orange"),
     ObjectSpec("lime", Category.FRUIT, Shape.SPHERE, (0.026,), _GREEN, "green", "small", 0.06, "lime"),
     ObjectSpec("white bowl", Category.RECEPTACLE, Shape.BOWL, (0.085, 0.025), _WHITE, "white", "large", 0.40, "bowl"),
     ObjectSpec("blue plate", Category.RECEPTACLE, Shape.PLATE, (0.090, 0.006), _BLUE, "blue", "large", 0.40, "plate"),
-    ObjectSpec("brown tray", Category.RECEPTACLE, Shape.TRAY, (0.100, 0.080, 0.015), _BROWN, "brown", "large", 0.50, "tray"),
+    ObjectSpec("brown tray", Category.RECEPTACLE, Shape.TRAY, (0.100, 0.080, 0.015), _BROWN, "brown", "large", 0.50,
+               "tray"),
 )
 
 _BY_NAME = {o.name: o for o in CATALOGUE}

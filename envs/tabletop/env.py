@@ -17,8 +17,9 @@ gripper command in [0, 1]. ``step`` follows Gymnasium's conventions: an action o
 ``InvalidInputError`` naming the component and its bounds (never clipped silently: wrap the env in
 ``gymnasium.wrappers.ClipAction`` to clip); stepping before ``reset`` or after the episode ended
 raises ``EnvStateError``. ``apply_action`` / ``apply_actions``, the executor's
-interface, clamp joint targets to the limits (as the servos' control range would). The default control rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics
-substeps of 4 ms: ``physics_dt``): fast enough for Ruckig-timed trajectories of the Panda to be sampled finely
+interface, clamp joint targets to the limits (as the servos' control range would). The default control
+rate is 50 Hz (``control_dt`` = 0.02 s, 5 physics substeps of 4 ms: ``physics_dt``): fast enough for
+Ruckig-timed trajectories of the Panda to be sampled finely
 (joint steps of at most 2.6 rad/s * 0.02 s = 0.05 rad), slow enough for a policy to act.
 Within a control step the joint target moves linearly from the previous target to the new
 one (first-order hold) and the velocity reference is their difference over ``control_dt``, so
@@ -262,7 +263,8 @@ class TabletopEnv(gym.Env):
         return pairs[int(rng.integers(len(pairs)))]
 
     @staticmethod
-    def _draw_items(items: list[ObjectSpec], n: int, pair: Category | None, rng: np.random.Generator) -> list[ObjectSpec]:
+    def _draw_items(items: list[ObjectSpec], n: int, pair: Category | None,
+                    rng: np.random.Generator) -> list[ObjectSpec]:
         """``n`` distinct graspable objects drawn uniformly, or, with ``pair``, two of that category first and
         the rest uniformly from what is left."""
         if pair is None or n < 2:
@@ -279,7 +281,8 @@ class TabletopEnv(gym.Env):
                     and WORKSPACE_Y[0] - 1e-9 <= a.init_pos[1] <= WORKSPACE_Y[1] + 1e-9):
                 return False
             for b in objects[i + 1:]:
-                gap = np.linalg.norm(a.init_pos[:2] - b.init_pos[:2]) - a.spec.footprint_radius - b.spec.footprint_radius
+                gap = (np.linalg.norm(a.init_pos[:2] - b.init_pos[:2])
+                       - a.spec.footprint_radius - b.spec.footprint_radius)
                 if gap <= CLEARANCE:
                     return False
         return True
@@ -410,7 +413,8 @@ class TabletopEnv(gym.Env):
         bad = ~np.isfinite(a) | (a < lo - ACTION_TOL) | (a > hi + ACTION_TOL)
         if bad.any():
             names = [f"joint {k + 1}" for k in range(7)] + ["gripper"]
-            parts = [f"{names[k]} = {float(a[k])!r} (valid [{lo[k]:.4f}, {hi[k]:.4f}])" for k in np.flatnonzero(bad)[:4]]
+            parts = [f"{names[k]} = {float(a[k])!r} (valid [{lo[k]:.4f}, {hi[k]:.4f}])"
+                     for k in np.flatnonzero(bad)[:4]]
             raise InvalidInputError(f"action must be {_ACTION_SPEC}; out of range or not finite: {', '.join(parts)}"
                                     " (actions are not clipped: clip them, or wrap the env in "
                                     "gymnasium.wrappers.ClipAction)")
@@ -606,8 +610,8 @@ class TabletopEnv(gym.Env):
         if not (0 <= task.target < n) or (task.reference is not None and not 0 <= task.reference < n):
             raise InvalidInputError(f"task {task.instruction!r} indexes objects outside this scene's {n}")
         mujoco.mj_forward(self.model, self.data)
-        ok, reason = tasks.evaluate(task, self.objects, self._scene_state(task.target), self.object_trackers[task.target],
-                                timed_out=timed_out)
+        ok, reason = tasks.evaluate(task, self.objects, self._scene_state(task.target),
+                                    self.object_trackers[task.target], timed_out=timed_out)
         return Outcome(ok, reason, task.family)
 
     def save_state(self) -> dict:
@@ -619,7 +623,8 @@ class TabletopEnv(gym.Env):
         full = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.empty(mujoco.mj_stateSize(self.model, full))
         mujoco.mj_getState(self.model, self.data, state, full)
-        return {"mj": state, "tree_asleep": self.data.tree_asleep.copy(), "q_cmd": self._q_cmd.copy(), "steps": self._steps,
+        return {"mj": state, "tree_asleep": self.data.tree_asleep.copy(), "q_cmd": self._q_cmd.copy(),
+                "steps": self._steps,
                 "task": self.current_task, "object_trackers": copy.deepcopy(self.object_trackers),
                 "objects": copy.deepcopy(self.objects)}
 

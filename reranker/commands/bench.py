@@ -79,7 +79,8 @@ def expert_eval(args: argparse.Namespace) -> int:
         "|---|---|---|---|---|---|",
     ]
     for fam, ok, n, reasons, med, mx, d in rows:
-        lines.append(f"| {fam} | {ok}/{n} | {100 * ok / n:.0f}% | {reasons} | {1000 * med:.1f} / {1000 * mx:.1f} | {d:.2f} |")
+        lines.append(f"| {fam} | {ok}/{n} | {100 * ok / n:.0f}% | {reasons} | {1000 * med:.1f} / {1000 * mx:.1f} | "
+                     f"{d:.2f} |")
     text = "\n".join(lines) + "\n"
     print(f"wrote {write_report(args.report, text)}")
     return 0

@@ -4,8 +4,8 @@ For each seed: train on the dataset's ``train`` split with model selection on ``
 ``test``, ``test_unseen_templates`` and ``test_unseen_objects``; report mean ± std over seeds (the
 paper's Table 2 layout) with the confusion matrix. The first seed's best model is calibrated by
 temperature scaling on ``val`` and copied, with a model card, to ``--ship`` (default
-``reranker/checkpoints/default``, the model ``reranker.select`` (``reranker.decision``) loads). Runs are resumable: a seed
-whose run folder holds a finished model is not retrained.
+``reranker/checkpoints/default``, the model ``reranker.select`` (``reranker.decision``) loads). Runs are
+resumable: a seed whose run folder holds a finished model is not retrained.
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=Path, default=Path("runs/build-model"),
                    help="folder of the per-seed run folders (resumable: finished seeds are not retrained)")
     p.add_argument("--ship", type=Path, default=None,
-                   help="folder the calibrated model is copied to (default: reranker/checkpoints/default, the shipped scorer)")
+                   help="folder the calibrated model is copied to (default: reranker/checkpoints/default, the shipped "
+                        "scorer)")
     p.set_defaults(func=run)
 
 
@@ -131,6 +132,7 @@ def _card_markdown(card: dict) -> str:
         r = card["per_seed"][0].get(split, {}).get("reliance")
         if r:
             lines.append(f"| {split} | {100 * r['accuracy']:.1f}% | "
-                         + " | ".join(f"{100 * r[v]['accuracy']:.1f}% ({-100 * r[v]['drop']:+.1f})" for v in RELIANCE_VARIANTS)
+                         + " | ".join(f"{100 * r[v]['accuracy']:.1f}% ({-100 * r[v]['drop']:+.1f})"
+                                      for v in RELIANCE_VARIANTS)
                          + " |")
     return "\n".join(lines) + "\n"

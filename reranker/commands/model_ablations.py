@@ -92,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
                                                                  epochs=args.epochs or cfg.train.epochs))
         key = (json.dumps(cfg.data.options, sort_keys=True), cfg.data.source, tuple(cfg.input_image_size))
         if key not in splits_cache:
-            splits_cache[key] = {s: load_split(cfg.data, s, cfg.input_image_size) for s in ("train", "val", *EVAL_SPLITS)}
+            splits_cache[key] = {s: load_split(cfg.data, s, cfg.input_image_size)
+                                 for s in ("train", "val", *EVAL_SPLITS)}
         splits = splits_cache[key]
         run_dir = args.runs / name
         result = run_dir / "eval.json"
@@ -119,12 +120,15 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     lines = [f"# Model ablations (paper Tables 3-5) on {', '.join(f'`{r}`' for r in sorted(roots))}", "",
              f"`reranker model-ablations --episodes {args.episodes} --n {args.n} --seed {args.seed}"
-             + (f" --full {args.full} --variants {args.variants}" if (args.full, args.variants) != (FULL, VARIANTS) else "")
+             + (f" --full {args.full} --variants {args.variants}" if (args.full, args.variants) != (FULL, VARIANTS)
+                else "")
              + (f" --epochs {args.epochs}" if args.epochs else "")
-             + (f" --consensus-weight {args.consensus_weight:g}" if args.consensus_weight != 1.0 else "") + "`: every variant "
-             f"trained with seed {args.seed}" + (f" for {args.epochs} epochs" if args.epochs else "") + " on the same data; accuracy on the test splits; success rate of the "
-             f"pipeline (feasibility + that scorer + consensus weight {args.consensus_weight:g}, N = {args.n}, no abstention) "
-             f"on {args.episodes} seeded evaluation "
+             + (f" --consensus-weight {args.consensus_weight:g}" if args.consensus_weight != 1.0 else "")
+             + "`: every variant "
+             f"trained with seed {args.seed}" + (f" for {args.epochs} epochs" if args.epochs else "")
+             + " on the same data; accuracy on the test splits; success rate of the "
+             f"pipeline (feasibility + that scorer + consensus weight {args.consensus_weight:g}, N = {args.n}, no "
+             f"abstention) on {args.episodes} seeded evaluation "
              "episodes (the same for every variant), 95% Wilson interval.", "",
              "| table | variant | test acc | unseen templates acc | unseen objects acc | test ROC-AUC | "
              "within-scene pairwise acc | success rate | 95% CI |", "|---|---|---|---|---|---|---|---|---|"]
@@ -136,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
             t = table.get(name, {})
             acc = [ev[s]["metrics"]["accuracy"] for s in EVAL_SPLITS]
             ws = ev["test"].get("within_scene", {}).get("pairwise_accuracy", float("nan"))
-            w.writerow([name, *acc, ev["test"]["metrics"]["roc_auc"], ws, t.get("rate"), t.get("ci_low"), t.get("ci_high")])
+            w.writerow([name, *acc, ev["test"]["metrics"]["roc_auc"], ws, t.get("rate"), t.get("ci_low"),
+                        t.get("ci_high")])
             tab, label = TABLE.get(name, ("-", name))
             lines.append(f"| {tab} | {label} | {100 * acc[0]:.1f}% | {100 * acc[1]:.1f}% | {100 * acc[2]:.1f}% | "
                          f"{ev['test']['metrics']['roc_auc']:.3f} | {100 * ws:.1f}% | "

@@ -62,7 +62,8 @@ def _stats(args) -> int:
     from reranker.dataset.stats import figures, markdown
 
     root = Path(args.root)
-    dirs = [root] if (root / EPISODES_FILE).is_file() else sorted(p for p in root.iterdir() if (p / EPISODES_FILE).is_file())
+    dirs = [root] if (root / EPISODES_FILE).is_file() else sorted(p for p in root.iterdir()
+                                                                  if (p / EPISODES_FILE).is_file())
     for d in dirs:
         print(markdown(figures(read_episode_meta(d)), title=str(d)))
     return 0

@@ -47,7 +47,8 @@ class DatasetConfig:
     task_families: tuple[str, ...] | None = None  # None = all four families
     seen_template_groups: tuple[str, ...] = ("A",)
     heldout_template_groups: tuple[str, ...] = ("B",)
-    heldout_objects: tuple[str, ...] = ("7up can", "blue block")  # green can, blue block: attributes seen, combinations not
+    # green can, blue block: attributes seen, combinations not
+    heldout_objects: tuple[str, ...] = ("7up can", "blue block")
     # --- candidates
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     # --- hindsight relabelling: in these splits, every executed candidate is also evaluated against every
@@ -91,12 +92,15 @@ class DatasetConfig:
         if self.task_families is not None:
             bad_f = sorted(set(self.task_families) - set(TASK_FAMILIES))
             if bad_f or not self.task_families:
-                raise UnknownNameError(f"unknown task family {bad_f or '(empty)'}; valid: {list(TASK_FAMILIES)} or None")
+                raise UnknownNameError(f"unknown task family {bad_f or '(empty)'}; valid: {list(TASK_FAMILIES)} or "
+                                       "None")
         for key in ("seen_template_groups", "heldout_template_groups"):
             groups = getattr(self, key)
             if not groups or set(groups) - set(TEMPLATE_GROUPS):
-                raise InvalidInputError(f"DatasetConfig.{key} must be a non-empty subset of {TEMPLATE_GROUPS}; got {groups!r}")
-        if self.sizes.get("test_unseen_templates", 0) and set(self.seen_template_groups) & set(self.heldout_template_groups):
+                raise InvalidInputError(f"DatasetConfig.{key} must be a non-empty subset of {TEMPLATE_GROUPS}; got "
+                                        f"{groups!r}")
+        if (self.sizes.get("test_unseen_templates", 0)
+                and set(self.seen_template_groups) & set(self.heldout_template_groups)):
             raise InvalidInputError(f"seen_template_groups {self.seen_template_groups} and heldout_template_groups "
                                     f"{self.heldout_template_groups} overlap; the held-out split would not be held out")
         names = {o.name for o in CATALOGUE}

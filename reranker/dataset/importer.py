@@ -46,13 +46,15 @@ class ImportConfig:
 
     def __post_init__(self):
         if self.trajectory_from not in TRAJECTORY_SOURCES:
-            raise InvalidInputError(f"trajectory_from must be one of {TRAJECTORY_SOURCES}; got {self.trajectory_from!r}")
+            raise InvalidInputError(f"trajectory_from must be one of {TRAJECTORY_SOURCES}; got "
+                                    f"{self.trajectory_from!r}")
         if self.action_rotation not in ROTATION_FORMATS:
             raise InvalidInputError(f"action_rotation must be one of {ROTATION_FORMATS}; got {self.action_rotation!r}")
         lo, hi = self.gripper_range
         if not lo < hi or self.gripper_closed_value not in (lo, hi):
             raise InvalidInputError(f"gripper_range must be (open/closed low, high) with low < high and "
-                                    f"gripper_closed_value one of them; got {self.gripper_range}, {self.gripper_closed_value}")
+                                    f"gripper_closed_value one of them; got {self.gripper_range}, "
+                                    f"{self.gripper_closed_value}")
         if self.start_pose is not None and len(self.start_pose) != 7:
             raise InvalidInputError(f"start_pose must be (x, y, z, qx, qy, qz, qw); got {self.start_pose}")
 
@@ -92,7 +94,8 @@ def trajectory_from_frames(state: np.ndarray | None, action: np.ndarray | None, 
             raise InvalidInputError(f"trajectory_from='state' needs the '{cfg.state_key}' feature")
         p = state[:, list(cfg.state_pos_cols)]
         q = state[:, list(cfg.state_quat_cols)]
-        g = _gripper(state[:, cfg.state_gripper_col], cfg) if cfg.state_gripper_col is not None else np.zeros(len(state))
+        g = (_gripper(state[:, cfg.state_gripper_col], cfg) if cfg.state_gripper_col is not None
+             else np.zeros(len(state)))
         return validate_trajectory(np.concatenate([p, q, g[:, None]], axis=1))
     if action is None:
         raise InvalidInputError(f"trajectory_from='actions' needs the '{cfg.action_key}' feature")
@@ -110,7 +113,8 @@ def trajectory_from_frames(state: np.ndarray | None, action: np.ndarray | None, 
         R.append(steps[k] * R[-1])
     p = p0 + np.concatenate([np.zeros((1, 3)), np.cumsum(dp[:-1], axis=0)])  # (T, 3): pose before each action
     q = np.stack([r.as_quat() for r in R])
-    g = _gripper(action[:, cfg.action_gripper_col], cfg) if cfg.action_gripper_col is not None else np.zeros(len(action))
+    g = (_gripper(action[:, cfg.action_gripper_col], cfg) if cfg.action_gripper_col is not None
+         else np.zeros(len(action)))
     return validate_trajectory(np.concatenate([p, q, g[:, None]], axis=1))
 
 

@@ -346,7 +346,8 @@ class SplitWriters:
             roots[split] = w.root
         if self.bar is not None:
             self.bar.close()
-        (self.out / "README.md").write_text(dataset_card(self.config, None, [m for s in roots for m in _read_meta(roots[s])]))
+        (self.out / "README.md").write_text(dataset_card(self.config, None,
+                                                         [m for s in roots for m in _read_meta(roots[s])]))
         return roots
 
 

@@ -90,7 +90,8 @@ class PMAPLeRobotDataset:
         return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
 
 
-def load_split(split: str, image_size: tuple[int, int], root: str, repo_id_prefix: str | None = None) -> PMAPLeRobotDataset:
+def load_split(split: str, image_size: tuple[int, int], root: str,
+               repo_id_prefix: str | None = None) -> PMAPLeRobotDataset:
     """``<root>/<split>`` as a scorer dataset (the factory named by ``data.source``)."""
     path = Path(root) / split
     if not path.is_dir():

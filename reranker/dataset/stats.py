@@ -72,8 +72,8 @@ def _same_category(e: dict) -> bool:
 def markdown(fig: dict, title: str = "PMAP dataset") -> str:
     lines = [f"### {title}", "", f"- samples: {fig['n']}, label 1: {fig['positives']} "
              f"({100 * fig['positive_fraction']:.1f} %)",
-             f"- hindsight relabels among them: {fig.get('hindsight', 0)} ({fig.get('hindsight_positives', 0)} label 1); "
-             "the rows below count the scene's own instruction only",
+             f"- hindsight relabels among them: {fig.get('hindsight', 0)} ({fig.get('hindsight_positives', 0)} label "
+             "1); the rows below count the scene's own instruction only",
              f"- image twins among them (same instruction and trajectory, two objects of a category traded "
              f"places, labelled by executing there): {fig.get('twin', 0)} ({fig.get('twin_positives', 0)} label 1; "
              f"swapped: {fig.get('twin_swaps', {})})",
@@ -87,5 +87,6 @@ def markdown(fig: dict, title: str = "PMAP dataset") -> str:
     lines += ["", "Feasibility checker vs executed outcome:", ""]
     for kind in ("infeasible_but_succeeded", "feasible_but_kinematic_failure", "checker_infeasible_other_failure"):
         lines.append(f"- {kind}: {fig['disagreements'].get(kind, 0)}"
-                     + (f" (e.g. {fig['disagreement_examples'][kind][:3]})" if kind in fig["disagreement_examples"] else ""))
+                     + (f" (e.g. {fig['disagreement_examples'][kind][:3]})" if kind in fig["disagreement_examples"]
+                        else ""))
     return "\n".join(lines) + "\n"

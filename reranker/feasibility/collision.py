@@ -170,7 +170,8 @@ class CollisionModel:
         self.body_radii = np.array(self.body_radii)
         self.self_pairs = np.array([[cp.first, cp.second] for cp in gm.collisionPairs], dtype=int).reshape(-1, 2)
         moving = [g for g, j in enumerate(self.joints) if j > 0]
-        self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))], dtype=int).reshape(-1, 2)
+        self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))],
+                                    dtype=int).reshape(-1, 2)
         self._init_boxes()
         self._init_motion_radii()
         self._init_pairs()
@@ -263,8 +264,10 @@ class CollisionModel:
         self._fine_scene = [np.flatnonzero(self._inv_s == k) for k in range(len(self._ubs))]
         self.group_capsules = _Capsules(joints, caps, radii)
         # per body pair, the largest motion-bound coefficients of its pairs (mu_k >= every pair's mu)
-        self.rho_body_self = np.array([self.rho_self[pairs].max(axis=0) for pairs, _, _ in self._fine_self]).reshape(-1, self.robot.nq)
-        self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0) for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
+        self.rho_body_self = np.array([self.rho_self[pairs].max(axis=0)
+                                       for pairs, _, _ in self._fine_self]).reshape(-1, self.robot.nq)
+        self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0)
+                                        for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
         self.geom_capsules = _Capsules(self.joints, self.caps, self.radii)
 
     def _scene_bounds(self, A, D, radii, obstacles) -> np.ndarray:
@@ -349,7 +352,8 @@ class CollisionModel:
 
     def exact_scene(self, pair: int, place: list, b: int) -> float:
         g, o = self.scene_pairs[pair]
-        return self._distance(self.shapes[g], self._tf(place[g], b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+        return self._distance(self.shapes[g], self._tf(place[g], b), self.scene.obstacles[o].geometry,
+                              self.obstacle_tf[o])
 
     def exact_self_at(self, pair: int, F: np.ndarray, b: int) -> float:
         """``exact_self`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
@@ -359,7 +363,8 @@ class CollisionModel:
     def exact_scene_at(self, pair: int, F: np.ndarray, b: int) -> float:
         """``exact_scene`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
         g, o = self.scene_pairs[pair]
-        return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+        return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry,
+                              self.obstacle_tf[o])
 
     def exact_scene_batch(self, pairs: np.ndarray, cols: np.ndarray, F: np.ndarray) -> np.ndarray:
         """``exact_scene_at`` for many ``(pair, column)`` entries at once, ``(K,)`` [m].

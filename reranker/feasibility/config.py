@@ -50,4 +50,5 @@ class FeasibilityConfig:
                 f"collision_margin_m ({self.collision_margin_m})"
             )
         if self.max_duration_s is not None and not self.max_duration_s > 0:
-            raise InvalidInputError(f"FeasibilityConfig.max_duration_s must be positive or None; got {self.max_duration_s}")
+            raise InvalidInputError("FeasibilityConfig.max_duration_s must be positive or None; got "
+                                    f"{self.max_duration_s}")

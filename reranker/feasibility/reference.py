@@ -234,7 +234,8 @@ class ReferenceChecker:
 
 def _limits_hold(timed, lim: JointLimits, rel: float = 1e-6) -> bool:
     """Every sample's velocity and acceleration, and every jerk between samples, within ``lim`` (relative ``rel``)."""
-    ok = np.all(np.abs(timed.qd) <= lim.v_max * (1 + rel) + 1e-9) and np.all(np.abs(timed.qdd) <= lim.a_max * (1 + rel) + 1e-9)
+    ok = (np.all(np.abs(timed.qd) <= lim.v_max * (1 + rel) + 1e-9)
+          and np.all(np.abs(timed.qdd) <= lim.a_max * (1 + rel) + 1e-9))
     if len(timed.t) > 1:
         jerk = np.abs(np.diff(timed.qdd, axis=0)) / np.maximum(np.diff(timed.t), 1e-12)[:, None]
         ok = ok and np.all(jerk <= lim.j_max * (1 + rel) + 1e-6)
@@ -300,8 +301,9 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
                     dt: float, max_deviation_rad: float, rel: float = 1e-6) -> list[str]:
     """Everything wrong with a timed plan that should follow ``q_path (T, nq)`` from ``q_start``, checked from
     first principles (none of the executor's or the checker's code): it starts at ``q_start``, ends at
-    ``q_path[-1]`` (1e-6 rad), strays at most ``max_deviation_rad`` (2-norm) from the polyline ``q_start, q_path``; every
-    sample lies within the URDF limits (``Q_LIMIT_TOL_RAD``) and at least the collision margin from the scene
+    ``q_path[-1]`` (1e-6 rad), strays at most ``max_deviation_rad`` (2-norm) from the polyline
+    ``q_start, q_path``; every sample lies within the URDF limits (``Q_LIMIT_TOL_RAD``) and at least the
+    collision margin from the scene
     and from the robot itself (coal, every pair; 1e-5 m for the checker's numpy box distances); velocities,
     accelerations and jerks, as given and as the samples' difference quotients over ``dt``, within ``limits``
     (relative ``rel``). Empty when the plan is safe."""
@@ -320,7 +322,8 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
     if np.any(q < robot.q_lower - Q_LIMIT_TOL_RAD) or np.any(q > robot.q_upper + Q_LIMIT_TOL_RAD):
         out.append("a sample outside the position limits")
     for name, values, limit, atol in (
-            ("velocity", np.abs(np.diff(q, axis=0)) / dt, limits.v_max, 1e-9), ("velocity", np.abs(plan.qd), limits.v_max, 1e-9),
+            ("velocity", np.abs(np.diff(q, axis=0)) / dt, limits.v_max, 1e-9),
+            ("velocity", np.abs(plan.qd), limits.v_max, 1e-9),
             ("acceleration", np.abs(np.diff(plan.qd, axis=0)) / dt, limits.a_max, 1e-9),
             ("acceleration", np.abs(plan.qdd), limits.a_max, 1e-9),
             ("jerk", np.abs(np.diff(plan.qdd, axis=0)) / dt, limits.j_max, 1e-6)):
@@ -328,5 +331,6 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
             out.append(f"{name} {(values / limit).max():.4f} x its limit")
     closest = min(min(float(d.min(initial=np.inf)) for d in reference.distances(qk)) for qk in q)
     if closest < cfg.collision_margin_m - 1e-5:
-        out.append(f"a sample {1e3 * closest:.2f} mm from the scene or the robot (margin {1e3 * cfg.collision_margin_m} mm)")
+        out.append(f"a sample {1e3 * closest:.2f} mm from the scene or the robot (margin "
+                   f"{1e3 * cfg.collision_margin_m} mm)")
     return out

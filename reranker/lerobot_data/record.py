@@ -18,8 +18,8 @@ at a lower *planning rate*, one frame every ``stride`` control steps (default 10
 A policy trained on these frames with an action chunk of ``H`` steps predicts the next ``H``
 waypoints, ``H * stride * 0.02`` s of motion (H = 28 at 5 Hz: 5.6 s, a whole pick-up). A
 chunk becomes a candidate end-effector trajectory (end-effector waypoints are one; joint waypoints
-go through forward kinematics: ``policies.lerobot_source.chunk_to_trajectory``): the reranker checks and ranks end-effector
-trajectories, and the winner is re-timed by Ruckig into 50 Hz joint targets for the env. Frames
+go through forward kinematics: ``policies.lerobot_source.chunk_to_trajectory``): the reranker checks and ranks
+end-effector trajectories, and the winner is re-timed by Ruckig into 50 Hz joint targets for the env. Frames
 continue for ``SETTLE_TIME`` after the plan ends (the targets then repeat), so a policy also learns
 to stop. Only episodes in which the expert succeeded are kept.
 """
@@ -143,7 +143,8 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
     root = _fresh(root, overwrite)
     env = gym.make(envs.FAMILY_IDS[family], n_objects=n_objects)
     image_size = tuple(env.unwrapped.image_size) if images else None
-    ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride, features=dataset_features(image_size, action_space),
+    ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_HZ // stride,
+                               features=dataset_features(image_size, action_space),
                                root=root, use_videos=False, image_writer_threads=0)
     expert, executor = ScriptedExpert(), Executor()
     stats, t0, s = RecordStats(), time.perf_counter(), seed

@@ -131,8 +131,10 @@ CANDIDATES = [
     ("candidates: complex", False, lambda r, s: _cand_at(r, s, lambda x, t, j: x + 0j)),
     ("candidates: complex, imaginary part", False, lambda r, s: _cand_at(r, s, lambda x, t, j: _set(x + 0j, t, j, 1j))),
     ("candidates: strings", False, lambda r, s: _cand_at(r, s, lambda x, t, j: x.astype(str))),
-    ("candidates: numeric strings (lists)", False, lambda r, s: [[[str(v) for v in row] for row in c] for c in s.cands]),
-    ("candidates: object array with None", False, lambda r, s: _cand_at(r, s, lambda x, t, j: _set(x.astype(object), t, j, None))),
+    ("candidates: numeric strings (lists)", False,
+     lambda r, s: [[[str(v) for v in row] for row in c] for c in s.cands]),
+    ("candidates: object array with None", False,
+     lambda r, s: _cand_at(r, s, lambda x, t, j: _set(x.astype(object), t, j, None))),
     ("candidates: bool", False, lambda r, s: _cand_at(r, s, lambda x, t, j: x > 0)),
     ("candidates: dict", False, lambda r, s: {"trajectory": s.cands[0]}),
     ("candidates: None", False, lambda r, s: None),
@@ -153,7 +155,8 @@ CANDIDATES = [
     ("candidates: nested Python lists", True, lambda r, s: [c.tolist() for c in s.cands]),
     ("candidates: float32", True, lambda r, s: [c.astype(np.float32) for c in s.cands]),
     ("candidates: mixed lengths", True, lambda r, s: [c[: max(2, len(c) - k)] for k, c in enumerate(s.cands)]),
-    ("candidates: shifted 0.5 m (infeasible, a hint)", True, lambda r, s: [np.c_[c[:, :3] + 0.5, c[:, 3:]] for c in s.cands]),
+    ("candidates: shifted 0.5 m (infeasible, a hint)", True,
+     lambda r, s: [np.c_[c[:, :3] + 0.5, c[:, 3:]] for c in s.cands]),
 ]
 Q_START = [
     ("q_start: missing", False, lambda r, s: None),

@@ -152,7 +152,8 @@ def _config_section(path: str, rows: list[dict[str, float]], rate: float) -> lis
         f"### `{name}`: d' = {m.d_model}, d_ff = {m.d_ff}, heads = {m.n_heads}, L = {m.mtf.segment_length}, "
         f"N = {m.mtf.s4.n_blocks} S4 blocks, M = {m.mtf.n_layers} layers", "",
         f"Context preparation (once per decision, from encoder features): {rows[0]['ctx_ms']:.2f} ms", "",
-        "| N candidates | per call [ms] (min) | per candidate [ms] | GFLOP per call | achieved GFLOP/s | % of GEMM rate |",
+        "| N candidates | per call [ms] (min) | per candidate [ms] | GFLOP per call | achieved GFLOP/s | % of GEMM "
+        "rate |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:

@@ -62,7 +62,8 @@ class PinholeCamera(nn.Module):
         cam = (points - self.pos) @ self.R.T  # (..., 3)
         z = cam[..., 2]
         z_safe = torch.where(z > 1e-6, z, torch.ones_like(z))
-        uv = torch.stack([(aspect / 2 + self.F * cam[..., 0] / z_safe) / aspect, 0.5 - self.F * cam[..., 1] / z_safe], -1)
+        uv = torch.stack([(aspect / 2 + self.F * cam[..., 0] / z_safe) / aspect, 0.5 - self.F * cam[..., 1] / z_safe],
+                         -1)
         return uv, z > 1e-6
 
 

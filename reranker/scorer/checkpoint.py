@@ -109,7 +109,8 @@ def _read_model_file(path: Path) -> tuple[dict[str, str], dict[str, torch.Tensor
     if version in LEGACY_VERSIONS:
         digest, covers = tensor_digest(tensors), "tensor"
         warnings.warn(f"{f} is a version-{version} checkpoint: its digest covers the tensors only, not its config "
-                      f"or calibration; re-save it with reranker.scorer.checkpoint.upgrade_checkpoint({str(f.parent)!r})",
+                      "or calibration; re-save it with "
+                      f"reranker.scorer.checkpoint.upgrade_checkpoint({str(f.parent)!r})",
                       RerankerWarning, stacklevel=3)
     else:
         digest, covers = checkpoint_digest(tensors, meta), "tensor and metadata"

@@ -107,7 +107,8 @@ def register(subparsers) -> None:
                    help="let the text encoder's folder run the Python code it ships (Stella needs it; default: off)")
     p.set_defaults(func=_train)
 
-    p = subparsers.add_parser("scorer-eval", help="metrics of a checkpoint on a split (acc, P/R, AUC, ECE, TP/TN/FP/FN)")
+    p = subparsers.add_parser("scorer-eval",
+                              help="metrics of a checkpoint on a split (acc, P/R, AUC, ECE, TP/TN/FP/FN)")
     p.add_argument("--scorer", required=True, help="scorer checkpoint folder (or its model.safetensors)")
     p.add_argument("--split", default="test", help="dataset split of the checkpoint's data config")
     p.add_argument("--by", default="failure_family", help="metadata key for per-family accuracy ('' to skip)")

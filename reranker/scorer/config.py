@@ -242,7 +242,8 @@ class AttributeConfig:
         self.categories = tuple(str(c) for c in self.categories)  # type: ignore[assignment]
         _check(len(self.colours) >= 2 and len(self.categories) >= 2 and len(set(self.colours)) == len(self.colours)
                and len(set(self.categories)) == len(self.categories),
-               f"attributes.colours and categories must each hold >= 2 distinct names; got {self.colours}, {self.categories}")
+               f"attributes.colours and categories must each hold >= 2 distinct names; got {self.colours}, "
+               f"{self.categories}")
         _check(self.weight >= 0, f"attributes.weight must be >= 0; got {self.weight}")
         if self.keyframe not in GLIMPSE_KEYFRAMES:
             raise UnknownNameError(f"attributes.keyframe must be one of {GLIMPSE_KEYFRAMES}; got {self.keyframe!r}")
@@ -263,7 +264,8 @@ class ModelConfig:
     attributes: AttributeConfig = field(default_factory=AttributeConfig)
 
     def __post_init__(self) -> None:
-        _check(not self.attributes.enabled or (self.glimpse.enabled and self.attributes.keyframe in self.glimpse.keyframes),
+        _check(not self.attributes.enabled
+               or (self.glimpse.enabled and self.attributes.keyframe in self.glimpse.keyframes),
                f"model.attributes needs model.glimpse with the keyframe {self.attributes.keyframe!r}")
         _check(self.d_model % self.n_heads == 0, f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         _check(self.d_ff >= 1, f"d_ff must be >= 1; got {self.d_ff}")
@@ -306,8 +308,10 @@ class TrainConfig:
         self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
         _check(self.lr > 0, f"train.lr must be > 0; got {self.lr}")
         _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), f"train.betas invalid: {self.betas}")
-        _check(self.batch_size >= 1 and self.epochs >= 1, f"batch_size/epochs must be >= 1; got {self.batch_size}, {self.epochs}")
-        _check(self.lr_schedule in LR_SCHEDULES, f"train.lr_schedule must be one of {LR_SCHEDULES}; got {self.lr_schedule!r}")
+        _check(self.batch_size >= 1 and self.epochs >= 1,
+               f"batch_size/epochs must be >= 1; got {self.batch_size}, {self.epochs}")
+        _check(self.lr_schedule in LR_SCHEDULES,
+               f"train.lr_schedule must be one of {LR_SCHEDULES}; got {self.lr_schedule!r}")
         _check(self.val_every_epochs >= 1, f"train.val_every_epochs must be >= 1; got {self.val_every_epochs}")
 
 

@@ -73,7 +73,8 @@ def validate_image(image: Any, size: tuple[int, int], *, name: str = "image") ->
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise InvalidInputError(f"{name} must be RGB with shape (H, W, 3) (HWC); got shape {arr.shape}")
     if tuple(arr.shape[:2]) != tuple(size):
-        raise InvalidInputError(f"{name} must be {size[0]}x{size[1]} (H x W) as configured; got {arr.shape[0]}x{arr.shape[1]}")
+        raise InvalidInputError(f"{name} must be {size[0]}x{size[1]} (H x W) as configured; got "
+                                f"{arr.shape[0]}x{arr.shape[1]}")
     return arr
 
 
@@ -162,7 +163,8 @@ class SyntheticAlignmentDataset:
     camera = SYNTHETIC_CAMERA
 
     def __init__(self, n: int, *, seed: int, image_size: tuple[int, int] = (224, 224), n_objects: int = 2,
-                 T_range: tuple[int, int] = (24, 64), shuffle_labels: bool = False, wrong_object_frac: float = 0.7) -> None:
+                 T_range: tuple[int, int] = (24, 64), shuffle_labels: bool = False,
+                 wrong_object_frac: float = 0.7) -> None:
         if not 1 <= n_objects <= len(COLORS):
             raise InvalidInputError(f"n_objects must be in [1, {len(COLORS)}]; got {n_objects}")
         rng = np.random.default_rng(seed)

@@ -266,7 +266,8 @@ class DINOv2ImageEncoder:
         self.patch = int(config.patch_size)
         self.skip = 1 + int(getattr(config, "num_register_tokens", 0))  # [CLS] (+ registers) precede patches
         H, W = image_size
-        self.input_size = (max(self.patch, round(H / self.patch) * self.patch), max(self.patch, round(W / self.patch) * self.patch))
+        self.input_size = (max(self.patch, round(H / self.patch) * self.patch),
+                           max(self.patch, round(W / self.patch) * self.patch))
         self.num_tokens = (self.input_size[0] // self.patch) * (self.input_size[1] // self.patch)
         self.dim = int(config.hidden_size)
         mean, std = IMAGENET_MEAN, IMAGENET_STD

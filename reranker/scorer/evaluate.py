@@ -160,7 +160,8 @@ def substituted(dataset: PMAPDataset, variant: str, seed: int = 0) -> PMAPDatase
 
 def input_reliance(model: torch.nn.Module, dataset: PMAPDataset, extractor: FeatureExtractor, *, image_size,
                    batch_size: int = 256, device: torch.device | str = "cpu", seed: int = 0,
-                   variants: Sequence[str] = tuple(RELIANCE_VARIANTS), reference: tuple | None = None) -> dict[str, Any]:
+                   variants: Sequence[str] = tuple(RELIANCE_VARIANTS),
+                   reference: tuple | None = None) -> dict[str, Any]:
     """Accuracy and ROC-AUC with the real inputs and under each variant (``substituted``), and the drop
     ``accuracy - accuracy(variant)`` [points of accuracy as a fraction]. A scorer that does not read an
     input loses nothing when it is shuffled; the grounding target is a drop of >= 0.20 for shuffled images.

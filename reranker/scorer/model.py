@@ -12,8 +12,8 @@
 - ``score(...)``: one image + one instruction with N candidates -> p(aligned) (N,).
 
 ``image`` is either raw uint8 (B, H, W, 3) at ``input_image_size`` (with the trained CNN encoder) or a
-frozen encoder's features (B, P, D) (then glimpses need the raw image as ``raw_image`` too). ``PMAPScorer`` adds the encoders, the feature cache and input validation on
-numpy inputs, and loads from a checkpoint.
+frozen encoder's features (B, P, D) (then glimpses need the raw image as ``raw_image`` too). ``PMAPScorer``
+adds the encoders, the feature cache and input validation on numpy inputs, and loads from a checkpoint.
 """
 
 from __future__ import annotations
@@ -69,7 +69,8 @@ def as_lengths(lengths_or_mask: torch.Tensor, x_trj: torch.Tensor) -> torch.Tens
         raise InvalidInputError("empty batch: score at least one candidate")
     if lengths_or_mask.dtype == torch.bool:
         if lengths_or_mask.shape != x_trj.shape[:2]:
-            raise InvalidInputError(f"mask must be (N, T_max) = {tuple(x_trj.shape[:2])}; got {tuple(lengths_or_mask.shape)}")
+            raise InvalidInputError(f"mask must be (N, T_max) = {tuple(x_trj.shape[:2])}; got "
+                                    f"{tuple(lengths_or_mask.shape)}")
         lengths = lengths_or_mask.sum(1)
     else:
         lengths = lengths_or_mask.long()
@@ -91,7 +92,8 @@ def grid_shape(enc, n_tokens: int) -> tuple[int, int]:
 def grid_positions(enc, n_tokens: int, d: int) -> torch.Tensor:
     """2-D sin-cos positions (n_tokens, d) of a square-ish token grid (row-major), as in ViT/MAE."""
     rows, cols = grid_shape(enc, n_tokens)
-    r, c = torch.meshgrid(torch.arange(rows, dtype=torch.float32), torch.arange(cols, dtype=torch.float32), indexing="ij")
+    r, c = torch.meshgrid(torch.arange(rows, dtype=torch.float32), torch.arange(cols, dtype=torch.float32),
+                          indexing="ij")
     half = d // 2
     pr = sinusoidal_positions(rows, half)[r.long().flatten()]  # (P, d/2)
     pc = sinusoidal_positions(cols, d - half)[c.long().flatten()]  # (P, d/2)
@@ -155,7 +157,8 @@ class PMAPModel(nn.Module):
             raw = image if raw_image is None else raw_image
             if raw.dtype != torch.uint8 or tuple(raw.shape[1:]) != (*self.input_image_size, 3):
                 raise InvalidInputError(f"model.glimpse needs the uint8 (B, {self.input_image_size[0]}, "
-                                        f"{self.input_image_size[1]}, 3) input image; got {raw.dtype} {tuple(raw.shape)}")
+                                        f"{self.input_image_size[1]}, 3) input image; got {raw.dtype} "
+                                        f"{tuple(raw.shape)}")
             source = self.glimpse.prepare(raw)  # (B, 3, H, W)
             small = tuple(self.cfg.encoders.image_size)
             if self.image_encoder is not None and tuple(image.shape[1:3]) != small:  # else resized already
@@ -165,11 +168,13 @@ class PMAPModel(nn.Module):
         ctx.glimpse_source = source
         return ctx
 
-    def context_from_features(self, feats: torch.Tensor, txt_tokens: torch.Tensor, txt_mask: torch.Tensor) -> TCIContext:
+    def context_from_features(self, feats: torch.Tensor, txt_tokens: torch.Tensor,
+                              txt_mask: torch.Tensor) -> TCIContext:
         """The context from image-encoder features (B, P, D_img) (after the CNN, or a frozen encoder's)."""
         if feats.shape[1:] != (self.spec.n_image_tokens, self.spec.image_dim):
             raise InvalidInputError(
-                f"image features must be (B, {self.spec.n_image_tokens}, {self.spec.image_dim}); got {tuple(feats.shape)}"
+                f"image features must be (B, {self.spec.n_image_tokens}, {self.spec.image_dim}); got "
+                f"{tuple(feats.shape)}"
             )
         h_img = self.img_norm(self.img_proj(feats) + self.img_pos)  # (B, P, d')
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
@@ -214,7 +219,8 @@ class PMAPModel(nn.Module):
         return logits, aux
 
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N -> logits (N, 2).
+        """``x_trj`` (N, T_max, J), ``lengths`` (N,) or a mask (N, T_max) against ``ctx`` of batch 1 or N
+        -> logits (N, 2).
 
         The inference graph (``_branch_logits``): the attribute heads run on the keyframe glimpse only, all that
         the logits read (``forward`` computes them for all K, as training needs; ``tests/test_scorer_fast.py``
@@ -305,7 +311,8 @@ def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict
         raise CheckpointError(f"checkpoint {path} has no valid feature_spec: {e}") from e
 
     def build(spec: FeatureSpec) -> PMAPModel:
-        fields = ("text_dim", "image_dim", "n_image_tokens") + (("text_encoder", "image_encoder") if strict_encoders else ())
+        fields = (("text_dim", "image_dim", "n_image_tokens")
+                  + (("text_encoder", "image_encoder") if strict_encoders else ()))
         bad = [f"{f}: checkpoint {getattr(stored_spec, f)!r} vs now {getattr(spec, f)!r}"
                for f in fields if getattr(stored_spec, f) != getattr(spec, f)]
         if bad:

@@ -63,7 +63,8 @@ def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048
 
     g = torch.Generator().manual_seed(seed)
     idx = torch.randperm(len(ds), generator=g)[:max_samples].tolist()
-    x = torch.cat([torch.as_tensor(np.asarray(as_sample(ds[i]).trajectory, dtype=np.float32)) for i in idx])  # (sum T, J)
+    x = torch.cat([torch.as_tensor(np.asarray(as_sample(ds[i]).trajectory, dtype=np.float32))
+                   for i in idx])  # (sum T, J)
     return x.mean(0), x.std(0)
 
 
@@ -124,7 +125,8 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             model = build(spec)
             optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
             state, rng = load_train_state(last_dir, optimizer)
-            start_epoch, step, best, history = state["epoch"], state["step"], state["best_val_accuracy"], state["history"]
+            start_epoch, step = state["epoch"], state["step"]
+            best, history = state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
         attr = cfg.model.attributes
@@ -140,7 +142,8 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             shard = perm[rank::world][:n_local].tolist()  # equal shard sizes keep DDP in step
             local_bs = t.batch_size // world
             losses, t0 = [], time.perf_counter()
-            bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}", disable=not (progress and is_main),
+            bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}",
+                       disable=not (progress and is_main),
                        leave=False)
             for start in bar:
                 idx = shard[start : start + local_bs]
