@@ -133,6 +133,20 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     The env compiles one model per episode with just that episode's objects (a step costs ~1.4x less
     than with all 14 parked in it) and renders from a model with all of them."""
     spec = _panda_spec()
+    _set_options(spec, timestep, image_size, sleep)
+    _edit_robot(spec, timestep)
+    _add_arm_servos(spec, gains)
+    _add_gripper(spec, gains, timestep)
+    _add_world(spec)
+    included = _catalogue_objects(objects)
+    for k, obj in included:
+        _add_object(spec, obj, k)
+    _add_event_sensors(spec, [obj for _, obj in included])
+    return spec
+
+
+def _set_options(spec: mujoco.MjSpec, timestep: float, image_size: tuple[int, int], sleep: bool) -> None:
+    """The simulation options (integrator, friction cones, sleeping), the offscreen buffer and the statistics."""
     spec.modelname = "tabletop_panda"
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -146,6 +160,9 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     spec.stat.center = [0.4, 0.0, 0.1]
     spec.stat.extent = 1.0
 
+
+def _edit_robot(spec: mujoco.MjSpec, timestep: float) -> None:
+    """The robot's bodies, joints and fingertips as the module docstring lists, and the ``tcp`` site."""
     for body in spec.bodies:
         if not body.name.startswith("panda"):
             continue
@@ -175,7 +192,9 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
         tip.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
     spec.body(EE_BODY).add_site(name="tcp", size=[0.004, 0, 0], rgba=[1, 0, 0, 0])
 
-    # Actuators: arm tracking servos, then the gripper.
+
+def _add_arm_servos(spec: mujoco.MjSpec, gains: ServoGains) -> None:
+    """Each arm joint's position servo ``act_<joint>`` and velocity servo ``vel_<joint>``."""
     lower_upper = {}
     for name in ARM_JOINTS:
         j = spec.joint(name)
@@ -191,6 +210,10 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
         v.set_to_velocity(kv=gains.kv[i])
         v.ctrlrange = [-3.0, 3.0]
         v.forcerange = [-MAX_TORQUE_FACTOR * efforts[i], MAX_TORQUE_FACTOR * efforts[i]]
+
+
+def _add_gripper(spec: mujoco.MjSpec, gains: ServoGains, timestep: float) -> None:
+    """The fingers coupled by an equality and driven by one actuator on the tendon that splits its force."""
     tendon = spec.add_tendon(name="finger_split")
     for name in FINGER_JOINTS:
         tendon.wrap_joint(name, 0.5)
@@ -202,7 +225,9 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
     g.ctrlrange = [0.0, FINGER_OPEN]
     g.forcerange = [-gains.gripper_force, gains.gripper_force]
 
-    # Table, floor, lights, cameras.
+
+def _add_world(spec: mujoco.MjSpec) -> None:
+    """Table, floor, lights, cameras."""
     wb = spec.worldbody
     spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32], width=256, height=256)
@@ -227,14 +252,16 @@ def build_spec(gains: ServoGains = ServoGains(), timestep: float = PHYSICS_TIMES
                   pos=list(HEAD_POS), xyaxes=list(_look_at_xyaxes(HEAD_POS, HEAD_TARGET)))
     wb.add_camera(name="overview", mode=mujoco.mjtCamLight.mjCAMLIGHT_FIXED, fovy=50,
                   pos=[1.45, -0.95, 0.85], xyaxes=list(_look_at_xyaxes((1.45, -0.95, 0.85), (0.35, 0.0, 0.1))))
+
+
+def _catalogue_objects(objects: tuple[str, ...] | None) -> list[tuple[int, ObjectSpec]]:
+    """``(catalogue index, object)`` of the objects named (all for None), in catalogue order; an unknown name
+    raises ``UnknownNameError``."""
     included = [(k, obj) for k, obj in enumerate(CATALOGUE) if objects is None or obj.name in objects]
     if objects is not None and len(included) != len(set(objects)):
         unknown = sorted(set(objects) - {o.name for o in CATALOGUE})
         raise UnknownNameError(f"unknown objects {unknown}; valid: {[o.name for o in CATALOGUE]}")
-    for k, obj in included:
-        _add_object(spec, obj, k)
-    _add_event_sensors(spec, [obj for _, obj in included])
-    return spec
+    return included
 
 
 ROBOT_ROOT = "panda_link0"  # every robot body is in its subtree
