@@ -203,3 +203,17 @@ def test_batched_scene_distances_equal_coal(panda):
         want = np.array([cm.exact_scene_at(int(p), F, int(b)) for p, b in zip(pairs, cols, strict=True)])
         assert (want < 0).any() and (want > 0.3).any()  # penetrating and far configurations both present
         np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_first_waypoints_and_segment_end_sums():
+    """The checker's bookkeeping: the first waypoint per reason and candidate, whatever the order the stages
+    note them in; the distances at both ends of every segment, a candidate's first segment starting at q_start."""
+    from reranker.feasibility.checker import _FirstWaypoints, _segment_end_sums
+
+    found = _FirstWaypoints(2)
+    for t in (5, 3, 4):
+        found.note(0, Reason.SCENE_COLLISION, t)
+    found.note_first(Reason.JOINT_LIMIT, np.array([[False, True, True], [False, False, False]]))
+    assert found.of == [{Reason.SCENE_COLLISION: 3, Reason.JOINT_LIMIT: 1}, {}]
+    d = np.arange(7.0)[None]  # column 0 = q_start, then N = 2 candidates of T = 3 waypoints
+    np.testing.assert_array_equal(_segment_end_sums(d, 3), [[0 + 1, 1 + 2, 2 + 3, 0 + 4, 4 + 5, 5 + 6]])

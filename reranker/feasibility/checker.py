@@ -19,7 +19,7 @@ from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import FeasibilityReport, Margins, PathReport, Reason, make_report
 from reranker.feasibility.scene import StaticScene
-from reranker.ik import IKStatus, solve_batch_arrays
+from reranker.ik import BatchSolution, IKStatus, solve_batch_arrays
 from reranker.robots import Q_LIMIT_TOL_RAD, Robot, load_robot
 from reranker.timing import JointLimits, duration_bounds
 from reranker.trajectory import as_batch, valid_stack
@@ -43,6 +43,33 @@ def _single_threaded_blas():
         except Exception:  # threadpoolctl missing or failing: leave the threads as they are
             _BLAS = False
     return _BLAS.limit(limits=1) if _BLAS else contextlib.nullcontext()
+
+
+class _FirstWaypoints:
+    """The first waypoint (or sample) at which each ``Reason`` applies, per candidate: a report's
+    ``reason_waypoints`` as the stages of a check find them, in any order."""
+
+    def __init__(self, n: int) -> None:
+        self.of: list[dict[Reason, int]] = [{} for _ in range(n)]
+
+    def note(self, n: int, reason: Reason, t: int) -> None:
+        """``reason`` applies to candidate ``n`` at waypoint ``t``."""
+        found = self.of[n]
+        found[reason] = min(t, found.get(reason, t))
+
+    def note_first(self, reason: Reason, bad: np.ndarray) -> None:
+        """``reason`` applies wherever ``bad (N, T)`` holds: at its first waypoint per candidate."""
+        for n in np.flatnonzero(bad.any(axis=1)):
+            self.note(int(n), reason, int(np.argmax(bad[n])))
+
+
+def _segment_end_sums(d: np.ndarray, T: int) -> np.ndarray:
+    """``d (rows, 1 + N T)`` at batch columns (0 = q_start, then waypoint (n, t) at 1 + n T + t) -> the sum of
+    its values at the two ends of every segment ``(rows, N T)``: segment k = n T + s ends at column 1 + k and
+    starts at column k, or 0 (q_start) when s = 0."""
+    e = d[:, :-1] + d[:, 1:]  # (rows, N T)
+    e[:, T::T] = d[:, :1] + d[:, T + 1::T]
+    return e
 
 
 class FeasibilityChecker:
@@ -91,14 +118,10 @@ class FeasibilityChecker:
             raise InvalidInputError(f"q_path must be a finite (K >= 1, {self.robot.nq}) array [rad]; got shape "
                                     f"{Q.shape}")
         cfg, cm, robot = self.config, self.collision, self.robot
-        found: dict[Reason, int] = {}
-
-        def note(reason: Reason, k: int) -> None:
-            found[reason] = min(k, found.get(reason, k))
-
+        found = _FirstWaypoints(1)  # one path; its samples are the waypoints
         out = ((Q < robot.q_lower - Q_LIMIT_TOL_RAD) | (Q > robot.q_upper + Q_LIMIT_TOL_RAD)).any(axis=1)
         if out.any():
-            note(Reason.JOINT_LIMIT, int(np.argmax(out)))
+            found.note(0, Reason.JOINT_LIMIT, int(np.argmax(out)))
         with _single_threaded_blas():
             F = cm.kin.transforms(Q.T, batch_last=True)  # (nj+1, 3, 4, K)
             body = cm.body_bounds(F)
@@ -106,46 +129,67 @@ class FeasibilityChecker:
             for reason, d in ((Reason.SELF_COLLISION, d_self), (Reason.SCENE_COLLISION, d_scene)):
                 hit = (d < cfg.collision_margin_m).any(axis=0)
                 if hit.any():
-                    note(reason, int(np.argmax(hit)))
+                    found.note(0, reason, int(np.argmax(hit)))
             if len(Q) > 1:  # segment s: Q[s] -> Q[s + 1], reported at its end sample
-                self._swept(Q[None], d_self, d_scene, lambda n, reason, s: note(reason, s + 1), body,
-                            cfg.collision_horizon_m)
+                self._swept(Q[None], d_self, d_scene, found, body, cfg.collision_horizon_m, end_offset=1)
         d_min = min(float(d_self.min(initial=np.inf)), float(d_scene.min(initial=np.inf)), cfg.collision_horizon_m)
-        reasons = tuple(r for r in Reason if r in found)
-        return PathReport(not reasons, reasons, {r: found[r] for r in reasons}, d_min)
+        samples = found.of[0]
+        reasons = tuple(r for r in Reason if r in samples)
+        return PathReport(not reasons, reasons, {r: samples[r] for r in reasons}, d_min)
 
     def _check_equal_length(self, X: np.ndarray, q0: np.ndarray) -> list[FeasibilityReport]:
-        cfg, robot, cm = self.config, self.robot, self.collision
+        """The checks of ``check`` on ``X (N, T, 8)``, stage by stage: IK, the limits at each configuration,
+        collisions at and between configurations, timing."""
+        ik, paths = self._joint_paths(X, q0)
+        found = _FirstWaypoints(len(X))
+        F, J = self._frames(q0, ik.q)
+        lim, w = self._note_configuration_limits(found, ik, J)
+        d_min = self._note_collisions(found, F, paths)
+        return self._reports(found, ik, paths, d_min, lim, w)
+
+    def _joint_paths(self, X: np.ndarray, q0: np.ndarray) -> tuple[BatchSolution, np.ndarray]:
+        """IK of every waypoint, and the joint paths ``(N, T + 1, nq)`` from ``q0`` through the solutions."""
         N, T = X.shape[:2]
-        nq = robot.nq
-        ik = solve_batch_arrays(robot, X, np.broadcast_to(q0, (N, nq)), cfg.ik)
-        Q = ik.q  # (N, T, nq)
-        # every configuration at once: column 0 = q_start, then the waypoints (n, t) -> 1 + n T + t
+        nq = self.robot.nq
+        ik = solve_batch_arrays(self.robot, X, np.broadcast_to(q0, (N, nq)), self.config.ik)
+        paths = np.empty((N, T + 1, nq))
+        paths[:, 0], paths[:, 1:] = q0, ik.q
+        return ik, paths
+
+    def _frames(self, q0: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every configuration at once: the joint frames ``(nj+1, 3, 4, 1 + N T)`` of batch column 0 = ``q0``,
+        then the waypoints ``Q (N, T, nq)``, (n, t) -> 1 + n T + t; the waypoints' world-aligned ee Jacobians
+        ``(6, nq, N T)``."""
+        kin = self.collision.kin
+        N, T, nq = Q.shape
         Qall = np.empty((nq, 1 + N * T))
         Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
-        F = cm.kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
-        J = cm.kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], cm.kin.ee_transform(F[..., 1:])[:, 3])
-        paths = np.empty((N, T + 1, nq))
-        paths[:, 0], paths[:, 1:] = q0, Q
-        found = [dict() for _ in range(N)]
+        F = kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
+        J = kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], kin.ee_transform(F[..., 1:])[:, 3])
+        return F, J
 
-        def note(n: int, reason: Reason, t: int) -> None:
-            found[n][reason] = min(t, found[n].get(reason, t))
-
-        def note_first(reason: Reason, bad: np.ndarray) -> None:  # bad (N, T): first t per candidate
-            for n in np.flatnonzero(bad.any(axis=1)):
-                note(int(n), reason, int(np.argmax(bad[n])))
-
+    def _note_configuration_limits(self, found: _FirstWaypoints, ik: BatchSolution,
+                                   J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """IK failures and branch flips, joint limits and singularities at the waypoints; the distance to the
+        joint limits [rad] and the manipulability, each ``(N, T)``."""
+        cfg = self.config
+        N, T = ik.q.shape[:2]
         ik_failed = ik.status != IKStatus.CONVERGED
-        note_first(Reason.IK_FAILED, ik_failed)
-        note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)
-        lim = joint_limit_distance(robot, Q)  # (N, T)
-        note_first(Reason.JOINT_LIMIT, lim < cfg.joint_limit_margin_rad)
+        found.note_first(Reason.IK_FAILED, ik_failed)
+        found.note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)
+        lim = joint_limit_distance(self.robot, ik.q)  # (N, T)
+        found.note_first(Reason.JOINT_LIMIT, lim < cfg.joint_limit_margin_rad)
 
         w = _manipulability(J).reshape(N, T)
-        note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)
+        found.note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)
+        return lim, w
 
-        body = cm.body_bounds(F)
+    def _note_collisions(self, found: _FirstWaypoints, F: np.ndarray, paths: np.ndarray) -> np.ndarray:
+        """Self and scene collisions at the configurations of ``F`` (q_start counts for every candidate) and
+        between them; the closest distance per batch column ``(1 + N T,)``, saturated at the horizon."""
+        cfg = self.config
+        N, T = paths.shape[0], paths.shape[1] - 1
+        body = self.collision.body_bounds(F)
         d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, B), (S, B)
         coll_self = (d_self < cfg.collision_margin_m).any(axis=0)  # (B,)
         coll_scene = (d_scene < cfg.collision_margin_m).any(axis=0)
@@ -156,11 +200,17 @@ class FeasibilityChecker:
             targets = range(N) if b == 0 else (n,)
             for m in targets:
                 if coll_self[b]:
-                    note(m, Reason.SELF_COLLISION, t)
+                    found.note(m, Reason.SELF_COLLISION, t)
                 if coll_scene[b]:
-                    note(m, Reason.SCENE_COLLISION, t)
-        self._swept(paths, d_self, d_scene, note, body, cfg.collision_horizon_m)
+                    found.note(m, Reason.SCENE_COLLISION, t)
+        self._swept(paths, d_self, d_scene, found, body, cfg.collision_horizon_m)
+        return d_min
 
+    def _reports(self, found: _FirstWaypoints, ik: BatchSolution, paths: np.ndarray, d_min: np.ndarray,
+                 lim: np.ndarray, w: np.ndarray) -> list[FeasibilityReport]:
+        """Timing (the closed-form bounds, Ruckig where they cannot decide) and one report per candidate."""
+        cfg, robot = self.config, self.robot
+        N, T = lim.shape
         lo, hi = duration_bounds(paths, JointLimits.of(robot))  # (N,), (N,) [s]
         d_min_n = d_min[1:].reshape(N, T).min(axis=1)
         lim_n, w_n = lim.min(axis=1), w.min(axis=1)
@@ -168,16 +218,16 @@ class FeasibilityChecker:
         reports = []
         for n in range(N):
             duration, bounds = None, (float("nan"), float("nan"))
-            if Reason.IK_FAILED not in found[n]:
+            if Reason.IK_FAILED not in found.of[n]:
                 if not cfg.exact_timing and (cap is None or hi[n] <= cap):  # timing_reasons' first case
                     bounds = (float(lo[n]), float(hi[n]))
                 else:
                     timing, duration, bounds = timing_reasons(robot, paths[n], cfg, exact=cfg.exact_timing,
                                                               bounds=(lo[n], hi[n]))
                     for r, t in timing.items():
-                        note(n, r, t)
+                        found.note(n, r, t)
             margins = Margins(float(d_min_n[n]), float(lim_n[n]), float(w_n[n]))
-            reports.append(make_report(found[n], q_path=Q[n], margins=margins, duration_s=duration,
+            reports.append(make_report(found.of[n], q_path=ik.q[n], margins=margins, duration_s=duration,
                                        duration_bounds_s=bounds, ik_pos_err=ik.pos_err[n], ik_rot_err=ik.rot_err[n]))
         return reports
 
@@ -192,9 +242,10 @@ class FeasibilityChecker:
             lb_scene[near_s, near_b] = cm.exact_scene_batch(near_s, near_b, F)
         return lb_self, lb_scene
 
-    def _swept(self, paths: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray, note, body=None,
-               horizon: float | None = None) -> None:
-        """Collisions between configurations: sample the segments the motion bound cannot certify.
+    def _swept(self, paths: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray, found: _FirstWaypoints,
+               body=None, horizon: float | None = None, end_offset: int = 0) -> None:
+        """Collisions between configurations: sample the segments the motion bound cannot certify; a contact in
+        segment s (``paths[n, s] -> paths[n, s + 1]``) is noted at waypoint ``s + end_offset``.
 
         A pair's distance along a segment whose points move at most ``mu`` (its motion bound) is at least
         ``(d_a + d_b - mu) / 2``; the segment is certified for the pair when that exceeds the margin,
@@ -212,12 +263,6 @@ class FeasibilityChecker:
         T = T1 - 1
         adq = np.abs(np.diff(paths, axis=1).reshape(N * T, nq)).T  # (nq, N T) segment (n, s): path[n, s] -> [n, s+1]
 
-        def ends(d: np.ndarray) -> np.ndarray:
-            # segment k = n T + s ends at batch column 1 + k and starts at column k, or 0 (q_start) when s = 0
-            e = d[:, :-1] + d[:, 1:]  # (rows, N T)
-            e[:, T::T] = d[:, :1] + d[:, T + 1::T]
-            return e
-
         segs = np.arange(N * T)
         if body is not None:
             clean = np.ones(N * T + 1, dtype=bool)
@@ -225,8 +270,8 @@ class FeasibilityChecker:
             for d, rho in zip(body, (cm.rho_body_self, cm.rho_body_scene), strict=True):
                 if len(d):
                     clean &= (d >= horizon).all(axis=0)
-                    ok &= (ends(d) - rho @ adq > two_margins).all(axis=0)
-            ok &= ends(clean[None].astype(float))[0] == 2.0  # both ends clean
+                    ok &= (_segment_end_sums(d, T) - rho @ adq > two_margins).all(axis=0)
+            ok &= _segment_end_sums(clean[None].astype(float), T)[0] == 2.0  # both ends clean
             segs = np.flatnonzero(~ok)
         unsafe = np.zeros(N * T, dtype=bool)
         if segs.size:
@@ -238,10 +283,10 @@ class FeasibilityChecker:
                     unsafe[segs] |= (d[:, col_start] + d[:, col_end] - rho @ sub <= two_margins).any(axis=0)
         todo = np.flatnonzero(unsafe)
         if todo.size:
-            self._sample_segments(paths, todo, d_self, d_scene, note)
+            self._sample_segments(paths, todo, d_self, d_scene, found, end_offset)
 
     def _sample_segments(self, paths: np.ndarray, todo: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray,
-                         note) -> None:
+                         found: _FirstWaypoints, end_offset: int = 0) -> None:
         """Collisions inside the segments ``todo`` (k = n T + s), decided on the configurations of
         ``interior_points`` (no robot point moves more than ``swept_resolution_m`` between two of them), by
         bisection: a stretch between two configurations whose distances are known is skipped when the motion
@@ -298,7 +343,7 @@ class FeasibilityChecker:
                 for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),
                                        (hit_scene, Reason.SCENE_COLLISION, first[1])):
                     if hit[j]:
-                        note(nn, reason, ss)
+                        found.note(nn, reason, ss + end_offset)
                         f[nn] = min(f[nn], ss)
             # both halves go on: [i0, mid] and [mid, i1]
             k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
