@@ -28,6 +28,7 @@ The decision, for one image and one instruction:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import math
 import time
@@ -448,8 +449,6 @@ def _margins(report) -> dict[str, float]:
     m = report.margins
     if isinstance(m, dict):
         return m
-    import dataclasses
-
     return dataclasses.asdict(m)
 
 

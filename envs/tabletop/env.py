@@ -41,7 +41,10 @@ a terminating success.
 from __future__ import annotations
 
 import copy
+import ctypes
+import glob
 import os
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -122,9 +125,6 @@ def _update_sleep(m: mujoco.MjModel, d: mujoco.MjData) -> None:
     lists from ``d.tree_asleep`` after it was written, as ``mj_setState`` does for the state vector."""
     global _MJ_UPDATE_SLEEP
     if _MJ_UPDATE_SLEEP is None:
-        import ctypes
-        import glob
-
         lib = ctypes.CDLL(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))[0])
         _MJ_UPDATE_SLEEP = lib.mj_updateSleep
         _MJ_UPDATE_SLEEP.argtypes, _MJ_UPDATE_SLEEP.restype = [ctypes.c_void_p, ctypes.c_void_p], None
@@ -657,8 +657,6 @@ class TabletopEnv(gym.Env):
 
     def gripper_opening(self) -> float:
         """Deprecated name of ``gripper_closedness`` (it returns 1 when closed)."""
-        import warnings
-
         warnings.warn("TabletopEnv.gripper_opening() returns the closedness (1 = closed); call gripper_closedness()",
                       DeprecationWarning, stacklevel=2)
         return self.gripper_closedness()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import platform
 import time
 from pathlib import Path
@@ -38,7 +39,6 @@ def _machine() -> str:
         name = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):
         name = platform.processor() or "unknown CPU"
-    import os
     load = os.getloadavg()[0]
     return (f"{name}, {os.cpu_count()} cores, Python {platform.python_version()}; load average {load:.1f} "
             f"during the run (above ~1 other jobs shared the cores and inflate times)")

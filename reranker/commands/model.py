@@ -11,6 +11,7 @@ resumable: a seed whose run folder holds a finished model is not retrained.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -45,8 +46,6 @@ def _metrics_table(per_seed: list[dict]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from reranker.calibration import calibrate_checkpoint
     from reranker.decision import DEFAULT_CHECKPOINT
     from reranker.scorer.config import load_config

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -77,8 +78,6 @@ def variant_configs(full: Path = FULL, variants: Path = VARIANTS, configs: list[
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from reranker.ablations import StudyConfig, plot_accuracy_and_success, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
     from reranker.scorer.data import load_split

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,8 +57,6 @@ def _import(args) -> int:
 
 
 def _stats(args) -> int:
-    from pathlib import Path
-
     from reranker.dataset.lerobot_io import EPISODES_FILE, read_episode_meta
     from reranker.dataset.stats import figures, markdown
 

@@ -21,7 +21,10 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
+import importlib.metadata
 import json
+import multiprocessing as mp
 import os
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
@@ -115,9 +118,6 @@ class SceneCache:
 def code_version() -> dict:
     """The version of everything a scene record depends on: a fingerprint of ``GENERATION_MODULES``' source
     files (and the robot configs) and the versions of ``GENERATION_LIBRARIES``."""
-    import importlib
-    import importlib.metadata
-
     from reranker import __version__
     from reranker.robots import _CONFIG_DIR
 
@@ -220,8 +220,6 @@ class _Backend:
         if cfg.backend == "serial":
             self.serial = SceneWorker(cfg)
         elif cfg.backend == "local":
-            import multiprocessing as mp
-
             self.pool = mp.get_context("spawn").Pool(cfg.workers, initializer=_init_pool, initargs=(cfg,))
         else:
             import ray

@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections import OrderedDict
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -105,9 +107,6 @@ class _ArrowEpisodes:
     attribute is the real module's."""
 
     def __init__(self, real, cache_size: int = 64):
-        from collections import OrderedDict
-        from types import SimpleNamespace
-
         self._real, self._png, self._cache_size = real, OrderedDict(), cache_size
         self.Dataset = SimpleNamespace(from_dict=self._from_dict)
 
