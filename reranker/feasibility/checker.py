@@ -89,20 +89,20 @@ class FeasibilityChecker:
             InvalidTrajectoryError: empty batch, wrong shape, NaN...; InvalidInputError: ``q_start`` not a finite
             (nq,) vector within the position limits (``Robot.validate_q_start``).
         """
-        X = valid_stack(candidates)
+        X: np.ndarray | list[np.ndarray] | None = valid_stack(candidates)
         if X is None:  # sequences of different lengths, EETrajectory objects, or invalid input (raises)
             X = as_batch(candidates)
         q0 = self.robot.validate_q_start(self.robot.q_start if q_start is None else q_start)
         if isinstance(X, np.ndarray):
             with _single_threaded_blas():
                 return self._check_equal_length(X, q0)
-        reports: list[FeasibilityReport | None] = [None] * len(X)
+        reports: dict[int, FeasibilityReport] = {}
         with _single_threaded_blas():
             for T in sorted({x.shape[0] for x in X}):  # one vectorised pass per trajectory length
                 idx = [i for i, x in enumerate(X) if x.shape[0] == T]
                 for i, rep in zip(idx, self._check_equal_length(np.stack([X[i] for i in idx]), q0), strict=True):
                     reports[i] = rep
-        return reports
+        return [reports[i] for i in range(len(X))]
 
     def check_joint_path(self, q_path: np.ndarray) -> PathReport:
         """Check a joint path ``(K, nq)`` [rad] commanded as it stands: each configuration, and the straight
@@ -191,8 +191,9 @@ class FeasibilityChecker:
         N, T = paths.shape[0], paths.shape[1] - 1
         body = self.collision.body_bounds(F)
         d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, B), (S, B)
-        coll_self = (d_self < cfg.collision_margin_m).any(axis=0)  # (B,)
-        coll_scene = (d_scene < cfg.collision_margin_m).any(axis=0)
+        # np.asarray: numpy's stubs type a reduction along an axis as "a scalar or an array"
+        coll_self = np.asarray((d_self < cfg.collision_margin_m).any(axis=0))  # (B,)
+        coll_scene = np.asarray((d_scene < cfg.collision_margin_m).any(axis=0))
         d_min = np.minimum(np.minimum(d_self.min(axis=0, initial=np.inf), d_scene.min(axis=0, initial=np.inf)),
                            cfg.collision_horizon_m)
         for b in np.flatnonzero(coll_self | coll_scene):
@@ -314,7 +315,7 @@ class FeasibilityChecker:
         # later segment cannot move that reason's first waypoint, so it needs no more work for that kind
         first = []
         for d in (d_self, d_scene):
-            hit = (d < margin).any(axis=0) if len(d) else np.zeros(d.shape[1], dtype=bool)  # (1 + N T,)
+            hit = np.asarray((d < margin).any(axis=0)) if len(d) else np.zeros(d.shape[1], dtype=bool)  # (1 + N T,)
             at = hit[1:].reshape(N, T)
             f = np.where(at.any(axis=1), np.argmax(at, axis=1), T)
             first.append(np.zeros(N, dtype=np.int64) if hit[0] else f)
@@ -337,7 +338,7 @@ class FeasibilityChecker:
             mid = (i0 + i1) // 2
             Q = a[k] + (mid / pieces[k])[:, None] * step[k]
             dm = self._distances(cm.kin.transforms(Q), margin)
-            hit_self, hit_scene = ((d < margin).any(axis=0) for d in dm)
+            hit_self, hit_scene = (np.asarray((d < margin).any(axis=0)) for d in dm)
             for j in np.flatnonzero(hit_self | hit_scene):
                 nn, ss = divmod(int(todo[k[j]]), T)
                 for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),

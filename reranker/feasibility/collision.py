@@ -145,7 +145,8 @@ class CollisionModel:
         self.robot, self.scene = robot, scene
         self.kin = robot.kinematics  # the IK's instance (one per robot)
         gm = robot.geom_model
-        self.joints, self.shapes, self.local, self.caps, self.radii, self.reach = [], [], [], [], [], []
+        self.joints, self.shapes, self.local, self.caps, self.reach = [], [], [], [], []
+        radii: list[float] = []
         for g in gm.geometryObjects:
             shape = convex_geometry(g.geometry)
             V = _vertices(shape) @ g.placement.rotation.T + g.placement.translation  # (M, 3) in the joint frame
@@ -156,18 +157,18 @@ class CollisionModel:
             self.shapes.append(shape)
             self.local.append((R_al, p_al))
             self.caps.append((Ra.T @ a, Ra.T @ b))
-            self.radii.append(r)
+            radii.append(r)
             self.reach.append(float(np.linalg.norm(V, axis=1).max()))
-        self.radii = np.array(self.radii)  # (G,)
+        self.radii = np.array(radii)  # (G,)
         # one capsule per body (all geometry on one joint): the coarse scene pass, and the groups of _init_pairs
         self.bodies = sorted(set(self.joints))
         self.body_of = np.array([self.bodies.index(j) for j in self.joints])  # (G,)
-        self.body_caps, self.body_radii = [], []
+        self.body_caps, body_radii = [], []
         for j in self.bodies:
             a, b, r = self._fit_group([g for g in range(len(self.joints)) if self.joints[g] == j])
             self.body_caps.append((a, b))
-            self.body_radii.append(r)
-        self.body_radii = np.array(self.body_radii)
+            body_radii.append(r)
+        self.body_radii = np.array(body_radii)
         self.self_pairs = np.array([[cp.first, cp.second] for cp in gm.collisionPairs], dtype=int).reshape(-1, 2)
         moving = [g for g, j in enumerate(self.joints) if j > 0]
         self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))],

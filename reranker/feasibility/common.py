@@ -43,7 +43,7 @@ def timing_reasons(robot: Robot, path: np.ndarray, config: FeasibilityConfig, ex
     last = path.shape[0] - 2  # the last waypoint of the trajectory
     if not exact and (cap is None or hi <= cap):
         return {}, None, (lo, hi)
-    if not exact and lo > cap:
+    if not exact and cap is not None and lo > cap:  # cap is not None here: the case above
         return {Reason.TOO_FAST: last}, None, (lo, hi)
     timed = time_parameterize(path, lim, dt=config.timing_dt_s, max_duration=cap)
     reasons = {}

@@ -63,8 +63,8 @@ class FeasibilityReport:
     margins: Margins
     duration_s: float | None
     duration_bounds_s: tuple[float, float]
-    ik_pos_err: np.ndarray = field(repr=False, default=None)  # (T,) [m]
-    ik_rot_err: np.ndarray = field(repr=False, default=None)  # (T,) [rad]
+    ik_pos_err: np.ndarray | None = field(repr=False, default=None)  # (T,) [m]
+    ik_rot_err: np.ndarray | None = field(repr=False, default=None)  # (T,) [rad]
 
 
 def make_report(reason_waypoints: dict[Reason, int], **fields) -> FeasibilityReport:
