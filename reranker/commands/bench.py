@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import platform
 import time
 from pathlib import Path
@@ -38,7 +39,6 @@ def _machine() -> str:
         name = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):
         name = platform.processor() or "unknown CPU"
-    import os
     load = os.getloadavg()[0]
     return (f"{name}, {os.cpu_count()} cores, Python {platform.python_version()}; load average {load:.1f} "
             f"during the run (above ~1 other jobs shared the cores and inflate times)")
@@ -79,7 +79,8 @@ def expert_eval(args: argparse.Namespace) -> int:
         "|---|---|---|---|---|---|",
     ]
     for fam, ok, n, reasons, med, mx, d in rows:
-        lines.append(f"| {fam} | {ok}/{n} | {100 * ok / n:.0f}% | {reasons} | {1000 * med:.1f} / {1000 * mx:.1f} | {d:.2f} |")
+        lines.append(f"| {fam} | {ok}/{n} | {100 * ok / n:.0f}% | {reasons} | {1000 * med:.1f} / {1000 * mx:.1f} | "
+                     f"{d:.2f} |")
     text = "\n".join(lines) + "\n"
     print(f"wrote {write_report(args.report, text)}")
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,13 +57,12 @@ def _import(args) -> int:
 
 
 def _stats(args) -> int:
-    from pathlib import Path
-
     from reranker.dataset.lerobot_io import EPISODES_FILE, read_episode_meta
     from reranker.dataset.stats import figures, markdown
 
     root = Path(args.root)
-    dirs = [root] if (root / EPISODES_FILE).is_file() else sorted(p for p in root.iterdir() if (p / EPISODES_FILE).is_file())
+    dirs = [root] if (root / EPISODES_FILE).is_file() else sorted(p for p in root.iterdir()
+                                                                  if (p / EPISODES_FILE).is_file())
     for d in dirs:
         print(markdown(figures(read_episode_meta(d)), title=str(d)))
     return 0

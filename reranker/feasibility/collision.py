@@ -145,7 +145,8 @@ class CollisionModel:
         self.robot, self.scene = robot, scene
         self.kin = robot.kinematics  # the IK's instance (one per robot)
         gm = robot.geom_model
-        self.joints, self.shapes, self.local, self.caps, self.radii, self.reach = [], [], [], [], [], []
+        self.joints, self.shapes, self.local, self.caps, self.reach = [], [], [], [], []
+        radii: list[float] = []
         for g in gm.geometryObjects:
             shape = convex_geometry(g.geometry)
             V = _vertices(shape) @ g.placement.rotation.T + g.placement.translation  # (M, 3) in the joint frame
@@ -156,21 +157,22 @@ class CollisionModel:
             self.shapes.append(shape)
             self.local.append((R_al, p_al))
             self.caps.append((Ra.T @ a, Ra.T @ b))
-            self.radii.append(r)
+            radii.append(r)
             self.reach.append(float(np.linalg.norm(V, axis=1).max()))
-        self.radii = np.array(self.radii)  # (G,)
+        self.radii = np.array(radii)  # (G,)
         # one capsule per body (all geometry on one joint): the coarse scene pass, and the groups of _init_pairs
         self.bodies = sorted(set(self.joints))
         self.body_of = np.array([self.bodies.index(j) for j in self.joints])  # (G,)
-        self.body_caps, self.body_radii = [], []
+        self.body_caps, body_radii = [], []
         for j in self.bodies:
             a, b, r = self._fit_group([g for g in range(len(self.joints)) if self.joints[g] == j])
             self.body_caps.append((a, b))
-            self.body_radii.append(r)
-        self.body_radii = np.array(self.body_radii)
+            body_radii.append(r)
+        self.body_radii = np.array(body_radii)
         self.self_pairs = np.array([[cp.first, cp.second] for cp in gm.collisionPairs], dtype=int).reshape(-1, 2)
         moving = [g for g, j in enumerate(self.joints) if j > 0]
-        self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))], dtype=int).reshape(-1, 2)
+        self.scene_pairs = np.array([[g, o] for g in moving for o in range(len(scene.obstacles))],
+                                    dtype=int).reshape(-1, 2)
         self._init_boxes()
         self._init_motion_radii()
         self._init_pairs()
@@ -263,8 +265,10 @@ class CollisionModel:
         self._fine_scene = [np.flatnonzero(self._inv_s == k) for k in range(len(self._ubs))]
         self.group_capsules = _Capsules(joints, caps, radii)
         # per body pair, the largest motion-bound coefficients of its pairs (mu_k >= every pair's mu)
-        self.rho_body_self = np.array([self.rho_self[pairs].max(axis=0) for pairs, _, _ in self._fine_self]).reshape(-1, self.robot.nq)
-        self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0) for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
+        self.rho_body_self = np.array([self.rho_self[pairs].max(axis=0)
+                                       for pairs, _, _ in self._fine_self]).reshape(-1, self.robot.nq)
+        self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0)
+                                        for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
         self.geom_capsules = _Capsules(self.joints, self.caps, self.radii)
 
     def _scene_bounds(self, A, D, radii, obstacles) -> np.ndarray:
@@ -349,7 +353,8 @@ class CollisionModel:
 
     def exact_scene(self, pair: int, place: list, b: int) -> float:
         g, o = self.scene_pairs[pair]
-        return self._distance(self.shapes[g], self._tf(place[g], b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+        return self._distance(self.shapes[g], self._tf(place[g], b), self.scene.obstacles[o].geometry,
+                              self.obstacle_tf[o])
 
     def exact_self_at(self, pair: int, F: np.ndarray, b: int) -> float:
         """``exact_self`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
@@ -359,7 +364,8 @@ class CollisionModel:
     def exact_scene_at(self, pair: int, F: np.ndarray, b: int) -> float:
         """``exact_scene`` from the stacked joint frames ``F (nj+1, 3, 4, B)``."""
         g, o = self.scene_pairs[pair]
-        return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry, self.obstacle_tf[o])
+        return self._distance(self.shapes[g], self._tf_at(g, F, b), self.scene.obstacles[o].geometry,
+                              self.obstacle_tf[o])
 
     def exact_scene_batch(self, pairs: np.ndarray, cols: np.ndarray, F: np.ndarray) -> np.ndarray:
         """``exact_scene_at`` for many ``(pair, column)`` entries at once, ``(K,)`` [m].
