@@ -195,3 +195,19 @@ def test_an_untimed_decision_has_no_plan_and_is_not_retimed(checkpoint, decision
     res = rr.select(image, text, cands, q_start=q0, time_winner=False)
     assert not res.abstained and res.index == 1 and res.plan is None and res.retimed is False
     assert res.dropped == {}
+
+
+def test_calibration_keeps_certain_scores_finite_and_inside_zero_one():
+    """p = 0 or 1 from the scorer: clipped before the logit, so the calibrated p stays strictly inside (0, 1)
+    (log p is a term of the total: -inf there would make a sure candidate look infeasible)."""
+    with np.errstate(all="raise"):
+        hot = calibrate(np.array([0.0, 1.0]), 2.0)
+    assert 0.0 < hot[0] < 1e-5 and 1 - 1e-5 < hot[1] < 1.0
+
+
+def test_an_uncalibrated_checkpoint_uses_temperature_one(checkpoint, decision):
+    image, text, cands, q0 = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0))
+    assert rr.calibration is None and rr.temperature == 1.0
+    res = rr.select(image, text, cands, q_start=q0)
+    assert all(s.p_aligned == pytest.approx(s.p_raw, abs=1e-9) for s in res.scores)

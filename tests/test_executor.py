@@ -127,3 +127,21 @@ def test_protective_stop_when_the_arm_is_blocked(expert):
     ok = Executor().execute(env, plan)
     assert ok.success and ok.max_tracking_error_ee < 0.01
     env.close()
+
+
+def test_execution_holds_the_last_sample_for_the_settle_time(executor):
+    """The plan's samples, then ``settle_time`` of its last one: the simulated time is their sum."""
+    env = gym.make("TabletopPanda-v0", task_family="pick_up")
+    env.reset(seed=0)
+    u = env.unwrapped
+    p0 = executor.robot.fk(u.joint_positions()).translation.copy()
+    p = p0 + np.linspace(0, 1, 8)[:, None] * np.array([0.1, 0.0, 0.0])
+    x = np.hstack([p, np.tile(topdown_quat(0.0), (8, 1)), np.zeros((8, 1))])
+    t0 = u.data.time
+    report = executor.execute(env, x)
+    assert report.status is ExecStatus.EXECUTED
+    steps = len(report.plan.q) - 1
+    n_settle = round(executor.config.settle_time / executor.config.control_dt)
+    assert n_settle >= 5
+    assert u.data.time - t0 == pytest.approx((steps + n_settle) * executor.config.control_dt, abs=1e-6)
+    env.close()

@@ -217,3 +217,23 @@ def test_first_waypoints_and_segment_end_sums():
     assert found.of == [{Reason.SCENE_COLLISION: 3, Reason.JOINT_LIMIT: 1}, {}]
     d = np.arange(7.0)[None]  # column 0 = q_start, then N = 2 candidates of T = 3 waypoints
     np.testing.assert_array_equal(_segment_end_sums(d, 3), [[0 + 1, 1 + 2, 2 + 3, 0 + 4, 4 + 5, 5 + 6]])
+
+
+def test_fitted_capsules_contain_their_points_and_are_tight():
+    """``fit_capsule`` bounds every distance the checker certifies with: every point inside (within 1e-9 m),
+    on elongated random clouds away from the origin (a centroid sign error shifts the capsule off its
+    points); no looser than the cloud's radius about its centroid."""
+    from reranker.feasibility.collision import fit_capsule
+
+    def seg_dist(V, a, b):
+        ab = b - a
+        t = np.clip((V - a) @ ab / max(ab @ ab, 1e-300), 0.0, 1.0)
+        return np.linalg.norm(V - (a + t[:, None] * ab), axis=1)
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        V = rng.normal(size=(200, 3)) * rng.uniform(0.01, 0.2, 3) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        V += rng.uniform(-1.0, 1.0, 3)
+        a, b, r = fit_capsule(V)
+        assert (seg_dist(V, a, b) <= r + 1e-9).all()
+        assert r <= np.linalg.norm(V - V.mean(axis=0), axis=1).max() + 1e-12

@@ -70,3 +70,25 @@ def test_max_duration_and_bad_input():
         time_parameterize(q[:, :6], robot, dt=DT)
     with pytest.raises(InvalidInputError, match="dt must be positive"):
         time_parameterize(q, robot, dt=0.0)
+
+
+def test_a_blend_that_ruckig_refuses_falls_back_to_the_next_and_then_to_rest_to_rest(monkeypatch):
+    """``time_parameterize`` tries the blending factors of KAPPA_TRIES in turn: a factor whose chain Ruckig
+    refuses is skipped (not returned), and only a refused rest-to-rest chain is a RUCKIG_ERROR."""
+    import reranker.timing as timing
+
+    robot = load_robot("panda")
+    q = robot.q_start + np.linspace(0, 1, 6)[:, None] * np.r_[0.6, -0.4, 0.3, -0.5, 0.2, 0.4, -0.3]
+    real_chain, tried = timing._chain, []
+
+    def refuse_blends(q, v, lim):  # Ruckig refuses every chain with non-zero waypoint velocities
+        tried.append(bool(np.abs(v).max() > 0))
+        return ([], timing.Result.ErrorInvalidInput) if np.abs(v).max() > 0 else real_chain(q, v, lim)
+
+    monkeypatch.setattr(timing, "_chain", refuse_blends)
+    r = time_parameterize(q, robot, dt=DT, max_deviation_rad=0.05)
+    assert r.result == TimingResult.OK and r.kappa == 0.0 and r.limits_ok
+    assert tried == [True] * (len(timing.KAPPA_TRIES) - 1) + [False]
+    monkeypatch.setattr(timing, "_chain", lambda q, v, lim: ([], timing.Result.ErrorInvalidInput))
+    r = time_parameterize(q, robot, dt=DT, max_deviation_rad=0.05)
+    assert r.result == TimingResult.RUCKIG_ERROR and len(r.q) == 0 and not r.limits_ok

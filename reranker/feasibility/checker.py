@@ -288,8 +288,8 @@ class FeasibilityChecker:
 
     def _sample_segments(self, paths: np.ndarray, todo: np.ndarray, d_self: np.ndarray, d_scene: np.ndarray,
                          found: _FirstWaypoints, end_offset: int = 0) -> None:
-        """Collisions inside the segments ``todo`` (k = n T + s), decided on the configurations of
-        ``interior_points`` (no robot point moves more than ``swept_resolution_m`` between two of them), by
+        """Collisions inside the segments ``todo`` (k = n T + s), decided on interior configurations
+        spaced so that no robot point moves more than ``swept_resolution_m`` between two of them, by
         bisection: a stretch between two configurations whose distances are known is skipped when the motion
         bound certifies every distance inside it above the margin (``d_a + d_b - L > 2 margin`` per pair, L the
         pair's motion bound over the stretch: a distance changes at most as fast as the points move), and

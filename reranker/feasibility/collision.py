@@ -305,25 +305,13 @@ class CollisionModel:
                 body_scene[:, b0:b0 + _BLOCK] = self._scene_bounds(A[g], D[g], caps.radii[g], self._ubs[:, 1])
         return body_self, body_scene
 
-    def lower_bounds(self, oR, op, horizon: float) -> tuple[np.ndarray, np.ndarray]:
-        """Capsule lower bounds [m] on the exact distances: self ``(P, B)``, scene ``(S, B)``.
-
-        ``oR, op``: the lists of ``joint_placements`` or the stacked ``frames``. First one capsule per
-        side of each body pair (around the geometries its pairs use) for every configuration; the
-        per-geometry capsules only for the configurations where that bound is below ``horizon`` (a group
-        capsule contains its geometry, so its bound is a valid, looser bound for every pair under it).
-        """
-        return self.lower_bounds_from(self._stack(oR, op), horizon)
-
-    @staticmethod
-    def _stack(oR, op) -> np.ndarray:
-        R = oR if isinstance(oR, np.ndarray) else np.stack(oR)
-        p = op if isinstance(op, np.ndarray) else np.stack(op)
-        return np.concatenate([R, p[:, :, None]], axis=2)
-
     def lower_bounds_from(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
-        """``lower_bounds`` for stacked joint frames ``F (nj+1, 3, 4, B)`` (``BatchKinematics.transforms``);
-        ``body``: ``body_bounds(F)`` if already computed."""
+        """Capsule lower bounds [m] on the exact distances: self ``(P, B)``, scene ``(S, B)``, for stacked joint
+        frames ``F (nj+1, 3, 4, B)`` (``BatchKinematics.transforms``); ``body``: ``body_bounds(F)`` if already
+        computed. First one capsule per side of each body pair (around the geometries its pairs use) for every
+        configuration; the per-geometry capsules only for the configurations where that bound is below
+        ``horizon`` (a group capsule contains its geometry, so its bound is a valid, looser bound for every pair
+        under it)."""
         body_self, body_scene = self.body_bounds(F) if body is None else body
         lb_self, lb_scene = body_self[self._inv_p], body_scene[self._inv_s]  # (P, B), (S, B)
         caps = self.geom_capsules

@@ -4,25 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from reranker.feasibility.collision import CollisionModel
 from reranker.feasibility.config import FeasibilityConfig
 from reranker.feasibility.report import Reason
 from reranker.robots import Robot
 from reranker.timing import JointLimits, TimingResult, duration_bounds, time_parameterize
-
-
-def interior_points(cm: CollisionModel, path: np.ndarray, s: int, config: FeasibilityConfig) -> np.ndarray:
-    """Configurations inside segment ``path[s] -> path[s+1]`` so that no robot point moves more
-    than ``swept_resolution_m`` between consecutive checked configurations: ``(n, nq)``, n may be 0.
-
-    ``n + 1 = ceil(max_g mu_g / swept_resolution_m)`` with ``mu_g`` the motion bound of geometry g.
-    """
-    mu = cm.motion_bounds((path[s + 1] - path[s])[None])[:, 0]  # (G,)
-    pieces = int(np.ceil(mu.max() / config.swept_resolution_m))
-    if pieces <= 1:
-        return np.zeros((0, path.shape[1]))
-    w = np.arange(1, pieces)[:, None] / pieces
-    return path[s] + w * (path[s + 1] - path[s])
 
 
 def joint_limit_distance(robot: Robot, q: np.ndarray) -> np.ndarray:
