@@ -1,6 +1,7 @@
 """Generated mutation check: every operator, comparison and number of the safety modules, mutated one at a time.
 
-    .venv/bin/python benchmarks/mutation_generated.py --sample 40 --seed 0 --report benchmarks/results/mutation_generated.md
+    .venv/bin/python benchmarks/mutation_generated.py --sample 10 --seed 0 --jobs 2 \
+        --report benchmarks/results/mutation_generated.md
     .venv/bin/python benchmarks/mutation_generated.py --list            # the population, module by module
 
 Where ``benchmarks/mutation_check.py`` holds hand-written mutants of named safety rules, this script generates
@@ -59,7 +60,8 @@ from reranker.reports import default_report, write_report  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SAFETY, REFERENCE, FEAS = "tests/test_safety.py", "tests/test_feasibility_reference.py", "tests/test_feasibility.py"
-DECISION, EXECUTOR, TIMING, IK = "tests/test_decision.py", "tests/test_executor.py", "tests/test_timing.py", "tests/test_ik.py"
+DECISION, EXECUTOR = "tests/test_decision.py", "tests/test_executor.py"
+TIMING, IK = "tests/test_timing.py", "tests/test_ik.py"
 CANDIDATES, GOLDEN = "tests/test_candidates.py", "tests/test_shipped_model.py"
 
 # module -> the test files that guard it (the fastest to fail first)
@@ -75,7 +77,21 @@ MODULES: dict[str, tuple[str, ...]] = {
 }
 
 # (module, the source line stripped, operator) -> why no input tells the mutant from the original
-EQUIVALENT: dict[tuple[str, str, str], str] = {}
+EQUIVALENT: dict[tuple[str, str, str], str] = {
+    ("reranker/executor.py",
+     "if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold", "> -> >="):
+        "differs only for a gripper change of exactly GRIPPER_EVENT (1e-3), where either choice is right",
+    ("reranker/executor.py", "while j < T - 1 and abs(g[j + 1] - g[j]) <= GRIPPER_EVENT:", "<= -> <"):
+        "differs only for a gripper change of exactly GRIPPER_EVENT (1e-3), where either choice is right",
+    ("reranker/executor.py", "gripper=np.concatenate(gs), duration=(len(q) - 1) * dt, limits_ok=False)",
+     "False -> True"): "overwritten: limits_ok is set True only after check_plan_limits passes, and every return "
+                       "before that drops the plan",
+    ("reranker/ik.py", "NOT_CONVERGED = 1  # iteration budget spent with an error above a tolerance", "1 -> 2"):
+        "an IntEnum's value: every use goes through the name (no code compares the raw number)",
+    ("reranker/feasibility/common.py",
+     "lo, hi = (float(x) for x in (duration_bounds(path, lim) if bounds is None else bounds))", "is -> is not"):
+        "the checker passes the duration bounds of the same path (batched): recomputing them gives the same numbers",
+}
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
              ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}

@@ -8,7 +8,7 @@ import pytest
 import envs  # noqa: F401
 from policies.scripted_expert import ScriptedExpert, topdown_quat
 from reranker.decision import AbstainReason, Reranker, SelectConfig, calibrate
-from reranker.errors import CheckpointError, InvalidInputError, InvalidTrajectoryError
+from reranker.errors import CheckpointError, InvalidInputError, InvalidTrajectoryError, RerankerWarning
 
 
 @pytest.fixture(scope="module")
@@ -211,3 +211,9 @@ def test_an_uncalibrated_checkpoint_uses_temperature_one(checkpoint, decision):
     assert rr.calibration is None and rr.temperature == 1.0
     res = rr.select(image, text, cands, q_start=q0)
     assert all(s.p_aligned == pytest.approx(s.p_raw, abs=1e-9) for s in res.scores)
+
+
+def test_the_calibration_warning_points_at_the_callers_line(checkpoint):
+    with pytest.warns(RerankerWarning, match="no calibration") as record:
+        Reranker.from_pretrained(checkpoint)
+    assert record[0].filename == __file__

@@ -145,3 +145,19 @@ def test_execution_holds_the_last_sample_for_the_settle_time(executor):
     assert n_settle >= 5
     assert u.data.time - t0 == pytest.approx((steps + n_settle) * executor.config.control_dt, abs=1e-6)
     env.close()
+
+
+def test_a_path_with_a_constant_gripper_is_timed_as_one_blended_motion(executor):
+    """No gripper event: one Ruckig chain through every waypoint, so the arm comes to rest only at the ends
+    (an extra cut, e.g. before the last waypoint, would stop it there: qd = 0 at an interior sample)."""
+    env = gym.make("TabletopPanda-v0", task_family="pick_up")
+    env.reset(seed=0)
+    q0 = env.unwrapped.joint_positions()
+    p0 = executor.robot.fk(q0).translation.copy()
+    p = p0 + np.linspace(0, 1, 12)[1:, None] * np.array([0.12, 0.15, -0.1])
+    x = np.hstack([p, np.tile(topdown_quat(0.0), (11, 1)), np.zeros((11, 1))])
+    plan, report = executor.plan(x, q0)
+    assert plan is not None, report.message
+    at_rest = np.flatnonzero(np.abs(plan.qd).max(axis=1) < 1e-9)
+    assert at_rest.tolist() == [0, len(plan.q) - 1]
+    env.close()

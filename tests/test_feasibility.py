@@ -237,3 +237,31 @@ def test_fitted_capsules_contain_their_points_and_are_tight():
         a, b, r = fit_capsule(V)
         assert (seg_dist(V, a, b) <= r + 1e-9).all()
         assert r <= np.linalg.norm(V - V.mean(axis=0), axis=1).max() + 1e-12
+
+
+@pytest.mark.parametrize("kw", [{"x_range": (0.5, 0.5)}, {"y_range": (0.2, 0.2)}, {"thickness": 0.0},
+                                {"x_range": (0.5, 0.4)}, {"thickness": -0.01}])
+def test_a_degenerate_table_is_refused(kw):
+    with pytest.raises(InvalidInputError, match="TableConfig needs"):
+        TableConfig(**kw)
+    TableConfig(**{k: (v[0], v[0] + 1e-6) if isinstance(v, tuple) else 1e-6 for k, v in kw.items()})  # just valid
+
+
+def test_the_default_table_is_the_simulated_table():
+    """``TableConfig()`` (the checker's default scene) is the MuJoCo env's table box: the same top, extents and
+    thickness in the base frame, so a plan the checker clears does not touch the table the robot stands at."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    env = gym.make("TabletopPanda-v0")
+    env.reset(seed=0)
+    m, d = env.unwrapped.model, env.unwrapped.data
+    g = m.geom("table")
+    centre, half = d.geom_xpos[g.id], m.geom_size[g.id]
+    env.close()
+    t = TableConfig()
+    np.testing.assert_allclose(t.x_range, (centre[0] - half[0], centre[0] + half[0]), atol=1e-9)
+    np.testing.assert_allclose(t.y_range, (centre[1] - half[1], centre[1] + half[1]), atol=1e-9)
+    assert t.top_z == pytest.approx(centre[2] + half[2], abs=1e-9)
+    assert t.thickness == pytest.approx(2 * half[2], abs=1e-9)

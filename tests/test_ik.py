@@ -97,6 +97,20 @@ def test_unreachable_waypoint_is_reported_where_it_is():
 
 
 @pytest.mark.parametrize("stride", [1, 4])
+def test_early_exit_on_the_last_waypoint_keeps_every_waypoint_before_it(stride):
+    """A path failing only at its last waypoint (the last keyframe): early_exit solves every waypoint before it,
+    keyframes and the filled ones between them, exactly as the full solve does."""
+    robot, rng = load_robot("panda"), np.random.default_rng(5)
+    X = joint_path_trajectory(robot, robot.q_start, robot.q_start + rng.uniform(-0.4, 0.4, 7), 23)
+    X[-1, :3] = [1.5, 0.0, 0.5]  # beyond the reach
+    full = solve_path_ik(robot, X, robot.q_start, config=IKConfig(keyframe_stride=stride))
+    early = solve_path_ik(robot, X, robot.q_start, config=IKConfig(keyframe_stride=stride, early_exit=True))
+    assert full.first_failure == early.first_failure == 22
+    assert (early.status[:22] == IKStatus.CONVERGED).all() and (full.status[:22] == IKStatus.CONVERGED).all()
+    np.testing.assert_array_equal(full.q[:22 - stride], early.q[:22 - stride])  # up to the keyframe before it
+
+
+@pytest.mark.parametrize("stride", [1, 4])
 def test_early_exit_stops_at_the_first_failure_and_changes_no_verdict(stride):
     """``early_exit``: a reachable path is solved exactly as without it; an unreachable one stops at its first
     failing keyframe (same waypoint), the rest reported unsolved; in a batch only once every path failed."""
@@ -133,6 +147,19 @@ def test_batch_equals_reference_and_single():
         assert ref.converged and batch[n].converged
         np.testing.assert_allclose(batch[n].q, ref.q, atol=0.05)  # the same branch; null-space drift differs
         np.testing.assert_allclose(batch[n].q, single.q, atol=1e-12)
+
+
+def test_the_reference_iterates_to_the_refine_fraction_of_the_tolerances():
+    """With heavy damping (slow, linear convergence) the reference stops only once both errors are below
+    ``refine_fraction`` of the tolerances, not at the tolerances themselves."""
+    robot, rng = load_robot("panda"), np.random.default_rng(3)
+    cfg = IKConfig(damping=0.05, max_iters=200, max_iters_first=200)
+    for _ in range(6):
+        X = joint_path_trajectory(robot, robot.q_start, robot.q_start + rng.uniform(-0.6, 0.6, 7), 3)
+        ref = solve_path_ik_reference(robot, X, robot.q_start, cfg)
+        assert ref.converged
+        assert (ref.pos_err <= cfg.pos_tol_m * cfg.refine_fraction).all()
+        assert (ref.rot_err <= cfg.rot_tol_rad * cfg.refine_fraction).all()
 
 
 def test_branch_flip_bound():
