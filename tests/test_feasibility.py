@@ -265,3 +265,22 @@ def test_the_default_table_is_the_simulated_table():
     np.testing.assert_allclose(t.y_range, (centre[1] - half[1], centre[1] + half[1]), atol=1e-9)
     assert t.top_z == pytest.approx(centre[2] + half[2], abs=1e-9)
     assert t.thickness == pytest.approx(2 * half[2], abs=1e-9)
+
+
+def test_the_checker_runs_blas_on_one_thread():
+    """Inside the checker BLAS runs single-threaded (its worker threads would take the core the scorer's
+    thread uses), and the limit is lifted afterwards."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from reranker.feasibility import checker as checker_module
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):  # two threads outside, whatever OMP says
+        before = blas_threads()
+        if not before or max(before) == 1:
+            pytest.skip("this BLAS runs on one thread only")
+        for _ in range(2):  # the first call sets the controller up, the second reuses it
+            with checker_module._single_threaded_blas():
+                assert blas_threads() == [1] * len(before)
+            assert blas_threads() == before
