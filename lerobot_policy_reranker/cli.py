@@ -13,6 +13,7 @@ from pathlib import Path
 def save_reranked(out: str | Path, **fields) -> Path:
     """Build a ``RerankedConfig`` from ``fields`` and the policy, and save it to ``out``: a self-contained folder
     (the base policy in ``base/``, the scorer in ``scorer/``, a model card; ``RerankedPolicy`` module docstring)."""
+    # imported when the command runs: `reranker --help` imports this module (the module docstring)
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig
     from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
 

@@ -45,6 +45,7 @@ def _machine() -> str:
 
 
 def expert_eval(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     import gymnasium as gym
     from tqdm import tqdm
 
@@ -87,6 +88,7 @@ def expert_eval(args: argparse.Namespace) -> int:
 
 
 def env_bench(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     import gymnasium as gym
     import mujoco
 

@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_pipeline(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     import gymnasium as gym
     import imageio.v2 as imageio
 
@@ -78,6 +79,7 @@ def run_pipeline(args: argparse.Namespace) -> int:
 
 
 def run_expert(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     import gymnasium as gym
     import imageio.v2 as imageio
 

@@ -34,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _metrics_table(per_seed: list[dict]) -> dict:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.evaluate import summarize_seeds
 
     out = {}
@@ -46,6 +47,7 @@ def _metrics_table(per_seed: list[dict]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.calibration import calibrate_checkpoint
     from reranker.decision import DEFAULT_CHECKPOINT
     from reranker.scorer.config import load_config
@@ -125,6 +127,7 @@ def _card_markdown(card: dict) -> str:
               "nothing when it is shuffled.", "",
               "| split | real | images shuffled | blank image | instructions shuffled | blank instruction | "
               "trajectories shuffled | blank trajectory |", "|---|---|---|---|---|---|---|---|"]
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.evaluate import RELIANCE_VARIANTS
 
     for split in ("val", *EVAL_SPLITS):

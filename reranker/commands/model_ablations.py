@@ -66,6 +66,7 @@ def _name(path: Path, full: Path = FULL) -> str:
 def variant_configs(full: Path = FULL, variants: Path = VARIANTS, configs: list[Path] | None = None):
     """``(name, file, ScorerConfig)`` of every variant: the full model, then each overlay on top of it (or
     the explicit full ``configs``); files may be shipped configs' names (``reranker.resources``)."""
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.config import load_config, read_overlay
 
     if configs:
@@ -78,6 +79,7 @@ def variant_configs(full: Path = FULL, variants: Path = VARIANTS, configs: list[
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.ablations import StudyConfig, plot_accuracy_and_success, run_study, summarize
     from reranker.commands.model import EVAL_SPLITS
     from reranker.scorer.data import load_split

@@ -35,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _generate(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.dataset.config import DatasetConfig
     from reranker.dataset.generate import generate
 
@@ -48,6 +49,7 @@ def _generate(args) -> int:
 
 
 def _import(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.dataset.importer import ImportConfig, import_lerobot
 
     n = import_lerobot(args.repo_id, args.root, args.labels, args.out,
@@ -57,6 +59,7 @@ def _import(args) -> int:
 
 
 def _stats(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.dataset.lerobot_io import EPISODES_FILE, read_episode_meta
     from reranker.dataset.stats import figures, markdown
 

@@ -9,6 +9,7 @@ from reranker.reports import default_report, write_report
 
 
 def _run(args: argparse.Namespace) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.feasibility.bench import run_benchmark
 
     text = run_benchmark(args.repeats, args.seed)

@@ -9,6 +9,7 @@ import argparse
 
 
 def _record(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.lerobot_data.record import record
 
     stats = record(args.root, episodes=args.episodes, family=None if args.family == "any" else args.family,
@@ -20,6 +21,7 @@ def _record(args) -> int:
 
 
 def _merge(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.lerobot_data.record import merge
 
     n = merge(args.roots, args.out, overwrite=args.overwrite)

@@ -23,6 +23,7 @@ from reranker.reports import default_report
 
 
 def _config(args):
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.config import _deep_merge, load_config, parse_override
 
     overrides: dict = {}
@@ -39,6 +40,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def _train(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.data import load_split
     from reranker.scorer.train import train
 
@@ -56,6 +58,7 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.checkpoint import read_config
     from reranker.scorer.config import _deep_merge, from_dict, parse_override, to_dict
     from reranker.scorer.data import load_split
@@ -81,6 +84,7 @@ def _evaluate(args) -> int:
 
 
 def _multiseed(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.data import load_split
     from reranker.scorer.train import multiseed
 
@@ -92,6 +96,7 @@ def _multiseed(args) -> int:
 
 
 def _bench(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
     from reranker.scorer.bench import main as bench_main
 
     return bench_main(out=args.report, config=args.config, repeats=args.repeats)
