@@ -214,6 +214,7 @@ class Reranker:
 
     def __init__(self, scorer, *, robot="panda", scene=None, config: SelectConfig = SelectConfig(),
                  calibration: dict | None = None):
+        # the checker and executor (Pinocchio) load with a Reranker: `import reranker` stays light
         from reranker.executor import Executor
         from reranker.feasibility import FeasibilityChecker
 
@@ -252,6 +253,7 @@ class Reranker:
         one is loaded with a ``RerankerWarning``. ``trust_remote_code``: allow an encoder folder that the
         checkpoint's config names to run the Python code it ships (never implied by the checkpoint).
         """
+        # the scorer (torch) loads with a Reranker: `import reranker` stays light (tests/test_architecture.py)
         from reranker.hub import resolve_pretrained
         from reranker.scorer.checkpoint import read_calibration
         from reranker.scorer.hub import MODEL_FILE, TRAIN_HINT
@@ -318,6 +320,7 @@ class Reranker:
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
         """Resize to the scorer's input size, with the same preprocessing as its training data."""
+        # reranker.scorer.data imports torch: `import reranker` stays light (tests/test_architecture.py)
         from reranker.scorer.data import resize_image
 
         return resize_image(image, tuple(self.scorer.image_size))
@@ -431,6 +434,7 @@ def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np
 def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *,
            any_feasible: bool) -> tuple[str, ...]:
     """``reranker.plausibility.convention_hints``, each also issued as a ``RerankerWarning``."""
+    # light and no cycle, so it could be a top import; left here while decision.py is mutation-tested
     from reranker.plausibility import convention_hints
 
     hints = convention_hints(cands, q0, robot, any_feasible=any_feasible)

@@ -130,6 +130,7 @@ def _dls(kin, qT, R_des, p_des, iters, cfg: IKConfig, lower, upper, sink: _Sink,
     Each row stops as soon as its errors are below ``refine_fraction`` of the tolerances (or, with
     ``early_exit``, when it stalls). The iterations run in ``reranker.ik_kernel.dls_rows``, compiled.
     """
+    # the numba kernel is imported (and compiled) on first use: importing reranker.ik loads no numba
     from reranker.ik_kernel import dls_rows
 
     B = qT.shape[1]

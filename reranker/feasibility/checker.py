@@ -37,6 +37,7 @@ def _single_threaded_blas():
     global _BLAS
     if _BLAS is None:
         try:
+            # threadpoolctl is optional: imported on use, its absence tolerated (below)
             from threadpoolctl import ThreadpoolController
 
             _BLAS = ThreadpoolController().select(user_api="blas")
