@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from reranker.feasibility import FeasibilityChecker
 from reranker.ik import solve_path_ik_reference
 from reranker.robots import Robot
 
@@ -247,8 +248,6 @@ class AdversarialScorer:
     image_size = (32, 32)
 
     def __init__(self, robot: Robot, q0: np.ndarray):
-        from reranker.feasibility import FeasibilityChecker
-
         self.checker, self.q0 = FeasibilityChecker(robot), np.asarray(q0, dtype=np.float64)
 
     def score(self, image, text, candidates) -> np.ndarray:

@@ -176,6 +176,8 @@ class ExpertPlanSource:
     """The scripted expert (privileged state) as a ``PlanSource``: needs ``observation.env``."""
 
     def __init__(self, expert=None):
+        # the expert is imported on use: it brings MuJoCo and Pinocchio, and the LeRobot plugin imports this
+        # module (tests/test_architecture.py)
         from policies.scripted_expert import ScriptedExpert
 
         self.expert = expert or ScriptedExpert()

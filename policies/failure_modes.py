@@ -18,6 +18,7 @@ import numpy as np
 
 from envs.tabletop import tasks
 from envs.tabletop.catalogue import Category
+from policies.candidates import rotate_waypoints
 from reranker.trajectory import GRIPPER, POS
 
 EDGE = 1e-3  # a gripper change above this marks a phase boundary
@@ -200,8 +201,6 @@ def rotated_grasp(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict] | None:
     w = plateau(Tn, max(1, on - 4), Tn, Tn)  # (T,)
     tilt = rng.uniform(0.7, 1.1) * rng.choice([-1.0, 1.0])  # [rad] about the hand's x axis
     dyaw = rng.uniform(0.3, 0.8) * rng.choice([-1.0, 1.0])  # [rad] about the base z axis
-    from policies.candidates import rotate_waypoints
-
     local = np.zeros((Tn, 3))
     local[:, 0] = w * tilt
     world = np.zeros((Tn, 3))
@@ -235,8 +234,6 @@ def out_of_reach(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict]:
 
 def too_fast(x: np.ndarray, env, rng) -> tuple[np.ndarray, dict]:
     """A half-turn of the wrist between two consecutive waypoints: no timing within the limits follows it."""
-    from policies.candidates import rotate_waypoints
-
     Tn = len(x)
     k = int(rng.integers(max(1, Tn // 4), max(2, 3 * Tn // 4)))
     angle = rng.uniform(0.8, 1.0) * np.pi * rng.choice([-1.0, 1.0])

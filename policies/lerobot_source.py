@@ -72,6 +72,7 @@ class LeRobotObservation(Observation):
 
 def load_base_policy(path: str | Path, device: str = "cpu"):
     """(policy, preprocessor, postprocessor) of a LeRobot policy saved at ``path`` (``pretrained_model``)."""
+    # LeRobot's policy factories are imported where they are used (ARCHITECTURE.md)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -313,7 +314,7 @@ class LeRobotSource:
             queues = getattr(policy, "_queues", None)
             if isinstance(queues, dict):  # Diffusion-like: the policy stacks its own observation queues
                 policy.reset()
-                from lerobot.policies.utils import populate_queues
+                from lerobot.policies.utils import populate_queues  # LeRobot's policy code: imported on use
 
                 for f in normed:
                     step = {key: v.expand(n, *v.shape[1:]) for key, v in f.items()}

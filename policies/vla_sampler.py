@@ -100,6 +100,8 @@ class VLALikeSampler:
     """``CandidateSource`` over a ``TabletopEnv`` (needs ``observation.env``); see the module docstring."""
 
     def __init__(self, config: SamplerConfig = SamplerConfig(), expert=None):
+        # the expert is imported on use: its IK brings Pinocchio, which importing the sampler's config
+        # (reranker.dataset.config) does without
         from policies.scripted_expert import ScriptedExpert
 
         self.config = config

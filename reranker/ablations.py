@@ -19,10 +19,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from safetensors import safe_open
+from tqdm import tqdm
 
 from reranker.config_io import from_dict, read_yaml
+from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
 from reranker.errors import InvalidInputError, ResumeError
-from reranker.pipeline import NEEDS_RERANKER, STRATEGIES
+from reranker.pipeline import NEEDS_RERANKER, STRATEGIES, Pipeline
 from reranker.resources import config_path
 
 EVAL_SEED_OFFSET = 1_000_000  # evaluation scenes; dataset scenes use smaller seeds
@@ -76,13 +79,11 @@ FIELDS = ["arm", "checkpoint", "strategy", "n", "seed", "task_family", "success"
 
 def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -> Path:
     """Run (or resume) ``cfg``; returns the output folder with results.csv, results.md and results.png."""
+    # the simulation (gymnasium, MuJoCo) is imported when a study runs: the summaries and plots need none
     import gymnasium as gym
-    from tqdm import tqdm
 
     import envs  # noqa: F401
     from policies.vla_sampler import VLALikeSampler
-    from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
-    from reranker.pipeline import Pipeline
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -139,8 +140,6 @@ STUDY_FILE = "study.json"
 def study_identity(cfg, checkpoints: dict[str, Path]) -> dict:
     """What a study's results depend on besides its seeds: the config (without the episode count, so that a study
     can be extended) and each scorer checkpoint's digest (format 2: weights, config and calibration)."""
-    from safetensors import safe_open
-
     digests = {}
     for label, path in checkpoints.items():
         f = path / "model.safetensors" if path.is_dir() else path
@@ -189,6 +188,7 @@ def summarize(out: str | Path, cfg: StudyConfig) -> list[dict]:
 def _plot(table: list[dict], cfg: StudyConfig, path: Path) -> list[str]:
     """The study's plot: success rate [%] with 95% Wilson intervals, each bar (or point) labelled with its rate
     and k/n, the candidate count N in the title or on the x axis. Returns the value labels drawn."""
+    # matplotlib is imported where it is used (ARCHITECTURE.md)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -242,6 +242,7 @@ def plot_accuracy_and_success(names: list[str], accuracy: list[float], successes
                               path: str | Path, title: str) -> list[str]:
     """Two panels per variant: test accuracy [%] and pipeline success rate [%] (Wilson 95%), every bar labelled.
     The accuracy panel is what tells variants apart when their success rates are all equal. Returns the labels."""
+    # matplotlib is imported where it is used (ARCHITECTURE.md)
     import matplotlib
 
     matplotlib.use("Agg")

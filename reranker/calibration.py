@@ -36,6 +36,7 @@ def fit_temperature(labels: np.ndarray, probs: np.ndarray) -> float:
 
 def calibrate_checkpoint(checkpoint: str | Path, val_ds, test_ds=None) -> dict:
     """Fit T on ``val_ds``, store it with the weights (metadata and calibration.json), return the report."""
+    # the scorer (torch) is imported on use: fitting a temperature needs none
     from reranker.scorer.evaluate import expected_calibration_error, predict
     from reranker.scorer.model import PMAPScorer
 

@@ -54,6 +54,7 @@ def _resolve(name_or_path, required: str, what: str, revision: str | None, cache
     text = str(name_or_path)
     if not REPO_ID.match(text):
         raise CheckpointError(f"no {what} at {text!r}: no such folder or file, and not a Hub repo id (owner/name)")
+    # the Hub client is imported where it is used (ARCHITECTURE.md): `import reranker` loads this module
     from huggingface_hub import constants, snapshot_download
     from huggingface_hub.errors import LocalEntryNotFoundError
 
@@ -74,6 +75,7 @@ def _resolve(name_or_path, required: str, what: str, revision: str | None, cache
 def card(body: str, *, tags: list[str], library_name: str = LIBRARY_NAME, pipeline_tag: str = "robotics",
          **metadata) -> str:
     """A model card: YAML front matter (``huggingface_hub.ModelCardData``) then ``body`` (Markdown)."""
+    # the Hub client is imported where it is used (ARCHITECTURE.md)
     from huggingface_hub import ModelCardData
 
     data = ModelCardData(library_name=library_name, license=LICENSE, pipeline_tag=pipeline_tag,

@@ -14,6 +14,7 @@ import contextlib
 @contextlib.contextmanager
 def quiet_library_bars():
     """``datasets`` and ``huggingface_hub`` progress bars off inside the block (their state restored after)."""
+    # datasets and the Hub client are imported where they are used (ARCHITECTURE.md)
     import datasets
     from huggingface_hub.utils import are_progress_bars_disabled, disable_progress_bars, enable_progress_bars
 

@@ -235,6 +235,7 @@ def resample(trajectory, T: int) -> np.ndarray:
     so an open/close switch stays a switch instead of becoming a half-closed ramp. The first and last
     waypoints are kept exactly. Useful to give every candidate the same horizon (a VLA's chunk length).
     """
+    # scipy is imported on use: `import reranker` loads this module, and scipy.spatial is slow to import
     from scipy.spatial.transform import Rotation, Slerp
 
     x = trajectory.data if isinstance(trajectory, EETrajectory) else validate_trajectory(trajectory)

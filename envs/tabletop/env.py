@@ -53,6 +53,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from mujoco import rollout
 
 from envs.tabletop import tasks
 from envs.tabletop.catalogue import CATALOGUE, Category, ObjectSpec, body_name
@@ -459,8 +460,6 @@ class TabletopEnv(gym.Env):
         there are awake), and ``k + 1`` rows are returned. A protective stop
         uses it to cut a plan where the arm was blocked without simulating it twice.
         """
-        from mujoco import rollout
-
         self._require_reset("apply_actions")
         a = real_array(actions, name="actions", expect=f"a (K, 8) array of {_ACTION_SPEC}")
         if a.ndim != 2 or a.shape[1] != 8 or len(a) == 0 or not np.isfinite(a).all():

@@ -132,6 +132,7 @@ def record(root: str | Path, *, episodes: int, family: str | None = "pick_up", s
            overwrite: bool = False, progress: bool = True) -> RecordStats:
     """Record ``episodes`` successful expert episodes (seeds ``seed, seed + 1, ...``) into ``root``, with one
     progress bar over the episodes (``progress``; LeRobot's per-episode bars are silenced)."""
+    # LeRobot's dataset factories are imported where they are used (ARCHITECTURE.md)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if episodes < 1 or stride < 1:
@@ -178,6 +179,7 @@ def merge(roots: list[str | Path], out: str | Path, *, repo_id: str = "local/tab
     """Concatenate recorded datasets (``record`` runs over disjoint seeds, e.g. one per core) into ``out``
     with LeRobot's ``aggregate_datasets``; returns the number of episodes. The sources must share features
     and fps (LeRobot checks)."""
+    # LeRobot's dataset factories are imported where they are used (ARCHITECTURE.md)
     from lerobot.datasets.aggregate import aggregate_datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
