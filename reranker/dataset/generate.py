@@ -34,7 +34,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from reranker import __version__
 from reranker.dataset.config import DatasetConfig
+from reranker.dataset.lerobot_io import SplitWriters
 from reranker.dataset.worker import (
     REJECTED,
     TWIN,
@@ -45,6 +47,8 @@ from reranker.dataset.worker import (
     scene_split,
 )
 from reranker.errors import ResumeError
+from reranker.progress import quiet_library_bars
+from reranker.robots import _CONFIG_DIR
 
 MAX_SCENES = 10_000_000
 WORK_FORMAT = "pmap-sim-work/1"
@@ -118,9 +122,6 @@ class SceneCache:
 def code_version() -> dict:
     """The version of everything a scene record depends on: a fingerprint of ``GENERATION_MODULES``' source
     files (and the robot configs) and the versions of ``GENERATION_LIBRARIES``."""
-    from reranker import __version__
-    from reranker.robots import _CONFIG_DIR
-
     files = []
     for name in GENERATION_MODULES:
         mod = importlib.import_module(name)
@@ -199,6 +200,7 @@ def run_scenes(config: DatasetConfig, indices: list[int], on_done: Callable[[Sce
         for rec in pool.imap_unordered(_run_in_pool, indices):
             on_done(rec)
     else:
+        # Ray is imported where it is used (ARCHITECTURE.md): importing this module loads no Ray
         import ray
 
         pending = [pool(i) for i in indices]
@@ -222,6 +224,7 @@ class _Backend:
         elif cfg.backend == "local":
             self.pool = mp.get_context("spawn").Pool(cfg.workers, initializer=_init_pool, initargs=(cfg,))
         else:
+            # Ray is imported where it is used (ARCHITECTURE.md): importing this module loads no Ray
             import ray
 
             if not ray.is_initialized():
@@ -236,6 +239,7 @@ class _Backend:
             self.pool.terminate()
             self.pool.join()
         if self._ray_started:
+            # Ray is imported where it is used (ARCHITECTURE.md): importing this module loads no Ray
             import ray
 
             ray.shutdown()
@@ -250,6 +254,7 @@ def _run_scene_ray(index: int, config: DatasetConfig) -> SceneRecord:
 
 
 def _ray_task(config: DatasetConfig):
+    # Ray is imported where it is used (ARCHITECTURE.md): importing this module loads no Ray
     import ray
 
     ref = ray.put(config)
@@ -356,16 +361,12 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     simulated = 0
     writers, pending = None, []  # samples selected but not written yet: (split, rec, k, j)
     if write:
-        from reranker.dataset.lerobot_io import SplitWriters
-
         writers = SplitWriters(config, out, progress=False)
 
     def drain() -> None:
         for sample in pending:
             writers.add(*sample)
         pending.clear()
-
-    from reranker.progress import quiet_library_bars
 
     with quiet_library_bars(), _Backend(config) as be:  # one bar (samples): LeRobot's per-episode bars are silenced
         while not sel.done:

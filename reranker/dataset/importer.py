@@ -121,6 +121,7 @@ def trajectory_from_frames(state: np.ndarray | None, action: np.ndarray | None, 
 def import_lerobot(repo_id: str, root: str | Path, labels: str | Path, out: str | Path,
                    config: ImportConfig = ImportConfig(), *, out_repo_id: str | None = None) -> int:
     """Write the labelled episodes of ``LeRobotDataset(repo_id, root)`` as a PMAP dataset at ``out``."""
+    # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     src = LeRobotDataset(repo_id, root=root)

@@ -28,7 +28,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from tqdm import tqdm
 
+from reranker.dataset.card import dataset_card
 from reranker.errors import InvalidInputError
 
 IMAGE_KEY = "observation.image"
@@ -54,6 +56,7 @@ def _frame0_image_stats(memo: dict | None = None):
     """LeRobot's episode statistics with images reduced to frame 0 (the PMAP format: the later frames are
     black). With ``memo`` (frame-0 image path -> its statistics), an image shared by several episodes (the
     candidates of one scene) is reduced once: the statistics of an image depend on its pixels only."""
+    # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
     import lerobot.datasets.lerobot_dataset as lrd
 
     original = lrd.compute_episode_stats
@@ -124,6 +127,7 @@ class _ArrowEpisodes:
         return b
 
     def _from_dict(self, mapping: dict, features=None, split=None) -> _EpisodeTable:
+        # datasets (and its pyarrow) are imported where they are used (ARCHITECTURE.md)
         import datasets
         import pyarrow as pa
 
@@ -151,6 +155,7 @@ def _fast_episode_save(writer: PMAPWriter | None = None):
     indices looked up once per episode instead of once per frame, a scene image's statistics computed once,
     and ``meta/info.json`` / ``meta/stats.json`` written when the writer closes instead of after every
     episode. ``None``: LeRobot's own path (the reference the fast path is tested against)."""
+    # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
     import lerobot.datasets.lerobot_dataset as lrd
 
     if writer is None:
@@ -194,6 +199,7 @@ class PMAPWriter:
 
     def __init__(self, root: str | Path, repo_id: str, *, fps: int = 10, image_size: tuple[int, int] = (224, 224),
                  fast: bool = True):
+        # LeRobot, datasets and PIL are imported where they are used (ARCHITECTURE.md)
         import datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -218,6 +224,7 @@ class PMAPWriter:
 
     def image_path(self, image: np.ndarray, image_id=None) -> Path:
         """A PNG of ``image``, written once per ``image_id`` (e.g. the scene index; None: always a new file)."""
+        # PIL is imported where it is used
         from PIL import Image
 
         key = ("new", len(self._images)) if image_id is None else image_id
@@ -241,6 +248,7 @@ class PMAPWriter:
         buf[STATE_KEY] = [np.asarray(state, np.float32)] * T
         buf[ACTION_KEY] = list(np.asarray(trajectory, np.float32))
         buf[LABEL_KEY] = [np.array([int(label)], np.int64)] * T
+        # datasets is imported where it is used (ARCHITECTURE.md)
         import datasets
 
         datasets.disable_progress_bars()  # one "Map" bar per episode otherwise
@@ -252,6 +260,7 @@ class PMAPWriter:
         self.meta.append({"episode_index": len(self.meta), **meta})
 
     def close(self, card: str | None = None) -> None:
+        # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
         from lerobot.datasets.utils import write_info, write_stats
 
         self.ds.finalize()
@@ -280,6 +289,7 @@ def episode_meta(rec, k: int, j: int | str | None = None) -> dict:
     instruction (``j`` None), the same in the scene's image twin (``j`` ``"twin"``: ``twin`` true, the
     twin's objects and the names of the two that traded places in ``swap``), or under its hindsight
     relabel ``j`` (``hindsight`` true, the scene's own instruction kept as ``original_instruction``)."""
+    # the worker brings MuJoCo: reading a dataset (reranker.dataset.pmap) needs none
     from reranker.dataset.worker import TWIN
 
     c = rec.candidates[k]
@@ -328,14 +338,10 @@ class SplitWriters:
               image_id=image_id)
         if self.progress:
             if self.bar is None:
-                from tqdm import tqdm
-
                 self.bar = tqdm(total=sum(self.config.sizes.values()), desc="written", unit="ep")
             self.bar.update(1)
 
     def close(self) -> dict[str, Path]:
-        from reranker.dataset.card import dataset_card
-
         roots = {}
         for split in self.config.splits:
             w = self.writers.get(split)

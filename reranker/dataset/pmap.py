@@ -17,7 +17,7 @@ import numpy as np
 
 from reranker.dataset.lerobot_io import ACTION_KEY, IMAGE_KEY, read_episode_meta
 from reranker.errors import InvalidInputError
-from reranker.scorer.data import resize_image
+from reranker.scorer.data import Sample, resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
                "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "hindsight",
@@ -28,6 +28,7 @@ class PMAPLeRobotDataset:
     """PMAP samples of one LeRobotDataset directory (one split) written by ``PMAPWriter``."""
 
     def __init__(self, root: str | Path, repo_id: str | None = None, image_size: tuple[int, int] | None = None):
+        # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.root = Path(root)
@@ -73,8 +74,6 @@ class PMAPLeRobotDataset:
         return self._actions[a:b]
 
     def __getitem__(self, i: int):
-        from reranker.scorer.data import Sample
-
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} samples")
         i = i % len(self)

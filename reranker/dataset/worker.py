@@ -11,9 +11,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 import numpy as np
 
+import envs  # noqa: F401 - registers the ids
 from envs.tabletop.catalogue import CATALOGUE
+from envs.tabletop.tasks import all_tasks, swap_partners
+from policies.candidates import Observation
+from policies.vla_sampler import VLALikeSampler
 from reranker.dataset.config import SPLIT_KINDS, DatasetConfig
 
 REJECTED = "rejected"  # a test_unseen_objects scene whose task does not involve a held-out object
@@ -88,7 +93,8 @@ class SceneRecord:
 
 class SceneWorker:
     def __init__(self, config: DatasetConfig):
-        from policies.vla_sampler import VLALikeSampler
+        # the checker and the executor (Pinocchio, coal) load with a worker: the parent of generate's
+        # worker processes and the dataset readers (lerobot_io) import this module without them
         from reranker.executor import Executor
         from reranker.feasibility import FeasibilityChecker
 
@@ -100,10 +106,6 @@ class SceneWorker:
 
     def env(self, kind: str):
         if kind not in self._envs:
-            import gymnasium as gym
-
-            import envs  # noqa: F401 - registers the ids
-
             cfg = self.config
             seen = tuple(o.name for o in CATALOGUE if o.name not in cfg.heldout_objects)
             groups = cfg.heldout_template_groups if kind == "unseen_templates" else cfg.seen_template_groups
@@ -115,8 +117,6 @@ class SceneWorker:
         return self._envs[kind]
 
     def run(self, index: int) -> SceneRecord:
-        from policies.candidates import Observation
-
         cfg = self.config
         t0 = time.perf_counter()
         split = scene_split(cfg, index)
@@ -142,8 +142,6 @@ class SceneWorker:
         q0 = env.joint_positions()
         alt_tasks = []
         if split in cfg.hindsight_splits:
-            from envs.tabletop.tasks import all_tasks
-
             key = (task.family, task.target, task.reference, task.direction)
             alt_tasks = [t for t in all_tasks(env.objects, np.random.default_rng([cfg.base_seed, index, 3]),
                                               env.template_groups)
@@ -197,8 +195,6 @@ class SceneWorker:
         (feasible ones on the joint path the checker verified: the start and the table are the same). None
         when the instruction names an object by where it is (it would change meaning), or no swap keeps the
         objects clear of each other."""
-        from envs.tabletop.tasks import swap_partners
-
         task, objects = env.current_task, env.objects
         if not task.refers_by_identity:
             return None
