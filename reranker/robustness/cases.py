@@ -16,8 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from policies.candidates import Candidate, Observation
+from reranker.decision import SelectConfig, SelectionResult
 from reranker.robustness.harness import Case
-from reranker.trajectory import MAX_BATCH_WAYPOINTS, MAX_CANDIDATES, MAX_WAYPOINTS
+from reranker.trajectory import MAX_BATCH_WAYPOINTS, MAX_CANDIDATES, MAX_WAYPOINTS, EETrajectory, resample
 
 
 @dataclass
@@ -30,10 +32,10 @@ class Scene:
 
 def make_scene(seed: int, n: int = 8) -> Scene:
     """A real pick-place scene and ``n`` VLA-sampler candidates (generator seeded by ``seed``)."""
+    # the simulation (gymnasium, MuJoCo) is imported when a scene is made: the input cases need none
     import gymnasium as gym
 
     import envs  # noqa: F401 - registers the ids
-    from policies.candidates import Observation
     from policies.vla_sampler import VLALikeSampler
 
     env = gym.make("TabletopPanda-v0")
@@ -48,7 +50,7 @@ def make_scene(seed: int, n: int = 8) -> Scene:
 # --- mutations: (name, valid, f(rng, scene) -> (image, text, candidates, q_start)) -----------------------
 
 def _torch(x, grad=False):
-    import torch
+    import torch  # imported on use: the other cases need no torch
 
     return torch.tensor(np.asarray(x), requires_grad=grad) if grad else torch.from_numpy(np.ascontiguousarray(x))
 
@@ -187,28 +189,20 @@ def _same_T(s: Scene) -> bool:
 
 
 def _candidate_objects(s: Scene):
-    from policies.candidates import Candidate
-
     return [Candidate(c, "correct") for c in s.cands]
 
 
 def _one_candidate_object(s: Scene):
-    from policies.candidates import Candidate
-
     return Candidate(s.cands[0], "correct")
 
 
 def _ee_trajectories(s: Scene):
-    from reranker.trajectory import EETrajectory
-
     return [EETrajectory(c) for c in s.cands]
 
 
 def check_decision(res) -> str | None:
     """What is wrong with a returned decision, or None: totals add up, probabilities in [0, 1], an
     executable winner (feasible, a plan within the limits), a short repr."""
-    from reranker.decision import SelectionResult
-
     if not isinstance(res, SelectionResult):
         return f"returned {type(res).__name__}, not a SelectionResult"
     for s in res.scores:
@@ -268,8 +262,6 @@ def checker_cases(checker, scene: Scene, rng: np.random.Generator, n: int) -> li
 def decision_cases(rr, scenes: list[Scene], rng: np.random.Generator, n: int) -> list[Case]:
     """``n`` valid decisions: random subsets of each scene's candidates (N in 1..len), resampled to a
     random T in [2, 128], from the scene's start configuration."""
-    from reranker.trajectory import resample
-
     cases = []
     for i in range(n):
         s = scenes[i % len(scenes)]
@@ -300,8 +292,6 @@ CONFIG_GOOD = [{"threshold": 0.3}, {"temperature": 2.0}, {"abstain": False}, {"c
 
 
 def config_cases() -> list[Case]:
-    from reranker.decision import SelectConfig
-
     return ([Case("SelectConfig", f"{kw}", lambda kw=kw: SelectConfig(**kw), False) for kw in CONFIG_BAD]
             + [Case("SelectConfig", f"{kw}", lambda kw=kw: SelectConfig(**kw), True) for kw in CONFIG_GOOD])
 
@@ -310,6 +300,7 @@ def config_cases() -> list[Case]:
 
 def env_cases(rng: np.random.Generator, n: int) -> list[Case]:
     """``n`` cases of ``TabletopEnv.step`` (bad actions, order of calls) and a few valid steps."""
+    # the simulation (gymnasium, MuJoCo) is imported when its cases are built
     import gymnasium as gym
 
     from envs.tabletop.env import TabletopEnv

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from reranker.decision import Reranker, SelectConfig
 from reranker.errors import RerankerWarning
+from reranker.robustness.cases import check_decision
 from reranker.robustness.harness import Case
 
 MARKER = "EXECUTED"  # a planted file creates this file if anything runs its code
@@ -30,6 +32,7 @@ MARKER = "EXECUTED"  # a planted file creates this file if anything runs its cod
 def _rewrite(d: Path, edit) -> None:
     """Re-save ``d``'s weights with ``edit(meta) -> meta`` applied, keeping the recorded sha256 (an edit
     made without the digest)."""
+    # safetensors.torch and the scorer's checkpoint code (torch) are imported on use
     from safetensors.torch import load_file, safe_open, save_file
 
     f = d / "model.safetensors"
@@ -41,6 +44,7 @@ def _rewrite(d: Path, edit) -> None:
 
 def _forge(d: Path, edit) -> None:
     """Re-save with ``edit(meta)`` and a recomputed digest: what someone who crafts a checkpoint can do."""
+    # safetensors.torch and the scorer's checkpoint code (torch) are imported on use
     from safetensors.torch import load_file, safe_open
 
     from reranker.scorer.checkpoint import _write_model_file
@@ -134,6 +138,7 @@ def _edit_json(f: Path, keys: tuple[str, ...], value) -> None:
 
 def calibrated_copy(checkpoint: Path, root: Path, temperature: float = 2.0) -> Path:
     """A copy of ``checkpoint`` under ``root`` with an embedded calibration (the reference to corrupt)."""
+    # the scorer's checkpoint code (torch) is imported on use
     from reranker.scorer.checkpoint import embed_calibration
 
     ref = root / "reference"
@@ -146,8 +151,6 @@ def calibrated_copy(checkpoint: Path, root: Path, temperature: float = 2.0) -> P
 def checkpoint_cases(checkpoint: Path, root: Path, rng: np.random.Generator, n: int) -> list[Case]:
     """``n`` corruptions of a calibrated copy of ``checkpoint``, each loaded with ``Reranker.from_pretrained``;
     plus an uncalibrated checkpoint (loads, with a RerankerWarning) and calibration.json planted in it."""
-    from reranker.decision import Reranker
-
     ref = calibrated_copy(checkpoint, root)
     table = CHECKPOINT
     order = list(range(len(table))) * (n // len(table)) + list(rng.permutation(len(table))[: n % len(table)])
@@ -209,6 +212,7 @@ def _evil_model_dir(d: Path) -> Path:
 
 
 def _pickled_dinov2_dir(d: Path) -> Path:
+    # torch and transformers are imported on use
     import torch
     from transformers import Dinov2Config, Dinov2Model
 
@@ -222,8 +226,6 @@ def _pickled_dinov2_dir(d: Path) -> Path:
 def encoder_cases(checkpoint: Path, root: Path) -> list[Case]:
     """A checkpoint (digest recomputed, as a forger would) whose config names a text encoder folder with
     custom code, and one that names a DINOv2 folder with pickled weights: both refused, nothing runs."""
-    from reranker.decision import Reranker
-
     def remote_code():
         d = root / "remote_code"
         shutil.rmtree(d, ignore_errors=True)
@@ -268,9 +270,7 @@ def worker_cases(checkpoint: Path, scene, root: Path, *, timed_close: bool) -> l
     worker running; invalid ones (no retries left, a checkpoint that went bad) must raise a typed error.
     ``timed_close``: also require ``close()`` to return within ``CLOSE_TIMEOUT_S`` + 0.5 s.
     """
-    from reranker.decision import Reranker, SelectConfig
-    from reranker.robustness.cases import check_decision
-    from reranker.scorer.service import CLOSE_TIMEOUT_S
+    from reranker.scorer.service import CLOSE_TIMEOUT_S  # torch: imported when the worker cases are built
 
     cfg = SelectConfig(threshold=0.0, scorer_process=True, scorer_timeout_s=5.0)
     state: dict = {}
@@ -403,6 +403,7 @@ def _planted_pickle(path: Path, marker: Path) -> None:
 
 def resume_cases(root: Path) -> list[Case]:
     """Resuming a partial dataset run (one scene simulated) under changed conditions."""
+    # the dataset generator (MuJoCo) is imported when its cases are built
     from reranker.dataset.config import DatasetConfig
     from reranker.dataset.generate import RUN_FILE, generate
 

@@ -16,6 +16,12 @@ import resource
 import sys
 import time
 
+import numpy as np
+
+from policies.candidates import PerturbationConfig, perturb_plan
+from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
+from reranker.trajectory import resample
+
 MEMORY_BOUND_MIB = 512  # [MiB] a decision's peak above the loaded reranker's, anywhere in the supported range
 
 
@@ -32,14 +38,11 @@ def peak_rss_mib() -> float:
 
 
 def measure(pairs: list[tuple[int, int]], checkpoint: str | None = None, scorer_process: bool = False) -> dict:
+    # the simulation is imported when measuring: tests/test_robustness_fuzz.py reads MEMORY_BOUND_MIB without it
     import gymnasium as gym
-    import numpy as np
 
     import envs  # noqa: F401 - registers the ids
-    from policies.candidates import PerturbationConfig, perturb_plan
     from policies.scripted_expert import ScriptedExpert
-    from reranker.decision import DEFAULT_CHECKPOINT, Reranker, SelectConfig
-    from reranker.trajectory import resample
 
     env = gym.make("TabletopPanda-PickPlace-v0")
     obs, info = env.reset(seed=3)
