@@ -138,6 +138,7 @@ class OnnxCandidateGraph:
             return None
 
     def _export_checked(self, tensors: dict[str, torch.Tensor], x: torch.Tensor, lengths: torch.Tensor):
+        # ONNX Runtime is optional (the [onnx] extra): imported on use
         import onnxruntime as ort
 
         names = tuple(tensors)

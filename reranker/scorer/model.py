@@ -39,6 +39,7 @@ from reranker.scorer.encoders import (
     build_frozen_image_encoder,
     build_text_encoder,
 )
+from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
 from reranker.scorer.glimpse import GlimpseEncoder
 from reranker.scorer.hub import ScorerHubMixin
 from reranker.scorer.layers import sinusoidal_positions
@@ -339,8 +340,6 @@ class PMAPScorer(ScorerHubMixin):
                  backend: str = "auto") -> None:
         """``backend`` of the per-candidate branch (``reranker.scorer.fast``): ``eager`` (PyTorch, the
         reference), ``onnx`` (ONNX Runtime, CPU; the ``[onnx]`` extra) or ``auto`` (onnx when installed)."""
-        from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
-
         self.model = model.to(device).eval()
         self.extractor = extractor.to(device)
         self.device = torch.device(device)

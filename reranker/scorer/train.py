@@ -33,7 +33,7 @@ from reranker.errors import InvalidInputError
 from reranker.scorer.attributes import attribute_loss, attribute_targets
 from reranker.scorer.checkpoint import load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
-from reranker.scorer.data import PMAPDataset, collate, resize_images
+from reranker.scorer.data import PMAPDataset, as_sample, collate, resize_images
 from reranker.scorer.encoders import FeatureExtractor
 from reranker.scorer.evaluate import compute_metrics, evaluate_checkpoint, predict, summarize_seeds
 from reranker.scorer.model import PMAPModel, build_extractor, feature_spec, load_model
@@ -59,8 +59,6 @@ def lr_factor(t, step: int, total_steps: int) -> float:
 
 def trajectory_statistics(ds: PMAPDataset, *, seed: int, max_samples: int = 2048) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-dimension mean and std (J,) over the waypoints of up to ``max_samples`` training samples."""
-    from reranker.scorer.data import as_sample
-
     g = torch.Generator().manual_seed(seed)
     idx = torch.randperm(len(ds), generator=g)[:max_samples].tolist()
     x = torch.cat([torch.as_tensor(np.asarray(as_sample(ds[i]).trajectory, dtype=np.float32))
@@ -84,6 +82,7 @@ class ResizeCache:
 
 
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
+    # accelerate is imported where it is used (ARCHITECTURE.md)
     from accelerate.utils import gather_object
 
     rank, world = accelerator.process_index, accelerator.num_processes
@@ -99,6 +98,7 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
           resume: bool = False, extractor: FeatureExtractor | None = None, progress: bool = True,
           log=print) -> TrainResult:
     """Train, validate, checkpoint; see the module docstring. Returns where the best and last models are."""
+    # accelerate is imported where it is used (ARCHITECTURE.md)
     from accelerate import Accelerator
 
     if len(train_ds) == 0 or len(val_ds) == 0:
