@@ -64,3 +64,22 @@ def test_every_command_the_code_and_docs_name_exists():
     bad = sorted({(str(f.relative_to(repo)), m) for f in files if "results" not in f.parts
                   for m in named.findall(f.read_text()) if m not in known})
     assert not bad, bad
+
+
+def test_scorer_multiseed_passes_the_three_splits_and_the_output_folder(monkeypatch, tmp_path):
+    """``scorer-multiseed`` calls ``multiseed(cfg, train, val, test, out, seeds=..., progress=...)``: each split
+    in its place (the call spread a list of three splits before ``out``, which mypy cannot check)."""
+    import reranker.scorer.data as data
+    import reranker.scorer.train as train
+
+    monkeypatch.setattr(data, "load_split", lambda cfg, split, size: f"ds:{split}")
+    calls = []
+    monkeypatch.setattr(train, "multiseed", lambda *a, **kw: calls.append((a, kw)))
+    args = build_parser().parse_args(["scorer-multiseed", "--config", "configs/scorer/tiny.yaml",
+                                      "--out", str(tmp_path), "--seeds", "3", "4", "--quiet"])
+    assert args.func(args) == 0
+    ((a, kw),) = calls
+    cfg = a[0]
+    assert a[1:] == (f"ds:{cfg.data.train_split}", f"ds:{cfg.data.val_split}", f"ds:{cfg.data.test_split}",
+                     str(tmp_path))
+    assert kw == {"seeds": [3, 4], "progress": False}

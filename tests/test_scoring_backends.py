@@ -94,3 +94,26 @@ def test_process_backend_without_retries_left_raises_and_stops_its_worker(monkey
     with pytest.raises(ScorerWorkerError, match=r"scoring failed 2 time\(s\) in the worker process"):
         backend.score(np.zeros((8, 8, 3), np.uint8), "red", np.zeros((2, 4, 8)), meanwhile=lambda: "reports")
     assert len(started) == 2 and started[1].closed and backend.worker is None
+
+
+def _answered(status, value):
+    """A ScorerProcess with a submitted request whose worker answers ``(status, value)`` (no process started)."""
+    from reranker.scorer.service import ScorerProcess
+
+    proc = ScorerProcess.__new__(ScorerProcess)
+    proc._pending, proc._sender, proc._deadline = True, None, 0.0
+    proc._recv = lambda deadline, what: (status, value)
+    return proc
+
+
+def test_a_workers_error_is_raised_in_the_caller_with_its_type():
+    """The worker answers ``("error", (type name, message))``: a project error comes back as that type, any other
+    as a ScorerWorkerError naming it."""
+    from reranker.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="^bad image$"):
+        _answered("error", ("InvalidInputError", "bad image")).result()
+    with pytest.raises(ScorerWorkerError, match=r"failed \(score\): RuntimeError: out of memory"):
+        _answered("error", ("RuntimeError", "out of memory")).result()
+    p = _answered("ok", (np.array([0.25, 0.75]), 0.5, None)).result()
+    assert p.tolist() == [0.25, 0.75]

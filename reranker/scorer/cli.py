@@ -89,9 +89,9 @@ def _multiseed(args) -> int:
     from reranker.scorer.train import multiseed
 
     cfg = _config(args)
-    size = cfg.input_image_size
-    splits = [load_split(cfg.data, s, size) for s in (cfg.data.train_split, cfg.data.val_split, cfg.data.test_split)]
-    multiseed(cfg, *splits, args.out, seeds=args.seeds, progress=not args.quiet)
+    data, size = cfg.data, cfg.input_image_size
+    tr, va, te = (load_split(data, s, size) for s in (data.train_split, data.val_split, data.test_split))
+    multiseed(cfg, tr, va, te, args.out, seeds=args.seeds, progress=not args.quiet)
     return 0
 
 

@@ -177,7 +177,8 @@ class ScorerProcess:
             self._sender.join()  # it finished: the answer came after the whole request was read
             self._sender = None
         if status != "ok":
-            _raise_remote(*value, what="score")
+            kind, message = value  # the worker sends ("error", (type name, message))
+            _raise_remote(kind, message, what="score")
         p, self.last_seconds, self.last_distances = value
         return np.asarray(p)
 
