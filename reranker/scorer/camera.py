@@ -50,6 +50,9 @@ def project_np(cfg: CameraConfig, points: np.ndarray, aspect: float = 1.0) -> tu
 class PinholeCamera(nn.Module):
     """``project_np`` in torch (buffers follow the module's device)."""
 
+    pos: torch.Tensor  # buffers, registered in __init__
+    R: torch.Tensor
+
     def __init__(self, cfg: CameraConfig) -> None:
         super().__init__()
         c, R = camera_axes(cfg)

@@ -82,7 +82,8 @@ def save_checkpoint(directory: str | Path, model: torch.nn.Module, cfg: ScorerCo
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    meta = {"config": json.dumps(to_dict(cfg)), "feature_spec": json.dumps(dataclasses.asdict(model.spec))}
+    spec: Any = model.spec  # a PMAPModel's FeatureSpec (nn.Module types an attribute as Tensor | Module)
+    meta = {"config": json.dumps(to_dict(cfg)), "feature_spec": json.dumps(dataclasses.asdict(spec))}
     _write_model_file(out / MODEL_FILE, tensors, meta)
     (out / CONFIG_FILE).write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
     (out / CALIBRATION_FILE).unlink(missing_ok=True)  # new weights: an old calibration no longer applies

@@ -205,7 +205,7 @@ class GlimpseConfig:
         _check(len(self.source_size) == 2 and min(self.source_size) >= 8,
                f"glimpse.source_size must be (H, W) >= 8; got {self.source_size}")
         _check(0.0 < self.crop_frac <= 1.0, f"glimpse.crop_frac must be in (0, 1]; got {self.crop_frac}")
-        _check(self.patch_px >= 4 and self.channels and min(self.channels) >= 1,
+        _check(self.patch_px >= 4 and bool(self.channels) and min(self.channels) >= 1,
                f"glimpse.patch_px must be >= 4 and channels non-empty; got {self.patch_px}, {self.channels}")
         _check(0.0 < self.gripper_threshold < 1.0,
                f"glimpse.gripper_threshold must be in (0, 1); got {self.gripper_threshold}")

@@ -39,7 +39,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 import torch
@@ -208,9 +208,11 @@ def build_text_encoder(cfg: EncoderConfig, *, trust_remote_code: bool = False) -
     if cfg.text == "minilm":
         return SentenceTransformerTextEncoder(minilm_dir(), max_tokens=cfg.max_text_tokens, kind="minilm")
     if cfg.text == "stella":  # Stella's repository ships custom model code: it runs only if the caller allows it
+        assert cfg.text_path is not None  # EncoderConfig requires it
         return SentenceTransformerTextEncoder(cfg.text_path, max_tokens=cfg.max_text_tokens, kind="stella",
                                               trust_remote_code=trust_remote_code)
     if cfg.text == "sentence-transformers":
+        assert cfg.text_path is not None  # EncoderConfig requires it
         return SentenceTransformerTextEncoder(cfg.text_path, max_tokens=cfg.max_text_tokens, kind="st",
                                               trust_remote_code=trust_remote_code)
     if cfg.text == "hash":
@@ -305,6 +307,7 @@ def build_frozen_image_encoder(cfg: EncoderConfig) -> ImageEncoder | None:
     if cfg.image == "cnn":
         return None
     if cfg.image == "dinov2":
+        assert cfg.image_path is not None  # EncoderConfig requires it
         return DINOv2ImageEncoder(cfg.image_path, cfg.image_size)
     raise UnknownNameError(f"unknown image encoder {cfg.image!r}")
 
@@ -333,6 +336,7 @@ class FeatureCache:
         return hashlib.sha256(encoder_name.encode() + b"\0" + hashlib.sha256(payload).digest()).hexdigest()
 
     def _file(self, encoder_name: str, key: str) -> Path:
+        assert self.root is not None  # callers check it: no root, no disk layer
         enc_dir = self.root / hashlib.sha256(encoder_name.encode()).hexdigest()[:16]
         if not (enc_dir / "encoder.json").is_file():
             enc_dir.mkdir(parents=True, exist_ok=True)
@@ -350,16 +354,16 @@ class FeatureCache:
             if k in self._mem:
                 self._mem.move_to_end(k)
                 out[i] = self._mem[k]
-            elif self.root is not None and (f := self._file(encoder_name, k)).is_file():
+            elif self.root is not None and (cached := self._file(encoder_name, k)).is_file():
                 try:
-                    out[i] = load_file(f)["features"]
+                    out[i] = load_file(cached)["features"]
                 except (SafetensorError, OSError, KeyError):
                     missing.append(i)  # a corrupt entry is recomputed and overwritten
             else:
                 missing.append(i)
         self.hits += len(keys) - len(missing)
         self.misses += len(missing)
-        first = {}  # compute each distinct missing key once
+        first: dict[str, int] = {}  # compute each distinct missing key once
         for i in missing:
             first.setdefault(keys[i], i)
         if first:
@@ -373,7 +377,8 @@ class FeatureCache:
                     path = self._file(encoder_name, k)
                     path.parent.mkdir(parents=True, exist_ok=True)
                     _atomic_write(path, save({"features": f}, metadata={"encoder": encoder_name}))
-        for k, f in zip(keys, out, strict=True):
+        done = cast(list[torch.Tensor], out)  # every entry is set now
+        for k, f in zip(keys, done, strict=True):
             if k not in self._mem:
                 self._mem_bytes += f.numel() * f.element_size()
             self._mem[k] = f
@@ -381,7 +386,7 @@ class FeatureCache:
         while self._mem_bytes > self.memory_bytes and len(self._mem) > 1:
             _, old = self._mem.popitem(last=False)
             self._mem_bytes -= old.numel() * old.element_size()
-        return out  # type: ignore[return-value]
+        return done
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -404,8 +409,9 @@ class FeatureExtractor:
     def to(self, device: torch.device | str) -> FeatureExtractor:
         """Run the frozen encoders on ``device`` (their features still come back on the CPU, for the cache)."""
         for enc in (self.text_encoder, self.image_encoder):
-            if hasattr(enc, "to"):
-                enc.to(device)
+            to = getattr(enc, "to", None)
+            if to is not None:
+                to(device)
         return self
 
     def text(self, instructions: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -436,11 +442,12 @@ class FeatureExtractor:
 
     def image(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> the frozen encoder's (B, P, dim) features, or the images themselves."""
-        if self.image_encoder is None:
+        encoder = self.image_encoder
+        if encoder is None:
             return images
         arr = images.cpu().numpy()
         feats = self.cache.get_many(
-            self.image_encoder.name, [image_payload(a) for a in arr],
-            lambda idx: list(self.image_encoder.encode(images[idx])),
+            encoder.name, [image_payload(a) for a in arr],
+            lambda idx: list(encoder.encode(images[idx])),
         )
         return torch.stack(feats)

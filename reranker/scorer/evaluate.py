@@ -200,8 +200,8 @@ def within_scene_ranking(labels, probs, metadata, key: str = "scene_seed") -> di
         if key in m:
             groups[str(m[key])].append(i)
     good = pairs = top = mixed = 0.0
-    for ix in groups.values():
-        ix = np.asarray(ix)
+    for members in groups.values():
+        ix = np.asarray(members)
         pos, neg = p[ix][y[ix] == 1], p[ix][y[ix] == 0]
         if len(pos) and len(neg):
             d = pos[:, None] - neg[None, :]

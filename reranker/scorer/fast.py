@@ -26,6 +26,7 @@ import importlib.util
 import io
 import logging
 import warnings
+from typing import Any
 
 import torch
 from torch import nn
@@ -87,7 +88,7 @@ def context_from_tensors(t: dict[str, torch.Tensor]) -> TCIContext:
 class _Branch(nn.Module):
     """``score_candidates`` on flat tensors (what the exporter traces); lengths are validated by the caller."""
 
-    def __init__(self, model: nn.Module, names: tuple[str, ...]) -> None:
+    def __init__(self, model: Any, names: tuple[str, ...]) -> None:  # a PMAPModel (its module imports this one)
         super().__init__()
         self.model, self.names = model, names
 
@@ -98,11 +99,11 @@ class _Branch(nn.Module):
 class OnnxCandidateGraph:
     """``PMAPModel.score_candidates`` for batch-1 contexts on ONNX Runtime, one exported graph per ``S``."""
 
-    def __init__(self, model: nn.Module, threads: int | None = None) -> None:
-        self.model = model
+    def __init__(self, model: Any, threads: int | None = None) -> None:
+        self.model = model  # a PMAPModel (reranker.scorer.model imports this module)
         self.threads = int(threads or torch.get_num_threads())
         self.L = model.cfg.model.mtf.segment_length
-        self._graphs: dict[tuple, object] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
+        self._graphs: dict[tuple, Any] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
 
     def supports(self, ctx: TCIContext, x_trj: torch.Tensor) -> bool:
         """A batch-1 context on the CPU in eval mode, and an S4 that convolves by its Toeplitz matrix (the FFT
@@ -158,8 +159,9 @@ class OnnxCandidateGraph:
             warnings.simplefilter("ignore", DeprecationWarning)  # the legacy exporter, chosen: dynamo needs onnxscript
             args = tuple(a.clone() for a in args)  # the exporter traces ordinary tensors
             ref = branch(*args)
-            torch.onnx.export(branch, args, buf, input_names=inputs, output_names=["logits"], opset_version=OPSET,
-                              dynamic_axes=dynamic, dynamo=False)
+            # buf: torch documents a file-like f, its annotation names only paths
+            torch.onnx.export(branch, args, buf, input_names=inputs,  # type: ignore[arg-type]
+                              output_names=["logits"], opset_version=OPSET, dynamic_axes=dynamic, dynamo=False)
         so = ort.SessionOptions()
         so.intra_op_num_threads, so.inter_op_num_threads = self.threads, 1
         so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads yield the core

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from huggingface_hub import ModelCard, ModelHubMixin
 
@@ -50,6 +51,11 @@ class ScorerHubMixin(ModelHubMixin, library_name=LIBRARY_NAME, license=LICENSE, 
     """The Hub surface of ``PMAPScorer`` (``self.model``: the ``PMAPModel`` with its ``cfg``)."""
 
     pretrained_dir: Path | None = None  # the folder it was loaded from (its side files are saved with it)
+    if TYPE_CHECKING:  # what PMAPScorer provides (reranker.scorer.model imports this module)
+        model: Any  # the PMAPModel
+
+        @classmethod
+        def from_checkpoint(cls, *args: Any, **kwargs: Any) -> Any: ...
 
     @classmethod
     def from_pretrained(cls, pretrained_model_name_or_path: str | Path, *, device: str = "cpu",

@@ -22,6 +22,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -112,6 +113,9 @@ def init_weights(module: nn.Module, generator: torch.Generator) -> None:
 
 
 class PMAPModel(nn.Module):
+    traj_mean: torch.Tensor  # buffers, registered in __init__
+    traj_std: torch.Tensor
+
     def __init__(self, cfg: ScorerConfig, spec: FeatureSpec, seed: int = 0) -> None:
         super().__init__()
         self.cfg, self.spec = cfg, spec
@@ -161,7 +165,7 @@ class PMAPModel(nn.Module):
                                         f"{self.input_image_size[1]}, 3) input image; got {raw.dtype} "
                                         f"{tuple(raw.shape)}")
             source = self.glimpse.prepare(raw)  # (B, 3, H, W)
-            small = tuple(self.cfg.encoders.image_size)
+            small = cast(tuple[int, int], tuple(self.cfg.encoders.image_size))
             if self.image_encoder is not None and tuple(image.shape[1:3]) != small:  # else resized already
                 image = resize_images(image, small)
         feats = self.image_encoder(image) if self.image_encoder is not None else image  # (B, P, D_img)
@@ -212,6 +216,7 @@ class PMAPModel(nn.Module):
             if true_colours is not None:  # resampling is per channel, so the windows' colours permute back
                 windows = torch.gather(windows, 2, true_colours[:, None, :, None, None].expand_as(windows))
             g_col, g_cat = self.attributes.glimpse_heads(h_g, windows)  # (N, K, C + 1), (N, K, Kc + 1)
+            assert ctx.text_attributes is not None  # encode_context sets them when the heads exist
             (t_col, t_cat), ref = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc); the reference's
             agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
             logits = logits + self.attributes.gate(agree)
@@ -235,6 +240,7 @@ class PMAPModel(nn.Module):
         if self.attributes is not None:
             h_g, visible, _, windows = glimpses
             g_col, g_cat = self.attributes.keyframe_heads(h_g, windows)  # (N, C + 1), (N, Kc + 1)
+            assert ctx.text_attributes is not None  # encode_context sets them when the heads exist
             (t_col, t_cat), _ = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc)
             agree = self.attributes.keyframe_agreement(g_col, g_cat, t_col, t_cat, visible[:, self.attributes.k])
             logits = logits + self.attributes.gate(agree)  # (N, 2)

@@ -25,6 +25,7 @@ once per decision; ``forward`` runs the per-candidate rest with broadcasting fro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import torch
 from torch import nn
@@ -32,14 +33,24 @@ from torch import nn
 from reranker.scorer.config import ModelConfig
 from reranker.scorer.layers import DecoderLayer, Memory, Queries, masked_mean
 
+T = TypeVar("T")
+
+
+def _prepared(x: T | None) -> T:
+    """A context field that ``TCI.prepare`` sets for this ordering."""
+    assert x is not None, "the TCIContext lacks a field this ordering reads (TCI.prepare sets it)"
+    return x
+
 
 @dataclass
 class TCIContext:
     """The trajectory-independent side of one or more decisions (batch 1 when shared by N candidates)."""
 
-    h_img: torch.Tensor  # (B_c, P, d')
-    h_txt: torch.Tensor  # (B_c, S_txt, d')
-    txt_mask: torch.Tensor  # (B_c, S_txt)
+    # h_img, h_txt, txt_mask: None in a context rebuilt for the per-candidate branch (fast.context_from_tensors),
+    # which reads none of them
+    h_img: torch.Tensor | None  # (B_c, P, d')
+    h_txt: torch.Tensor | None  # (B_c, S_txt, d')
+    txt_mask: torch.Tensor | None  # (B_c, S_txt)
     mem_it: Memory | None = None  # keys/values of Eq. 8's memory when it is image or text
     q_itl: Queries | None = None  # Eq. 9's queries when they are text or image
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
@@ -48,7 +59,7 @@ class TCIContext:
 
     @property
     def batch_size(self) -> int:
-        return self.h_img.shape[0]
+        return _prepared(self.h_img).shape[0]
 
 
 class TCI(nn.Module):
@@ -68,30 +79,35 @@ class TCI(nn.Module):
             ctx.q_itl = self.dec_itl.prepare_queries(h_txt, txt_mask)
             ctx.mem_it = self.dec_itl.prepare_memory(h_img, None)
         elif self.ordering == "trj-img/txt-it":
-            ctx.mem_it = self.dec_it.prepare_memory(h_img, None)
+            ctx.mem_it = self._eq8().prepare_memory(h_img, None)
             ctx.q_itl = self.dec_itl.prepare_queries(h_txt, txt_mask)
         elif self.ordering == "txt-img/trj-it":
-            h_it = self.dec_it(h_txt, txt_mask, h_img, None)  # (B_c, S_txt, d'): no trajectory involved
+            h_it = self._eq8()(h_txt, txt_mask, h_img, None)  # (B_c, S_txt, d'): no trajectory involved
             ctx.mem_itl = self.dec_itl.prepare_memory(h_it, txt_mask)
         else:  # "trj-txt/img-it"
-            ctx.mem_it = self.dec_it.prepare_memory(h_txt, txt_mask)
+            ctx.mem_it = self._eq8().prepare_memory(h_txt, txt_mask)
             ctx.q_itl = self.dec_itl.prepare_queries(h_img, None)
         return ctx
+
+    def _eq8(self) -> DecoderLayer:
+        """Eq. 8's decoder, which exists with ``traj_image_cross_attention`` (``use_it``)."""
+        return _prepared(self.dec_it)
 
     def forward(self, ctx: TCIContext, h_trj: torch.Tensor, seg_mask: torch.Tensor) -> torch.Tensor:
         """``h_trj`` (B, S, d'), ``seg_mask`` (B, S) with B = ctx batch or ctx batch 1 -> logits (B, 2)."""
         if not self.use_it:
-            mem = self.dec_itl.prepare_memory(h_trj, seg_mask).concat(ctx.mem_it)  # keys [h_trj; h_img]
-            h_itl = self.dec_itl.finish(ctx.q_itl, mem)  # (B, S_txt, d')
-            pool_mask = ctx.q_itl.mask
+            mem = self.dec_itl.prepare_memory(h_trj, seg_mask).concat(_prepared(ctx.mem_it))  # keys [h_trj; h_img]
+            h_itl = self.dec_itl.finish(_prepared(ctx.q_itl), mem)  # (B, S_txt, d')
+            pool_mask = _prepared(ctx.q_itl).mask
         elif self.ordering == "txt-img/trj-it":
             qs = self.dec_itl.prepare_queries(h_trj, seg_mask)
-            h_itl = self.dec_itl.finish(qs, ctx.mem_itl)  # (B, S, d')
+            h_itl = self.dec_itl.finish(qs, _prepared(ctx.mem_itl))  # (B, S, d')
             pool_mask = seg_mask
         else:
-            h_it = self.dec_it.finish(self.dec_it.prepare_queries(h_trj, seg_mask), ctx.mem_it)  # (B, S, d')
-            h_itl = self.dec_itl.finish(ctx.q_itl, self.dec_itl.prepare_memory(h_it, seg_mask))  # (B, S_q, d')
-            pool_mask = ctx.q_itl.mask
+            dec_it, q_itl = self._eq8(), _prepared(ctx.q_itl)
+            h_it = dec_it.finish(dec_it.prepare_queries(h_trj, seg_mask), _prepared(ctx.mem_it))  # (B, S, d')
+            h_itl = self.dec_itl.finish(q_itl, self.dec_itl.prepare_memory(h_it, seg_mask))  # (B, S_q, d')
+            pool_mask = q_itl.mask
         if pool_mask is not None:
             pool_mask = pool_mask.expand(h_itl.shape[0], -1)
         return self.W_o(self.norm_out(masked_mean(h_itl, pool_mask)))  # (B, 2)

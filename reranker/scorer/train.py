@@ -22,7 +22,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -70,7 +70,8 @@ class ResizeCache:
     """Training images resized for the image encoder (``resize_images``), computed once per sample index."""
 
     def __init__(self, size: tuple[int, int]) -> None:
-        self.size, self.images = tuple(size), {}
+        self.size = cast(tuple[int, int], tuple(size))
+        self.images: dict[int, torch.Tensor] = {}
 
     def get(self, indices: list[int], images: torch.Tensor) -> torch.Tensor:
         """The resized ``images`` (B, H, W, 3) of samples ``indices``, from the cache where it has them."""
@@ -197,7 +198,8 @@ def multiseed(cfg, train_ds: PMAPDataset, val_ds: PMAPDataset, test_ds: PMAPData
         ev = evaluate_checkpoint(result.best_dir, test_ds)
         runs.append({"seed": int(seed), **ev["metrics"]})
         log(f"seed {seed}: test accuracy {ev['metrics']['accuracy'] * 100:.1f}%")
-    summary = {"runs": runs, "summary": summarize_seeds([{k: v for k, v in r.items() if k != "seed"} for r in runs])}
+    summary: dict[str, Any] = {
+        "runs": runs, "summary": summarize_seeds([{k: v for k, v in r.items() if k != "seed"} for r in runs])}
     (out_dir / "multiseed.json").write_text(json.dumps(summary, indent=2) + "\n")
     acc = summary["summary"]["accuracy"]
     log(f"accuracy over {len(runs)} seeds: {acc['mean'] * 100:.1f} +- {acc['std'] * 100:.2f} %")
