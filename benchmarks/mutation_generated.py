@@ -91,6 +91,22 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("reranker/feasibility/common.py",
      "lo, hi = (float(x) for x in (duration_bounds(path, lim) if bounds is None else bounds))", "is -> is not"):
         "the checker passes the duration bounds of the same path (batched): recomputing them gives the same numbers",
+    ("reranker/feasibility/common.py", "if not exact and cap is not None and lo > cap:  # cap is not None here: the "
+     "case above", "> -> >="): "differs only when the lower duration bound equals the cap exactly (Ruckig decides "
+                               "there instead: its duration is at least the bound, so too fast unless equal too)",
+    ("reranker/feasibility/checker.py", "if body is not None:", "is not -> is"):
+        "speed only: the body-pair pre-test certifies segments early; without it every segment gets the tighter "
+        "per-pair test (the same verdicts; the reference tests cover both paths' results)",
+    ("reranker/feasibility/checker.py",
+     "for d, rho in zip(body, (cm.rho_body_self, cm.rho_body_scene), strict=True):", "True -> False"):
+        "zip's strict check: the two sequences always have two items",
+    ("reranker/feasibility/checker.py", "frac = (i1 - i0) / np.maximum(pieces[k], 1)", "- -> +"):
+        "speed only, conservative: a larger motion bound per stretch certifies fewer stretches, so more grid "
+        "configurations are evaluated; every configuration within the margin is reached either way (the verdict, "
+        "reasons and first waypoints are the minimum over the same hits)",
+    ("reranker/feasibility/collision.py", "near = np.flatnonzero(body_self[k] < horizon)", "< -> <="):
+        "differs only for a bound exactly at the horizon, where the refined bound and the coarse one both mean "
+        "'not near'",
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,

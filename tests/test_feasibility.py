@@ -14,6 +14,7 @@ from reranker.feasibility import (
     TableConfig,
 )
 from reranker.robots import load_robot
+from reranker.timing import TimingResult
 
 T = 8  # waypoints per planted candidate
 # a configuration in self-collision (hand folded into the upper arm), found by random search
@@ -284,3 +285,23 @@ def test_the_checker_runs_blas_on_one_thread():
             with checker_module._single_threaded_blas():
                 assert blas_threads() == [1] * len(before)
             assert blas_threads() == before
+
+
+def test_a_timed_path_that_breaks_a_sampled_limit_is_a_timing_failure(panda, monkeypatch):
+    """``timing_reasons`` trusts Ruckig only with every sampled limit kept: a path it finished whose samples
+    break one (``limits_ok`` False) is TIMING_FAILED at the last waypoint, as is a Ruckig error."""
+    import dataclasses
+
+    from reranker.feasibility import common
+
+    X = along(panda, panda.q_start, panda.q_start + 0.4)
+    path = np.vstack([panda.q_start, FeasibilityChecker(panda).check([X], panda.q_start)[0].q_path])
+    cfg = FeasibilityConfig(exact_timing=True)
+    reasons, duration, _ = common.timing_reasons(panda, path, cfg, exact=True)
+    assert reasons == {} and duration > 0
+    real = common.time_parameterize
+    for broken in ({"limits_ok": False}, {"result": TimingResult.RUCKIG_ERROR}):
+        monkeypatch.setattr(common, "time_parameterize",
+                            lambda *a, broken=broken, **k: dataclasses.replace(real(*a, **k), **broken))
+        reasons, _, _ = common.timing_reasons(panda, path, cfg, exact=True)
+        assert reasons == {Reason.TIMING_FAILED: len(path) - 2}, broken
