@@ -30,7 +30,7 @@ def example_robot_data_dir() -> Path:
         parts = file.parts
         for i in range(len(parts) - len(_ROBOTS_SUFFIX)):
             if parts[i : i + len(_ROBOTS_SUFFIX)] == _ROBOTS_SUFFIX:
-                root = Path(dist.locate_file(Path(*parts[: i + len(_ROBOTS_SUFFIX)])))
+                root = Path(str(dist.locate_file(Path(*parts[: i + len(_ROBOTS_SUFFIX)]))))
                 if root.is_dir():
                     return root.resolve()
     raise AssetNotFoundError(

@@ -110,7 +110,7 @@ def _draw_paths(image: np.ndarray, env, trajectories, scores, feasible, winner: 
     """The upscaled image with every candidate's projected TCP path."""
     u = env.unwrapped
     H, W = image.shape[:2]
-    img = Image.fromarray(image).resize((W * upscale, H * upscale), Image.BILINEAR)
+    img = Image.fromarray(image).resize((W * upscale, H * upscale), Image.Resampling.BILINEAR)
     draw = ImageDraw.Draw(img)
     order = [i for i in range(len(trajectories)) if i != winner] + ([winner] if winner is not None else [])
     for i in order:
