@@ -305,3 +305,19 @@ def test_a_timed_path_that_breaks_a_sampled_limit_is_a_timing_failure(panda, mon
                             lambda *a, broken=broken, **k: dataclasses.replace(real(*a, **k), **broken))
         reasons, _, _ = common.timing_reasons(panda, path, cfg, exact=True)
         assert reasons == {Reason.TIMING_FAILED: len(path) - 2}, broken
+
+
+def test_the_timed_plans_position_check_allows_exactly_its_stated_tolerance(checker, panda):
+    """``check_joint_path``: a sample on a joint's limit, or up to ``Q_LIMIT_TOL_RAD`` past it (Ruckig's
+    rounding), is within the limits; past that tolerance it is a JOINT_LIMIT at that sample, on either side."""
+    from reranker.robots import Q_LIMIT_TOL_RAD
+
+    j = 6  # the wrist's rotation: nothing collides along it
+    for bound, sign in ((panda.q_upper[j], 1.0), (panda.q_lower[j], -1.0)):
+        Q = np.tile(panda.q_start, (5, 1))
+        Q[2, j] = bound + sign * 0.5 * Q_LIMIT_TOL_RAD
+        Q[3, j] = bound
+        assert Reason.JOINT_LIMIT not in checker.check_joint_path(Q).reasons
+        Q[3, j] = bound + sign * 2 * Q_LIMIT_TOL_RAD
+        verdict = checker.check_joint_path(Q)
+        assert Reason.JOINT_LIMIT in verdict.reasons and verdict.reason_samples[Reason.JOINT_LIMIT] == 3
