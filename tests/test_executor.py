@@ -161,3 +161,36 @@ def test_a_path_with_a_constant_gripper_is_timed_as_one_blended_motion(executor)
     at_rest = np.flatnonzero(np.abs(plan.qd).max(axis=1) < 1e-9)
     assert at_rest.tolist() == [0, len(plan.q) - 1]
     env.close()
+
+
+def test_a_protective_stop_reports_the_errors_up_to_the_stop_sample(expert):
+    """The reported worst tracking error is over the samples run up to and including the one where the arm
+    stopped (the first over the limit), not over the samples simulated past it and discarded."""
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=7)
+    plan = expert.plan(env).data
+    deep = plan.copy()
+    deep[plan[:, 2] < plan[:, 2].min() + 0.02, 2] -= 0.06  # pressed into the table, as above
+    u, seen = env.unwrapped, []
+    real = u.apply_actions
+
+    def recording(actions, *, stop=None):
+        def spy(q):
+            k = stop(q)
+            seen.append((q.copy(), k))
+            return k
+        return real(actions, stop=None if stop is None else spy)
+
+    u.apply_actions = recording
+    executor = Executor()
+    rep = executor.execute(env, deep)
+    assert rep.failure_reason == "blocked"
+    q_meas, k = seen[0]
+    n = min(len(q_meas), len(rep.plan.q) - 1)  # the plan's samples (then the settle phase, not checked)
+    assert k is not None and k + 1 < n  # samples past the stop were simulated
+    kin = executor.robot.kinematics
+    tcp = kin.ee_transform(kin.transforms(np.vstack([q_meas[:n], rep.plan.q[1: 1 + n]])))[:, 3]
+    err = np.linalg.norm(tcp[:, :n] - tcp[:, n:], axis=0)
+    assert err[k] > executor.config.max_tracking_error_m >= err[:k].max()
+    assert rep.max_tracking_error_ee == pytest.approx(err[k], abs=1e-9)
+    env.close()
