@@ -217,3 +217,13 @@ def test_the_calibration_warning_points_at_the_callers_line(checkpoint):
     with pytest.warns(RerankerWarning, match="no calibration") as record:
         Reranker.from_pretrained(checkpoint)
     assert record[0].filename == __file__
+
+
+def test_select_config_is_immutable():
+    """A Reranker and its copies (``select(config=...)``) share configs: none can change under another."""
+    import dataclasses
+
+    cfg = SelectConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.threshold = 0.9  # type: ignore[misc]
+    assert dataclasses.replace(cfg, threshold=0.9).threshold == 0.9 and cfg.threshold == 0.5

@@ -194,3 +194,19 @@ def test_a_protective_stop_reports_the_errors_up_to_the_stop_sample(expert):
     assert err[k] > executor.config.max_tracking_error_m >= err[:k].max()
     assert rep.max_tracking_error_ee == pytest.approx(err[k], abs=1e-9)
     env.close()
+
+
+def test_stage_timings_are_durations_within_the_call(executor, expert):
+    """``ExecutionReport.timings`` [s]: each stage's duration, >= 0 and together no more than the call took."""
+    import time
+
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=3)
+    x = expert.plan(env).data
+    t0 = time.perf_counter()
+    rep = executor.execute(env, x)
+    wall = time.perf_counter() - t0
+    env.close()
+    assert set(rep.timings) >= {"ik", "timing", "execution"}
+    assert all(0.0 <= v <= wall for v in rep.timings.values()), rep.timings
+    assert sum(rep.timings.values()) <= wall
