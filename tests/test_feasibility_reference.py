@@ -117,3 +117,38 @@ def test_reference_ik_finds_the_same_first_unreachable_waypoint(panda, checker, 
             assert own.reason_waypoints[Reason.IK_FAILED] == rep.reason_waypoints[Reason.IK_FAILED]
             failed += 1
     assert failed >= 3
+
+
+def test_the_swept_test_evaluates_only_the_segments_grid(panda, checker, reference):
+    """Inside a segment the checker evaluates configurations of its grid only, ``q_s + (i / pieces) dq`` with
+    integer i and ``pieces = ceil(max motion bound / swept_resolution_m)``: the configurations whose verdicts
+    the bisection claims equal to checking every one of them."""
+    cm, res = checker.collision, checker.config.swept_resolution_m
+    rng = np.random.default_rng(6)
+    real, seen = cm.kin.transforms, []
+
+    def recording(Q, *args, **kwargs):
+        seen.append(np.array(Q, copy=True) if not kwargs.get("batch_last") else None)
+        return real(Q, *args, **kwargs)
+
+    cm.kin.transforms = recording
+    try:
+        interior = 0
+        for which in ("scene", "self"):
+            for _ in range(5):
+                Q = dip(panda, reference.distances, rng, which)
+                seen.clear()
+                checker.check_joint_path(Q)
+                steps = np.diff(Q, axis=0)
+                pieces = np.ceil(cm.motion_bounds(steps).max(axis=0) / res)
+                for q in (row for batch in seen if batch is not None for row in np.atleast_2d(batch)):
+                    # the segment it lies on, and its grid index there
+                    s = int(np.argmin([np.abs(q - (Q[k] + steps[k] * np.clip(
+                        (q - Q[k]) @ steps[k] / (steps[k] @ steps[k]), 0, 1))).max() for k in range(len(steps))]))
+                    i = (q - Q[s]) @ steps[s] / (steps[s] @ steps[s]) * pieces[s]
+                    np.testing.assert_allclose(q, Q[s] + round(i) / pieces[s] * steps[s], atol=1e-12)
+                    assert abs(i - round(i)) < 1e-9 and 0 < round(i) < pieces[s]
+                    interior += 1
+        assert interior >= 20  # the dips do need the swept test
+    finally:
+        cm.kin.transforms = real
