@@ -279,3 +279,23 @@ def test_execute_runs_a_given_plan_only_from_where_it_starts_and_within_its_limi
     with pytest.raises(InvalidInputError, match="refusing to execute the given plan: .*velocity limit"):
         ex.execute(env, x, plan=fast)
     env.close()
+
+
+@pytest.mark.parametrize("cls", [
+    "reranker.feasibility.scene:TableConfig", "reranker.feasibility.scene:Obstacle",
+    "reranker.feasibility.scene:StaticScene", "reranker.feasibility.config:FeasibilityConfig",
+    "reranker.feasibility.report:Margins", "reranker.feasibility.report:FeasibilityReport",
+    "reranker.feasibility.report:PathReport", "reranker.timing:JointLimits", "reranker.timing:TimedPath",
+    "reranker.executor:ExecutorConfig", "reranker.executor:LimitCheck", "reranker.ik:IKConfig",
+    "reranker.ik:PathIKResult", "reranker.ik:BatchSolution", "reranker.decision:SelectConfig",
+    "reranker.decision:CandidateScore",
+])
+def test_verdicts_configs_and_limits_are_frozen(cls):
+    """What the checker, the timing, the executor and ``select`` hand each other (configs, limits, verdicts,
+    margins, scores) cannot be edited after the fact: a verdict is the one that was computed."""
+    import dataclasses
+    import importlib
+
+    module, name = cls.split(":")
+    c = getattr(importlib.import_module(module), name)
+    assert dataclasses.is_dataclass(c) and c.__dataclass_params__.frozen, f"{cls} is not frozen"
