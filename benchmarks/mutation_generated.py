@@ -76,8 +76,15 @@ MODULES: dict[str, tuple[str, ...]] = {
     "reranker/ik.py": (IK, FEAS, SAFETY),
 }
 
-# (module, the source line stripped, operator) -> why no input tells the mutant from the original
-EQUIVALENT: dict[tuple[str, str, str], str] = {
+# (module, the source line stripped, operator[, occurrence on the line]) -> why no input tells the mutant from the
+# original
+EQUIVALENT: dict[tuple, str] = {
+    ("reranker/feasibility/checker.py", "n, t = (0, 0) if b == 0 else divmod(b - 1, T)", "0 -> 1", 1):
+        "n is not read when b == 0 (the start configuration: every candidate is noted)",
+    ("reranker/timing.py", "result = TimingResult.OK if max_duration is None or duration <= max_duration else "
+     "TimingResult.EXCEEDS_MAX_DURATION", "<= -> <"): "differs only for a duration exactly equal to the cap",
+    ("reranker/ik.py", "bad = (sink.pos[c] > config.pos_tol_m) | (sink.rot[c] > config.rot_tol_rad)", "> -> >="):
+        "differs only for an error exactly equal to the tolerance",
     ("reranker/executor.py",
      "if abs(g[i + 1] - g[i]) > GRIPPER_EVENT:  # gripper interval: move (if at all), then hold", "> -> >="):
         "differs only for a gripper change of exactly GRIPPER_EVENT (1e-3), where either choice is right",
@@ -292,6 +299,13 @@ def _key(site: Site) -> tuple[str, str, str]:
     return site.module, (ROOT / site.module).read_text().splitlines()[site.line - 1].strip(), site.operator
 
 
+def _equivalent(site: Site) -> str | None:
+    """Why ``site`` is equivalent: ``EQUIVALENT`` keyed by (module, line, operator), or with a fourth item, the
+    occurrence of that operator on the line (0 first, in the walk order) when only one of them is."""
+    same = [s.index for s in sites(site.module) if (s.line, s.operator) == (site.line, site.operator)]
+    return EQUIVALENT.get((*_key(site), same.index(site.index))) or EQUIVALENT.get(_key(site))
+
+
 def _round_robin(chosen: list[Site]) -> list[Site]:
     by_module: dict[str, list[Site]] = {}
     for s in chosen:
@@ -388,7 +402,7 @@ def report(args, population: dict[str, list[Site]], chosen: list[Site],
     cmd = (f"`.venv/bin/python benchmarks/mutation_generated.py --sample {args.sample} --seed {args.seed} "
            f"--jobs {args.jobs} --report {args.report}`")
     killed = sum(results[s][0] for s in chosen)
-    equivalent = [s for s in chosen if not results[s][0] and _key(s) in EQUIVALENT]
+    equivalent = [s for s in chosen if not results[s][0] and _equivalent(s)]
     n_eff = len(chosen) - len(equivalent)
     lo, hi = wilson(killed, len(chosen))
     lo2, hi2 = wilson(killed, n_eff)
@@ -415,7 +429,7 @@ def report(args, population: dict[str, list[Site]], chosen: list[Site],
         lines += ["", "Survivors:", "", "| module:line | mutation | source line | equivalent? |", "|---|---|---|---|"]
         for s in survivors:
             src = (ROOT / s.module).read_text().splitlines()[s.line - 1].strip().replace("|", "\\|")
-            why = EQUIVALENT.get(_key(s), "no: a test is missing")
+            why = _equivalent(s) or "no: a test is missing"
             lines.append(f"| `{s.module}:{s.line}` | `{s.operator}` | `{src[:90]}` | {why} |")
     lines += ["", "Killed: the first failing test of each mutant is in the run's log."]
     return "\n".join(lines) + "\n"

@@ -392,10 +392,17 @@ class Executor:
         q = []
         for i in range(0, len(actions), chunk):
             part = actions[i: i + chunk]
-            q.append(env.apply_actions(part, stop=None if stop is None else lambda qm, i=i: stop(qm, i)))
-            cut = len(q[-1]) < len(part)
-            if record_every and (len(part) == record_every or cut):
+            stopped: list[int] = []  # where ``stop`` ended this chunk (its last step included: not row counts)
+
+            def chunk_stop(qm: np.ndarray, i: int = i, stopped: list[int] = stopped) -> int | None:
+                k = stop(qm, i) if stop is not None else None
+                if k is not None:
+                    stopped.append(k)
+                return k
+
+            q.append(env.apply_actions(part, stop=None if stop is None else chunk_stop))
+            if record_every and (len(part) == record_every or stopped):
                 report.frames.append(env.render())
-            if cut:
-                return np.concatenate(q), i + len(q[-1]) - 1
+            if stopped:
+                return np.concatenate(q), i + stopped[0]
         return np.concatenate(q), None

@@ -227,3 +227,16 @@ def test_select_config_is_immutable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.threshold = 0.9  # type: ignore[misc]
     assert dataclasses.replace(cfg, threshold=0.9).threshold == 0.9 and cfg.threshold == 0.5
+
+
+def test_decision_timings_are_durations_within_the_call(checkpoint, decision):
+    import time
+
+    image, text, cands, q0 = decision
+    rr = Reranker.from_pretrained(checkpoint, config=SelectConfig(threshold=0.0, temperature=1.0))
+    t0 = time.perf_counter()
+    res = rr.select(image, text, cands, q_start=q0)
+    wall = time.perf_counter() - t0
+    assert set(res.timings) >= {"feasibility", "scoring", "feasibility_and_scoring", "timing"}
+    assert all(0.0 <= v <= wall for v in res.timings.values()), res.timings
+    assert res.timings["feasibility"] <= res.timings["feasibility_and_scoring"]

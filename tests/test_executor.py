@@ -193,6 +193,7 @@ def test_a_protective_stop_reports_the_errors_up_to_the_stop_sample(expert):
     err = np.linalg.norm(tcp[:, :n] - tcp[:, n:], axis=0)
     assert err[k] > executor.config.max_tracking_error_m >= err[:k].max()
     assert rep.max_tracking_error_ee == pytest.approx(err[k], abs=1e-9)
+    assert f"protective stop at sample {k + 1}/" in rep.message
     env.close()
 
 
@@ -210,3 +211,26 @@ def test_stage_timings_are_durations_within_the_call(executor, expert):
     assert set(rep.timings) >= {"ik", "timing", "execution"}
     assert all(0.0 <= v <= wall for v in rep.timings.values()), rep.timings
     assert sum(rep.timings.values()) <= wall
+
+
+def test_recording_frames_does_not_change_a_protective_stop(expert):
+    """``record_every`` runs the plan in chunks with a render after each: the same stop sample, message, errors
+    and final state as one call without frames, also when the stop falls on a chunk's last sample (the arm
+    once ran one sample past the stop there)."""
+    env = gym.make("TabletopPanda-PickUp-v0")
+    env.reset(seed=7)
+    saved = env.unwrapped.save_state()
+    plan = expert.plan(env).data
+    deep = plan.copy()
+    deep[plan[:, 2] < plan[:, 2].min() + 0.02, 2] -= 0.06  # pressed into the table, as above
+    plain = Executor().execute(env, deep)
+    q_plain = env.unwrapped.joint_positions()
+    stop_sample = int(plain.message.split("sample ")[1].split("/")[0])  # 1-based: control step k + 1
+    for every in (7, stop_sample):  # stop_sample: the stop is the last step of the first chunk
+        env.unwrapped.restore_state(saved)
+        framed = Executor().execute(env, deep, record_every=every)
+        assert plain.failure_reason == framed.failure_reason == "blocked" and len(framed.frames) >= 1
+        assert framed.message == plain.message, every
+        assert framed.max_tracking_error_ee == pytest.approx(plain.max_tracking_error_ee, abs=1e-12)
+        np.testing.assert_allclose(env.unwrapped.joint_positions(), q_plain, atol=1e-9)
+    env.close()

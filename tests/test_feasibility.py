@@ -321,3 +321,28 @@ def test_the_timed_plans_position_check_allows_exactly_its_stated_tolerance(chec
         Q[3, j] = bound + sign * 2 * Q_LIMIT_TOL_RAD
         verdict = checker.check_joint_path(Q)
         assert Reason.JOINT_LIMIT in verdict.reasons and verdict.reason_samples[Reason.JOINT_LIMIT] == 3
+
+
+def test_timing_reasons_decide_by_the_bounds_when_they_can_and_by_ruckig_otherwise(panda):
+    """``timing_reasons``' table: without ``exact``, upper bound <= cap (or no cap) is fine and lower bound >
+    cap too fast, both without Ruckig (duration None); in between, or with ``exact``, Ruckig decides."""
+    from reranker.feasibility import common
+
+    X = along(panda, panda.q_start, panda.q_start + 0.4)
+    path = np.vstack([panda.q_start, FeasibilityChecker(panda).check([X], panda.q_start)[0].q_path])
+    lo, hi = common.duration_bounds(path, common.JointLimits.of(panda))
+    last = len(path) - 2
+
+    def verdict(cap, exact):
+        reasons, duration, bounds = common.timing_reasons(panda, path, FeasibilityConfig(max_duration_s=cap), exact)
+        assert bounds == pytest.approx((lo, hi))
+        return reasons, duration
+
+    assert verdict(None, False) == ({}, None) and verdict(2 * hi, False) == ({}, None)
+    assert verdict(0.5 * lo, False) == ({Reason.TOO_FAST: last}, None)
+    reasons, duration = verdict(0.5 * lo, True)  # exact: Ruckig runs even where the bound decides
+    assert reasons == {Reason.TOO_FAST: last} and lo <= duration <= hi
+    reasons, duration = verdict(2 * hi, True)
+    assert reasons == {} and lo <= duration <= hi
+    reasons, duration = verdict(None, True)
+    assert reasons == {} and lo <= duration <= hi
