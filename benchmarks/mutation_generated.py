@@ -79,6 +79,11 @@ MODULES: dict[str, tuple[str, ...]] = {
 # (module, the source line stripped, operator[, occurrence on the line]) -> why no input tells the mutant from the
 # original
 EQUIVALENT: dict[tuple, str] = {
+    ("reranker/decision.py", "if max(image.shape[:2]) > MAX_IMAGE_SIDE:", "2 -> 3"):
+        "the image is (H, W, 3) here (checked just above): max(H, W, 3) > 4096 iff max(H, W) > 4096",
+    ("reranker/feasibility/common.py", "if not exact and (cap is None or hi <= cap):", "<= -> <"):
+        "differs only when the upper duration bound equals the cap exactly; Ruckig then decides, and its duration "
+        "is at most that bound: the same verdict",
     ("reranker/feasibility/checker.py", "n, t = (0, 0) if b == 0 else divmod(b - 1, T)", "0 -> 1", 1):
         "n is not read when b == 0 (the start configuration: every candidate is noted)",
     ("reranker/timing.py", "result = TimingResult.OK if max_duration is None or duration <= max_duration else "

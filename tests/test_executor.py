@@ -234,3 +234,22 @@ def test_recording_frames_does_not_change_a_protective_stop(expert):
         assert framed.max_tracking_error_ee == pytest.approx(plain.max_tracking_error_ee, abs=1e-12)
         np.testing.assert_allclose(env.unwrapped.joint_positions(), q_plain, atol=1e-9)
     env.close()
+
+
+def test_a_gripper_event_at_the_last_waypoint_is_held_for_its_stroke(executor):
+    """A grasp on the final waypoint: the gripper closes while the arm moves there and then holds still for
+    ``ceil(stroke * gripper_time / dt)`` samples, ending closed."""
+    env = gym.make("TabletopPanda-v0", task_family="pick_up")
+    env.reset(seed=0)
+    q0 = env.unwrapped.joint_positions()
+    p0 = executor.robot.fk(q0).translation.copy()
+    p = p0 + np.linspace(0, 1, 6)[1:, None] * np.array([0.08, 0.0, -0.05])
+    g = np.r_[np.zeros(4), 1.0]
+    x = np.hstack([p, np.tile(topdown_quat(0.0), (5, 1)), g[:, None]])
+    plan, report = executor.plan(x, q0)
+    env.close()
+    assert plan is not None, report.message
+    n_hold = int(np.ceil(executor.config.gripper_time / executor.config.control_dt))
+    assert plan.gripper[0] == 0.0 and plan.gripper[-1] == 1.0 and (np.diff(plan.gripper) >= 0).all()
+    assert np.abs(plan.qd[-n_hold:]).max() == 0.0 and np.ptp(plan.q[-n_hold - 1:], axis=0).max() == 0.0
+    assert np.abs(plan.qd[-n_hold - 2]).max() > 0.0  # moving until the hold

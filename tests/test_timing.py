@@ -92,3 +92,30 @@ def test_a_blend_that_ruckig_refuses_falls_back_to_the_next_and_then_to_rest_to_
     monkeypatch.setattr(timing, "_chain", lambda q, v, lim: ([], timing.Result.ErrorInvalidInput))
     r = time_parameterize(q, robot, dt=DT, max_deviation_rad=0.05)
     assert r.result == TimingResult.RUCKIG_ERROR and len(r.q) == 0 and not r.limits_ok
+
+
+@pytest.mark.parametrize("which", ["qd", "qdd", "jerk"])
+def test_limits_ok_refuses_a_sample_just_past_its_tolerance(which):
+    """``limits_ok`` (what a timed plan is trusted on) allows LIMIT_TOL of each limit and float noise, not a
+    small excess: 1e-3 rad/s (rad/s^2; rad/s^3 beyond jerk's 1e-6 float slack) over the tolerance is refused."""
+    import reranker.timing as timing
+
+    lim = JointLimits.of(load_robot("panda"))
+    t = np.arange(4) * DT
+    qd, qdd = np.zeros((4, 7)), np.zeros((4, 7))
+    tol = 1.0 + timing.LIMIT_TOL
+    assert timing._limits_ok(t, qd, qdd, lim)
+    if which == "qd":
+        qd[2, 3] = lim.v_max[3] * tol
+        assert timing._limits_ok(t, qd, qdd, lim)
+        qd[2, 3] += 1e-3
+    elif which == "qdd":
+        qdd[1:, 3] = lim.a_max[3] * tol  # constant: no jerk
+        assert timing._limits_ok(t, qd, qdd, lim)
+        qdd[1:, 3] += 1e-3
+    else:
+        t = np.arange(4) * 1e-3  # 1 ms samples: one jerk step from 0 stays well inside a_max
+        qdd[2:, 3] = lim.j_max[3] * tol * 1e-3
+        assert timing._limits_ok(t, qd, qdd, lim)
+        qdd[2:, 3] += 1e-3 * 1e-3 + 1e-6 * 1e-3
+    assert not timing._limits_ok(t, qd, qdd, lim)
