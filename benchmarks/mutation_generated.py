@@ -79,6 +79,8 @@ MODULES: dict[str, tuple[str, ...]] = {
 # (module, the source line stripped, operator[, occurrence on the line]) -> why no input tells the mutant from the
 # original
 EQUIVALENT: dict[tuple, str] = {
+    ("reranker/decision.py", "consensus=cfg.consensus_weight > 0)", "> -> >="):
+        "speed only: at weight 0 the scorer also returns the candidates' distances, which nothing then reads",
     ("reranker/decision.py", "if max(image.shape[:2]) > MAX_IMAGE_SIDE:", "2 -> 3"):
         "the image is (H, W, 3) here (checked just above): max(H, W, 3) > 4096 iff max(H, W) > 4096",
     ("reranker/feasibility/common.py", "if not exact and (cap is None or hi <= cap):", "<= -> <"):
@@ -116,6 +118,10 @@ EQUIVALENT: dict[tuple, str] = {
         "speed only, conservative: a larger motion bound per stretch certifies fewer stretches, so more grid "
         "configurations are evaluated; every configuration within the margin is reached either way (the verdict, "
         "reasons and first waypoints are the minimum over the same hits)",
+    ("reranker/feasibility/checker.py",
+     "clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])", "<= -> <"):
+        "speed only: a stretch in the segment of its candidate's first contact of that kind is searched on; any "
+        "contact found there is noted at the same segment, so no reason's first waypoint moves",
     ("reranker/feasibility/collision.py", "near = np.flatnonzero(body_self[k] < horizon)", "< -> <="):
         "differs only for a bound exactly at the horizon, where the refined bound and the coarse one both mean "
         "'not near'",

@@ -233,6 +233,15 @@ def test_recording_frames_does_not_change_a_protective_stop(expert):
         assert framed.message == plain.message, every
         assert framed.max_tracking_error_ee == pytest.approx(plain.max_tracking_error_ee, abs=1e-12)
         np.testing.assert_allclose(env.unwrapped.joint_positions(), q_plain, atol=1e-9)
+    # and a plan run to its end (the last chunks reach into the settle phase): the same outcome and state
+    env.unwrapped.restore_state(saved)
+    whole = Executor().execute(env, plan)
+    q_whole = env.unwrapped.joint_positions()
+    env.unwrapped.restore_state(saved)
+    framed = Executor().execute(env, plan, record_every=7)
+    assert whole.success and framed.success and framed.message == whole.message == ""
+    assert framed.max_tracking_error_ee == pytest.approx(whole.max_tracking_error_ee, abs=1e-12)
+    np.testing.assert_allclose(env.unwrapped.joint_positions(), q_whole, atol=1e-9)
     env.close()
 
 
