@@ -47,7 +47,8 @@ def _scaled(robot, cfg: ExecutorConfig) -> JointLimits:
 
 
 def assert_safe_plan(plan, q0, q_path, robot, reference, cfg: ExecutorConfig, *, retimed: bool):
-    """Every property of a returned plan (``plan_violations``: first principles, none of the code under test)."""
+    """Every property of a returned plan (``plan_violations``: first principles, none of the code under test;
+    its arrays one row per sample, dt apart, then the path, the limits and the margin)."""
     bad = plan_violations(plan, q0, q_path, reference, _scaled(robot, cfg), cfg.control_dt,
                           1e-6 if retimed else cfg.max_deviation_rad)
     assert not bad, bad

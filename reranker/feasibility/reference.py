@@ -300,7 +300,8 @@ def resolution_cases(fast, ref) -> bool:
 def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: ReferenceChecker, limits: JointLimits,
                     dt: float, max_deviation_rad: float, rel: float = 1e-6) -> list[str]:
     """Everything wrong with a timed plan that should follow ``q_path (T, nq)`` from ``q_start``, checked from
-    first principles (none of the executor's or the checker's code): it starts at ``q_start``, ends at
+    first principles (none of the executor's or the checker's code): one row per sample in each of its arrays,
+    the samples ``dt`` apart; it starts at ``q_start``, ends at
     ``q_path[-1]`` (1e-6 rad), strays at most ``max_deviation_rad`` (2-norm) from the polyline
     ``q_start, q_path``; every sample lies within the URDF limits (``Q_LIMIT_TOL_RAD``) and at least the
     collision margin from the scene
@@ -309,6 +310,11 @@ def plan_violations(plan, q_start: np.ndarray, q_path: np.ndarray, reference: Re
     (relative ``rel``). Empty when the plan is safe."""
     robot, cfg = reference.robot, reference.config
     q, out = plan.q, []
+    lengths = {name: len(getattr(plan, name)) for name in ("t", "q", "qd", "qdd", "gripper")}
+    if len(set(lengths.values())) != 1:  # one row per sample in every array, or the samples do not line up
+        return [f"the plan's arrays have different lengths: {lengths}"]
+    if np.abs(np.asarray(plan.t) - np.arange(len(q)) * dt).max() > 1e-9:
+        out.append("the samples are not dt apart")
     if np.abs(q[0] - q_start).max() > 1e-12:
         out.append(f"starts {np.abs(q[0] - q_start).max():.3g} rad from q_start")
     if np.abs(q[-1] - q_path[-1]).max() > 1e-6:  # Ruckig ends a rest-to-rest segment within ~1e-8 rad
