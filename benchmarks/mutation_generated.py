@@ -56,6 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mutation_check import copy_tree, cpu_name  # noqa: E402
 from mutation_check import run_tests as _run_tests  # noqa: E402
 
+from reranker.ablations import wilson_interval  # noqa: E402
 from reranker.reports import default_report, write_report  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -252,14 +253,10 @@ def run_tests(tree: Path, tests: tuple[str, ...], timeout: float) -> tuple[bool,
     return passed, first or ("" if passed else "collection / import error"), sec
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / d
-    return 100 * (c - h), 100 * (c + h)
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The 95% Wilson interval of k / n in percent (``reranker.ablations.wilson_interval``)."""
+    lo, hi = wilson_interval(k, n)
+    return 100 * lo, 100 * hi
 
 
 def main() -> None:

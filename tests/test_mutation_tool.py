@@ -70,4 +70,4 @@ def test_a_changed_source_is_refused_rather_than_mutated_elsewhere():
 def test_wilson_interval():
     lo, hi = mg.wilson(9, 10)
     assert 59 < lo < 60 and 98 < hi < 99.5
-    assert mg.wilson(0, 0) == (0.0, 1.0)
+    assert mg.wilson(0, 0) == (0.0, 100.0)
