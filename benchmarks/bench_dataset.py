@@ -33,40 +33,55 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--config", default="configs/dataset/medium.yaml", help="dataset config (a file or a shipped name)")
-    ap.add_argument("--ray-size", type=int, default=40, help="train samples of the Ray run (0 skips it)")
+    ap.add_argument("--ray-size", type=int, default=40, help="train samples of the Ray runs (0 skips them)")
+    ap.add_argument("--workers", type=int, nargs="+", default=None,
+                    help="worker counts to run each backend with, e.g. 1 2 3 to see where the scaling stops "
+                         "(default: the config's)")
     ap.add_argument("--report", default=str(default_report("dataset")),
                     help="Markdown report file (benchmarks/results/dataset.md updates the tracked figures)")
     ap.add_argument("--work", default=None, help="work directory (kept on failure: a rerun resumes the cached scenes)")
     args = ap.parse_args(argv)
     cfg = DatasetConfig.from_yaml(args.config)
+    counts = args.workers or [cfg.workers]
     tmp = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_dataset_"))
-    for d in ("local", "ray"):  # written splits are rewritten; cached scenes would skew the timing
-        shutil.rmtree(tmp / d, ignore_errors=True)
-    rows = []
-    if True:
-        wall, s = timed(cfg, tmp / "local")
-        n = sum(s["samples"].values())
-        rows.append(("local processes", cfg.workers, n, s["simulated"], wall))
-        eps = [m for split in cfg.splits for m in read_episode_meta(tmp / "local" / split)]
-        fig = figures(eps)
-        if args.ray_size:
-            rcfg = cfg.replace(backend="ray", sizes={"train": args.ray_size})
-            wall_r, s_r = timed(rcfg, tmp / "ray")
-            rows.append(("ray (local cluster)", rcfg.workers, sum(s_r["samples"].values()), s_r["simulated"], wall_r))
+    rows, labels = [], {}
+    runs = [("local processes", cfg)]
+    if args.ray_size:
+        runs.append(("ray (local cluster)", cfg.replace(backend="ray", sizes={"train": args.ray_size})))
+    fig = None
+    for name, base in runs:
+        for w in counts:
+            out = tmp / f"{base.backend}{w}"
+            shutil.rmtree(out, ignore_errors=True)  # cached scenes would skew the timing
+            wall, s = timed(base.replace(workers=w), out)
+            eps = [m for split in base.splits for m in read_episode_meta(out / split)]
+            labels[name, w] = sorted((str(m.get("split")), m.get("scene_seed"), m.get("candidate_index"),
+                                      str(m.get("task")), m.get("label")) for m in eps)
+            if fig is None:
+                fig = figures(eps)
+            rows.append((name, w, sum(s["samples"].values()), s["simulated"], wall))
+            shutil.rmtree(out, ignore_errors=True)
     shutil.rmtree(tmp, ignore_errors=True)
+    same = {name: len({tuple(v) for (n, _), v in labels.items() if n == name}) == 1 for name, _ in runs}
     lines = ["# Dataset generation", "",
              f"Command: `.venv/bin/python benchmarks/bench_dataset.py --config {args.config} --ray-size "
-             f"{args.ray_size}`",
+             f"{args.ray_size}" + (f" --workers {' '.join(map(str, counts))}`" if args.workers else "`"),
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared with other jobs: "
              f"load average {os.getloadavg()[0]:.1f} at the end), Python {sys.version.split()[0]}", "",
              f"{cfg.candidates_per_scene} candidates per scene, every candidate executed; wall time of the whole "
              "run (workers' start, simulation, and the LeRobotDataset writing, which overlaps the simulation).", "",
-             "| backend | workers | samples | scenes simulated | wall [s] | samples/s |", "|---|---|---|---|---|---|"]
+             "| backend | workers | samples | scenes simulated | wall [s] | samples/s | speed-up vs its first row |",
+             "|---|---|---|---|---|---|---|"]
+    first: dict[str, float] = {}
     for name, w, n, sc, wall in rows:
-        lines.append(f"| {name} | {w} | {n} | {sc} | {wall:.1f} | {n / wall:.2f} |")
+        first.setdefault(name, n / wall)
+        lines.append(f"| {name} | {w} | {n} | {sc} | {wall:.1f} | {n / wall:.2f} | {n / wall / first[name]:.2f}x |")
+    if len(counts) > 1:
+        lines += ["", "Same samples and labels at every worker count: " + ", ".join(
+            f"{name} {'yes' if ok else 'NO'}" for name, ok in same.items()) + "."]
     full = sum(DatasetConfig().sizes.values())
-    rate = rows[0][2] / rows[0][4]
-    lines += ["", f"Default size ({full} samples) at the local rate: {full / rate / 60:.0f} min "
+    rate = max(n / wall for name, _, n, _, wall in rows if name == "local processes")
+    lines += ["", f"Default size ({full} samples) at the best local rate: {full / rate / 60:.0f} min "
               f"(goal: 20 min).", "", markdown(fig, title=f"Figures of the {args.config} run")]
     print("\n".join(lines))
     report = write_report(args.report, "\n".join(lines) + "\n")
