@@ -160,7 +160,9 @@ def score_split(scorer, scenes: list[dict], seed: int) -> dict:
     out = {}
     for variant in ("real", "images_shuffled", "image_blank"):
         top1, chance, pairs = [], [], {"same": [], "other": []}
-        by_kind = {"same": [], "other": []}
+        by_kind: dict[str, list[float]] = {"same": [], "other": []}
+        by_target: dict[str, list[float]] = {}
+        by_target_same: dict[str, list[float]] = {}
         for i, s in enumerate(scenes):
             image = {"real": s["image"], "images_shuffled": scenes[perm[i]]["image"],
                      "image_blank": np.full_like(s["image"], BLANK_GREY)}[variant]
@@ -169,13 +171,19 @@ def score_split(scorer, scenes: list[dict], seed: int) -> dict:
             hit = float(int(np.argmax(p)) == c)
             top1.append(hit)
             by_kind[s["kind"]].append(hit)
+            by_target.setdefault(s["objects"][c], []).append(hit)
             chance.append(1.0 / len(p))
             for j, same in enumerate(s["same_category"]):
                 if j != c:
-                    pairs["same" if same else "other"].append(1.0 if p[c] > p[j] else 0.5 if p[c] == p[j] else 0.0)
+                    won = 1.0 if p[c] > p[j] else 0.5 if p[c] == p[j] else 0.0
+                    pairs["same" if same else "other"].append(won)
+                    if same:
+                        by_target_same.setdefault(s["objects"][c], []).append(won)
         out[variant] = {"top1": _prop(top1), "chance": float(np.mean(chance)),
                         "top1_same_scenes": _prop(by_kind["same"]), "top1_other_scenes": _prop(by_kind["other"]),
-                        "pairwise_same": _prop(pairs["same"]), "pairwise_other": _prop(pairs["other"])}
+                        "pairwise_same": _prop(pairs["same"]), "pairwise_other": _prop(pairs["other"]),
+                        "top1_by_target": {k: _prop(v) for k, v in sorted(by_target.items())},
+                        "pairwise_same_by_target": {k: _prop(v) for k, v in sorted(by_target_same.items())}}
     return out
 
 
@@ -191,7 +199,8 @@ def _fmt(d: dict) -> str:
 
 
 def markdown(results: dict, args) -> str:
-    lines = [f"# Grounding benchmark: {args.checkpoint}", "",
+    lexicon = "its object lexicon emptied (--no-lexicon)" if args.no_lexicon else "its own object lexicon"
+    lines = [f"# Grounding benchmark: {args.checkpoint}, {lexicon}", "",
              f"`{' '.join(args.argv)}` on {platform.node()} ({platform.processor() or platform.machine()}); "
              f"scene seeds from {args.seed}; PMAP alone (no feasibility filter, no consensus). One candidate per "
              "object the verb can act on, exactly one aligned (checked by executing every candidate). Wilson 95% "
@@ -205,6 +214,13 @@ def markdown(results: dict, args) -> str:
                      f"{_fmt(real['top1_same_scenes'])} | {_fmt(real['pairwise_same'])} | "
                      f"{_fmt(real['pairwise_other'])} | {_fmt(r['scores']['images_shuffled']['top1'])} | "
                      f"{_fmt(r['scores']['image_blank']['top1'])} |")
+    held = results.get("unseen_objects")
+    if held is not None:
+        real = held["scores"]["real"]
+        lines += ["", "Held-out objects, per target: " + "; ".join(
+            f"{name}: top-1 {_fmt(v)}, pairwise vs same category "
+            + (_fmt(real["pairwise_same_by_target"][name]) if name in real["pairwise_same_by_target"] else "-")
+            for name, v in real["top1_by_target"].items())]
     lines += ["", "Scenes simulated and dropped per split: "
               + "; ".join(f"{s}: seeds {r['seeds'][0]}-{r['seeds'][1]}, dropped {r['dropped']}"
                           for s, r in results.items())]
@@ -225,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="first scene seed (default 5,000,000)")
     ap.add_argument("--cache", type=Path, default=Path("data/grounding"), help="folder of the simulated scenes")
     ap.add_argument("--rebuild", action="store_true", help="simulate the scenes again even if cached")
+    ap.add_argument("--no-lexicon", action="store_true",
+                    help="score with the checkpoint's object lexicon emptied (names read as written)")
     ap.add_argument("--out", type=Path, default=None, help="Markdown report (default: print only)")
     ap.add_argument("--json", type=Path, default=None, help="the figures as JSON")
     args = ap.parse_args(argv)
@@ -232,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     args.cache.mkdir(parents=True, exist_ok=True)
     scorer = PMAPScorer.from_checkpoint(args.checkpoint)
+    if args.no_lexicon:
+        scorer.extractor.lexicon = {}
     results = {}
     for i, split in enumerate(args.splits):
         path = args.cache / f"{split}_s{args.seed + i * 1_000_000}_n{args.scenes}"

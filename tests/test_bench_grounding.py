@@ -51,14 +51,17 @@ class _Oracle:
 def test_figures_count_top1_and_pairs_by_category():
     img = np.zeros((224, 224, 3), np.uint8)
     scenes = [{"image": img, "instruction": "x", "candidates": [np.zeros((3, 8))] * 3, "correct": 1, "kind": "same",
-               "same_category": [True, True, False]},
+               "same_category": [True, True, False], "objects": ["coke can", "7up can", "apple"]},
               {"image": img + 1, "instruction": "x", "candidates": [np.zeros((3, 8))] * 2, "correct": 0,
-               "kind": "other", "same_category": [True, False]}]
+               "kind": "other", "same_category": [True, False], "objects": ["blue block", "lime"]}]
     r = bg.score_split(_Oracle(lambda image, n: 1 if n == 3 else 0), scenes, seed=0)["real"]
     assert r["top1"]["value"] == 1.0 and r["top1"]["n"] == 2 and r["chance"] == pytest.approx((1 / 3 + 1 / 2) / 2)
     assert (r["pairwise_same"]["n"], r["pairwise_other"]["n"]) == (1, 2)  # one same-category wrong one, two others
     r = bg.score_split(_Oracle(lambda image, n: 0), scenes, seed=0)["real"]  # always the first candidate
     # scene 1: loses to the same-category one, ties the other (1/2); scene 2: beats the other
     assert r["top1"]["value"] == 0.5 and r["pairwise_same"]["value"] == 0.0 and r["pairwise_other"]["value"] == 0.75
+    # per target object: the 7up can's scene missed, the blue block's hit; only the first has a same-category pair
+    assert {k: v["value"] for k, v in r["top1_by_target"].items()} == {"7up can": 0.0, "blue block": 1.0}
+    assert {k: (v["n"], v["value"]) for k, v in r["pairwise_same_by_target"].items()} == {"7up can": (1, 0.0)}
     lo, hi = bg.wilson(5, 10)
     assert lo < 0.5 < hi and bg.wilson(0, 0)[0] != bg.wilson(0, 0)[0]  # NaN without trials

@@ -29,6 +29,7 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
     ("no_glimpse", lambda c: not c.model.glimpse.enabled and not c.model.attributes.enabled),
     ("no_attributes", lambda c: not c.model.attributes.enabled),
     ("no_colour_invariant", lambda c: not c.model.attributes.colour_invariant),
+    ("no_lexicon", lambda c: c.encoders.lexicon == {}),
 ])
 def test_ablation_overlays_on_the_paper_config(name, check) -> None:
     cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))

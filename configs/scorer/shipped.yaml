@@ -12,7 +12,8 @@
 # (slim.yaml), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr
 # 3e-4 with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. Without the colour
 # permutation: ablations/no_colour_invariant.yaml; without the attribute heads: ablations/no_attributes.yaml; the paper's configuration
-# without glimpses: configs/scorer/ablations/no_glimpse.yaml (the "no glimpses" row).
+# without glimpses: configs/scorer/ablations/no_glimpse.yaml (the "no glimpses" row). The object lexicon
+# (encoders.lexicon: "7up can" is read as "green 7up can") is not in the paper either.
 base: slim.yaml
 model:
   glimpse:
@@ -27,6 +28,15 @@ model:
     colour_invariant: true  # colour reaches the classifier only through the attribute heads (training)
 encoders:
   image_size: [64, 64]
+  # The tabletop catalogue's objects whose names do not say their colour (envs/tabletop/catalogue.py;
+  # tests/test_lexicon.py checks the two agree). Without it: ablations/no_lexicon.yaml.
+  lexicon:
+    7up can: green 7up can
+    coke can: red coke can
+    pepsi can: blue pepsi can
+    water bottle: clear water bottle
+    apple: red apple
+    lime: green lime
   cnn_channels: [32, 64, 128]
 data:
   source: reranker.dataset.pmap:load_split

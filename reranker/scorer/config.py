@@ -33,6 +33,7 @@ import yaml
 from reranker import config_io
 from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.resources import config_path
+from reranker.scorer.lexicon import check_lexicon
 
 S4_INITS = ("s4d-lin", "s4d-inv")
 TCI_ORDERINGS = ("trj-img/txt-it", "txt-img/trj-it", "trj-txt/img-it")
@@ -117,8 +118,14 @@ class EncoderConfig:
     cnn_channels: tuple[int, ...] = (32, 64, 128, 256)  # one stride-2 conv per entry
     hash_dim: int = 64  # the "hash" test text encoder's width
     cache_dir: str | None = None  # disk cache of frozen encoders' features; None: memory only
+    # An object lexicon: how an object's name is written before the text encoder reads it ("7up can" ->
+    # "green 7up can"). A name such as "7up" says nothing about how the object looks to a text encoder
+    # without vision-language pretraining; the deployment that knows its objects says it here, and a new
+    # object is a new entry, not a retraining (``lexicon.py``). Empty: the instruction as written.
+    lexicon: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.lexicon = check_lexicon(self.lexicon, where="encoders.lexicon")
         self.image_size = tuple(int(s) for s in self.image_size)  # type: ignore[assignment]
         self.cnn_channels = tuple(int(c) for c in self.cnn_channels)
         if self.text not in TEXT_ENCODERS:
@@ -369,7 +376,7 @@ def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
     return config_io.from_dict(cls, data, where=where, prepare=_drop_removed_sections)
 
 
-REPLACED_KEYS = ("options",)  # free-form dicts owned by another key (data.source): replaced, not merged
+REPLACED_KEYS = ("options", "lexicon")  # free-form dicts (data.source's options, a lexicon): replaced, not merged
 
 
 def _deep_merge(base: dict, over: dict) -> dict:

@@ -36,7 +36,7 @@ import math
 import os
 import re
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Protocol, cast
@@ -51,6 +51,7 @@ from torch import nn
 from reranker.errors import CheckpointError, InvalidInputError, UnknownNameError
 from reranker.inputs import check_text
 from reranker.scorer.config import EncoderConfig
+from reranker.scorer.lexicon import apply_lexicon, check_lexicon
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -403,8 +404,10 @@ def image_payload(image: np.ndarray) -> bytes:
 class FeatureExtractor:
     """Turns raw (images, instructions) into the model's inputs, through the cache for frozen encoders."""
 
-    def __init__(self, text_encoder: TextEncoder, image_encoder: ImageEncoder | None, cache: FeatureCache) -> None:
+    def __init__(self, text_encoder: TextEncoder, image_encoder: ImageEncoder | None, cache: FeatureCache,
+                 lexicon: Mapping[str, str] | None = None) -> None:
         self.text_encoder, self.image_encoder, self.cache = text_encoder, image_encoder, cache
+        self.lexicon = check_lexicon(lexicon)  # object names rewritten before the text encoder (lexicon.py)
 
     def to(self, device: torch.device | str) -> FeatureExtractor:
         """Run the frozen encoders on ``device`` (their features still come back on the CPU, for the cache)."""
@@ -415,9 +418,11 @@ class FeatureExtractor:
         return self
 
     def text(self, instructions: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> tokens (B, S, dim) zero-padded, mask (B, S) True = real token."""
+        """-> tokens (B, S, dim) zero-padded, mask (B, S) True = real token; each instruction as the lexicon
+        writes it (``apply_lexicon``)."""
         for s in instructions:  # a str with a visible character, valid Unicode (reranker.inputs.check_text)
             check_text(s, name="an instruction", max_chars=MAX_INSTRUCTION_CHARS)
+        instructions = [apply_lexicon(s, self.lexicon) for s in instructions]
         feats = self.cache.get_many(
             self.text_encoder.name, [s.encode() for s in instructions],
             lambda idx: self.text_encoder.encode([instructions[i] for i in idx]),

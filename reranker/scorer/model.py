@@ -19,7 +19,7 @@ adds the encoders, the feature cache and input validation on numpy inputs, and l
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -43,6 +43,7 @@ from reranker.scorer.encoders import (
 from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
 from reranker.scorer.glimpse import GlimpseEncoder
 from reranker.scorer.hub import ScorerHubMixin
+from reranker.scorer.lexicon import check_lexicon
 from reranker.scorer.layers import sinusoidal_positions
 from reranker.scorer.mtf import MTF
 from reranker.scorer.tci import TCI, TCIContext
@@ -300,7 +301,7 @@ def build_extractor(cfg: ScorerConfig, cache_dir: str | Path | None = None, *,
     ``trust_remote_code``: the caller's permission for a text encoder folder to run its own code."""
     cache = FeatureCache(cache_dir if cache_dir is not None else cfg.encoders.cache_dir)
     return FeatureExtractor(build_text_encoder(cfg.encoders, trust_remote_code=trust_remote_code),
-                            build_frozen_image_encoder(cfg.encoders), cache)
+                            build_frozen_image_encoder(cfg.encoders), cache, cfg.encoders.lexicon)
 
 
 def load_model(path: str | Path, *, expected: ScorerConfig | None = None, strict_encoders: bool = True):
@@ -360,6 +361,21 @@ class PMAPScorer(ScorerHubMixin):
         extractor = build_extractor(cfg, cache_dir, trust_remote_code=trust_remote_code)
         model = model_state(feature_spec(cfg, extractor))
         return cls(model, extractor, device, backend)
+
+    @property
+    def lexicon(self) -> dict[str, str]:
+        """The object lexicon the instructions are read through (``reranker.scorer.lexicon``): the
+        checkpoint's, plus what ``extend_lexicon`` added."""
+        return dict(self.extractor.lexicon)
+
+    def extend_lexicon(self, entries: Mapping[str, str]) -> None:
+        """Say how objects look that the checkpoint's lexicon does not name (``{"sprite can": "green sprite
+        can"}``), or replace an entry; no retraining. A name the lexicon has in another case is replaced;
+        ``save_pretrained`` saves the extended lexicon with the weights."""
+        new = check_lexicon(entries, where="extend_lexicon")
+        kept = {k: v for k, v in self.extractor.lexicon.items() if k.lower() not in {n.lower() for n in new}}
+        self.extractor.lexicon = check_lexicon({**kept, **new})
+        self.model.cfg.encoders.lexicon = dict(self.extractor.lexicon)
 
     def context(self, image: np.ndarray, instruction: str) -> TCIContext:
         """The shared side of one decision, reusable across calls of ``score_with_context``."""
