@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     shutil.copytree(best, ship, ignore=shutil.ignore_patterns("train_state.safetensors"))
     card = {"config": str(args.config), "seeds": args.seeds, "shipped_seed": args.seeds[0],
             "command": f"reranker build-model --config {args.config} --seeds {' '.join(map(str, args.seeds))}",
-            "data": base.data.options, "summary_mean_std": summary, "per_seed": per_seed, "calibration": cal}
+            "data": base.data.options, "lexicon": base.encoders.lexicon, "summary_mean_std": summary,
+            "per_seed": per_seed, "calibration": cal}
     (ship / "metrics.json").write_text(json.dumps(card, indent=2) + "\n")
     data_card = Path(str(base.data.options.get("root", ""))) / "README.md"
     if data_card.is_file():  # the dataset card travels with the model
@@ -113,6 +114,11 @@ def _card_markdown(card: dict) -> str:
         lines.append(f"| {split} | {100 * m['accuracy']['mean']:.1f} ± {100 * m['accuracy']['std']:.1f} % | "
                      f"{m['roc_auc']['mean']:.3f} ± {m['roc_auc']['std']:.3f} | {m['ece']['mean']:.3f} | "
                      + (f"{100 * w['mean']:.1f} ± {100 * w['std']:.1f} % |" if w else "- |"))
+    lexicon = card.get("lexicon") or {}
+    lines += ["", "Object lexicon (`encoders.lexicon`: each name is read as its phrase, in training and inference; "
+              "`PMAPScorer.extend_lexicon` adds objects): "
+              + ("; ".join(f"{k} -> {v}" for k, v in lexicon.items()) if lexicon else "none (names read as written)")
+              + "."]
     lines += ["", "Within-scene pairwise accuracy: over pairs of an aligned and a misaligned candidate of the same "
               "scene, how often the aligned one scores higher (what reranking needs)."]
     c = card["calibration"]

@@ -43,8 +43,8 @@ from reranker.scorer.encoders import (
 from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
 from reranker.scorer.glimpse import GlimpseEncoder
 from reranker.scorer.hub import ScorerHubMixin
-from reranker.scorer.lexicon import check_lexicon
 from reranker.scorer.layers import sinusoidal_positions
+from reranker.scorer.lexicon import check_lexicon
 from reranker.scorer.mtf import MTF
 from reranker.scorer.tci import TCI, TCIContext
 from reranker.trajectory import J, as_batch
