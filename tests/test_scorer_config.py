@@ -30,6 +30,7 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
     ("no_attributes", lambda c: not c.model.attributes.enabled),
     ("no_colour_invariant", lambda c: not c.model.attributes.colour_invariant),
     ("no_lexicon", lambda c: c.encoders.lexicon == {}),
+    ("learned_text_colour", lambda c: c.model.attributes.text_colour == "learned"),
 ])
 def test_ablation_overlays_on_the_paper_config(name, check) -> None:
     cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))

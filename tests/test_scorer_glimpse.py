@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 import envs  # noqa: F401 - registers the env ids (and sets MUJOCO_GL before mujoco renders)
 from envs.tabletop.catalogue import get_object
@@ -292,3 +293,55 @@ def test_colour_invariant_training_permutes_the_main_path_and_not_the_colour_hea
     with torch.no_grad():
         model(*inputs)
     assert torch.equal(seen["source"], true_source)  # no permutation outside training
+
+
+def test_colour_words_name_the_colour_of_a_combination_never_trained(tmp_path):
+    """``text_colour: words``: the text heads' colour is the attended tokens' similarity to the colour words, so a
+    colour learned on other nouns names it on a new one ("blue block" when only blue cans were seen), in its role
+    (target or reference); the prototypes are part of the weights, and a model without them refuses to run."""
+    from reranker.errors import InvalidInputError
+    from reranker.scorer.attributes import word_prototypes
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "text_colour": "words"}})
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+    colours = cfg.model.attributes.colours
+    heads = model.attributes
+    tok, mask = ex.text(["put the blue block on the red plate"])
+    with pytest.raises(InvalidInputError, match="never set"):
+        heads.text_heads(model.txt_norm(model.txt_proj(tok)), mask, tok)
+    heads.set_colour_prototypes(word_prototypes(ex.text_encoder.encode, colours))
+
+    nouns = ("block", "can", "ball", "cube")
+    train, held = [], []
+    for i, a in enumerate(colours):
+        for j, b in enumerate(colours):
+            if a != b:
+                for n in nouns:
+                    (held if (n == "block" and a == "blue") or (i + j) % 5 == 0 else train).append((a, b, n))
+
+    def batch(rows):
+        tok, mask = ex.text([f"put the {a} {n} on the {b} plate" for a, b, n in rows])
+        return tok, mask, torch.tensor([colours.index(a) for a, _, _ in rows]), torch.tensor(
+            [colours.index(b) for _, b, _ in rows])
+
+    tr, te = batch(train), batch(held)
+    opt = torch.optim.Adam(list(heads.parameters()) + list(model.txt_proj.parameters()), lr=3e-2)
+    for _ in range(150):
+        (col, _), (ref, _) = heads.text_heads(model.txt_norm(model.txt_proj(tr[0])), tr[1], tr[0])
+        loss = F.cross_entropy(col, tr[2]) + F.cross_entropy(ref, tr[3])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        (col, _), (ref, _) = heads.text_heads(model.txt_norm(model.txt_proj(te[0])), te[1], te[0])
+    assert (col.argmax(-1) == te[2]).float().mean() >= 0.95 and (ref.argmax(-1) == te[3]).float().mean() >= 0.95
+    blue_blocks = [k for k, (a, _, n) in enumerate(held) if a == "blue" and n == "block"]
+    assert (col.argmax(-1)[blue_blocks] == colours.index("blue")).all()
+
+    state = model.state_dict()
+    assert torch.equal(state["attributes.colour_prototypes"], heads.colour_prototypes)
+    again = PMAPModel(cfg, feature_spec(cfg, ex), seed=1)
+    again.load_state_dict(state)
+    torch.testing.assert_close(again.attributes.colour_prototypes, heads.colour_prototypes)

@@ -13,7 +13,8 @@
 # 3e-4 with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. Without the colour
 # permutation: ablations/no_colour_invariant.yaml; without the attribute heads: ablations/no_attributes.yaml; the paper's configuration
 # without glimpses: configs/scorer/ablations/no_glimpse.yaml (the "no glimpses" row). The object lexicon
-# (encoders.lexicon: "7up can" is read as "green 7up can") is not in the paper either.
+# (encoders.lexicon: "7up can" is read as "green 7up can") and the instruction's colour read from the colour
+# words (model.attributes.text_colour: words; ablations/learned_text_colour.yaml) are not in the paper either.
 base: slim.yaml
 model:
   glimpse:
@@ -26,6 +27,7 @@ model:
   attributes:
     enabled: true
     colour_invariant: true  # colour reaches the classifier only through the attribute heads (training)
+    text_colour: words  # the instruction's colour from the colour words' own token features (attributes.py)
 encoders:
   image_size: [64, 64]
   # The tabletop catalogue's objects whose names do not say their colour (envs/tabletop/catalogue.py;

@@ -26,9 +26,10 @@ from reranker.resources import config_path
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer, trj-img then txt-it, glimpses, colour-invariant attribute heads, object "
-                    "lexicon (shipped)"),
+    "full": ("3-5", "S4 + transformer, trj-img then txt-it, glimpses, colour-invariant attribute heads, colour "
+                    "words, object lexicon (shipped)"),
     "no_lexicon": ("-", "without the object lexicon (names read as written)"),
+    "learned_text_colour": ("-", "the instruction's colour from a learned classifier, not the colour words"),
     "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
     "no_attributes": ("-", "glimpses without the attribute heads"),
     "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),

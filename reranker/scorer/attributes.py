@@ -11,7 +11,12 @@ so the grounding is factored through them:
   from colour would call a green can a block) of ``AttributeConfig``, each plus "none" (no object there);
 - ``text_heads``: two learned queries attend over the instruction's tokens, one for its target and one for
   its reference, and shared classifiers name each one's colour and category (so "blue", read as a
-  reference in "the blue plate", means blue in "the blue block" too);
+  reference in "the blue plate", means blue in "the blue block" too). With ``text_colour: words`` the colour
+  is not a classifier but the attended tokens' cosine similarity to each colour word's own features (its
+  *prototype*: the frozen text encoder's tokens of the word in "the <colour> object"), scaled: a learned
+  classifier on contextual tokens learned "red block" and "green block" as wholes and named the held-out
+  "blue block" green, while the token "blue" is near the prototype of blue (cosine 0.9, against <= 0.4 for
+  the other colours, MiniLM) in any name;
 - ``agreement``: for the ``keyframe`` glimpse (the grasp), ``a_attr = log sum_c p_glimpse(c) p_text(c)`` for
   colour and category (the probability that the two name the same value; "none" agrees with nothing), zero
   for a glimpse outside the image;
@@ -29,6 +34,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from reranker.errors import InvalidInputError
 
 from reranker.scorer.camera import project_np
 from reranker.scorer.config import AttributeConfig, GlimpseConfig
@@ -48,10 +55,37 @@ def _small_cnn(c_in: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+PROTOTYPE_TEMPLATE = "the {} object"  # a colour word's context for its prototype (one token before it + CLS)
+PROTOTYPE_SCALE = 10.0  # initial scale of the colour words' cosine similarities (logits)
+
+
+def word_prototypes(encode, words: tuple[str, ...]) -> torch.Tensor:
+    """(len(words), D) unit vectors: each word's token features (mean over its tokens) in
+    ``PROTOTYPE_TEMPLATE``, from the text encoder's ``encode`` (texts -> per-text (S_i, D) token features). The
+    word's tokens are the ones the template gains over the template without it, after the leading token and
+    "the" (a [CLS]-first encoder, as MiniLM and the tests' hash encoder are)."""
+    empty = PROTOTYPE_TEMPLATE.replace("{} ", "")
+    feats = encode([PROTOTYPE_TEMPLATE.format(w) for w in words] + [empty])
+    base = feats[-1].shape[0]
+    out = []
+    for w, f in zip(words, feats[:-1], strict=True):
+        n = f.shape[0] - base
+        if n < 1:
+            raise InvalidInputError(f"the text encoder gives the word {w!r} no token of its own in "
+                                    f"{PROTOTYPE_TEMPLATE.format(w)!r}")
+        out.append(f[2:2 + n].float().mean(0))
+    return F.normalize(torch.stack(out), dim=-1)
+
+
 class AttributeHeads(nn.Module):
-    def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int) -> None:
+    def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int, d_text: int) -> None:
         super().__init__()
         C, K = len(cfg.colours), len(cfg.categories)
+        self.colour_words = cfg.text_colour == "words"
+        if self.colour_words:  # set by set_colour_prototypes (saved with the weights)
+            self.register_buffer("colour_prototypes", torch.zeros(C, d_text))
+            self.colour_scale = nn.Parameter(torch.tensor(PROTOTYPE_SCALE))
+            self.colour_bias = nn.Parameter(torch.zeros(C))
         self.k = keyframes.index(cfg.keyframe)
         self.colour_from_windows = cfg.colour_invariant
         if self.colour_from_windows:  # the windows' true colours, through a CNN of its own
@@ -62,7 +96,9 @@ class AttributeHeads(nn.Module):
         self.shape = _small_cnn(1)
         self.glimpse_category = nn.Linear(SHAPE_CHANNELS[-1], K + 1)
         self.queries = nn.Parameter(torch.zeros(2, d))  # the target's and the reference's (set by reset)
-        self.text_colour, self.text_category = nn.Linear(d, C), nn.Linear(d, K)
+        if not self.colour_words:
+            self.text_colour = nn.Linear(d, C)
+        self.text_category = nn.Linear(d, K)
         self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
 
     def reset(self, generator: torch.Generator) -> None:
@@ -73,14 +109,37 @@ class AttributeHeads(nn.Module):
         with torch.no_grad():
             self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
 
-    def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor):
-        """(B, S, d'), (B, S) -> ((colour (B, C), category (B, K)) of the target, the same of the reference):
-        each a learned query's attention over the instruction's tokens, then the shared classifiers, so a word
-        read in one role ("the blue plate") names the same value in the other ("the blue block")."""
+    def set_colour_prototypes(self, prototypes: torch.Tensor) -> None:
+        """The colour words' prototypes (C, D_txt) (``word_prototypes``), before training."""
+        if not self.colour_words:
+            raise InvalidInputError("set_colour_prototypes: this model's attributes.text_colour is 'learned'")
+        if tuple(prototypes.shape) != tuple(self.colour_prototypes.shape):
+            raise InvalidInputError(f"colour prototypes must be {tuple(self.colour_prototypes.shape)}; got "
+                                    f"{tuple(prototypes.shape)}")
+        with torch.no_grad():
+            self.colour_prototypes.copy_(F.normalize(prototypes.float(), dim=-1))
+
+    def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor, txt_tokens: torch.Tensor | None = None):
+        """(B, S, d'), (B, S) [, the encoder's tokens (B, S, D_txt)] -> ((colour (B, C), category (B, K)) of the
+        target, the same of the reference): each a learned query's attention over the instruction's tokens,
+        then the shared classifiers, so a word read in one role ("the blue plate") names the same value in the
+        other ("the blue block"); with ``text_colour: words`` the colour from the attended tokens' similarity
+        to the colour words (``txt_tokens`` needed)."""
         scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
         scores = scores.masked_fill(~txt_mask[:, None, :], float("-inf"))
-        pooled = torch.softmax(scores, -1) @ h_txt  # (B, 2, d')
-        col, cat = self.text_colour(pooled), self.text_category(pooled)  # (B, 2, C), (B, 2, K)
+        attn = torch.softmax(scores, -1)  # (B, 2, S)
+        pooled = attn @ h_txt  # (B, 2, d')
+        cat = self.text_category(pooled)  # (B, 2, K)
+        if self.colour_words:
+            if txt_tokens is None:
+                raise InvalidInputError("attributes.text_colour 'words' needs the text encoder's tokens")
+            if not bool(self.colour_prototypes.any()):
+                raise InvalidInputError("attributes.text_colour 'words': the colour prototypes were never set "
+                                        "(set_colour_prototypes(word_prototypes(...)) before training)")
+            sims = F.normalize(txt_tokens, dim=-1) @ self.colour_prototypes.T  # (B, S, C)
+            col = self.colour_scale * (attn @ sims) + self.colour_bias  # (B, 2, C)
+        else:
+            col = self.text_colour(pooled)  # (B, 2, C)
         return (col[:, 0], cat[:, 0]), (col[:, 1], cat[:, 1])
 
     def glimpse_heads(self, h_g: torch.Tensor, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

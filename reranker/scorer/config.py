@@ -41,6 +41,7 @@ TEXT_ENCODERS = ("minilm", "stella", "sentence-transformers", "hash")
 IMAGE_ENCODERS = ("cnn", "dinov2")
 CONV_MODES = ("auto", "toeplitz", "fft")
 LR_SCHEDULES = ("constant", "cosine")
+TEXT_COLOURS = ("learned", "words")
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -243,8 +244,16 @@ class AttributeConfig:
     # training object is one colour, so a main path that sees colours learns names as colours and calls a
     # held-out blue block a pepsi can; permuted, a red block is also shown blue and a coke can green.
     colour_invariant: bool = False
+    # How the text heads name a colour: "learned" (a classifier on the pooled instruction tokens) or "words"
+    # (the pooled tokens' cosine similarity to each colour word's own token features, from the frozen text
+    # encoder: ``attributes.word_prototypes``). A learned classifier learns names as wholes and called the
+    # held-out "blue block" green (0 of 37 held-out instructions that say "blue" named blue); the colour word
+    # itself is the same token in any name.
+    text_colour: str = "learned"
 
     def __post_init__(self) -> None:
+        if self.text_colour not in TEXT_COLOURS:
+            raise UnknownNameError(f"attributes.text_colour must be one of {TEXT_COLOURS}; got {self.text_colour!r}")
         self.colours = tuple(str(c) for c in self.colours)  # type: ignore[assignment]
         self.categories = tuple(str(c) for c in self.categories)  # type: ignore[assignment]
         _check(len(self.colours) >= 2 and len(self.categories) >= 2 and len(set(self.colours)) == len(self.colours)

@@ -133,7 +133,7 @@ class PMAPModel(nn.Module):
         self.mtf = MTF(cfg.model, J, g)
         self.glimpse = GlimpseEncoder(cfg.model.glimpse, d) if cfg.model.glimpse.enabled else None
         ac = cfg.model.attributes
-        self.attributes = AttributeHeads(ac, cfg.model.glimpse.keyframes, d) if ac.enabled else None
+        self.attributes = AttributeHeads(ac, cfg.model.glimpse.keyframes, d, spec.text_dim) if ac.enabled else None
         self.tci = TCI(cfg.model)
         init_weights(self, g)
         if self.attributes is not None:
@@ -186,7 +186,7 @@ class PMAPModel(nn.Module):
         h_txt = self.txt_norm(self.txt_proj(txt_tokens))  # (B, S, d')
         ctx = self.tci.prepare(h_img, h_txt, txt_mask)
         if self.attributes is not None:
-            ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask)  # target's, reference's
+            ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask, txt_tokens)  # target's, reference's
         return ctx
 
     # -- the per-candidate side --
