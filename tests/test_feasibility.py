@@ -220,6 +220,31 @@ def test_first_waypoints_and_segment_end_sums():
     np.testing.assert_array_equal(_segment_end_sums(d, 3), [[0 + 1, 1 + 2, 2 + 3, 0 + 4, 4 + 5, 5 + 6]])
 
 
+def test_self_pair_motion_bounds_bound_the_distance_change(panda):
+    """``rho_self``, the swept test's motion bound of a self pair, leaves out the joints that turn both of its
+    geometries together: still a bound. Over random joint steps (some near self-contact), every pair's exact
+    distance changes by at most ``rho_self @ |dq|``, and the bound is the sum of the two geometries' motion
+    bounds with exactly the shared joints (those moving both) left out."""
+    cm = FeasibilityChecker(panda).collision
+    rng = np.random.default_rng(11)
+    lo, hi = panda.q_lower, panda.q_upper
+    Qa = np.vstack([rng.uniform(lo, hi, (150, 7)), Q_SELF + rng.normal(0.0, 0.2, (50, 7))]).clip(lo, hi)
+    dQ = rng.uniform(-0.3, 0.3, Qa.shape) * rng.uniform(0.05, 1.0, (len(Qa), 1))
+    Qb = (Qa + dQ).clip(lo, hi)
+    F = cm.kin.transforms(np.vstack([Qa, Qb]))
+    d = np.array([[cm.exact_self_at(p, F, b) for b in range(2 * len(Qa))] for p in range(len(cm.self_pairs))])
+    mu = cm.rho_self @ np.abs(Qb - Qa).T  # (P, K)
+    clear = (d[:, :len(Qa)] >= 0) & (d[:, len(Qa):] >= 0)
+    assert clear.sum() > 5000 and (d < 0.02).sum() > 50  # near pairs are present
+    assert (np.abs(d[:, len(Qa):] - d[:, :len(Qa)])[clear] <= mu[clear] + 1e-9).all()
+    joints = np.asarray(cm.joints)[cm.self_pairs]  # (P, 2)
+    for p, (j1, j2) in enumerate(joints):
+        shared = cm.kin.support[j1] & cm.kin.support[j2]
+        full = cm.rho_eff[cm.self_pairs[p, 0]] + cm.rho_eff[cm.self_pairs[p, 1]]
+        np.testing.assert_array_equal(cm.rho_self[p], np.where(shared, 0.0, full))
+    assert (cm.rho_self[joints[:, 0] == 0] > 0).any()  # the base's pairs keep every joint
+
+
 def test_fitted_capsules_contain_their_points_and_are_tight():
     """``fit_capsule`` bounds every distance the checker certifies with: every point inside (within 1e-9 m),
     on elongated random clouds away from the origin (a centroid sign error shifts the capsule off its

@@ -212,7 +212,15 @@ class CollisionModel:
         self.prismatic = np.array(self.kin.prismatic)
         # mu = rho_eff @ |dq| equals motion_bounds; summed per checked pair for the swept-motion test
         self.rho_eff = self.rho + (self.rho > 0) * self.prismatic[None, :]
-        self.rho_self = self.rho_eff[self.self_pairs[:, 0]] + self.rho_eff[self.self_pairs[:, 1]]  # (P, nq)
+        # A joint that moves both geometries of a self pair (an ancestor of, or the joint of, both) turns them
+        # together, as one rigid body: their distance does not depend on it. In the frame of their deepest
+        # common joint only the joints below it move either geometry, each point by at most sum_j |dq_j| rho_jg
+        # over those joints, so the pair's motion bound leaves the common joints out (joint 1 alone took a
+        # metre of motion bound off the pairs of link 1 with the wrist; the base's pairs keep every joint).
+        shared = self.kin.support[np.asarray(self.joints)[self.self_pairs[:, 0]]] \
+            & self.kin.support[np.asarray(self.joints)[self.self_pairs[:, 1]]]  # (P, nq) joints moving both
+        self.rho_self = (self.rho_eff[self.self_pairs[:, 0]] + self.rho_eff[self.self_pairs[:, 1]]) \
+            * ~shared  # (P, nq)
         self.rho_scene = self.rho_eff[self.scene_pairs[:, 0]]  # (S, nq)
 
     def geometry_placements(self, oR: list, op: list) -> list[tuple[np.ndarray, np.ndarray]]:
