@@ -245,6 +245,46 @@ def test_self_pair_motion_bounds_bound_the_distance_change(panda):
     assert (cm.rho_self[joints[:, 0] == 0] > 0).any()  # the base's pairs keep every joint
 
 
+def test_compiled_capsule_bounds_equal_the_numpy_formulas(panda):
+    """``bounds_kernel`` (the checker's capsule bounds) against ``segment_distance`` and the box face planes in
+    numpy: the coarse (body) and fine (geometry) bounds of every pair at random configurations, the grids of
+    ``body_bounds`` and the entries of ``lower_bounds_at``, to 1e-12 m."""
+    from reranker.feasibility.collision import segment_distance
+
+    cm = FeasibilityChecker(panda).collision
+    rng = np.random.default_rng(12)
+    Q = rng.uniform(panda.q_lower, panda.q_upper, (64, 7))
+    F = cm.kin.transforms(Q)
+    joint, a, d, r, _ = cm._table
+
+    def place(c):  # (3, B) end and axis of table capsule c
+        M = F[joint[c]]
+        return np.einsum("kib,i->kb", M[:, :3], a[c]) + M[:, 3], np.einsum("kib,i->kb", M[:, :3], d[c])
+
+    def capsules(i, j):
+        (A1, D1), (A2, D2) = place(i), place(j)
+        return segment_distance(A1, A1 + D1, A2, A2 + D2) - r[i] - r[j]
+
+    def box(g, o):
+        A, D = place(g)
+        sd_a = cm.box_n[o] @ A - cm.box_c[o][:, None]
+        return np.minimum(sd_a, sd_a + cm.box_n[o] @ D).max(axis=0) - r[g]
+
+    body_self, body_scene = cm.body_bounds(F)
+    cols = np.arange(len(Q))
+    for p in range(len(cm.self_pairs)):
+        coarse, fine = capsules(*cm._self_body[p]), capsules(*cm._self_fine[p])
+        np.testing.assert_allclose(body_self[cm._inv_p[p]], coarse, atol=1e-12)
+        got = cm.lower_bounds_at(F, False, np.full(len(Q), p), cols, 0.1)
+        np.testing.assert_allclose(got, np.where(coarse < 0.1, np.maximum(coarse, fine), coarse), atol=1e-12)
+    for p in range(len(cm.scene_pairs)):
+        (g, o), f = cm._scene_body[p], cm._scene_fine[p]
+        coarse, fine = box(g, o), box(f, o)
+        np.testing.assert_allclose(body_scene[cm._inv_s[p]], coarse, atol=1e-12)
+        got = cm.lower_bounds_at(F, True, np.full(len(Q), p), cols, 0.1)
+        np.testing.assert_allclose(got, np.where(coarse < 0.1, np.maximum(coarse, fine), coarse), atol=1e-12)
+
+
 def test_fitted_capsules_contain_their_points_and_are_tight():
     """``fit_capsule`` bounds every distance the checker certifies with: every point inside (within 1e-9 m),
     on elongated random clouds away from the origin (a centroid sign error shifts the capsule off its

@@ -291,16 +291,20 @@ class FeasibilityChecker:
                          found: _FirstWaypoints, end_offset: int = 0) -> None:
         """Collisions inside the segments ``todo`` (k = n T + s), decided on interior configurations
         spaced so that no robot point moves more than ``swept_resolution_m`` between two of them, by
-        bisection: a stretch between two configurations whose distances are known is skipped when the motion
-        bound certifies every distance inside it above the margin (``d_a + d_b - L > 2 margin`` per pair, L the
-        pair's motion bound over the stretch: a distance changes at most as fast as the points move), and
-        split at its middle interior configuration otherwise. A stretch is certified when every self pair
-        *and* every scene pair is (one kind certified is not enough: certifying on either let self-contacts
-        2.8 mm deep into the margin pass between grid configurations, benchmarks/results/reference.md), or
-        when the kind that is not is already settled for its candidate (a contact at or before this segment:
-        no later one moves that reason's first waypoint). Every interior configuration closer than the
-        margin lies in stretches that are never certified, so it is reached: the same verdicts and reasons
-        as checking all of them (tested against the reference), with far fewer distance queries.
+        bisection, pair by pair: a stretch of a segment between two configurations where a pair's distances
+        are known is done for that pair when the motion bound certifies every distance of the pair inside it
+        above the margin (``d_a + d_b - L > 2 margin``, L the pair's motion bound over the stretch: a distance
+        changes at most as fast as the points move), and split at its middle interior configuration otherwise.
+        A pair certified over a stretch stays certified over its halves, so only the pairs not yet certified
+        are computed at a middle configuration (the whole-batch bisection computed every pair there, and
+        re-tested the certified ones against the new, looser end bounds). A stretch of a pair is also done
+        when its kind (self, scene) is already settled for its candidate (a contact at or before this
+        segment: no later one moves that reason's first waypoint). Certifying on one kind alone must never
+        be done (certifying a stretch on either kind let self-contacts 2.8 mm deep into the margin pass
+        between grid configurations, benchmarks/results/reference.md): every pair is followed until it is
+        certified or settled. Every interior configuration where a pair is closer than the margin lies in
+        stretches of that pair that are never certified, so it is reached: the same verdicts and reasons as
+        checking all of them (tested against the reference), with far fewer distance queries.
         """
         cm, cfg = self.collision, self.config
         N, T1, nq = paths.shape
@@ -310,8 +314,8 @@ class FeasibilityChecker:
         a, step = paths[n, s], paths[n, s + 1] - paths[n, s]  # (K, nq)
         pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / cfg.swept_resolution_m).astype(np.int64)  # (K,)
         adq = np.abs(step).T  # (nq, K)
-        L = [rho @ adq for rho in (cm.rho_self, cm.rho_scene)]  # per pair over the whole segment, (P, K), (S, K)
         col_end, col_start = todo + 1, np.where(s == 0, 0, todo)
+        span = int(pieces.max()) + 1  # configuration key: segment index * span + interior index
         # per kind (self, scene), the first waypoint each candidate is already known to fail at: a stretch of a
         # later segment cannot move that reason's first waypoint, so it needs no more work for that kind
         first = []
@@ -320,37 +324,57 @@ class FeasibilityChecker:
             at = hit[1:].reshape(N, T)
             f = np.where(at.any(axis=1), np.argmax(at, axis=1), T)
             first.append(np.zeros(N, dtype=np.int64) if hit[0] else f)
-        # stretches (segment k, from interior index i0 to i1 out of pieces[k]) with the distances at both ends
-        k = np.arange(len(todo))
-        i0, i1 = np.zeros(len(todo), dtype=np.int64), pieces.copy()
-        d0 = [d[:, col_start] for d in (d_self, d_scene)]
-        d1 = [d[:, col_end] for d in (d_self, d_scene)]
-        while k.size:
-            frac = (i1 - i0) / np.maximum(pieces[k], 1)
-            clear = np.ones(len(k), dtype=bool)  # every self pair and every scene pair certified (or settled)
-            for lo, hi, Lp, f in zip(d0, d1, L, first, strict=True):
-                clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])
-            done = clear | ((i1 - i0) <= 1)  # or no interior configuration left inside
-            keep = ~done
-            if not keep.any():
+        # per kind, the stretches of its pairs: pair p, segment k, from interior index i0 to i1 out of pieces[k],
+        # the pair's motion bound over the whole segment and its distances at both ends
+        stretches = []
+        for d, rho in ((d_self, cm.rho_self), (d_scene, cm.rho_scene)):
+            L = rho @ adq  # (pairs, K)
+            p, k = np.nonzero(d[:, col_start] + d[:, col_end] - L <= 2 * margin)
+            stretches.append((p, k, np.zeros(len(k), dtype=np.int64), pieces[k], L[p, k], d[p, col_start[k]],
+                              d[p, col_end[k]]))
+        reasons = (Reason.SELF_COLLISION, Reason.SCENE_COLLISION)
+        while True:
+            for kind, (p, k, i0, i1, L, d0, d1) in enumerate(stretches):
+                done = d0 + d1 - L * ((i1 - i0) / np.maximum(pieces[k], 1)) > 2 * margin
+                done |= first[kind][n[k]] <= s[k]
+                done |= (i1 - i0) <= 1  # no interior configuration left inside
+                keep = ~done
+                stretches[kind] = tuple(x[keep] for x in (p, k, i0, i1, L, d0, d1))
+            if not any(len(st[0]) for st in stretches):
                 return
-            k, i0, i1 = k[keep], i0[keep], i1[keep]
-            d0, d1 = [d[:, keep] for d in d0], [d[:, keep] for d in d1]
-            mid = (i0 + i1) // 2
-            Q = a[k] + (mid / pieces[k])[:, None] * step[k]
-            dm = self._distances(cm.kin.transforms(Q), margin)
-            hit_self, hit_scene = (np.asarray((d < margin).any(axis=0)) for d in dm)
-            for j in np.flatnonzero(hit_self | hit_scene):
-                nn, ss = divmod(int(todo[k[j]]), T)
-                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),
-                                       (hit_scene, Reason.SCENE_COLLISION, first[1])):
-                    if hit[j]:
-                        found.note(nn, reason, ss + end_offset)
-                        f[nn] = min(f[nn], ss)
-            # both halves go on: [i0, mid] and [mid, i1]
-            k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
-            d0 = [np.concatenate([x, y], axis=1) for x, y in zip(d0, dm, strict=True)]
-            d1 = [np.concatenate([y, x], axis=1) for x, y in zip(d1, dm, strict=True)]
+            # the middle configurations of every stretch left, each computed once
+            mids = [(st[2] + st[3]) // 2 for st in stretches]
+            keys, at = np.unique(np.concatenate([st[1] * span + m for st, m in zip(stretches, mids, strict=True)]),
+                                 return_inverse=True)
+            kq, iq = np.divmod(keys, span)
+            Q = a[kq] + (iq / pieces[kq])[:, None] * step[kq]
+            F = cm.kin.transforms(Q)
+            cols = np.split(at.ravel(), [len(stretches[0][0])])
+            for kind, ((p, k, i0, i1, L, d0, d1), mid, col) in enumerate(zip(stretches, mids, cols, strict=True)):
+                dm = self._distances_at(F, kind == 1, p, col, margin)
+                for j in np.flatnonzero(dm < margin):
+                    nn, ss = int(n[k[j]]), int(s[k[j]])
+                    found.note(nn, reasons[kind], ss + end_offset)
+                    first[kind][nn] = min(first[kind][nn], ss)
+                # both halves go on: [i0, mid] and [mid, i1]
+                stretches[kind] = (np.concatenate([p, p]), np.concatenate([k, k]), np.concatenate([i0, mid]),
+                                   np.concatenate([mid, i1]), np.concatenate([L, L]), np.concatenate([d0, dm]),
+                                   np.concatenate([dm, d1]))
+
+    def _distances_at(self, F: np.ndarray, scene: bool, pairs: np.ndarray, cols: np.ndarray,
+                      horizon: float) -> np.ndarray:
+        """``_distances`` entry by entry: pair ``pairs[e]`` (scene pairs if ``scene``, else self pairs) at column
+        ``cols[e]`` of ``F``, the lower bound replaced by coal's exact value where it is below ``horizon``."""
+        cm = self.collision
+        d = cm.lower_bounds_at(F, scene, pairs, cols, horizon)
+        near = np.flatnonzero(d < horizon)
+        if near.size:
+            if scene:
+                d[near] = cm.exact_scene_batch(pairs[near], cols[near], F)
+            else:
+                for e in near:
+                    d[e] = cm.exact_self_at(int(pairs[e]), F, int(cols[e]))
+        return d
 
 
 def _cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

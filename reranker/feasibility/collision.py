@@ -21,11 +21,11 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from reranker.feasibility import bounds_kernel
 from reranker.feasibility.scene import StaticScene
 from reranker.robots import Robot
 
 _EPS = 1e-12
-_BLOCK = 1024  # configurations per block of the coarse bounds
 
 
 def _vertices(geometry) -> np.ndarray:
@@ -104,32 +104,15 @@ def _segment_distance(p1, d1, p2, d2, a, e, axis=0) -> np.ndarray:
 
 
 class _Capsules:
-    """Capsules fixed to joint frames: ``joints (K,)``, local end ``a`` and axis ``d = b - a`` (aligned
-    frame), radii ``(K,)``, squared lengths ``(K,)``; ``ends`` places them for a batch."""
+    """Capsules fixed to joint frames: ``joints (K,)``, local end ``a (K, 3)`` and axis ``d = b - a (K, 3)``
+    (aligned frame), radii ``(K,)``, squared lengths ``(K,)``."""
 
     def __init__(self, joints, caps, radii) -> None:
         self.joints = np.asarray(joints, dtype=int)
-        a = np.array([c[0] for c in caps]).reshape(-1, 3)
-        d = np.array([c[1] - c[0] for c in caps]).reshape(-1, 3)
-        PT = np.zeros((len(a), 1, 2, 4))  # rows (a, 1) and (d, 0): F @ P gives (end a, axis d)
-        PT[:, 0, 0, :3], PT[:, 0, 0, 3], PT[:, 0, 1, :3] = a, 1.0, d
-        self.PT = PT
+        self.a = np.array([c[0] for c in caps], dtype=np.float64).reshape(-1, 3)
+        self.d = np.array([c[1] - c[0] for c in caps], dtype=np.float64).reshape(-1, 3)
         self.radii = np.asarray(radii, dtype=float)
-        self.length2 = np.einsum("ki,ki->k", d, d)
-        self._by_joint = [(int(j), np.flatnonzero(self.joints == j)) for j in np.unique(self.joints)]
-
-    def ends(self, F: np.ndarray, idx=None, cols=None) -> tuple[np.ndarray, np.ndarray]:
-        """End ``A (k, 3, b)`` and axis ``D (k, 3, b)`` in the base frame of capsules ``idx`` (all if None)
-        at batch columns ``cols`` (all if None) of the stacked joint frames ``F (nj+1, 3, 4, B)``."""
-        if idx is None and cols is None:  # one product per joint, F not copied
-            E = np.empty((len(self.joints), 3, 2, F.shape[-1]))
-            for j, members in self._by_joint:
-                E[members] = np.matmul(self.PT[members], F[j][None])
-        else:
-            joints, PT = (self.joints, self.PT) if idx is None else (self.joints[idx], self.PT[idx])
-            Fc = F if cols is None else F[..., cols]
-            E = np.matmul(PT, Fc[joints])  # (k, 3, 2, b)
-        return E[:, :, 0], E[:, :, 1]
+        self.length2 = np.einsum("ki,ki->k", self.d, self.d)
 
 
 class CollisionModel:
@@ -278,39 +261,37 @@ class CollisionModel:
         self.rho_body_scene = np.array([self.rho_scene[pairs].max(axis=0)
                                         for pairs in self._fine_scene]).reshape(-1, self.robot.nq)
         self.geom_capsules = _Capsules(self.joints, self.caps, self.radii)
+        self._init_tables()
 
-    def _scene_bounds(self, A, D, radii, obstacles) -> np.ndarray:
-        """``max_faces min(sd_f(a), sd_f(a + d)) - r`` for capsules ``A, D (k, 3, b)`` vs ``obstacles (k,)``."""
-        n, c = self.box_n[obstacles], self.box_c[obstacles]  # (k, 6, 3), (k, 6)
-        sd_a = np.matmul(n, A)  # (k, 6, b)
-        sd_a -= c[..., None]
-        sd_b = np.matmul(n, D)
-        sd_b += sd_a
-        np.minimum(sd_a, sd_b, out=sd_a)
-        out = sd_a.max(axis=1)
-        out -= np.asarray(radii)[:, None]
-        return out
+    def _init_tables(self) -> None:
+        """The capsule table of the compiled bounds (``bounds_kernel``): the group capsules, then the geometry
+        capsules (geometry g at ``_n_groups + g``); the index arrays of the body and geometry pairs into it."""
+        caps = [self.group_capsules, self.geom_capsules]
+        self._n_groups = len(self.group_capsules.joints)
+        self._table = (np.concatenate([c.joints for c in caps]).astype(np.int64),
+                       np.ascontiguousarray(np.concatenate([c.a for c in caps])),
+                       np.ascontiguousarray(np.concatenate([c.d for c in caps])),
+                       np.concatenate([c.radii for c in caps]), np.concatenate([c.length2 for c in caps]))
+        self._boxes = (np.ascontiguousarray(self.box_n, dtype=np.float64),
+                       np.ascontiguousarray(self.box_c, dtype=np.float64))
+        ng = self._n_groups
+        self._self_body = self._pair_groups[self._inv_p].astype(np.int64)  # (P, 2) per pair, its body pair's
+        self._self_fine = (self.self_pairs + ng).astype(np.int64)  # (P, 2) per pair, its geometries' capsules
+        self._scene_body = self._ubs[self._inv_s].astype(np.int64)  # (S, 2) (group capsule, obstacle)
+        self._scene_fine = (self.scene_pairs[:, 0] + ng).astype(np.int64)  # (S,)
 
     def body_bounds(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Coarse capsule bounds [m] for every configuration of ``F (nj+1, 3, 4, B)``: self ``(Kp, B)`` over
-        the distinct body pairs (group capsules), scene ``(Ks, B)`` over the distinct (body, obstacle) pairs.
-
-        Computed in blocks of ``_BLOCK`` configurations, so that the temporaries stay in cache."""
-        caps = self.group_capsules
+        the distinct body pairs (group capsules), scene ``(Ks, B)`` over the distinct (body, obstacle) pairs."""
         B = F.shape[-1]
+        joint, a, d, r, len2 = self._table
         body_self, body_scene = np.empty((len(self._ubp), B)), np.empty((len(self._ubs), B))
-        i, j = self._pair_groups[:, 0], self._pair_groups[:, 1]
-        a_i, a_j, r_ij = caps.length2[i, None], caps.length2[j, None], (caps.radii[i] + caps.radii[j])[:, None]
-        g = self._ubs[:, 0]
-        for b0 in range(0, B, _BLOCK):
-            Fb = F[..., b0:b0 + _BLOCK]
-            A, D = caps.ends(Fb)
-            if len(i):
-                out = body_self[:, b0:b0 + _BLOCK]
-                out[...] = _segment_distance(A[i], D[i], A[j], D[j], a_i, a_j, axis=1)
-                out -= r_ij
-            if len(g):
-                body_scene[:, b0:b0 + _BLOCK] = self._scene_bounds(A[g], D[g], caps.radii[g], self._ubs[:, 1])
+        pg = self._pair_groups.astype(np.int64)
+        if len(pg):
+            bounds_kernel.self_grid(F, pg[:, 0], pg[:, 1], joint, a, d, r, len2, body_self)
+        ubs = self._ubs.astype(np.int64)
+        if len(ubs):
+            bounds_kernel.scene_grid(F, ubs[:, 0], ubs[:, 1], joint, a, d, r, *self._boxes, body_scene)
         return body_self, body_scene
 
     def lower_bounds_from(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
@@ -322,25 +303,37 @@ class CollisionModel:
         under it)."""
         body_self, body_scene = self.body_bounds(F) if body is None else body
         lb_self, lb_scene = body_self[self._inv_p], body_scene[self._inv_s]  # (P, B), (S, B)
-        caps = self.geom_capsules
-        # refine, per body pair, only the configurations where that body pair is near
-        for k, (pairs, g, local) in enumerate(self._fine_self):
-            near = np.flatnonzero(body_self[k] < horizon)
-            if near.size:
-                A, D = caps.ends(F, g, near)
-                i, j = local[:, 0], local[:, 1]
-                gi, gj = g[i], g[j]
-                fine = _segment_distance(A[i], D[i], A[j], D[j], caps.length2[gi, None], caps.length2[gj, None], axis=1)
-                fine -= (caps.radii[gi] + caps.radii[gj])[:, None]
-                lb_self[np.ix_(pairs, near)] = np.maximum(lb_self[np.ix_(pairs, near)], fine)
-        for k, pairs in enumerate(self._fine_scene):
-            near = np.flatnonzero(body_scene[k] < horizon)
-            if near.size:
-                g = self.scene_pairs[pairs, 0]
-                A, D = caps.ends(F, g, near)
-                fine = self._scene_bounds(A, D, caps.radii[g], self.scene_pairs[pairs, 1])
-                lb_scene[np.ix_(pairs, near)] = np.maximum(lb_scene[np.ix_(pairs, near)], fine)
+        for lb, scene in ((lb_self, False), (lb_scene, True)):
+            p, b = np.nonzero(lb < horizon)
+            if p.size:  # the geometry capsules alone (no coarse pass: -inf), then the larger bound
+                lb[p, b] = np.maximum(lb[p, b], self._entry_bounds(F, scene, p, b, -np.inf, fine_only=True))
         return lb_self, lb_scene
+
+    def lower_bounds_at(self, F: np.ndarray, scene: bool, pairs: np.ndarray, cols: np.ndarray,
+                        horizon: float) -> np.ndarray:
+        """``lower_bounds_from`` entry by entry: the bound [m] on self (``scene`` False) or scene pair ``pairs[e]``
+        at batch column ``cols[e]`` of ``F``, ``(E,)``. As there, the capsules of the pair's body pair (or
+        (body, obstacle) pair) first, and the pair's own geometry capsules where that is below ``horizon``; for
+        the bisection of the swept test, which needs only the pairs a stretch has not certified yet."""
+        return self._entry_bounds(F, scene, np.asarray(pairs, dtype=np.int64), np.asarray(cols, dtype=np.int64),
+                                  horizon)
+
+    def _entry_bounds(self, F: np.ndarray, scene: bool, pairs: np.ndarray, cols: np.ndarray, horizon: float,
+                      fine_only: bool = False) -> np.ndarray:
+        """The compiled bounds of ``lower_bounds_at`` (``fine_only``: the geometry capsules alone)."""
+        joint, a, d, r, len2 = self._table
+        out = np.empty(len(pairs))
+        pairs, cols = pairs.astype(np.int64, copy=False), cols.astype(np.int64, copy=False)
+        if scene:
+            fine = self._scene_fine[pairs]
+            coarse = fine if fine_only else self._scene_body[pairs, 0]
+            bounds_kernel.scene_entries(F, cols, coarse, fine, self._scene_body[pairs, 1], horizon, joint, a, d, r,
+                                        *self._boxes, out)
+        else:
+            fi, fj = self._self_fine[pairs, 0], self._self_fine[pairs, 1]
+            ci, cj = (fi, fj) if fine_only else (self._self_body[pairs, 0], self._self_body[pairs, 1])
+            bounds_kernel.self_entries(F, cols, ci, cj, fi, fj, horizon, joint, a, d, r, len2, out)
+        return out
 
     def exact_self(self, pair: int, place: list, b: int) -> float:
         """coal distance [m] of self pair ``pair`` at batch column ``b`` (negative = penetration)."""
