@@ -137,15 +137,13 @@ MUTANTS = (
              "cfg.swept_resolution_m)).astype(np.int64)"),),
            (REFERENCE, FEAS)),
     Mutant("M23", "table contacts found inside segments dropped", "reranker/feasibility/checker.py",
-           (("                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),\n"
-             "                                       (hit_scene, Reason.SCENE_COLLISION, first[1])):",
-             "                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),):"),),
+           (("                for j in np.flatnonzero(dm < margin):",
+             "                for j in np.flatnonzero((dm < margin) & (kind == 0)):"),),
            (REFERENCE, FEAS, SAFETY)),
-    Mutant("M31", "a stretch certified when either its self or its scene pairs are (the bug the reference found)",
-           "reranker/feasibility/checker.py",
-           (("            clear = np.ones(len(k), dtype=bool)", "            clear = np.zeros(len(k), dtype=bool)"),
-            ("                clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])",
-             "                clear |= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])")),
+    Mutant("M31", "a pair's stretch dropped when the other kind is settled (the pair-wise form of certifying a "
+           "stretch on either kind, the bug the reference found)", "reranker/feasibility/checker.py",
+           (("                done |= first[kind][n[k]] <= s[k]",
+             "                done |= first[1 - kind][n[k]] <= s[k]"),),
            (REFERENCE, SAFETY)),
     # --- IK and inputs
     Mutant("M24", "quaternion order swapped (w first)", "reranker/ik.py",

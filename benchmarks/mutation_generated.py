@@ -119,11 +119,10 @@ EQUIVALENT: dict[tuple, str] = {
         "speed only, conservative: a larger motion bound per stretch certifies fewer stretches, so more grid "
         "configurations are evaluated; every configuration within the margin is reached either way (the verdict, "
         "reasons and first waypoints are the minimum over the same hits)",
-    ("reranker/feasibility/checker.py",
-     "clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])", "<= -> <"):
+    ("reranker/feasibility/checker.py", "done |= first[kind][n[k]] <= s[k]", "<= -> <"):
         "speed only: a stretch in the segment of its candidate's first contact of that kind is searched on; any "
         "contact found there is noted at the same segment, so no reason's first waypoint moves",
-    ("reranker/feasibility/collision.py", "near = np.flatnonzero(body_self[k] < horizon)", "< -> <="):
+    ("reranker/feasibility/collision.py", "p, b = np.nonzero(lb < horizon)", "< -> <="):
         "differs only for a bound exactly at the horizon, where the refined bound and the coarse one both mean "
         "'not near'",
 }

@@ -335,7 +335,8 @@ class FeasibilityChecker:
         reasons = (Reason.SELF_COLLISION, Reason.SCENE_COLLISION)
         while True:
             for kind, (p, k, i0, i1, L, d0, d1) in enumerate(stretches):
-                done = d0 + d1 - L * ((i1 - i0) / np.maximum(pieces[k], 1)) > 2 * margin
+                frac = (i1 - i0) / np.maximum(pieces[k], 1)
+                done = d0 + d1 - L * frac > 2 * margin
                 done |= first[kind][n[k]] <= s[k]
                 done |= (i1 - i0) <= 1  # no interior configuration left inside
                 keep = ~done

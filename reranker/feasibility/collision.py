@@ -368,13 +368,21 @@ class CollisionModel:
         """
         pairs, cols = np.asarray(pairs, dtype=int), np.asarray(cols, dtype=int)
         out = np.full(len(pairs), np.nan)
+        if not len(pairs):
+            return out
         g_all, o_all = self.scene_pairs[pairs, 0], self.scene_pairs[pairs, 1]
         usable = self._exact_hull[g_all] & self._box_obstacle[o_all]
-        for g, o in {(int(a), int(b)) for a, b in zip(g_all[usable], o_all[usable], strict=True)}:
+        n_obs = max(len(self.scene.obstacles), 1)
+        key = np.where(usable, g_all * n_obs + o_all, -1)  # the (geometry, obstacle) group of each entry
+        order = np.argsort(key, kind="stable")
+        groups, starts = np.unique(key[order], return_index=True)
+        for grp, todo in zip(groups, np.split(order, starts[1:]), strict=True):
+            if grp < 0:  # not usable: coal below
+                continue
+            g, o = divmod(int(grp), n_obs)
             R_al, p_al = self.local[g]
             Ro, po, lo, hi = self._box_frames[o]
             V = self.hulls[g]  # (M, 3)
-            todo = np.flatnonzero(usable & (g_all == g) & (o_all == o))
             for sel in np.array_split(todo, int(np.ceil(len(todo) / 1024))):
                 M = F[self.joints[g]][..., cols[sel]].transpose(2, 0, 1)  # (k, 3, 4) aligned joint frames
                 A = Ro.T @ M[:, :, :3] @ R_al  # (k, 3, 3) shape rotation in the box frame
