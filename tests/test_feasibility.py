@@ -285,6 +285,30 @@ def test_compiled_capsule_bounds_equal_the_numpy_formulas(panda):
         np.testing.assert_allclose(got, np.where(coarse < 0.1, np.maximum(coarse, fine), coarse), atol=1e-12)
 
 
+def test_compiled_manipulability_equals_the_numpy_form(panda):
+    """``manipulability_kernel`` (the checker's) against ``checker._manipulability`` on the numpy Jacobian, at
+    random configurations and at singular ones (wrist aligned, the zero configuration: the LU fallback)."""
+    from reranker.feasibility.checker import _manipulability
+    from reranker.feasibility.manipulability_kernel import manipulability
+
+    kin = FeasibilityChecker(panda).collision.kin
+    rng = np.random.default_rng(13)
+    Q = rng.uniform(panda.q_lower, panda.q_upper, (300, 7))
+    Q[:40, 4:6] = 0.0  # wrist singular
+    Q[40:50] = 0.0
+    F = kin.transforms(Q.T, batch_last=True)
+    want = _manipulability(kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], kin.ee_transform(F[..., 1:])[:, 3]))
+    got = np.empty(len(Q) - 1)
+    manipulability(F, 1, kin.ee_joint, np.ascontiguousarray(kin.ee_p), np.asarray(kin.prismatic, dtype=np.bool_),
+                   np.ascontiguousarray(kin.support[kin.ee_joint]), got)
+    assert want.min() < 1e-6 < want.max()
+    ok = ~np.isnan(got)  # NaN: not positive definite, left to the numpy form
+    assert ok.sum() > 200
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-12, atol=1e-15)
+    checker_w = FeasibilityChecker(panda)._frames(Q[0], Q[None, 1:])[1][0]
+    np.testing.assert_array_equal(checker_w, want)  # the checker's, the numpy fallback included
+
+
 def test_fitted_capsules_contain_their_points_and_are_tight():
     """``fit_capsule`` bounds every distance the checker certifies with: every point inside (within 1e-9 m),
     on elongated random clouds away from the origin (a centroid sign error shifts the capsule off its

@@ -17,6 +17,7 @@ from reranker.errors import InvalidInputError
 from reranker.feasibility.collision import CollisionModel
 from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
+from reranker.feasibility.manipulability_kernel import manipulability
 from reranker.feasibility.report import FeasibilityReport, Margins, PathReport, Reason, make_report
 from reranker.feasibility.scene import StaticScene
 from reranker.ik import BatchSolution, IKStatus, solve_batch_arrays
@@ -36,6 +37,10 @@ def _single_threaded_blas():
     """
     global _BLAS
     if _BLAS is None:
+        with contextlib.suppress(ImportError):
+            # numba loads SciPy's BLAS the first time it types a kernel (numba.np.arraymath), which would be
+            # inside the first check, after the libraries to limit were listed: load it before listing them
+            import scipy.linalg.cython_blas  # noqa: F401
         try:
             # threadpoolctl is optional: imported on use, its absence tolerated (below)
             from threadpoolctl import ThreadpoolController
@@ -143,8 +148,8 @@ class FeasibilityChecker:
         collisions at and between configurations, timing."""
         ik, paths = self._joint_paths(X, q0)
         found = _FirstWaypoints(len(X))
-        F, J = self._frames(q0, ik.q)
-        lim, w = self._note_configuration_limits(found, ik, J)
+        F, w = self._frames(q0, ik.q)
+        lim = self._note_configuration_limits(found, ik, w)
         d_min = self._note_collisions(found, F, paths)
         return self._reports(found, ik, paths, d_min, lim, w)
 
@@ -159,31 +164,34 @@ class FeasibilityChecker:
 
     def _frames(self, q0: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every configuration at once: the joint frames ``(nj+1, 3, 4, 1 + N T)`` of batch column 0 = ``q0``,
-        then the waypoints ``Q (N, T, nq)``, (n, t) -> 1 + n T + t; the waypoints' world-aligned ee Jacobians
-        ``(6, nq, N T)``."""
+        then the waypoints ``Q (N, T, nq)``, (n, t) -> 1 + n T + t; the waypoints' manipulability ``(N, T)``
+        (``manipulability_kernel``: the world-aligned ee Jacobian's ``sqrt(det(J J^T))``, compiled)."""
         kin = self.collision.kin
         N, T, nq = Q.shape
         Qall = np.empty((nq, 1 + N * T))
         Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
         F = kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
-        J = kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], kin.ee_transform(F[..., 1:])[:, 3])
-        return F, J
+        w = np.empty(N * T)
+        manipulability(F, 1, kin.ee_joint, np.ascontiguousarray(kin.ee_p, dtype=np.float64),
+                       np.asarray(kin.prismatic, dtype=np.bool_), np.ascontiguousarray(kin.support[kin.ee_joint]), w)
+        bad = np.flatnonzero(np.isnan(w))  # J J^T not positive definite: the numpy form, by LU
+        if bad.size:
+            Fb = F[..., 1 + bad]
+            w[bad] = _manipulability(kin.ee_jacobian_world(Fb[:, :, :3], Fb[:, :, 3], kin.ee_transform(Fb)[:, 3]))
+        return F, w.reshape(N, T)
 
-    def _note_configuration_limits(self, found: _FirstWaypoints, ik: BatchSolution,
-                                   J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """IK failures and branch flips, joint limits and singularities at the waypoints; the distance to the
-        joint limits [rad] and the manipulability, each ``(N, T)``."""
+    def _note_configuration_limits(self, found: _FirstWaypoints, ik: BatchSolution, w: np.ndarray) -> np.ndarray:
+        """IK failures and branch flips, joint limits and singularities (manipulability ``w (N, T)``) at the
+        waypoints; the distance to the joint limits [rad] ``(N, T)``."""
         cfg = self.config
-        N, T = ik.q.shape[:2]
         ik_failed = ik.status != IKStatus.CONVERGED
         found.note_first(Reason.IK_FAILED, ik_failed)
         found.note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)
         lim = joint_limit_distance(self.robot, ik.q)  # (N, T)
         found.note_first(Reason.JOINT_LIMIT, lim < cfg.joint_limit_margin_rad)
 
-        w = _manipulability(J).reshape(N, T)
         found.note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)
-        return lim, w
+        return lim
 
     def _note_collisions(self, found: _FirstWaypoints, F: np.ndarray, paths: np.ndarray) -> np.ndarray:
         """Self and scene collisions at the configurations of ``F`` (q_start counts for every candidate) and
@@ -405,7 +413,8 @@ def _cholesky_pivots(A: np.ndarray) -> np.ndarray:
 
 
 def _manipulability(J: np.ndarray) -> np.ndarray:
-    """Yoshikawa ``sqrt(det(J J^T))`` of world-aligned ee Jacobians ``J (6, nq, B)``, ``(B,)``.
+    """Yoshikawa ``sqrt(det(J J^T))`` of world-aligned ee Jacobians ``J (6, nq, B)``, ``(B,)``: the numpy form of
+    ``manipulability_kernel`` (which the checker runs), kept as its reference in the tests.
 
     ``det`` from a batch-last Cholesky of ``J J^T`` (product of the squared pivots); rows where it breaks
     down (rank-deficient) go to ``np.linalg.det`` as before.
