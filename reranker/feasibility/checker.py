@@ -195,11 +195,12 @@ class FeasibilityChecker:
 
     def _note_collisions(self, found: _FirstWaypoints, F: np.ndarray, paths: np.ndarray) -> np.ndarray:
         """Self and scene collisions at the configurations of ``F`` (q_start counts for every candidate) and
-        between them; the closest distance per batch column ``(1 + N T,)``, saturated at the horizon."""
+        between them; per batch column ``(1 + N T,)`` a distance saturated at the horizon whose minimum over a
+        candidate's waypoints is its closest distance (``_waypoint_distances``)."""
         cfg = self.config
         N, T = paths.shape[0], paths.shape[1] - 1
         body = self.collision.body_bounds(F)
-        d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, B), (S, B)
+        d_self, d_scene = self._waypoint_distances(F, body, N, T)  # (P, B), (S, B)
         # np.asarray: numpy's stubs type a reduction along an axis as "a scalar or an array"
         coll_self = np.asarray((d_self < cfg.collision_margin_m).any(axis=0))  # (B,)
         coll_scene = np.asarray((d_scene < cfg.collision_margin_m).any(axis=0))
@@ -240,6 +241,57 @@ class FeasibilityChecker:
             reports.append(make_report(found.of[n], q_path=ik.q[n], margins=margins, duration_s=duration,
                                        duration_bounds_s=bounds, ik_pos_err=ik.pos_err[n], ik_rot_err=ik.rot_err[n]))
         return reports
+
+    def _waypoint_distances(self, F: np.ndarray, body, N: int, T: int) -> tuple[np.ndarray, np.ndarray]:
+        """``_distances`` of the batch columns of ``check`` (0 = q_start, then the N T waypoints), computing a
+        scene pair's exact distance only where some reported field may depend on it.
+
+        A report reads the scene distances at a candidate's waypoints through two numbers only: its closest
+        distance (the minimum over its waypoints and pairs, saturated at the horizon) and its first waypoint
+        closer than the margin. So first, per candidate, the entry with the smallest lower bound is computed
+        exactly; that value (or the candidate's closest self distance, or the horizon) bounds its closest
+        distance from above by ``U``. Then only the entries whose bound is below ``U`` (they may be the closest),
+        or below the margin at a waypoint before the first contact found so far (they may move it), need coal:
+        every other entry keeps its lower bound, which is at least the candidate's closest distance and, where it
+        is below the margin, marks a contact at or after one already found (its first waypoint stays). The
+        swept test reads these values as lower bounds only, which they are. Column 0 (q_start, every
+        candidate's) is computed in full. The self pairs are all computed (they are rarely near).
+        """
+        cfg, cm = self.config, self.collision
+        horizon, margin = cfg.collision_horizon_m, cfg.collision_margin_m
+        lb_self, lb_scene = cm.lower_bounds_from(F, horizon, body)  # (P, B), (S, B)
+        for p, b in zip(*np.nonzero(lb_self < horizon), strict=True):
+            lb_self[p, b] = cm.exact_self_at(p, F, b)
+        near_s, near_b = np.nonzero(lb_scene < horizon)
+        if not near_s.size:
+            return lb_self, lb_scene
+        lb = lb_scene[near_s, near_b]
+        n, t = np.divmod(near_b - 1, T)  # candidate and waypoint (n = -1: column 0)
+        upper = np.full(N, horizon)  # U: an upper bound on each candidate's closest distance
+        if len(lb_self):
+            np.minimum(upper, lb_self[:, 1:].reshape(-1, N, T).min(axis=(0, 2)), out=upper)
+        # round 1: column 0, and per candidate the entry of smallest lower bound
+        order = np.lexsort((lb, n))
+        lead = order[np.r_[True, n[order][1:] != n[order][:-1]]]  # first entry of each candidate in `order`
+        first = np.zeros(len(lb), dtype=bool)
+        first[lead] = True
+        first |= n < 0
+        idx = np.flatnonzero(first)
+        exact = cm.exact_scene_batch(near_s[idx], near_b[idx], F)
+        lb_scene[near_s[idx], near_b[idx]] = exact
+        mine = n[idx] >= 0
+        np.minimum.at(upper, n[idx][mine], exact[mine])
+        t_hit = np.full(N, T)  # the first waypoint found closer than the margin, per candidate
+        hit = mine & (exact < margin)
+        np.minimum.at(t_hit, n[idx][hit], t[idx][hit])
+        # round 2: the entries that may be a candidate's closest, or move its first contact
+        rest = ~first & (n >= 0)
+        nr = np.where(rest, n, 0)
+        need = rest & ((lb < upper[nr]) | ((lb < margin) & (t < t_hit[nr])))
+        idx = np.flatnonzero(need)
+        if idx.size:
+            lb_scene[near_s[idx], near_b[idx]] = cm.exact_scene_batch(near_s[idx], near_b[idx], F)
+        return lb_self, lb_scene
 
     def _distances(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds on every distance [m], replaced by coal's exact value where the bound < ``horizon``."""
