@@ -309,6 +309,37 @@ def test_compiled_manipulability_equals_the_numpy_form(panda):
     np.testing.assert_array_equal(checker_w, want)  # the checker's, the numpy fallback included
 
 
+def test_waypoint_distances_keep_every_candidates_closest_distance_and_first_contact(panda):
+    """``_waypoint_distances`` skips the exact distances no report depends on: per candidate the closest distance
+    and the first waypoint closer than the margin (per kind) equal those of every distance computed
+    (``_distances``), and every value it keeps is a lower bound of the exact one."""
+    from policies.adversarial import generate
+
+    checker = FeasibilityChecker(panda)
+    rng = np.random.default_rng(14)
+    X = np.stack([np.pad(x, ((0, 16 - len(x)), (0, 0)), mode="edge")
+                  for _, x in generate(panda, panda.q_start, 42, rng, kinds=("graze", "skim", "joint_walk"))])
+    N, T = X.shape[:2]
+    ik, paths = checker._joint_paths(X, panda.q_start)
+    F, _ = checker._frames(panda.q_start, ik.q)
+    body = checker.collision.body_bounds(F)
+    cfg = checker.config
+    full = checker._distances(F, cfg.collision_horizon_m, body)
+    fast = checker._waypoint_distances(F, body, N, T)
+    for got, want in zip(fast, full, strict=True):
+        assert (got <= want).all()  # lower bounds (or the same exact values)
+        np.testing.assert_array_equal(got[:, 0], want[:, 0])  # q_start in full
+        hit_got, hit_want = (np.asarray((d[:, 1:] < cfg.collision_margin_m).any(axis=0)).reshape(N, T)
+                             for d in (got, want))
+        first = [np.where(h.any(axis=1), h.argmax(axis=1), T) for h in (hit_got, hit_want)]
+        np.testing.assert_array_equal(first[0], first[1])
+    closest = [np.minimum(np.minimum(s.min(axis=0), c.min(axis=0)), cfg.collision_horizon_m)[1:].reshape(N, T).min(1)
+               for s, c in (fast, full)]
+    np.testing.assert_array_equal(closest[0], closest[1])
+    assert (closest[1] < 0).sum() >= 3 and (closest[1] < cfg.collision_horizon_m).sum() >= 10
+    assert (fast[1] < full[1]).any()  # some were skipped
+
+
 def test_fitted_capsules_contain_their_points_and_are_tight():
     """``fit_capsule`` bounds every distance the checker certifies with: every point inside (within 1e-9 m),
     on elongated random clouds away from the origin (a centroid sign error shifts the capsule off its
