@@ -187,7 +187,8 @@ def test_bad_input(checker, panda):
 
 def test_batched_scene_distances_equal_coal(panda):
     """``exact_scene_batch`` (separating box face, certified in numpy) equals coal's distance, pair by pair,
-    on random configurations (over, beside and through the table) and with a rotated box obstacle."""
+    on random configurations (over, beside and through the table) and with a rotated box obstacle; so does
+    ``scene_distances_at`` (the same test compiled)."""
     from scipy.spatial.transform import Rotation
 
     from reranker.feasibility.collision import CollisionModel
@@ -204,6 +205,8 @@ def test_batched_scene_distances_equal_coal(panda):
         want = np.array([cm.exact_scene_at(int(p), F, int(b)) for p, b in zip(pairs, cols, strict=True)])
         assert (want < 0).any() and (want > 0.3).any()  # penetrating and far configurations both present
         np.testing.assert_allclose(got, want, atol=1e-5)
+        # the compiled face test of the swept test's interior configurations: the same values to rounding
+        np.testing.assert_allclose(cm.scene_distances_at(pairs, cols, F), got, rtol=0, atol=1e-12)
 
 
 def test_first_waypoints_and_segment_end_sums():

@@ -128,3 +128,66 @@ def scene_entries(F, cols, cg, fg, o, horizon, joint, a, d, r, box_n, box_c, out
             _place(F, b, g, joint, a, d, X)
             lb = max(lb, _box(X, o[e], box_n, box_c) - r[g])
         out[e] = lb
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _shape_in_box(F, b, j, g, o, R_al, p_al, Ro, po, M3, A1, A, v, t):
+    """Rotation ``A (3, 3)`` and origin ``t (3,)`` of geometry g's shape frame (on joint j) at column ``b`` in the
+    frame of box ``o``: ``Ro^T M R_al``, ``(M p_al + m - po) Ro`` (``exact_scene_batch``'s order)."""
+    for i in range(3):
+        for k in range(3):
+            M3[i, k] = F[j, i, k, b]
+    for i in range(3):
+        for k in range(3):
+            A1[i, k] = Ro[o, 0, i] * M3[0, k] + Ro[o, 1, i] * M3[1, k] + Ro[o, 2, i] * M3[2, k]
+    for i in range(3):
+        for k in range(3):
+            A[i, k] = A1[i, 0] * R_al[g, 0, k] + A1[i, 1] * R_al[g, 1, k] + A1[i, 2] * R_al[g, 2, k]
+        v[i] = M3[i, 0] * p_al[g, 0] + M3[i, 1] * p_al[g, 1] + M3[i, 2] * p_al[g, 2] + F[j, i, 3, b] - po[o, i]
+    for k in range(3):
+        t[k] = v[0] * Ro[o, 0, k] + v[1] * Ro[o, 1, k] + v[2] * Ro[o, 2, k]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _extremes(P, n, i_min, i_max):
+    """Per axis, the first vertex of ``P[:n]`` with the smallest and with the largest coordinate."""
+    for i in range(3):
+        i_min[i], i_max[i] = 0, 0
+        for q in range(1, n):
+            if P[q, i] < P[i_min[i], i]:
+                i_min[i] = q
+            if P[q, i] > P[i_max[i], i]:
+                i_max[i] = q
+
+
+@njit(cache=True, nogil=True)
+def box_faces(F, cols, geoms, obstacles, joint, R_al, p_al, verts, vstart, Ro, po, lo, hi, out_d, out_ok):
+    """``CollisionModel.exact_scene_batch``'s face test per entry e (geometry ``geoms[e]``, a convex polytope
+    with vertices ``verts[vstart[g]:vstart[g + 1]]`` in its shape frame, against box obstacle ``obstacles[e]``
+    at column ``cols[e]``): ``out_d[e] = max_f min_v sd_f(v)``, a lower bound on the distance, and ``out_ok[e]``
+    where it is the distance itself (positive, and the vertex attaining it projects inside that face)."""
+    P = np.empty((verts.shape[0], 3))
+    M3, A1, A = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    v, t = np.empty(3), np.empty(3)
+    i_min, i_max = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
+    for e in range(cols.shape[0]):
+        g, o = geoms[e], obstacles[e]
+        _shape_in_box(F, cols[e], joint[g], g, o, R_al, p_al, Ro, po, M3, A1, A, v, t)
+        n = vstart[g + 1] - vstart[g]
+        for q in range(n):  # the vertices in the box frame
+            x = verts[vstart[g] + q]
+            for i in range(3):
+                P[q, i] = x[0] * A[i, 0] + x[1] * A[i, 1] + x[2] * A[i, 2] + t[i]
+        _extremes(P, n, i_min, i_max)
+        best, face = -np.inf, 0
+        for f in range(6):  # faces +x +y +z -x -y -z
+            d = P[i_min[f], f] - hi[o, f] if f < 3 else lo[o, f - 3] - P[i_max[f - 3], f - 3]
+            if d > best:
+                best, face = d, f
+        out_d[e] = best
+        q = i_min[face] if face < 3 else i_max[face - 3]
+        ok = best > 0.0
+        for i in range(3):  # only the face's own plane coordinate may lie outside the box
+            if i != face % 3 and not (lo[o, i] - 1e-12 <= P[q, i] <= hi[o, i] + 1e-12):
+                ok = False
+        out_ok[e] = ok

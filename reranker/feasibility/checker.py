@@ -430,8 +430,8 @@ class FeasibilityChecker:
         d = cm.lower_bounds_at(F, scene, pairs, cols, horizon)
         near = np.flatnonzero(d < horizon)
         if near.size:
-            if scene:
-                d[near] = cm.exact_scene_batch(pairs[near], cols[near], F)
+            if scene:  # only compared with the margin and used as lower bounds: the compiled face test
+                d[near] = cm.scene_distances_at(pairs[near], cols[near], F)
             else:
                 for e in near:
                     d[e] = cm.exact_self_at(int(pairs[e]), F, int(cols[e]))

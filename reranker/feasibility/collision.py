@@ -161,6 +161,15 @@ class CollisionModel:
         self._init_pairs()
         self.hulls = [_vertices(shape) for shape in self.shapes]  # (M_g, 3) in the shape frame
         self._exact_hull = np.array([isinstance(sh, (coal.Box, coal.Convex)) for sh in self.shapes])
+        # scene_distances_at's arrays: per geometry its joint, shape placement and hull; per obstacle its box
+        counts = np.array([len(h) for h in self.hulls])
+        self._faces = (np.asarray(self.joints, dtype=np.int64),
+                       np.ascontiguousarray(np.array([loc[0] for loc in self.local]).reshape(-1, 3, 3)),
+                       np.ascontiguousarray(np.array([loc[1] for loc in self.local]).reshape(-1, 3)),
+                       np.ascontiguousarray(np.vstack(self.hulls), dtype=np.float64),
+                       np.r_[0, np.cumsum(counts)].astype(np.int64),
+                       *(np.ascontiguousarray(np.array([bf[k] for bf in self._box_frames], dtype=np.float64)
+                                              .reshape((-1, 3, 3) if k == 0 else (-1, 3))) for k in range(4)))
         self._box_obstacle = np.array([isinstance(o.geometry, coal.Box) for o in scene.obstacles], dtype=bool)
         self.req, self.res = coal.DistanceRequest(), coal.DistanceResult()
         self.obstacle_tf = [coal.Transform3s(o.T_base_obstacle.rotation, o.T_base_obstacle.translation)
@@ -400,6 +409,24 @@ class CollisionModel:
                 within[ar[:, 0], f % 3] = True  # only the face's own plane coordinates must be inside
                 ok = (d > 0.0) & within.all(axis=1)
                 out[sel[ok]] = d[ok]
+        for i in np.flatnonzero(np.isnan(out)):
+            out[i] = self.exact_scene_at(int(pairs[i]), F, int(cols[i]))
+        return out
+
+    def scene_distances_at(self, pairs: np.ndarray, cols: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """``exact_scene_batch`` with its face test compiled (``bounds_kernel.box_faces``), ``(K,)`` [m]: the same
+        rule (the face distance where it is certified, coal elsewhere), to rounding only (numpy's products go
+        through BLAS), so for values that are only compared with the margin or used as lower bounds (the swept
+        test's interior configurations); the distances a report states come from ``exact_scene_batch``."""
+        pairs, cols = np.asarray(pairs, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+        out = np.full(len(pairs), np.nan)
+        g, o = self.scene_pairs[pairs, 0], self.scene_pairs[pairs, 1]
+        use = np.flatnonzero(self._exact_hull[g] & self._box_obstacle[o])
+        if use.size:
+            d, ok = np.empty(use.size), np.empty(use.size, dtype=np.bool_)
+            bounds_kernel.box_faces(F, cols[use], g[use].astype(np.int64), o[use].astype(np.int64), *self._faces,
+                                    d, ok)
+            out[use[ok]] = d[ok]
         for i in np.flatnonzero(np.isnan(out)):
             out[i] = self.exact_scene_at(int(pairs[i]), F, int(cols[i]))
         return out
