@@ -123,11 +123,11 @@ def _pose_error(R, p, R_des, p_des, e):
 
 
 @njit(cache=True, nogil=True)
-def _dls_step(J, e, damping, max_step, dq):
+def _dls_step(J, e, damping, max_step, dq, A, L, y):
     """``dq = J^T (J J^T + damping I)^-1 e``, capped at ``|dq|_inf <= max_step`` (a 6x6 Cholesky solve;
-    ``np.linalg.solve`` if a pivot is not positive)."""
+    ``np.linalg.solve`` if a pivot is not positive). ``A``, ``L`` (6, 6) and ``y`` (6,) are scratch, passed in so
+    that an iteration allocates nothing (every entry the solve reads it writes first)."""
     n = J.shape[1]
-    A = np.empty((6, 6))
     for i in range(6):
         for j in range(i + 1):
             acc = 0.0
@@ -136,7 +136,6 @@ def _dls_step(J, e, damping, max_step, dq):
             A[i, j] = acc
             A[j, i] = acc
         A[i, i] += damping
-    L = np.zeros((6, 6))
     ok = True
     for j in range(6):
         d = A[j, j]
@@ -151,7 +150,6 @@ def _dls_step(J, e, damping, max_step, dq):
             for k in range(j):
                 acc -= L[i, k] * L[j, k]
             L[i, j] = acc / L[j, j]
-    y = np.empty(6)
     if ok:
         for i in range(6):  # L z = e
             acc = e[i]
@@ -189,6 +187,7 @@ def dls_rows(qT, R_des, p_des, iters, pos_tol, rot_tol, refine_fraction, damping
     F[0, 0, 0], F[0, 1, 1], F[0, 2, 2] = 1.0, 1.0, 1.0  # the universe frame
     R, p, J, e, dq = np.empty((3, 3)), np.empty(3), np.empty((6, nq)), np.empty(6), np.empty(nq)
     Rd, pd, q = np.empty((3, 3)), np.empty(3), np.empty(nq)
+    A, L, y = np.empty((6, 6)), np.empty((6, 6)), np.empty(6)  # _dls_step's scratch
     pos_goal, rot_goal = pos_tol * refine_fraction, rot_tol * refine_fraction
     for b in range(B):
         for k in range(nq):
@@ -216,7 +215,7 @@ def dls_rows(qT, R_des, p_des, iters, pos_tol, rot_tol, refine_fraction, damping
                     h0, h1, n_hist = h1, err, 2
             if not todo:
                 break
-            _dls_step(J, e, damping, max_step, dq)
+            _dls_step(J, e, damping, max_step, dq, A, L, y)
             for k in range(nq):
                 q[k] = min(max(q[k] + dq[k], lower[k]), upper[k])
         for k in range(nq):
