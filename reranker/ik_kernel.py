@@ -74,12 +74,11 @@ def _fk_jacobian(q, parents, H, prismatic, ee_joint, H_ee, moves_ee, F, R, p, J)
 
 
 @njit(cache=True, nogil=True)
-def _pose_error(R, p, R_des, p_des, e):
+def _pose_error(R, p, R_des, p_des, e, M):
     """The world-aligned pose error of one row, ``reranker.kinematics.log6`` of the step (R_des R^T, p_des - p)
-    written out: returns (pos [m], rot [rad]) and fills ``e (6,)``."""
+    written out: returns (pos [m], rot [rad]) and fills ``e (6,)``; ``M (3, 3)`` is scratch (R_des R^T)."""
     dp0, dp1, dp2 = p_des[0] - p[0], p_des[1] - p[1], p_des[2] - p[2]
     pos = np.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2)
-    M = np.empty((3, 3))  # R_des R^T
     for i in range(3):
         for j in range(3):
             M[i, j] = R_des[i, 0] * R[j, 0] + R_des[i, 1] * R[j, 1] + R_des[i, 2] * R[j, 2]
@@ -187,7 +186,7 @@ def dls_rows(qT, R_des, p_des, iters, pos_tol, rot_tol, refine_fraction, damping
     F[0, 0, 0], F[0, 1, 1], F[0, 2, 2] = 1.0, 1.0, 1.0  # the universe frame
     R, p, J, e, dq = np.empty((3, 3)), np.empty(3), np.empty((6, nq)), np.empty(6), np.empty(nq)
     Rd, pd, q = np.empty((3, 3)), np.empty(3), np.empty(nq)
-    A, L, y = np.empty((6, 6)), np.empty((6, 6)), np.empty(6)  # _dls_step's scratch
+    A, L, y, M = np.empty((6, 6)), np.empty((6, 6)), np.empty(6), np.empty((3, 3))  # scratch of the steps
     pos_goal, rot_goal = pos_tol * refine_fraction, rot_tol * refine_fraction
     for b in range(B):
         for k in range(nq):
@@ -199,7 +198,7 @@ def dls_rows(qT, R_des, p_des, iters, pos_tol, rot_tol, refine_fraction, damping
         n_hist, h0, h1 = 0, 0.0, 0.0  # early_exit: errors of the last two iterations
         for it in range(iters + 1):
             _fk_jacobian(q, parents, H, prismatic, ee_joint, H_ee, moves_ee, F, R, p, J)
-            pos, rot = _pose_error(R, p, Rd, pd, e)
+            pos, rot = _pose_error(R, p, Rd, pd, e, M)
             if it == iters:
                 break
             todo = pos > pos_goal or rot > rot_goal

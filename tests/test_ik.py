@@ -56,7 +56,7 @@ def test_compiled_kernel_kinematics_and_pose_error_match_pinocchio(name):
         axis = rng.normal(size=3)
         oMdes = pin.SE3(oMf.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)),
                         oMf.translation + rng.normal(0, 0.1, 3))
-        pos, rot = _pose_error(R, p, oMdes.rotation, oMdes.translation, e)
+        pos, rot = _pose_error(R, p, oMdes.rotation, oMdes.translation, e, np.empty((3, 3)))
         body = pin.log6(oMf.actInv(oMdes)).vector
         np.testing.assert_allclose(e, np.r_[oMf.rotation @ body[:3], oMf.rotation @ body[3:]],
                                    atol=1e-5 if k % 2 else 1e-9)
