@@ -17,7 +17,6 @@ from reranker.errors import InvalidInputError
 from reranker.feasibility.collision import CollisionModel
 from reranker.feasibility.common import joint_limit_distance, timing_reasons
 from reranker.feasibility.config import FeasibilityConfig
-from reranker.feasibility.manipulability_kernel import manipulability
 from reranker.feasibility.report import FeasibilityReport, Margins, PathReport, Reason, make_report
 from reranker.feasibility.scene import StaticScene
 from reranker.ik import BatchSolution, IKStatus, solve_batch_arrays
@@ -171,6 +170,9 @@ class FeasibilityChecker:
         Qall = np.empty((nq, 1 + N * T))
         Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
         F = kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
+        # the numba kernel is imported (and compiled) on first use: importing the checker loads no numba
+        from reranker.feasibility.manipulability_kernel import manipulability
+
         w = np.empty(N * T)
         manipulability(F, 1, kin.ee_joint, np.ascontiguousarray(kin.ee_p, dtype=np.float64),
                        np.asarray(kin.prismatic, dtype=np.bool_), np.ascontiguousarray(kin.support[kin.ee_joint]), w)

@@ -21,11 +21,18 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from reranker.feasibility import bounds_kernel
 from reranker.feasibility.scene import StaticScene
 from reranker.robots import Robot
 
 _EPS = 1e-12
+
+
+def _kernels():
+    """``reranker.feasibility.bounds_kernel``, imported (and compiled) on first use: importing the checker loads
+    no numba (as ``reranker.ik``)."""
+    from reranker.feasibility import bounds_kernel
+
+    return bounds_kernel
 
 
 def _vertices(geometry) -> np.ndarray:
@@ -297,10 +304,10 @@ class CollisionModel:
         body_self, body_scene = np.empty((len(self._ubp), B)), np.empty((len(self._ubs), B))
         pg = self._pair_groups.astype(np.int64)
         if len(pg):
-            bounds_kernel.self_grid(F, pg[:, 0], pg[:, 1], joint, a, d, r, len2, body_self)
+            _kernels().self_grid(F, pg[:, 0], pg[:, 1], joint, a, d, r, len2, body_self)
         ubs = self._ubs.astype(np.int64)
         if len(ubs):
-            bounds_kernel.scene_grid(F, ubs[:, 0], ubs[:, 1], joint, a, d, r, *self._boxes, body_scene)
+            _kernels().scene_grid(F, ubs[:, 0], ubs[:, 1], joint, a, d, r, *self._boxes, body_scene)
         return body_self, body_scene
 
     def lower_bounds_from(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
@@ -336,12 +343,12 @@ class CollisionModel:
         if scene:
             fine = self._scene_fine[pairs]
             coarse = fine if fine_only else self._scene_body[pairs, 0]
-            bounds_kernel.scene_entries(F, cols, coarse, fine, self._scene_body[pairs, 1], horizon, joint, a, d, r,
+            _kernels().scene_entries(F, cols, coarse, fine, self._scene_body[pairs, 1], horizon, joint, a, d, r,
                                         *self._boxes, out)
         else:
             fi, fj = self._self_fine[pairs, 0], self._self_fine[pairs, 1]
             ci, cj = (fi, fj) if fine_only else (self._self_body[pairs, 0], self._self_body[pairs, 1])
-            bounds_kernel.self_entries(F, cols, ci, cj, fi, fj, horizon, joint, a, d, r, len2, out)
+            _kernels().self_entries(F, cols, ci, cj, fi, fj, horizon, joint, a, d, r, len2, out)
         return out
 
     def exact_self(self, pair: int, place: list, b: int) -> float:
@@ -424,7 +431,7 @@ class CollisionModel:
         use = np.flatnonzero(self._exact_hull[g] & self._box_obstacle[o])
         if use.size:
             d, ok = np.empty(use.size), np.empty(use.size, dtype=np.bool_)
-            bounds_kernel.box_faces(F, cols[use], g[use].astype(np.int64), o[use].astype(np.int64), *self._faces,
+            _kernels().box_faces(F, cols[use], g[use].astype(np.int64), o[use].astype(np.int64), *self._faces,
                                     d, ok)
             out[use[ok]] = d[ok]
         for i in np.flatnonzero(np.isnan(out)):
