@@ -105,6 +105,26 @@ def test_timed_plan_check_agrees_on_segments_that_graze(panda, checker, referenc
     assert outcome["scene", True] + outcome["self", True] >= 3, outcome
 
 
+def test_a_contact_of_one_kind_does_not_hide_a_later_one_of_the_other(panda, checker, reference):
+    """A joint path that starts in table contact (its scene reason settled at sample 0), then a segment whose
+    middle grazes the robot itself: the self contact inside that segment is still found. The bisection follows
+    each kind's pairs until that kind is settled, whatever the other kind's state."""
+    rng = np.random.default_rng(8)
+    margin = checker.config.collision_margin_m
+    q_table = next(q for q in rng.uniform(panda.q_lower, panda.q_upper, (500, panda.nq))
+                   if reference.distances(q)[1].min() < 0.0 and reference.distances(q)[0].min() > margin + 0.01)
+    found = 0
+    for _ in range(8):
+        Q = dip(panda, reference.distances, rng, "self")
+        alone = checker.check_joint_path(Q)
+        after = checker.check_joint_path(np.vstack([q_table, Q]))
+        assert Reason.SCENE_COLLISION in after.reasons and after.reason_samples[Reason.SCENE_COLLISION] == 0
+        if Reason.SELF_COLLISION in alone.reasons:  # inside the dip: between its clear ends
+            assert Reason.SELF_COLLISION in after.reasons
+            found += 1
+    assert found >= 2
+
+
 def test_reference_ik_finds_the_same_first_unreachable_waypoint(panda, checker, reference):
     """The reference's own IK (one waypoint at a time) and the checker's agree where a path leaves the reach."""
     rng = np.random.default_rng(9)
