@@ -187,7 +187,8 @@ def test_bad_input(checker, panda):
 
 def test_batched_scene_distances_equal_coal(panda):
     """``exact_scene_batch`` (separating box face, certified in numpy) equals coal's distance, pair by pair,
-    on random configurations (over, beside and through the table) and with a rotated box obstacle."""
+    on random configurations (over, beside and through the table) and with a rotated box obstacle; so does
+    ``scene_distances_at`` (the same test compiled)."""
     from scipy.spatial.transform import Rotation
 
     from reranker.feasibility.collision import CollisionModel
@@ -204,6 +205,8 @@ def test_batched_scene_distances_equal_coal(panda):
         want = np.array([cm.exact_scene_at(int(p), F, int(b)) for p, b in zip(pairs, cols, strict=True)])
         assert (want < 0).any() and (want > 0.3).any()  # penetrating and far configurations both present
         np.testing.assert_allclose(got, want, atol=1e-5)
+        # the compiled face test of the swept test's interior configurations: the same values to rounding
+        np.testing.assert_allclose(cm.scene_distances_at(pairs, cols, F), got, rtol=0, atol=1e-12)
 
 
 def test_first_waypoints_and_segment_end_sums():
@@ -218,6 +221,126 @@ def test_first_waypoints_and_segment_end_sums():
     assert found.of == [{Reason.SCENE_COLLISION: 3, Reason.JOINT_LIMIT: 1}, {}]
     d = np.arange(7.0)[None]  # column 0 = q_start, then N = 2 candidates of T = 3 waypoints
     np.testing.assert_array_equal(_segment_end_sums(d, 3), [[0 + 1, 1 + 2, 2 + 3, 0 + 4, 4 + 5, 5 + 6]])
+
+
+def test_self_pair_motion_bounds_bound_the_distance_change(panda):
+    """``rho_self``, the swept test's motion bound of a self pair, leaves out the joints that turn both of its
+    geometries together: still a bound. Over random joint steps (some near self-contact), every pair's exact
+    distance changes by at most ``rho_self @ |dq|``, and the bound is the sum of the two geometries' motion
+    bounds with exactly the shared joints (those moving both) left out."""
+    cm = FeasibilityChecker(panda).collision
+    rng = np.random.default_rng(11)
+    lo, hi = panda.q_lower, panda.q_upper
+    Qa = np.vstack([rng.uniform(lo, hi, (150, 7)), Q_SELF + rng.normal(0.0, 0.2, (50, 7))]).clip(lo, hi)
+    dQ = rng.uniform(-0.3, 0.3, Qa.shape) * rng.uniform(0.05, 1.0, (len(Qa), 1))
+    Qb = (Qa + dQ).clip(lo, hi)
+    F = cm.kin.transforms(np.vstack([Qa, Qb]))
+    d = np.array([[cm.exact_self_at(p, F, b) for b in range(2 * len(Qa))] for p in range(len(cm.self_pairs))])
+    mu = cm.rho_self @ np.abs(Qb - Qa).T  # (P, K)
+    clear = (d[:, :len(Qa)] >= 0) & (d[:, len(Qa):] >= 0)
+    assert clear.sum() > 5000 and (d < 0.02).sum() > 50  # near pairs are present
+    assert (np.abs(d[:, len(Qa):] - d[:, :len(Qa)])[clear] <= mu[clear] + 1e-9).all()
+    joints = np.asarray(cm.joints)[cm.self_pairs]  # (P, 2)
+    for p, (j1, j2) in enumerate(joints):
+        shared = cm.kin.support[j1] & cm.kin.support[j2]
+        full = cm.rho_eff[cm.self_pairs[p, 0]] + cm.rho_eff[cm.self_pairs[p, 1]]
+        np.testing.assert_array_equal(cm.rho_self[p], np.where(shared, 0.0, full))
+    assert (cm.rho_self[joints[:, 0] == 0] > 0).any()  # the base's pairs keep every joint
+
+
+def test_compiled_capsule_bounds_equal_the_numpy_formulas(panda):
+    """``bounds_kernel`` (the checker's capsule bounds) against ``segment_distance`` and the box face planes in
+    numpy: the coarse (body) and fine (geometry) bounds of every pair at random configurations, the grids of
+    ``body_bounds`` and the entries of ``lower_bounds_at``, to 1e-12 m."""
+    from reranker.feasibility.collision import segment_distance
+
+    cm = FeasibilityChecker(panda).collision
+    rng = np.random.default_rng(12)
+    Q = rng.uniform(panda.q_lower, panda.q_upper, (64, 7))
+    F = cm.kin.transforms(Q)
+    joint, a, d, r, _ = cm._table
+
+    def place(c):  # (3, B) end and axis of table capsule c
+        M = F[joint[c]]
+        return np.einsum("kib,i->kb", M[:, :3], a[c]) + M[:, 3], np.einsum("kib,i->kb", M[:, :3], d[c])
+
+    def capsules(i, j):
+        (A1, D1), (A2, D2) = place(i), place(j)
+        return segment_distance(A1, A1 + D1, A2, A2 + D2) - r[i] - r[j]
+
+    def box(g, o):
+        A, D = place(g)
+        sd_a = cm.box_n[o] @ A - cm.box_c[o][:, None]
+        return np.minimum(sd_a, sd_a + cm.box_n[o] @ D).max(axis=0) - r[g]
+
+    body_self, body_scene = cm.body_bounds(F)
+    cols = np.arange(len(Q))
+    for p in range(len(cm.self_pairs)):
+        coarse, fine = capsules(*cm._self_body[p]), capsules(*cm._self_fine[p])
+        np.testing.assert_allclose(body_self[cm._inv_p[p]], coarse, atol=1e-12)
+        got = cm.lower_bounds_at(F, False, np.full(len(Q), p), cols, 0.1)
+        np.testing.assert_allclose(got, np.where(coarse < 0.1, np.maximum(coarse, fine), coarse), atol=1e-12)
+    for p in range(len(cm.scene_pairs)):
+        (g, o), f = cm._scene_body[p], cm._scene_fine[p]
+        coarse, fine = box(g, o), box(f, o)
+        np.testing.assert_allclose(body_scene[cm._inv_s[p]], coarse, atol=1e-12)
+        got = cm.lower_bounds_at(F, True, np.full(len(Q), p), cols, 0.1)
+        np.testing.assert_allclose(got, np.where(coarse < 0.1, np.maximum(coarse, fine), coarse), atol=1e-12)
+
+
+def test_compiled_manipulability_equals_the_numpy_form(panda):
+    """``manipulability_kernel`` (the checker's) against ``checker._manipulability`` on the numpy Jacobian, at
+    random configurations and at singular ones (wrist aligned, the zero configuration: the LU fallback)."""
+    from reranker.feasibility.checker import _manipulability
+    from reranker.feasibility.manipulability_kernel import manipulability
+
+    kin = FeasibilityChecker(panda).collision.kin
+    rng = np.random.default_rng(13)
+    Q = rng.uniform(panda.q_lower, panda.q_upper, (300, 7))
+    Q[:40, 4:6] = 0.0  # wrist singular
+    Q[40:50] = 0.0
+    F = kin.transforms(Q.T, batch_last=True)
+    want = _manipulability(kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], kin.ee_transform(F[..., 1:])[:, 3]))
+    got = np.empty(len(Q) - 1)
+    manipulability(F, 1, kin.ee_joint, np.ascontiguousarray(kin.ee_p), np.asarray(kin.prismatic, dtype=np.bool_),
+                   np.ascontiguousarray(kin.support[kin.ee_joint]), got)
+    assert want.min() < 1e-6 < want.max()
+    ok = ~np.isnan(got)  # NaN: not positive definite, left to the numpy form
+    assert ok.sum() > 200
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-12, atol=1e-15)
+    checker_w = FeasibilityChecker(panda)._frames(Q[0], Q[None, 1:])[1][0]
+    np.testing.assert_array_equal(checker_w, want)  # the checker's, the numpy fallback included
+
+
+def test_waypoint_distances_keep_every_candidates_closest_distance_and_first_contact(panda):
+    """``_waypoint_distances`` skips the exact distances no report depends on: per candidate the closest distance
+    and the first waypoint closer than the margin (per kind) equal those of every distance computed
+    (``_distances``), and every value it keeps is a lower bound of the exact one."""
+    from policies.adversarial import generate
+
+    checker = FeasibilityChecker(panda)
+    rng = np.random.default_rng(14)
+    X = np.stack([np.pad(x, ((0, 16 - len(x)), (0, 0)), mode="edge")
+                  for _, x in generate(panda, panda.q_start, 42, rng, kinds=("graze", "skim", "joint_walk"))])
+    N, T = X.shape[:2]
+    ik, paths = checker._joint_paths(X, panda.q_start)
+    F, _ = checker._frames(panda.q_start, ik.q)
+    body = checker.collision.body_bounds(F)
+    cfg = checker.config
+    full = checker._distances(F, cfg.collision_horizon_m, body)
+    fast = checker._waypoint_distances(F, body, N, T)
+    for got, want in zip(fast, full, strict=True):
+        assert (got <= want).all()  # lower bounds (or the same exact values)
+        np.testing.assert_array_equal(got[:, 0], want[:, 0])  # q_start in full
+        hit_got, hit_want = (np.asarray((d[:, 1:] < cfg.collision_margin_m).any(axis=0)).reshape(N, T)
+                             for d in (got, want))
+        first = [np.where(h.any(axis=1), h.argmax(axis=1), T) for h in (hit_got, hit_want)]
+        np.testing.assert_array_equal(first[0], first[1])
+    closest = [np.minimum(np.minimum(s.min(axis=0), c.min(axis=0)), cfg.collision_horizon_m)[1:].reshape(N, T).min(1)
+               for s, c in (fast, full)]
+    np.testing.assert_array_equal(closest[0], closest[1])
+    assert (closest[1] < 0).sum() >= 3 and (closest[1] < cfg.collision_horizon_m).sum() >= 10
+    assert (fast[1] < full[1]).any()  # some were skipped
 
 
 def test_fitted_capsules_contain_their_points_and_are_tight():

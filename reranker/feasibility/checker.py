@@ -36,6 +36,10 @@ def _single_threaded_blas():
     """
     global _BLAS
     if _BLAS is None:
+        with contextlib.suppress(ImportError):
+            # numba loads SciPy's BLAS the first time it types a kernel (numba.np.arraymath), which would be
+            # inside the first check, after the libraries to limit were listed: load it before listing them
+            import scipy.linalg.cython_blas  # noqa: F401
         try:
             # threadpoolctl is optional: imported on use, its absence tolerated (below)
             from threadpoolctl import ThreadpoolController
@@ -143,8 +147,8 @@ class FeasibilityChecker:
         collisions at and between configurations, timing."""
         ik, paths = self._joint_paths(X, q0)
         found = _FirstWaypoints(len(X))
-        F, J = self._frames(q0, ik.q)
-        lim, w = self._note_configuration_limits(found, ik, J)
+        F, w = self._frames(q0, ik.q)
+        lim = self._note_configuration_limits(found, ik, w)
         d_min = self._note_collisions(found, F, paths)
         return self._reports(found, ik, paths, d_min, lim, w)
 
@@ -159,39 +163,46 @@ class FeasibilityChecker:
 
     def _frames(self, q0: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every configuration at once: the joint frames ``(nj+1, 3, 4, 1 + N T)`` of batch column 0 = ``q0``,
-        then the waypoints ``Q (N, T, nq)``, (n, t) -> 1 + n T + t; the waypoints' world-aligned ee Jacobians
-        ``(6, nq, N T)``."""
+        then the waypoints ``Q (N, T, nq)``, (n, t) -> 1 + n T + t; the waypoints' manipulability ``(N, T)``
+        (``manipulability_kernel``: the world-aligned ee Jacobian's ``sqrt(det(J J^T))``, compiled)."""
         kin = self.collision.kin
         N, T, nq = Q.shape
         Qall = np.empty((nq, 1 + N * T))
         Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
         F = kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
-        J = kin.ee_jacobian_world(F[:, :, :3, 1:], F[:, :, 3, 1:], kin.ee_transform(F[..., 1:])[:, 3])
-        return F, J
+        # the numba kernel is imported (and compiled) on first use: importing the checker loads no numba
+        from reranker.feasibility.manipulability_kernel import manipulability
 
-    def _note_configuration_limits(self, found: _FirstWaypoints, ik: BatchSolution,
-                                   J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """IK failures and branch flips, joint limits and singularities at the waypoints; the distance to the
-        joint limits [rad] and the manipulability, each ``(N, T)``."""
+        w = np.empty(N * T)
+        manipulability(F, 1, kin.ee_joint, np.ascontiguousarray(kin.ee_p, dtype=np.float64),
+                       np.asarray(kin.prismatic, dtype=np.bool_), np.ascontiguousarray(kin.support[kin.ee_joint]), w)
+        bad = np.flatnonzero(np.isnan(w))  # J J^T not positive definite: the numpy form, by LU
+        if bad.size:
+            Fb = F[..., 1 + bad]
+            w[bad] = _manipulability(kin.ee_jacobian_world(Fb[:, :, :3], Fb[:, :, 3], kin.ee_transform(Fb)[:, 3]))
+        return F, w.reshape(N, T)
+
+    def _note_configuration_limits(self, found: _FirstWaypoints, ik: BatchSolution, w: np.ndarray) -> np.ndarray:
+        """IK failures and branch flips, joint limits and singularities (manipulability ``w (N, T)``) at the
+        waypoints; the distance to the joint limits [rad] ``(N, T)``."""
         cfg = self.config
-        N, T = ik.q.shape[:2]
         ik_failed = ik.status != IKStatus.CONVERGED
         found.note_first(Reason.IK_FAILED, ik_failed)
         found.note_first(Reason.IK_JUMP, ik.steps > cfg.ik.max_joint_jump_rad)
         lim = joint_limit_distance(self.robot, ik.q)  # (N, T)
         found.note_first(Reason.JOINT_LIMIT, lim < cfg.joint_limit_margin_rad)
 
-        w = _manipulability(J).reshape(N, T)
         found.note_first(Reason.NEAR_SINGULAR, w < cfg.min_manipulability)
-        return lim, w
+        return lim
 
     def _note_collisions(self, found: _FirstWaypoints, F: np.ndarray, paths: np.ndarray) -> np.ndarray:
         """Self and scene collisions at the configurations of ``F`` (q_start counts for every candidate) and
-        between them; the closest distance per batch column ``(1 + N T,)``, saturated at the horizon."""
+        between them; per batch column ``(1 + N T,)`` a distance saturated at the horizon whose minimum over a
+        candidate's waypoints is its closest distance (``_waypoint_distances``)."""
         cfg = self.config
         N, T = paths.shape[0], paths.shape[1] - 1
         body = self.collision.body_bounds(F)
-        d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, B), (S, B)
+        d_self, d_scene = self._waypoint_distances(F, body, N, T)  # (P, B), (S, B)
         # np.asarray: numpy's stubs type a reduction along an axis as "a scalar or an array"
         coll_self = np.asarray((d_self < cfg.collision_margin_m).any(axis=0))  # (B,)
         coll_scene = np.asarray((d_scene < cfg.collision_margin_m).any(axis=0))
@@ -232,6 +243,57 @@ class FeasibilityChecker:
             reports.append(make_report(found.of[n], q_path=ik.q[n], margins=margins, duration_s=duration,
                                        duration_bounds_s=bounds, ik_pos_err=ik.pos_err[n], ik_rot_err=ik.rot_err[n]))
         return reports
+
+    def _waypoint_distances(self, F: np.ndarray, body, N: int, T: int) -> tuple[np.ndarray, np.ndarray]:
+        """``_distances`` of the batch columns of ``check`` (0 = q_start, then the N T waypoints), computing a
+        scene pair's exact distance only where some reported field may depend on it.
+
+        A report reads the scene distances at a candidate's waypoints through two numbers only: its closest
+        distance (the minimum over its waypoints and pairs, saturated at the horizon) and its first waypoint
+        closer than the margin. So first, per candidate, the entry with the smallest lower bound is computed
+        exactly; that value (or the candidate's closest self distance, or the horizon) bounds its closest
+        distance from above by ``U``. Then only the entries whose bound is below ``U`` (they may be the closest),
+        or below the margin at a waypoint before the first contact found so far (they may move it), need coal:
+        every other entry keeps its lower bound, which is at least the candidate's closest distance and, where it
+        is below the margin, marks a contact at or after one already found (its first waypoint stays). The
+        swept test reads these values as lower bounds only, which they are. Column 0 (q_start, every
+        candidate's) is computed in full. The self pairs are all computed (they are rarely near).
+        """
+        cfg, cm = self.config, self.collision
+        horizon, margin = cfg.collision_horizon_m, cfg.collision_margin_m
+        lb_self, lb_scene = cm.lower_bounds_from(F, horizon, body)  # (P, B), (S, B)
+        for p, b in zip(*np.nonzero(lb_self < horizon), strict=True):
+            lb_self[p, b] = cm.exact_self_at(p, F, b)
+        near_s, near_b = np.nonzero(lb_scene < horizon)
+        if not near_s.size:
+            return lb_self, lb_scene
+        lb = lb_scene[near_s, near_b]
+        n, t = np.divmod(near_b - 1, T)  # candidate and waypoint (n = -1: column 0)
+        upper = np.full(N, horizon)  # U: an upper bound on each candidate's closest distance
+        if len(lb_self):
+            np.minimum(upper, lb_self[:, 1:].reshape(-1, N, T).min(axis=(0, 2)), out=upper)
+        # round 1: column 0, and per candidate the entry of smallest lower bound
+        order = np.lexsort((lb, n))
+        lead = order[np.r_[True, n[order][1:] != n[order][:-1]]]  # first entry of each candidate in `order`
+        first = np.zeros(len(lb), dtype=bool)
+        first[lead] = True
+        first |= n < 0
+        idx = np.flatnonzero(first)
+        exact = cm.exact_scene_batch(near_s[idx], near_b[idx], F)
+        lb_scene[near_s[idx], near_b[idx]] = exact
+        mine = n[idx] >= 0
+        np.minimum.at(upper, n[idx][mine], exact[mine])
+        t_hit = np.full(N, T)  # the first waypoint found closer than the margin, per candidate
+        hit = mine & (exact < margin)
+        np.minimum.at(t_hit, n[idx][hit], t[idx][hit])
+        # round 2: the entries that may be a candidate's closest, or move its first contact
+        rest = ~first & (n >= 0)
+        nr = np.where(rest, n, 0)
+        need = rest & ((lb < upper[nr]) | ((lb < margin) & (t < t_hit[nr])))
+        idx = np.flatnonzero(need)
+        if idx.size:
+            lb_scene[near_s[idx], near_b[idx]] = cm.exact_scene_batch(near_s[idx], near_b[idx], F)
+        return lb_self, lb_scene
 
     def _distances(self, F: np.ndarray, horizon: float, body=None) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds on every distance [m], replaced by coal's exact value where the bound < ``horizon``."""
@@ -291,16 +353,20 @@ class FeasibilityChecker:
                          found: _FirstWaypoints, end_offset: int = 0) -> None:
         """Collisions inside the segments ``todo`` (k = n T + s), decided on interior configurations
         spaced so that no robot point moves more than ``swept_resolution_m`` between two of them, by
-        bisection: a stretch between two configurations whose distances are known is skipped when the motion
-        bound certifies every distance inside it above the margin (``d_a + d_b - L > 2 margin`` per pair, L the
-        pair's motion bound over the stretch: a distance changes at most as fast as the points move), and
-        split at its middle interior configuration otherwise. A stretch is certified when every self pair
-        *and* every scene pair is (one kind certified is not enough: certifying on either let self-contacts
-        2.8 mm deep into the margin pass between grid configurations, benchmarks/results/reference.md), or
-        when the kind that is not is already settled for its candidate (a contact at or before this segment:
-        no later one moves that reason's first waypoint). Every interior configuration closer than the
-        margin lies in stretches that are never certified, so it is reached: the same verdicts and reasons
-        as checking all of them (tested against the reference), with far fewer distance queries.
+        bisection, pair by pair: a stretch of a segment between two configurations where a pair's distances
+        are known is done for that pair when the motion bound certifies every distance of the pair inside it
+        above the margin (``d_a + d_b - L > 2 margin``, L the pair's motion bound over the stretch: a distance
+        changes at most as fast as the points move), and split at its middle interior configuration otherwise.
+        A pair certified over a stretch stays certified over its halves, so only the pairs not yet certified
+        are computed at a middle configuration (the whole-batch bisection computed every pair there, and
+        re-tested the certified ones against the new, looser end bounds). A stretch of a pair is also done
+        when its kind (self, scene) is already settled for its candidate (a contact at or before this
+        segment: no later one moves that reason's first waypoint). Certifying on one kind alone must never
+        be done (certifying a stretch on either kind let self-contacts 2.8 mm deep into the margin pass
+        between grid configurations, benchmarks/results/reference.md): every pair is followed until it is
+        certified or settled. Every interior configuration where a pair is closer than the margin lies in
+        stretches of that pair that are never certified, so it is reached: the same verdicts and reasons as
+        checking all of them (tested against the reference), with far fewer distance queries.
         """
         cm, cfg = self.collision, self.config
         N, T1, nq = paths.shape
@@ -310,8 +376,8 @@ class FeasibilityChecker:
         a, step = paths[n, s], paths[n, s + 1] - paths[n, s]  # (K, nq)
         pieces = np.ceil(cm.motion_bounds(step).max(axis=0) / cfg.swept_resolution_m).astype(np.int64)  # (K,)
         adq = np.abs(step).T  # (nq, K)
-        L = [rho @ adq for rho in (cm.rho_self, cm.rho_scene)]  # per pair over the whole segment, (P, K), (S, K)
         col_end, col_start = todo + 1, np.where(s == 0, 0, todo)
+        span = int(pieces.max()) + 1  # configuration key: segment index * span + interior index
         # per kind (self, scene), the first waypoint each candidate is already known to fail at: a stretch of a
         # later segment cannot move that reason's first waypoint, so it needs no more work for that kind
         first = []
@@ -320,37 +386,58 @@ class FeasibilityChecker:
             at = hit[1:].reshape(N, T)
             f = np.where(at.any(axis=1), np.argmax(at, axis=1), T)
             first.append(np.zeros(N, dtype=np.int64) if hit[0] else f)
-        # stretches (segment k, from interior index i0 to i1 out of pieces[k]) with the distances at both ends
-        k = np.arange(len(todo))
-        i0, i1 = np.zeros(len(todo), dtype=np.int64), pieces.copy()
-        d0 = [d[:, col_start] for d in (d_self, d_scene)]
-        d1 = [d[:, col_end] for d in (d_self, d_scene)]
-        while k.size:
-            frac = (i1 - i0) / np.maximum(pieces[k], 1)
-            clear = np.ones(len(k), dtype=bool)  # every self pair and every scene pair certified (or settled)
-            for lo, hi, Lp, f in zip(d0, d1, L, first, strict=True):
-                clear &= (lo + hi - Lp[:, k] * frac > 2 * margin).all(axis=0) | (f[n[k]] <= s[k])
-            done = clear | ((i1 - i0) <= 1)  # or no interior configuration left inside
-            keep = ~done
-            if not keep.any():
+        # per kind, the stretches of its pairs: pair p, segment k, from interior index i0 to i1 out of pieces[k],
+        # the pair's motion bound over the whole segment and its distances at both ends
+        stretches = []
+        for d, rho in ((d_self, cm.rho_self), (d_scene, cm.rho_scene)):
+            L = rho @ adq  # (pairs, K)
+            p, k = np.nonzero(d[:, col_start] + d[:, col_end] - L <= 2 * margin)
+            stretches.append((p, k, np.zeros(len(k), dtype=np.int64), pieces[k], L[p, k], d[p, col_start[k]],
+                              d[p, col_end[k]]))
+        reasons = (Reason.SELF_COLLISION, Reason.SCENE_COLLISION)
+        while True:
+            for kind, (p, k, i0, i1, L, d0, d1) in enumerate(stretches):
+                frac = (i1 - i0) / np.maximum(pieces[k], 1)
+                done = d0 + d1 - L * frac > 2 * margin
+                done |= first[kind][n[k]] <= s[k]
+                done |= (i1 - i0) <= 1  # no interior configuration left inside
+                keep = ~done
+                stretches[kind] = tuple(x[keep] for x in (p, k, i0, i1, L, d0, d1))
+            if not any(len(st[0]) for st in stretches):
                 return
-            k, i0, i1 = k[keep], i0[keep], i1[keep]
-            d0, d1 = [d[:, keep] for d in d0], [d[:, keep] for d in d1]
-            mid = (i0 + i1) // 2
-            Q = a[k] + (mid / pieces[k])[:, None] * step[k]
-            dm = self._distances(cm.kin.transforms(Q), margin)
-            hit_self, hit_scene = (np.asarray((d < margin).any(axis=0)) for d in dm)
-            for j in np.flatnonzero(hit_self | hit_scene):
-                nn, ss = divmod(int(todo[k[j]]), T)
-                for hit, reason, f in ((hit_self, Reason.SELF_COLLISION, first[0]),
-                                       (hit_scene, Reason.SCENE_COLLISION, first[1])):
-                    if hit[j]:
-                        found.note(nn, reason, ss + end_offset)
-                        f[nn] = min(f[nn], ss)
-            # both halves go on: [i0, mid] and [mid, i1]
-            k, i0, i1 = np.concatenate([k, k]), np.concatenate([i0, mid]), np.concatenate([mid, i1])
-            d0 = [np.concatenate([x, y], axis=1) for x, y in zip(d0, dm, strict=True)]
-            d1 = [np.concatenate([y, x], axis=1) for x, y in zip(d1, dm, strict=True)]
+            # the middle configurations of every stretch left, each computed once
+            mids = [(st[2] + st[3]) // 2 for st in stretches]
+            keys, at = np.unique(np.concatenate([st[1] * span + m for st, m in zip(stretches, mids, strict=True)]),
+                                 return_inverse=True)
+            kq, iq = np.divmod(keys, span)
+            Q = a[kq] + (iq / pieces[kq])[:, None] * step[kq]
+            F = cm.kin.transforms(Q)
+            cols = np.split(at.ravel(), [len(stretches[0][0])])
+            for kind, ((p, k, i0, i1, L, d0, d1), mid, col) in enumerate(zip(stretches, mids, cols, strict=True)):
+                dm = self._distances_at(F, kind == 1, p, col, margin)
+                for j in np.flatnonzero(dm < margin):
+                    nn, ss = int(n[k[j]]), int(s[k[j]])
+                    found.note(nn, reasons[kind], ss + end_offset)
+                    first[kind][nn] = min(first[kind][nn], ss)
+                # both halves go on: [i0, mid] and [mid, i1]
+                stretches[kind] = (np.concatenate([p, p]), np.concatenate([k, k]), np.concatenate([i0, mid]),
+                                   np.concatenate([mid, i1]), np.concatenate([L, L]), np.concatenate([d0, dm]),
+                                   np.concatenate([dm, d1]))
+
+    def _distances_at(self, F: np.ndarray, scene: bool, pairs: np.ndarray, cols: np.ndarray,
+                      horizon: float) -> np.ndarray:
+        """``_distances`` entry by entry: pair ``pairs[e]`` (scene pairs if ``scene``, else self pairs) at column
+        ``cols[e]`` of ``F``, the lower bound replaced by coal's exact value where it is below ``horizon``."""
+        cm = self.collision
+        d = cm.lower_bounds_at(F, scene, pairs, cols, horizon)
+        near = np.flatnonzero(d < horizon)
+        if near.size:
+            if scene:  # only compared with the margin and used as lower bounds: the compiled face test
+                d[near] = cm.scene_distances_at(pairs[near], cols[near], F)
+            else:
+                for e in near:
+                    d[e] = cm.exact_self_at(int(pairs[e]), F, int(cols[e]))
+        return d
 
 
 def _cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -380,7 +467,8 @@ def _cholesky_pivots(A: np.ndarray) -> np.ndarray:
 
 
 def _manipulability(J: np.ndarray) -> np.ndarray:
-    """Yoshikawa ``sqrt(det(J J^T))`` of world-aligned ee Jacobians ``J (6, nq, B)``, ``(B,)``.
+    """Yoshikawa ``sqrt(det(J J^T))`` of world-aligned ee Jacobians ``J (6, nq, B)``, ``(B,)``: the numpy form of
+    ``manipulability_kernel`` (which the checker runs), kept as its reference in the tests.
 
     ``det`` from a batch-last Cholesky of ``J J^T`` (product of the squared pivots); rows where it breaks
     down (rank-deficient) go to ``np.linalg.det`` as before.
