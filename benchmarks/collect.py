@@ -9,8 +9,9 @@ produced them and the machine); this script puts them together in a fixed order:
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
-ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "agreement", "reference", "plan_safety",
-         "mutation", "mutation_generated", "scorer", "scorer_fast", "grounding", "scorer_options", "dataset_default",
+ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "feasibility_identity", "agreement",
+         "reference", "plan_safety", "mutation", "mutation_generated", "scorer", "scorer_fast", "grounding",
+         "scorer_options", "dataset_default",
          "dataset", "decision", "decision_new_model", "robustness", "ablation_strategy", "ablation_n_candidates",
          "model_ablations", "lerobot", "lerobot_steps", "lerobot_same_command", "lerobot_train_seeds"]
 HEADER = """# Benchmarks

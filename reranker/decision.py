@@ -34,6 +34,7 @@ import math
 import time
 import warnings
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -227,6 +228,7 @@ class Reranker:
         self.robot = self.checker.robot
         self.executor = Executor(self.robot)
         self._scorer_path: Path | None = None  # the checkpoint on disk (from_pretrained), for scorer_process
+        self._lexicon_extended = False  # extend_lexicon: the scorer in memory differs from the one on disk
         self._device = "cpu"
         self._trust_remote_code = False
         # the scoring back-ends (reranker.scorer.backends), one per mode, created on the first decision that asks
@@ -295,8 +297,24 @@ class Reranker:
             backend.settings = settings  # the config may have changed since the last decision
         return backend
 
+    def extend_lexicon(self, entries: Mapping[str, str]) -> None:
+        """Say how objects look that the scorer's lexicon does not name (``{"sprite can": "green sprite can"}``;
+        ``PMAPScorer.extend_lexicon``), for the decisions that follow. A scorer worker loads its checkpoint from
+        disk, so with ``SelectConfig.scorer_process`` save the extended scorer (``rr.scorer.save_pretrained``)
+        and load that folder instead."""
+        self.scorer.extend_lexicon(entries)
+        self._lexicon_extended = True
+        backend = self._backends.pop("process", None)
+        if backend is not None:
+            backend.close()
+
     def _worker_checkpoint(self) -> Path:
         """The checkpoint a scorer worker loads: the one ``from_pretrained`` read, without remote code."""
+        if self._lexicon_extended:
+            raise InvalidInputError("SelectConfig.scorer_process loads the scorer from disk, but its lexicon was "
+                                    "extended in memory (Reranker.extend_lexicon): save it with "
+                                    "rr.scorer.save_pretrained(folder) and load that folder, or set "
+                                    "scorer_process=False")
         if self._scorer_path is None:
             raise InvalidInputError("SelectConfig.scorer_process needs the scorer checkpoint on disk: build the "
                                     "Reranker with Reranker.from_pretrained(path), or set scorer_process=False")

@@ -72,8 +72,9 @@ def test_every_model_ablation_config_loads_and_has_a_table_row():
     variants = variant_configs()
     full = variants[0][2]
     assert {name for name, _, _ in variants} == set(TABLE)
-    for name, _, cfg in variants[1:]:  # each overlay changes the model section of the full model only
-        assert cfg.model != full.model and cfg.data == full.data and cfg.train == full.train, name
+    for name, _, cfg in variants[1:]:  # each overlay changes the model (or how its encoders read) only
+        assert (cfg.model, cfg.encoders) != (full.model, full.encoders), name
+        assert cfg.data == full.data and cfg.train == full.train, name
     base = variant_configs("configs/scorer/default.yaml")  # the same overlays on another base
     assert [n for n, _, _ in base] == [n for n, _, _ in variants] and base[0][2].model.d_model == 512
     assert all(cfg.model.d_model == 512 for _, _, cfg in base)

@@ -94,3 +94,16 @@ def test_the_scorer_reads_instructions_through_its_lexicon(tmp_path) -> None:
                                scorer.score(image, "pick up the sprite can", cands), atol=1e-6)
     with pytest.raises(InvalidInputError, match="extend_lexicon"):
         scorer.extend_lexicon({"sprite can": "green can"})
+
+
+def test_a_reranker_reads_through_its_extended_lexicon_and_a_worker_refuses_it(tiny_checkpoint) -> None:
+    from reranker.decision import Reranker, SelectConfig
+
+    rr = Reranker.from_pretrained(tiny_checkpoint, config=SelectConfig(threshold=0.0))
+    try:
+        rr.extend_lexicon({"sprite can": "green sprite can"})
+        assert rr.scorer.lexicon["sprite can"] == "green sprite can"
+        with pytest.raises(InvalidInputError, match="extend_lexicon"):
+            rr._worker_checkpoint()
+    finally:
+        rr.close()

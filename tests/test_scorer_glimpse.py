@@ -342,6 +342,11 @@ def test_colour_words_name_the_colour_of_a_combination_never_trained(tmp_path):
 
     state = model.state_dict()
     assert torch.equal(state["attributes.colour_prototypes"], heads.colour_prototypes)
-    again = PMAPModel(cfg, feature_spec(cfg, ex), seed=1)
-    again.load_state_dict(state)
+    from reranker.scorer.checkpoint import save_checkpoint
+    from reranker.scorer.model import load_model
+
+    save_checkpoint(tmp_path / "ckpt", model, cfg)  # the 0-d colour scale included
+    _, build = load_model(tmp_path / "ckpt")
+    again = build(feature_spec(cfg, ex))
     torch.testing.assert_close(again.attributes.colour_prototypes, heads.colour_prototypes)
+    torch.testing.assert_close(again.attributes.colour_scale, heads.colour_scale)

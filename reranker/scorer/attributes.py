@@ -36,7 +36,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from reranker.errors import InvalidInputError
-
 from reranker.scorer.camera import project_np
 from reranker.scorer.config import AttributeConfig, GlimpseConfig
 
@@ -78,6 +77,9 @@ def word_prototypes(encode, words: tuple[str, ...]) -> torch.Tensor:
 
 
 class AttributeHeads(nn.Module):
+    colour_prototypes: torch.Tensor  # buffer (text_colour "words"), registered in __init__
+    text_colour: nn.Linear  # text_colour "learned" only
+
     def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int, d_text: int) -> None:
         super().__init__()
         C, K = len(cfg.colours), len(cfg.categories)
