@@ -31,6 +31,11 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
     ("no_colour_invariant", lambda c: not c.model.attributes.colour_invariant),
     ("no_lexicon", lambda c: c.encoders.lexicon == {}),
     ("learned_text_colour", lambda c: c.model.attributes.text_colour == "learned"),
+    ("text_category_words", lambda c: c.model.attributes.text_category == "words"),
+    ("pixel_glimpse_colour", lambda c: c.model.attributes.glimpse_colour == "pixels"
+     and c.model.attributes.head_gradients == "own"),
+    ("own_head_gradients", lambda c: c.model.attributes.head_gradients == "own"
+     and c.model.attributes.glimpse_colour == "cnn"),
 ])
 def test_ablation_overlays_on_the_paper_config(name, check) -> None:
     cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))

@@ -350,3 +350,142 @@ def test_colour_words_name_the_colour_of_a_combination_never_trained(tmp_path):
     again = build(feature_spec(cfg, ex))
     torch.testing.assert_close(again.attributes.colour_prototypes, heads.colour_prototypes)
     torch.testing.assert_close(again.attributes.colour_scale, heads.colour_scale)
+
+
+def test_category_nouns_name_the_category_of_a_combination_never_trained(tmp_path):
+    """``text_category: words``: the target's category is the attended tokens' similarity to each category's nouns,
+    so a category seen only with other colours is named with a new one ("green can" when green was trained on
+    blocks only, as the held-out 7up can written "green 7up can"); the prototypes are saved with the weights,
+    and a model without them refuses to run."""
+    from reranker.errors import InvalidInputError
+    from reranker.scorer.checkpoint import save_checkpoint
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec, load_model
+
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "text_colour": "words", "text_category": "words"}})
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+    heads = model.attributes
+    cats = cfg.model.attributes.categories
+    tok, mask = ex.text(["put the green can on the red plate"])
+    with pytest.raises(InvalidInputError, match="never set"):
+        heads.text_heads(model.txt_norm(model.txt_proj(tok)), mask, tok)
+    heads.set_prototypes(ex.text_encoder.encode)
+    assert heads.category_prototypes.shape[0] == sum(len(v) for v in cfg.model.attributes.category_words.values())
+
+    nouns = {"block": "block", "can": "can", "bottle": "bottle", "fruit": "apple", "receptacle": "bowl"}
+    colours = ("red", "green", "blue", "yellow")
+    train, held = [], []
+    for c in colours:
+        for k, n in nouns.items():
+            (held if (c == "green" and k != "block") else train).append((c, k, n))  # green: blocks only
+
+    def batch(rows):
+        tok, mask = ex.text([f"move the {c} {n} next to the {n2}" for c, _, n in rows for n2 in ("tray", "plate")])
+        return tok, mask, torch.tensor([cats.index(k) for _, k, _ in rows for _ in range(2)])
+
+    tr, te = batch(train * 4), batch(held)
+    opt = torch.optim.Adam(list(heads.parameters()) + list(model.txt_proj.parameters()), lr=3e-2)
+    for _ in range(100):
+        (_, cat), _ = heads.text_heads(model.txt_norm(model.txt_proj(tr[0])), tr[1], tr[0])
+        loss = F.cross_entropy(cat, tr[2])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        (_, cat), (_, ref) = heads.text_heads(model.txt_norm(model.txt_proj(te[0])), te[1], te[0])
+    assert (cat.argmax(-1) == te[2]).float().mean() >= 0.95
+    assert (cat.argmax(-1)[te[2] == cats.index("can")] == cats.index("can")).all()  # "green can" is a can
+
+    save_checkpoint(tmp_path / "ckpt", model, cfg)
+    _, build = load_model(tmp_path / "ckpt")
+    again = build(feature_spec(cfg, ex))
+    torch.testing.assert_close(again.attributes.category_prototypes, heads.category_prototypes)
+    torch.testing.assert_close(again.attributes.category_scale, heads.category_scale)
+
+
+def test_category_words_must_cover_the_categories():
+    from reranker.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="category_words must name the nouns of every category"):
+        _glimpse_cfg(model={"attributes": {"enabled": True, "text_category": "words",
+                                           "category_words": {"block": ["block"]}}})
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "text_category": "words", "category_words": {
+        "block": "cube", "can": ["can", "tin"], "bottle": ["bottle"], "fruit": ["fruit"], "receptacle": ["bowl"]}}})
+    assert cfg.model.attributes.category_words["block"] == ("cube",)  # a single noun may be written bare
+
+
+def _shape_windows(colour: tuple[float, float, float], shape: str, p: int, shift: int = 0) -> torch.Tensor:
+    """A (3, p, p) window in [-1, 1]: a grey table with one object of ``colour`` (RGB in [0, 1]) drawn as a
+    ``square``, a ``disc`` or an ``L`` near the centre."""
+    yy, xx = torch.meshgrid(torch.arange(p, dtype=torch.float32), torch.arange(p, dtype=torch.float32), indexing="ij")
+    c = (p - 1) / 2 + shift
+    if shape == "square":
+        m = ((yy - c).abs() <= p / 6) & ((xx - c).abs() <= p / 6)
+    elif shape == "disc":
+        m = (yy - c) ** 2 + (xx - c) ** 2 <= (p / 5) ** 2
+    else:  # an L: not symmetric under transposition's partner, a flip
+        m = (((yy - c).abs() <= p / 5) & ((xx - c + p / 8).abs() <= p / 16)) | (
+            ((yy - c - p / 8).abs() <= p / 16) & ((xx - c).abs() <= p / 5))
+    img = torch.full((3, p, p), 0.55)
+    img[:, m] = torch.tensor(colour)[:, None]
+    return img * 2 - 1
+
+
+def test_pixel_colour_has_no_shape_to_learn():
+    """``glimpse_colour: pixels``: the colour head is a bag of centre-weighted pixels, so a window's colour logits
+    do not change when its object is mirrored or rotated about the centre, and a colour trained on squares only
+    (blue) is named on a disc; a CNN head, the "cnn" option, is not bound to either."""
+    from reranker.scorer.attributes import PixelColour
+
+    torch.manual_seed(0)
+    p = 12
+    head = PixelColour(4, p)  # red, green, blue, none
+    w = _shape_windows((0.1, 0.2, 0.9), "L", p)[None]
+    with torch.no_grad():
+        out = head(w)
+        for t in (w.flip(-1), w.flip(-2), w.transpose(-1, -2), w.rot90(1, (-2, -1))):
+            torch.testing.assert_close(head(t), out, atol=1e-5, rtol=1e-5)
+
+    rgb = {"red": (0.9, 0.1, 0.1), "green": (0.1, 0.8, 0.2), "blue": (0.1, 0.2, 0.9)}
+    rows = [(c, s, d) for c in rgb for s in ("square", "disc") for d in (-1, 0, 1) if not (c == "blue" and s == "disc")]
+    x = torch.stack([_shape_windows(rgb[c], s, p, d) for c, s, d in rows] + [torch.full((3, p, p), 0.1)] * 3)
+    y = torch.tensor([list(rgb).index(c) for c, _, _ in rows] + [3] * 3)
+    opt = torch.optim.Adam(head.parameters(), lr=1e-2)
+    for _ in range(150):
+        loss = F.cross_entropy(head(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        held = head(torch.stack([_shape_windows(rgb["blue"], "disc", p, d) for d in (-1, 0, 1)]))
+    assert (held.argmax(-1) == list(rgb).index("blue")).all()
+
+
+def test_own_head_gradients_keep_the_classifier_out_of_the_heads():
+    """``head_gradients: own``: the same logits as ``joint``, but the classifier's loss does not reach the
+    attribute heads' parameters (they learn from their own targets only), while it still trains the gate."""
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    grads = {}
+    for mode in ("joint", "own"):
+        cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "text_colour": "words", "text_category": "words",
+                                                 "glimpse_colour": "pixels", "head_gradients": mode}})
+        ex = build_extractor(cfg)
+        model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+        model.attributes.set_prototypes(ex.text_encoder.encode)
+        with torch.no_grad():
+            model.attributes.gate.weight.fill_(0.5)  # a gate that reads the agreement
+        from reranker.scorer.data import collate
+
+        ds = SyntheticAlignmentDataset(6, seed=3, image_size=(64, 64))
+        b = collate([ds[i] for i in range(6)], (64, 64))
+        model.eval()  # no dropout: the two modes' logits comparable
+        logits, _ = model(*ex.model_inputs(b, "cpu"), with_aux=True)
+        F.cross_entropy(logits, b.labels).backward()
+        grads[mode] = (logits.detach(), {n: p.grad for n, p in model.attributes.named_parameters()})
+    torch.testing.assert_close(grads["own"][0], grads["joint"][0])
+    for name in ("colour_pixels.out.weight", "shape.0.weight", "glimpse_category.weight", "category_scale"):
+        assert grads["joint"][1][name] is not None and grads["joint"][1][name].abs().sum() > 0, name
+        g = grads["own"][1][name]
+        assert g is None or g.abs().sum() == 0, name
+    assert grads["own"][1]["gate.weight"].abs().sum() > 0

@@ -15,6 +15,9 @@
 # without glimpses: configs/scorer/ablations/no_glimpse.yaml (the "no glimpses" row). The object lexicon
 # (encoders.lexicon: "7up can" is read as "green 7up can") and the instruction's colour read from the colour
 # words (model.attributes.text_colour: words; ablations/learned_text_colour.yaml) are not in the paper either.
+# Options tried on top of it and not shipped (same data and seed; grounding figures in
+# benchmarks/results/grounding_options.md): ablations/text_category_words.yaml, pixel_glimpse_colour.yaml,
+# own_head_gradients.yaml.
 base: slim.yaml
 model:
   glimpse:

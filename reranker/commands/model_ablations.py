@@ -30,6 +30,10 @@ TABLE = {  # variant file stem -> (paper table, row label)
                     "words, object lexicon (shipped)"),
     "no_lexicon": ("-", "without the object lexicon (names read as written)"),
     "learned_text_colour": ("-", "the instruction's colour from a learned classifier, not the colour words"),
+    "text_category_words": ("-", "+ the instruction's category from the category nouns (not shipped)"),
+    "pixel_glimpse_colour": ("-", "+ category nouns, the glimpse's colour per pixel, heads on their own targets "
+                                  "(not shipped)"),
+    "own_head_gradients": ("-", "+ category nouns, heads on their own targets (not shipped)"),
     "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
     "no_attributes": ("-", "glimpses without the attribute heads"),
     "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),

@@ -17,6 +17,12 @@ so the grounding is factored through them:
   classifier on contextual tokens learned "red block" and "green block" as wholes and named the held-out
   "blue block" green, while the token "blue" is near the prototype of blue (cosine 0.9, against <= 0.4 for
   the other colours, MiniLM) in any name;
+- with ``text_category: words`` the category too is a similarity, to each category's nouns (``category_words``,
+  the best noun of each): a learned classifier called the held-out "green 7up can" a block in 36 of 120
+  instructions, "green" having been seen on a block and a lime only;
+- with ``glimpse_colour: pixels`` the glimpse's colour is read by ``PixelColour``, a per-pixel MLP pooled
+  towards the window's centre: a CNN learns colours with shapes, and named the held-out blue block's grasp
+  window blue in 65% of cases (a standalone pixel head 95%);
 - ``agreement``: for the ``keyframe`` glimpse (the grasp), ``a_attr = log sum_c p_glimpse(c) p_text(c)`` for
   colour and category (the probability that the two name the same value; "none" agrees with nothing), zero
   for a glimpse outside the image;
@@ -76,21 +82,63 @@ def word_prototypes(encode, words: tuple[str, ...]) -> torch.Tensor:
     return F.normalize(torch.stack(out), dim=-1)
 
 
+PIXEL_CHANNELS = 32  # the per-pixel colour MLP's width (glimpse_colour "pixels")
+CENTRE_SIGMA = 0.25  # of the window's side: the Gaussian weight that pools the pixels towards the centre
+
+
+class PixelColour(nn.Module):
+    """``glimpse_colour: pixels``: a per-pixel MLP (1 x 1 convolutions) over the window's true colours, pooled
+    by a Gaussian weight around its centre, both as a weighted mean and a weighted max (the share of a colour
+    and whether it is there at all), then a linear map to the colours and "none". No pixel sees its
+    neighbours, so no shape can be learned with a colour."""
+
+    weight: torch.Tensor  # buffer (1, 1, p, p)
+
+    def __init__(self, n_out: int, patch: int) -> None:
+        super().__init__()
+        c = PIXEL_CHANNELS
+        self.mlp = nn.Sequential(nn.Conv2d(3, c, 1), nn.GELU(), nn.Conv2d(c, c, 1), nn.GELU())
+        s = (torch.arange(patch, dtype=torch.float32) + 0.5) / patch - 0.5  # (p,)
+        w = torch.exp(-(s[:, None] ** 2 + s[None, :] ** 2) / (2 * CENTRE_SIGMA ** 2))
+        self.register_buffer("weight", (w / w.max())[None, None], persistent=False)
+        self.out = nn.Linear(2 * PIXEL_CHANNELS, n_out)
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        """(M, 3, p, p) in [-1, 1] -> logits (M, n_out)."""
+        f = self.mlp(windows) * self.weight  # (M, c, p, p); GELU >= -0.17, so the weight pulls edges to ~0
+        mean = f.sum((2, 3)) / self.weight.sum()
+        return self.out(torch.cat([mean, f.amax((2, 3))], -1))
+
+
 class AttributeHeads(nn.Module):
     colour_prototypes: torch.Tensor  # buffer (text_colour "words"), registered in __init__
+    category_prototypes: torch.Tensor  # buffer (text_category "words"): one row per noun of category_words
     text_colour: nn.Linear  # text_colour "learned" only
+    text_category: nn.Linear  # text_category "learned" only
 
-    def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int, d_text: int) -> None:
+    def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int, d_text: int,
+                 patch: int = 24) -> None:
         super().__init__()
         C, K = len(cfg.colours), len(cfg.categories)
+        self._colours = tuple(cfg.colours)
         self.colour_words = cfg.text_colour == "words"
         if self.colour_words:  # set by set_colour_prototypes (saved with the weights)
             self.register_buffer("colour_prototypes", torch.zeros(C, d_text))
             self.colour_scale = nn.Parameter(torch.tensor(PROTOTYPE_SCALE))
             self.colour_bias = nn.Parameter(torch.zeros(C))
+        self.category_words = cfg.text_category == "words"
+        if self.category_words:  # set by set_category_prototypes; nouns in the order of cfg.categories
+            nouns = [(k, w) for k in cfg.categories for w in cfg.category_words[k]]
+            self.nouns = tuple(w for _, w in nouns)
+            self.noun_groups = tuple(tuple(i for i, (k2, _) in enumerate(nouns) if k2 == k) for k in cfg.categories)
+            self.register_buffer("category_prototypes", torch.zeros(len(nouns), d_text))
+            self.category_scale = nn.Parameter(torch.tensor(PROTOTYPE_SCALE))
+            self.category_bias = nn.Parameter(torch.zeros(K))
         self.k = keyframes.index(cfg.keyframe)
-        self.colour_from_windows = cfg.colour_invariant
-        if self.colour_from_windows:  # the windows' true colours, through a CNN of its own
+        self.colour_from_windows = cfg.colour_invariant or cfg.glimpse_colour == "pixels"
+        if cfg.glimpse_colour == "pixels":  # the windows' true colours, pixel by pixel
+            self.colour_pixels = PixelColour(C + 1, patch)
+        elif self.colour_from_windows:  # the windows' true colours, through a CNN of its own
             self.colour_net = _small_cnn(3)
             self.glimpse_colour = nn.Linear(SHAPE_CHANNELS[-1], C + 1)  # + "none"
         else:  # from the glimpse token
@@ -100,7 +148,8 @@ class AttributeHeads(nn.Module):
         self.queries = nn.Parameter(torch.zeros(2, d))  # the target's and the reference's (set by reset)
         if not self.colour_words:
             self.text_colour = nn.Linear(d, C)
-        self.text_category = nn.Linear(d, K)
+        if not self.category_words:
+            self.text_category = nn.Linear(d, K)
         self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
 
     def reset(self, generator: torch.Generator) -> None:
@@ -121,6 +170,24 @@ class AttributeHeads(nn.Module):
         with torch.no_grad():
             self.colour_prototypes.copy_(F.normalize(prototypes.float(), dim=-1))
 
+    def set_category_prototypes(self, prototypes: torch.Tensor) -> None:
+        """The category nouns' prototypes (n_nouns, D_txt) (``word_prototypes`` of ``self.nouns``), before
+        training."""
+        if not self.category_words:
+            raise InvalidInputError("set_category_prototypes: this model's attributes.text_category is 'learned'")
+        if tuple(prototypes.shape) != tuple(self.category_prototypes.shape):
+            raise InvalidInputError(f"category prototypes must be {tuple(self.category_prototypes.shape)} (one per "
+                                    f"noun of {self.nouns}); got {tuple(prototypes.shape)}")
+        with torch.no_grad():
+            self.category_prototypes.copy_(F.normalize(prototypes.float(), dim=-1))
+
+    def set_prototypes(self, encode) -> None:
+        """Both kinds of word prototypes this model uses, from the text encoder's ``encode``."""
+        if self.colour_words:
+            self.set_colour_prototypes(word_prototypes(encode, self._colours))
+        if self.category_words:
+            self.set_category_prototypes(word_prototypes(encode, self.nouns))
+
     def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor, txt_tokens: torch.Tensor | None = None):
         """(B, S, d'), (B, S) [, the encoder's tokens (B, S, D_txt)] -> ((colour (B, C), category (B, K)) of the
         target, the same of the reference): each a learned query's attention over the instruction's tokens,
@@ -131,14 +198,25 @@ class AttributeHeads(nn.Module):
         scores = scores.masked_fill(~txt_mask[:, None, :], float("-inf"))
         attn = torch.softmax(scores, -1)  # (B, 2, S)
         pooled = attn @ h_txt  # (B, 2, d')
-        cat = self.text_category(pooled)  # (B, 2, K)
+        if (self.colour_words or self.category_words) and txt_tokens is None:
+            raise InvalidInputError("attributes.text_colour / text_category 'words' need the text encoder's tokens")
+        unit = F.normalize(txt_tokens, dim=-1) if txt_tokens is not None else None
+        if self.category_words:
+            assert unit is not None
+            if not bool(self.category_prototypes.any()):
+                raise InvalidInputError("attributes.text_category 'words': the category prototypes were never set "
+                                        "(set_prototypes(text_encoder.encode) before training)")
+            nouns = unit @ self.category_prototypes.T  # (B, S, n_nouns)
+            sims = torch.stack([nouns[..., list(g)].amax(-1) for g in self.noun_groups], -1)  # (B, S, K)
+            cat = self.category_scale * (attn @ sims) + self.category_bias  # (B, 2, K)
+        else:
+            cat = self.text_category(pooled)  # (B, 2, K)
         if self.colour_words:
-            if txt_tokens is None:
-                raise InvalidInputError("attributes.text_colour 'words' needs the text encoder's tokens")
+            assert unit is not None
             if not bool(self.colour_prototypes.any()):
                 raise InvalidInputError("attributes.text_colour 'words': the colour prototypes were never set "
                                         "(set_colour_prototypes(word_prototypes(...)) before training)")
-            sims = F.normalize(txt_tokens, dim=-1) @ self.colour_prototypes.T  # (B, S, C)
+            sims = unit @ self.colour_prototypes.T  # (B, S, C)
             col = self.colour_scale * (attn @ sims) + self.colour_bias  # (B, 2, C)
         else:
             col = self.text_colour(pooled)  # (B, 2, C)
@@ -151,6 +229,9 @@ class AttributeHeads(nn.Module):
         N, K = h_g.shape[:2]
         lum = windows.mean(2, keepdim=True).reshape(N * K, 1, *windows.shape[-2:])  # (N K, 1, p, p)
         shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
+        if hasattr(self, "colour_pixels"):
+            return self.colour_pixels(windows.reshape(N * K, *windows.shape[2:])).view(N, K, -1), \
+                self.glimpse_category(shape)
         if self.colour_from_windows:
             col = self.colour_net(windows.reshape(N * K, *windows.shape[2:])).mean((2, 3)).view(N, K, -1)
             return self.glimpse_colour(col), self.glimpse_category(shape)

@@ -42,6 +42,12 @@ IMAGE_ENCODERS = ("cnn", "dinov2")
 CONV_MODES = ("auto", "toeplitz", "fft")
 LR_SCHEDULES = ("constant", "cosine")
 TEXT_COLOURS = ("learned", "words")
+TEXT_CATEGORIES = ("learned", "words")
+GLIMPSE_COLOURS = ("cnn", "pixels")
+HEAD_GRADIENTS = ("joint", "own")
+# The catalogue's nouns for each category (envs/tabletop/catalogue.py): what ``text_category: words`` matches.
+CATEGORY_WORDS = {"block": ("block",), "can": ("can",), "bottle": ("bottle",),
+                  "fruit": ("fruit", "apple", "orange", "lime"), "receptacle": ("bowl", "plate", "tray")}
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -250,16 +256,51 @@ class AttributeConfig:
     # held-out "blue block" green (0 of 37 held-out instructions that say "blue" named blue); the colour word
     # itself is the same token in any name.
     text_colour: str = "learned"
+    # How the text heads name a category: "learned" (a classifier on the pooled instruction tokens) or "words"
+    # (the pooled tokens' cosine similarity to the category's nouns, ``category_words``, the best noun of each).
+    # Learned, the target of "move the green 7up can" was called a block in 36 of 120 held-out instructions
+    # ("green" had been seen on a block and a lime only); the noun "can" is near its prototype (0.8, MiniLM).
+    text_category: str = "learned"
+    category_words: dict[str, tuple[str, ...]] = field(default_factory=lambda: dict(CATEGORY_WORDS))
+    # How a glimpse's colour is read (with ``colour_invariant``): "cnn" (a small CNN over the window, which
+    # learned shapes and colours together: the held-out blue block was "none" in 57 of 107 grasp glimpses)
+    # or "pixels" (a per-pixel MLP, pooled with a weight that favours the window's centre: a bag of pixels
+    # has no shape to learn, so blue is blue on a block as on a can).
+    glimpse_colour: str = "cnn"
+    # Where the heads learn from: "joint" (their cross-entropies and, through the agreement, the classifier's
+    # loss) or "own" (their cross-entropies only; the agreement reads them detached, the same values). Joint,
+    # the pixel colour head learned to call every yellow and orange window "none" (0% of 198 validation
+    # windows; the same head trained on its targets alone: 99%).
+    head_gradients: str = "joint"
 
     def __post_init__(self) -> None:
         if self.text_colour not in TEXT_COLOURS:
             raise UnknownNameError(f"attributes.text_colour must be one of {TEXT_COLOURS}; got {self.text_colour!r}")
+        if self.text_category not in TEXT_CATEGORIES:
+            raise UnknownNameError(f"attributes.text_category must be one of {TEXT_CATEGORIES}; got "
+                                   f"{self.text_category!r}")
+        if self.glimpse_colour not in GLIMPSE_COLOURS:
+            raise UnknownNameError(f"attributes.glimpse_colour must be one of {GLIMPSE_COLOURS}; got "
+                                   f"{self.glimpse_colour!r}")
+        if self.head_gradients not in HEAD_GRADIENTS:
+            raise UnknownNameError(f"attributes.head_gradients must be one of {HEAD_GRADIENTS}; got "
+                                   f"{self.head_gradients!r}")
         self.colours = tuple(str(c) for c in self.colours)  # type: ignore[assignment]
         self.categories = tuple(str(c) for c in self.categories)  # type: ignore[assignment]
         _check(len(self.colours) >= 2 and len(self.categories) >= 2 and len(set(self.colours)) == len(self.colours)
                and len(set(self.categories)) == len(self.categories),
                f"attributes.colours and categories must each hold >= 2 distinct names; got {self.colours}, "
                f"{self.categories}")
+        _check(isinstance(self.category_words, dict), "attributes.category_words must map each category to its "
+               f"nouns; got {type(self.category_words).__name__}")
+        self.category_words = {str(k): (v,) if isinstance(v, str) else tuple(str(w) for w in v)
+                               for k, v in self.category_words.items()}
+        if self.text_category == "words":
+            _check(set(self.category_words) == set(self.categories),
+                   f"attributes.category_words must name the nouns of every category {list(self.categories)} and "
+                   f"no other; got {sorted(self.category_words)}")
+            _check(all(len(v) >= 1 and all(w.strip() for w in v) for v in self.category_words.values()),
+                   f"attributes.category_words: every category needs >= 1 non-empty noun; got {self.category_words}")
         _check(self.weight >= 0, f"attributes.weight must be >= 0; got {self.weight}")
         if self.keyframe not in GLIMPSE_KEYFRAMES:
             raise UnknownNameError(f"attributes.keyframe must be one of {GLIMPSE_KEYFRAMES}; got {self.keyframe!r}")
@@ -385,7 +426,7 @@ def from_dict(cls: type, data: dict[str, Any], *, where: str = "") -> Any:
     return config_io.from_dict(cls, data, where=where, prepare=_drop_removed_sections)
 
 
-REPLACED_KEYS = ("options", "lexicon")  # free-form dicts (data.source's options, a lexicon): replaced, not merged
+REPLACED_KEYS = ("options", "lexicon", "category_words")  # free-form dicts: replaced, not merged
 
 
 def _deep_merge(base: dict, over: dict) -> dict:

@@ -133,7 +133,8 @@ class PMAPModel(nn.Module):
         self.mtf = MTF(cfg.model, J, g)
         self.glimpse = GlimpseEncoder(cfg.model.glimpse, d) if cfg.model.glimpse.enabled else None
         ac = cfg.model.attributes
-        self.attributes = AttributeHeads(ac, cfg.model.glimpse.keyframes, d, spec.text_dim) if ac.enabled else None
+        self.attributes = (AttributeHeads(ac, cfg.model.glimpse.keyframes, d, spec.text_dim, cfg.model.glimpse.patch_px)
+                           if ac.enabled else None)
         self.tci = TCI(cfg.model)
         init_weights(self, g)
         if self.attributes is not None:
@@ -219,7 +220,11 @@ class PMAPModel(nn.Module):
             g_col, g_cat = self.attributes.glimpse_heads(h_g, windows)  # (N, K, C + 1), (N, K, Kc + 1)
             assert ctx.text_attributes is not None  # encode_context sets them when the heads exist
             (t_col, t_cat), ref = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc); the reference's
-            agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
+            if self.cfg.model.attributes.head_gradients == "own":  # the heads learn from their own targets only
+                agree = self.attributes.agreement(g_col.detach(), g_cat.detach(), t_col.detach(), t_cat.detach(),
+                                                  visible)  # (N, 2), the same values
+            else:
+                agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
             logits = logits + self.attributes.gate(agree)
             aux = {"glimpse_colour": g_col, "glimpse_category": g_cat, "text_colour": t_col, "text_category": t_cat,
                    "reference_colour": ref[0], "reference_category": ref[1], "glimpse_uv": uv, "agreement": agree}

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from reranker.errors import InvalidInputError
-from reranker.scorer.attributes import attribute_loss, attribute_targets, word_prototypes
+from reranker.scorer.attributes import attribute_loss, attribute_targets
 from reranker.scorer.checkpoint import load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import PMAPDataset, as_sample, collate, resize_images
@@ -119,9 +119,8 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
         torch.manual_seed(t.seed * 1000 + rank)
         model = PMAPModel(cfg, spec, seed=t.seed)
         model.set_trajectory_normalization(*trajectory_statistics(train_ds, seed=t.seed))
-        if model.attributes is not None and model.attributes.colour_words:  # from the frozen text encoder
-            model.attributes.set_colour_prototypes(
-                word_prototypes(extractor.text_encoder.encode, cfg.model.attributes.colours))
+        if model.attributes is not None:  # the colour and category words' prototypes, from the frozen text encoder
+            model.attributes.set_prototypes(extractor.text_encoder.encode)
         optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
         start_epoch, step, best, history = 0, 0, -1.0, []
         if resume and (last_dir / "model.safetensors").is_file():
