@@ -160,26 +160,23 @@ class AttributeHeads(nn.Module):
         with torch.no_grad():
             self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
 
+    def _copy_prototypes(self, kind: str, enabled: bool, option: str, prototypes: torch.Tensor) -> None:
+        buffer = getattr(self, f"{kind}_prototypes", None)
+        if not enabled or buffer is None:
+            raise InvalidInputError(f"set_{kind}_prototypes: this model's attributes.{option} is 'learned'")
+        if tuple(prototypes.shape) != tuple(buffer.shape):
+            raise InvalidInputError(f"{kind} prototypes must be {tuple(buffer.shape)}; got {tuple(prototypes.shape)}")
+        with torch.no_grad():
+            buffer.copy_(F.normalize(prototypes.float(), dim=-1))
+
     def set_colour_prototypes(self, prototypes: torch.Tensor) -> None:
         """The colour words' prototypes (C, D_txt) (``word_prototypes``), before training."""
-        if not self.colour_words:
-            raise InvalidInputError("set_colour_prototypes: this model's attributes.text_colour is 'learned'")
-        if tuple(prototypes.shape) != tuple(self.colour_prototypes.shape):
-            raise InvalidInputError(f"colour prototypes must be {tuple(self.colour_prototypes.shape)}; got "
-                                    f"{tuple(prototypes.shape)}")
-        with torch.no_grad():
-            self.colour_prototypes.copy_(F.normalize(prototypes.float(), dim=-1))
+        self._copy_prototypes("colour", self.colour_words, "text_colour", prototypes)
 
     def set_category_prototypes(self, prototypes: torch.Tensor) -> None:
-        """The category nouns' prototypes (n_nouns, D_txt) (``word_prototypes`` of ``self.nouns``), before
-        training."""
-        if not self.category_words:
-            raise InvalidInputError("set_category_prototypes: this model's attributes.text_category is 'learned'")
-        if tuple(prototypes.shape) != tuple(self.category_prototypes.shape):
-            raise InvalidInputError(f"category prototypes must be {tuple(self.category_prototypes.shape)} (one per "
-                                    f"noun of {self.nouns}); got {tuple(prototypes.shape)}")
-        with torch.no_grad():
-            self.category_prototypes.copy_(F.normalize(prototypes.float(), dim=-1))
+        """The category nouns' prototypes (n_nouns, D_txt) (``word_prototypes`` of ``self.nouns``, in that order),
+        before training."""
+        self._copy_prototypes("category", self.category_words, "text_category", prototypes)
 
     def set_prototypes(self, encode) -> None:
         """Both kinds of word prototypes this model uses, from the text encoder's ``encode``."""
