@@ -185,6 +185,15 @@ class AttributeHeads(nn.Module):
         if self.category_words:
             self.set_category_prototypes(word_prototypes(encode, self.nouns))
 
+    def _similarities(self, kind: str, option: str, unit: torch.Tensor | None) -> torch.Tensor:
+        """Cosine similarities (B, S, n) of the unit-normalised tokens to the ``kind`` prototypes."""
+        buffer = getattr(self, f"{kind}_prototypes")
+        assert unit is not None  # text_heads checks that the tokens were given
+        if not bool(buffer.any()):
+            raise InvalidInputError(f"attributes.{option} 'words': the {kind} prototypes were never set "
+                                    "(set_prototypes(text_encoder.encode) before training)")
+        return unit @ buffer.T
+
     def text_heads(self, h_txt: torch.Tensor, txt_mask: torch.Tensor, txt_tokens: torch.Tensor | None = None):
         """(B, S, d'), (B, S) [, the encoder's tokens (B, S, D_txt)] -> ((colour (B, C), category (B, K)) of the
         target, the same of the reference): each a learned query's attention over the instruction's tokens,
@@ -199,21 +208,13 @@ class AttributeHeads(nn.Module):
             raise InvalidInputError("attributes.text_colour / text_category 'words' need the text encoder's tokens")
         unit = F.normalize(txt_tokens, dim=-1) if txt_tokens is not None else None
         if self.category_words:
-            assert unit is not None
-            if not bool(self.category_prototypes.any()):
-                raise InvalidInputError("attributes.text_category 'words': the category prototypes were never set "
-                                        "(set_prototypes(text_encoder.encode) before training)")
-            nouns = unit @ self.category_prototypes.T  # (B, S, n_nouns)
+            nouns = self._similarities("category", "text_category", unit)  # (B, S, n_nouns)
             sims = torch.stack([nouns[..., list(g)].amax(-1) for g in self.noun_groups], -1)  # (B, S, K)
             cat = self.category_scale * (attn @ sims) + self.category_bias  # (B, 2, K)
         else:
             cat = self.text_category(pooled)  # (B, 2, K)
         if self.colour_words:
-            assert unit is not None
-            if not bool(self.colour_prototypes.any()):
-                raise InvalidInputError("attributes.text_colour 'words': the colour prototypes were never set "
-                                        "(set_colour_prototypes(word_prototypes(...)) before training)")
-            sims = unit @ self.colour_prototypes.T  # (B, S, C)
+            sims = self._similarities("colour", "text_colour", unit)  # (B, S, C)
             col = self.colour_scale * (attn @ sims) + self.colour_bias  # (B, 2, C)
         else:
             col = self.text_colour(pooled)  # (B, 2, C)
