@@ -22,7 +22,8 @@ so the grounding is factored through them:
   instructions, "green" having been seen on a block and a lime only;
 - with ``glimpse_colour: pixels`` the glimpse's colour is read by ``PixelColour``, a per-pixel MLP pooled
   towards the window's centre: a CNN learns colours with shapes, and named the held-out blue block's grasp
-  window blue in 65% of cases (a standalone pixel head 95%);
+  windows blue in 65% of cases (a pixel head trained alone 87%; inside the scorer's training it fails on yellow and
+  orange: ``benchmarks/results/grounding_options.md``);
 - ``agreement``: for the ``keyframe`` glimpse (the grasp), ``a_attr = log sum_c p_glimpse(c) p_text(c)`` for
   colour and category (the probability that the two name the same value; "none" agrees with nothing), zero
   for a glimpse outside the image;

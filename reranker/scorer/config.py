@@ -263,14 +263,14 @@ class AttributeConfig:
     text_category: str = "learned"
     category_words: dict[str, tuple[str, ...]] = field(default_factory=lambda: dict(CATEGORY_WORDS))
     # How a glimpse's colour is read (with ``colour_invariant``): "cnn" (a small CNN over the window, which
-    # learned shapes and colours together: the held-out blue block was "none" in 57 of 107 grasp glimpses)
-    # or "pixels" (a per-pixel MLP, pooled with a weight that favours the window's centre: a bag of pixels
-    # has no shape to learn, so blue is blue on a block as on a can).
+    # learns shapes and colours together: the shipped scorer's names the held-out blue block's grasp windows
+    # blue in 65% of 176) or "pixels" (a per-pixel MLP, pooled with a weight that favours the window's centre:
+    # a bag of pixels has no shape to learn; trained alone, 87%). See benchmarks/results/grounding_options.md.
     glimpse_colour: str = "cnn"
     # Where the heads learn from: "joint" (their cross-entropies and, through the agreement, the classifier's
-    # loss) or "own" (their cross-entropies only; the agreement reads them detached, the same values). Joint,
-    # the pixel colour head learned to call every yellow and orange window "none" (0% of 198 validation
-    # windows; the same head trained on its targets alone: 99%).
+    # loss) or "own" (their cross-entropies only; the agreement reads them detached, the same values). Tried
+    # against the pixel head's collapse in the scorer's training (yellow and orange windows called "none"),
+    # which it did not cure.
     head_gradients: str = "joint"
 
     def __post_init__(self) -> None:
