@@ -116,6 +116,7 @@ class AttributeHeads(nn.Module):
     category_prototypes: torch.Tensor  # buffer (text_category "words"): one row per noun of category_words
     text_colour: nn.Linear  # text_colour "learned" only
     text_category: nn.Linear  # text_category "learned" only
+    colour_pixels: PixelColour  # glimpse_colour "pixels" only
 
     def __init__(self, cfg: AttributeConfig, keyframes: tuple[str, ...], d: int, d_text: int,
                  patch: int = 24) -> None:
@@ -137,7 +138,8 @@ class AttributeHeads(nn.Module):
             self.category_bias = nn.Parameter(torch.zeros(K))
         self.k = keyframes.index(cfg.keyframe)
         self.colour_from_windows = cfg.colour_invariant or cfg.glimpse_colour == "pixels"
-        if cfg.glimpse_colour == "pixels":  # the windows' true colours, pixel by pixel
+        self.colour_per_pixel = cfg.glimpse_colour == "pixels"
+        if self.colour_per_pixel:  # the windows' true colours, pixel by pixel
             self.colour_pixels = PixelColour(C + 1, patch)
         elif self.colour_from_windows:  # the windows' true colours, through a CNN of its own
             self.colour_net = _small_cnn(3)
@@ -228,7 +230,7 @@ class AttributeHeads(nn.Module):
         N, K = h_g.shape[:2]
         lum = windows.mean(2, keepdim=True).reshape(N * K, 1, *windows.shape[-2:])  # (N K, 1, p, p)
         shape = self.shape(lum).mean((2, 3)).view(N, K, -1)  # (N, K, C_shape)
-        if hasattr(self, "colour_pixels"):
+        if self.colour_per_pixel:
             return self.colour_pixels(windows.reshape(N * K, *windows.shape[2:])).view(N, K, -1), \
                 self.glimpse_category(shape)
         if self.colour_from_windows:
