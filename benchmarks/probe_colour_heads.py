@@ -3,10 +3,13 @@ windows, and the heads inside trained checkpoints, on the validation and held-ou
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/probe_colour_heads.py \
         [--checkpoints reranker/checkpoints/default ...] [--train-samples 6000] [--steps 1500] [--seed 0]
+        [--targets nearest|footprint]
 
 Windows: every visible glimpse (grasp, release, end) of ``--train-samples`` training samples (drawn with ``--seed``)
-with the targets the scorer trains its heads on (``attribute_targets``: the colour of the object whose centre
-projects nearest the glimpse centre, within half a window, else "none"); evaluation on the grasp glimpse of 1,000
+with the targets the scorer trains its heads on (``attribute_targets`` under ``--targets``, the rule of
+``attributes.glimpse_targets``: "nearest", the colour of the object whose centre projects nearest the glimpse
+centre, within half a window, else "none"; "footprint", the object whose footprint holds the centre, "none"
+where no object reaches into the window, the windows in between left out); evaluation on the grasp glimpse of 1,000
 validation and 500 held-out-object samples. The standalone heads use the scorer's own weight init
 (``init_weights``), Adam at 3e-4 with a cosine decay, batches of 192 windows. Prints accuracy per true colour.
 """
@@ -17,6 +20,7 @@ import argparse
 import math
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -27,7 +31,7 @@ from torch import nn
 def main(argv: list[str] | None = None) -> int:
     from reranker.dataset.pmap import load_split
     from reranker.scorer.attributes import SHAPE_CHANNELS, PixelColour, _small_cnn, attribute_targets
-    from reranker.scorer.config import load_config
+    from reranker.scorer.config import GLIMPSE_TARGETS, load_config
     from reranker.scorer.data import collate
     from reranker.scorer.glimpse import GlimpseEncoder
     from reranker.scorer.model import PMAPScorer, init_weights
@@ -39,10 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-samples", type=int, default=6000)
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--targets", choices=GLIMPSE_TARGETS, default="nearest",
+                    help="the labelling rule of the windows (attributes.glimpse_targets), for training and evaluation")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_config(args.config)
-    G, A = GlimpseEncoder(cfg.model.glimpse, 8), cfg.model.attributes
+    G, A = GlimpseEncoder(cfg.model.glimpse, 8), replace(cfg.model.attributes, glimpse_targets=args.targets)
     k = cfg.model.glimpse.keyframes.index(A.keyframe)
     names = (*A.colours, "none")
 

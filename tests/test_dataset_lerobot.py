@@ -172,10 +172,17 @@ def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_pa
     recorded = dict(item.split("=") for item in s.metadata["objects_xyz"].split(";"))
     assert set(recorded) == {o["name"] for o in rec.objects} and s.metadata["target"] in recorded
     cfg = load_config("configs/scorer/tiny.yaml",
-                      {"model": {"glimpse": {"enabled": True}, "attributes": {"enabled": True}},
+                      {"model": {"glimpse": {"enabled": True},
+                                 "attributes": {"enabled": True, "glimpse_targets": "footprint"}},
                                                    "train": {"epochs": 1, "batch_size": 2}})
     assert set(s.metadata["objects_attr"].split(";")) == {f"{o['name']}={o['colour']},{o['category']}"
                                                           for o in rec.objects}
+    from envs.tabletop.catalogue import get_object
+
+    radius = dict(item.split("=") for item in s.metadata["objects_radius"].split(";"))  # footprint targets
+    assert {k: float(v) for k, v in radius.items()} == pytest.approx(
+        {o["name"]: get_object(o["name"]).footprint_radius for o in rec.objects}, abs=1e-4)
+    assert all(o["radius"] == get_object(o["name"]).footprint_radius for o in rec.objects)  # recorded
     assert cfg.input_image_size == (224, 224) and cfg.encoders.image_size == (32, 32)
     val = load_split("val", (224, 224), root=str(out))
     res = train(cfg, ds, val, tmp_path / "run", progress=False, log=lambda *a: None)

@@ -36,6 +36,13 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
      and c.model.attributes.head_gradients == "own"),
     ("own_head_gradients", lambda c: c.model.attributes.head_gradients == "own"
      and c.model.attributes.glimpse_colour == "cnn"),
+    ("footprint_targets", lambda c: c.model.attributes.glimpse_targets == "footprint"
+     and c.model.attributes.glimpse_colour == "cnn"),
+    ("footprint_pixel_colour", lambda c: c.model.attributes.glimpse_targets == "footprint"
+     and c.model.attributes.glimpse_colour == "pixels" and c.model.attributes.text_category == "words"),
+    ("contact_keyframe", lambda c: c.model.glimpse.keyframes == ("contact", "release", "end")
+     and c.model.attributes.keyframe == "contact" and c.model.attributes.main_dropout == 0.0),
+    ("main_dropout", lambda c: c.model.attributes.keyframe == "contact" and c.model.attributes.main_dropout == 0.3),
 ])
 def test_ablation_overlays_on_the_paper_config(name, check) -> None:
     cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))

@@ -16,15 +16,25 @@ from reranker.scorer.model import PMAPModel, PMAPScorer, build_extractor, featur
 
 from .test_scorer_helpers import TINY
 
+CONTACT_PIXELS = {"glimpse": {"keyframes": ["contact", "release", "end"]},
+                  "attributes": {"keyframe": "contact", "glimpse_colour": "pixels"}}  # a push-aware, per-pixel variant
 
-def _cfg(ordering: str = "trj-img/txt-it", attributes: bool = True):
+
+def _cfg(ordering: str = "trj-img/txt-it", attributes: bool = True, variant: dict | None = None):
     cam = SYNTHETIC_CAMERA
     glimpse = {"enabled": True, "source_size": [64, 64], "crop_frac": 0.16, "patch_px": 12, "channels": [16, 32],
                "camera": {"pos": list(cam.pos), "target": list(cam.target), "fovy_deg": cam.fovy_deg,
                           "up": list(cam.up)}}
     over = {"model": {"glimpse": glimpse, "attributes": {"enabled": attributes}, "tci": {"ordering": ordering}},
             "encoders": {"image_size": [32, 32]}}
-    return load_config(TINY, over)
+    return load_config(TINY, _merge(over, variant) if variant else over)
+
+
+def _merge(over: dict, variant: dict) -> dict:
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in over.items()}
+    for k, v in variant.items():
+        out["model"][k] = {**out["model"].get(k, {}), **v}
+    return out
 
 
 def _scorer(cfg, backend: str, seed: int = 0) -> PMAPScorer:
@@ -49,7 +59,11 @@ def _decision(seed: int, n: int):
 def test_inference_graph_equals_the_training_graph():
     """``score_candidates`` (keyframe-only attribute heads) gives the logits of ``_logits`` (all K heads, as
     training computes them), and the gate really moves the logits (so the heads are exercised)."""
-    scorer = _scorer(_cfg(), "eager")
+    for variant in (None, CONTACT_PIXELS):
+        _inference_equals_training(_scorer(_cfg(variant=variant), "eager"))
+
+
+def _inference_equals_training(scorer) -> None:
     model = scorer.model
     image, text, cands = _decision(3, 7)
     ctx = scorer.context(image, text)
@@ -61,17 +75,19 @@ def test_inference_graph_equals_the_training_graph():
         fast = model.score_candidates(ctx, x, lengths)
         ref, aux = model._logits(ctx, x, lengths)
     torch.testing.assert_close(fast, ref, atol=1e-5, rtol=0)
-    assert float(model.attributes.gate(aux["agreement"]).abs().max()) > 1e-2
+    assert float(model.attributes.gate(aux["agreement"]).detach().abs().max()) > 1e-2
 
 
-@pytest.mark.parametrize("ordering, attributes", [("trj-img/txt-it", True), ("txt-img/trj-it", False),
-                                                  ("trj-txt/img-it", True)])
-def test_onnx_graph_matches_eager(ordering, attributes):
+@pytest.mark.parametrize("ordering, attributes, variant", [("trj-img/txt-it", True, None),
+                                                           ("txt-img/trj-it", False, None),
+                                                           ("trj-txt/img-it", True, None),
+                                                           ("trj-img/txt-it", True, CONTACT_PIXELS)])
+def test_onnx_graph_matches_eager(ordering, attributes, variant):
     """ONNX Runtime's graph gives eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
     lengths, two instructions (different token counts) and two images, through one graph per S."""
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
-    cfg = _cfg(ordering, attributes)
+    cfg = _cfg(ordering, attributes, variant)
     fast, ref = _scorer(cfg, "onnx"), _scorer(cfg, "eager")
     assert fast.backend == "onnx" and ref.backend == "eager"
     for seed, n in ((11, 1), (12, 5), (13, 9)):

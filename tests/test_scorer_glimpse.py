@@ -94,6 +94,34 @@ def test_keyframes_follow_the_gripper_column():
     assert keyframe_indices(x, lengths, ("end", "grasp")).tolist() == [[9, 4], [9, 3], [9, 2], [5, 0]]
 
 
+def test_contact_is_the_grasp_or_the_middle_of_a_push():
+    """``contact_span``: a pick closes at its lowest waypoint (the grasp, twice); a push closes in the air and
+    pushes along its lowest stretch (its first and last waypoints, the point their mean); a gripper closed
+    before the motion that acts is not the contact; padding is never part of the stretch."""
+    from reranker.scorer.glimpse import contact_span
+
+    T = 16
+    x = torch.zeros(4, T, 8)
+    x[0, :, 2] = torch.tensor([0.3, 0.2, 0.1, 0.05, 0.05, 0.05, 0.1, 0.2] + [0.3] * 8)  # pick: closes at 4, lifts
+    x[0, 4:, 7] = 1.0
+    push_z = [0.15, 0.15, 0.1, 0.05, 0.025, 0.025, 0.025, 0.025, 0.025, 0.08, 0.15]
+    x[1, :11, 2] = torch.tensor(push_z)  # push: closes at 1 in the air, pushes along 4-8 (x 0.40 -> 0.48)
+    x[1, 1:11, 7] = 1.0
+    x[1, :11, 0] = torch.tensor([0.4] * 4 + [0.40, 0.42, 0.44, 0.46, 0.48] + [0.48] * 2)
+    x[2] = x[1]
+    x[2, 0, 7] = 1.0  # closed at the start, opens at 1, closes again at 2 in the air and pushes
+    x[2, 1, 7] = 0.0
+    x[3, :, 2] = torch.linspace(0.3, 0.1, T)  # never closes: the lowest real waypoint (9 of 10)
+    lengths = torch.tensor([16, 11, 11, 10])
+    first, last = contact_span(x, lengths)
+    assert first.tolist() == [4, 4, 4, 9] and last.tolist() == [4, 8, 8, 9]
+    g = GlimpseEncoder(GlimpseConfig(enabled=True, keyframes=("grasp", "contact")), 8)
+    p = g.points(x, lengths)  # (4, 2, 3)
+    assert p[1, 1].tolist() == pytest.approx([0.44, 0.0, 0.025]) and p[1, 0, 2] == pytest.approx(0.15)
+    assert p[2, 0, 2] == pytest.approx(0.15) and p[2, 1, 0] == pytest.approx(0.44)  # grasp: the start, closed
+    assert torch.equal(p[0, 0], p[0, 1])  # a pick: contact is the grasp
+
+
 def test_a_glimpse_centred_on_an_object_shows_that_object():
     """Crop at each object's centre projected with the default camera: the window's centre has the colour
     MuJoCo rendered the object with (the geometry of projection and ``crop_grid`` together)."""
@@ -489,3 +517,64 @@ def test_own_head_gradients_keep_the_classifier_out_of_the_heads():
         g = grads["own"][1][name]
         assert g is None or g.abs().sum() == 0, name
     assert grads["own"][1]["gate.weight"].abs().sum() > 0
+
+
+def test_footprint_targets_name_the_footprint_and_ignore_a_part_of_an_object():
+    """glimpse_targets "footprint": a glimpse on the blue plate off its centre names blue (the nearest rule says
+    none); a glimpse beside the can with its rim in the window is ignored (the nearest rule says red); far from
+    everything is none under both; without a recorded radius an object is a point."""
+    from reranker.scorer.attributes import IGNORE, attribute_targets
+    from reranker.scorer.camera import project_np
+    from reranker.scorer.config import AttributeConfig
+
+    g = GlimpseConfig(enabled=True, crop_frac=0.12)
+    can, plate = np.array([0.55, 0.10, 0.055]), np.array([0.45, -0.15, 0.006])
+    meta = {"objects_xyz": "coke can=0.55,0.10,0.055;blue plate=0.45,-0.15,0.006",
+            "objects_attr": "coke can=red,can;blue plate=blue,receptacle", "target": "coke can",
+            "objects_radius": "coke can=0.03;blue plate=0.09"}
+    points = np.stack([can + [0.005, 0, 0], plate + [0.08, 0.03, 0], can + [0.05, 0, 0], [0.75, 0.45, 0.0]])
+    uv = torch.tensor(project_np(g.camera, points)[0][None], dtype=torch.float32)  # (1, 4, 2)
+    red, blue = AttributeConfig().colours.index("red"), AttributeConfig().colours.index("blue")
+    none = len(AttributeConfig().colours)
+    near = attribute_targets([meta], uv, AttributeConfig(enabled=True), g)[0][0].tolist()
+    foot = attribute_targets([meta], uv, AttributeConfig(enabled=True, glimpse_targets="footprint"), g)[0][0].tolist()
+    assert near == [red, none, red, none]
+    assert foot == [red, blue, IGNORE, none]
+    pointlike = {k: v for k, v in meta.items() if k != "objects_radius"}
+    foot = attribute_targets([pointlike], uv, AttributeConfig(enabled=True, glimpse_targets="footprint"), g)[0][0]
+    assert foot.tolist() == [red, none, IGNORE, none]  # a point: the plate's centre is out of the 2nd window
+
+
+def test_glimpse_targets_must_be_a_known_rule():
+    from reranker.errors import UnknownNameError
+    from reranker.scorer.config import AttributeConfig
+
+    with pytest.raises(UnknownNameError, match="glimpse_targets must be one of"):
+        AttributeConfig(enabled=True, glimpse_targets="centre")
+
+
+def test_main_dropout_leaves_some_training_samples_to_the_gate_alone():
+    """``attributes.main_dropout``: in training, each sample's logits are the gate's alone with that probability
+    (Eq. 10's logits dropped); in evaluation always the sum."""
+    from reranker.scorer.data import collate
+    from reranker.scorer.model import PMAPModel, build_extractor, feature_spec
+
+    cfg = _glimpse_cfg(model={"attributes": {"enabled": True, "main_dropout": 0.5}})
+    ex = build_extractor(cfg)
+    model = PMAPModel(cfg, feature_spec(cfg, ex), seed=0)
+    with torch.no_grad():
+        model.attributes.gate.weight.fill_(0.5)
+    ds = SyntheticAlignmentDataset(12, seed=3, image_size=(64, 64))
+    b = collate([ds[i] for i in range(12)], (64, 64))
+    torch.manual_seed(0)
+    with torch.no_grad():
+        logits, aux = model.train()(*ex.model_inputs(b, "cpu"), with_aux=True)
+        gate = model.attributes.gate(aux["agreement"])
+        alone = torch.isclose(logits, gate, atol=1e-6).all(1)
+        assert 0 < int(alone.sum()) < 12, alone  # Bernoulli(0.5) over 12 samples, seed 0
+        logits, aux = model.eval()(*ex.model_inputs(b, "cpu"), with_aux=True)
+        assert not torch.isclose(logits, model.attributes.gate(aux["agreement"]), atol=1e-6).all(1).any()
+    from reranker.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="main_dropout must be in"):
+        _glimpse_cfg(model={"attributes": {"enabled": True, "main_dropout": 1.0}})

@@ -34,6 +34,13 @@ TABLE = {  # variant file stem -> (paper table, row label)
     "pixel_glimpse_colour": ("-", "+ category nouns, the glimpse's colour per pixel, heads on their own targets "
                                   "(not shipped)"),
     "own_head_gradients": ("-", "+ category nouns, heads on their own targets (not shipped)"),
+    "footprint_targets": ("-", "+ the heads' targets from the objects' footprints (not shipped)"),
+    "footprint_pixel_colour": ("-", "+ footprint targets, the glimpse's colour per pixel, category nouns "
+                                    "(not shipped)"),
+    "contact_keyframe": ("-", "+ the heads' glimpse where the gripper acts (a push's middle), footprint targets, "
+                              "per-pixel colour, category nouns (not shipped)"),
+    "main_dropout": ("-", "contact_keyframe + the main path's logits dropped for 30% of the training samples "
+                          "(not shipped)"),
     "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
     "no_attributes": ("-", "glimpses without the attribute heads"),
     "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),

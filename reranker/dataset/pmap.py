@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.tabletop.catalogue import get_object
 from reranker.dataset.lerobot_io import ACTION_KEY, IMAGE_KEY, read_episode_meta
-from reranker.errors import InvalidInputError
+from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.scorer.data import Sample, resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
@@ -86,7 +87,20 @@ class PMAPLeRobotDataset:
         if pos:  # every object of the scene, "name=x,y,z;..." [m] (identity supervision)
             meta["objects_xyz"] = ";".join(f"{name}={p[0]:.5f},{p[1]:.5f},{p[2]:.5f}" for name, p in pos.items())
             meta["objects_attr"] = ";".join(f"{o['name']}={o['colour']},{o['category']}" for o in m["objects"])
+            radius = {o["name"]: _footprint_radius(o) for o in m["objects"]}
+            meta["objects_radius"] = ";".join(f"{k}={r:.4f}" for k, r in radius.items() if r is not None)
         return Sample(self.image(i), m["instruction"], self.trajectory(i).copy(), int(m["label"]), meta)
+
+
+def _footprint_radius(obj: dict) -> float | None:
+    """An object's footprint radius [m]: recorded (``radius``), or its catalogue entry's for datasets written
+    before it was recorded; None for a name the catalogue does not know."""
+    if "radius" in obj:
+        return float(obj["radius"])
+    try:
+        return get_object(obj["name"]).footprint_radius
+    except UnknownNameError:
+        return None
 
 
 def load_split(split: str, image_size: tuple[int, int], root: str,

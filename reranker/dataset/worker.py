@@ -225,7 +225,7 @@ class SceneWorker:
 def _objects(objects) -> list[dict]:
     """The scene's objects as JSON-friendly dicts (name, attributes, resting pose)."""
     return [{"name": o.spec.name, "category": o.spec.category.value, "colour": o.spec.colour,
-             "size_word": o.spec.size_word, "noun": o.spec.noun,
+             "size_word": o.spec.size_word, "noun": o.spec.noun, "radius": float(o.spec.footprint_radius),
              "init_pos": [float(v) for v in o.init_pos], "init_yaw": float(o.init_yaw)} for o in objects]
 
 

@@ -30,9 +30,11 @@ so the grounding is factored through them:
 - ``gate``: a 2 x 2 linear map of ``(a_colour, a_category)`` added to Eq. 10's logits (zero at initialisation,
   so the option starts as the plain model).
 
-In training the heads get their own cross-entropies (``attribute_targets``): the object whose centre projects
-nearest to each glimpse's centre, within half a window, names its colour and category, and the instruction's
-target (``metadata['target']``) the text heads'; samples record the objects (``objects_xyz``, ``objects_attr``).
+In training the heads get their own cross-entropies (``attribute_targets``): the object under each glimpse's
+centre names its colour and category (``glimpse_targets``: the nearest object's centre within half a window, or
+the object whose footprint holds the centre, with the windows that show only a part of an object ignored), and
+the instruction's target (``metadata['target']``) the text heads'; samples record the objects (``objects_xyz``,
+``objects_attr``, ``objects_radius``).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from reranker.errors import InvalidInputError
-from reranker.scorer.camera import project_np
+from reranker.scorer.camera import camera_axes, focal, project_np
 from reranker.scorer.config import AttributeConfig, GlimpseConfig
 
 IGNORE = -100  # cross-entropy's ignore_index: a target this sample does not have
@@ -276,11 +278,23 @@ def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]
     return out
 
 
+def parse_objects_radius(metadata: dict) -> dict[str, float]:
+    """Footprint radius [m] of each object a sample records (``objects_radius``: "name=r;..."); {} without."""
+    return {k: float(v) for k, v in (item.split("=") for item in metadata.get("objects_radius", "").split(";") if item)}
+
+
 def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConfig, glimpse: GlimpseConfig):
     """Targets of the four heads: glimpse colour and category (B, K) (``len(names)`` = none, ``IGNORE`` where a
-    sample records no objects or an attribute outside the vocabulary) from the object whose centre projects
-    nearest to each glimpse centre ``uv`` (B, K, 2) within half a window; the text heads' (B, 2) from the
-    instruction's target and reference (``IGNORE`` without one)."""
+    sample records no objects or an attribute outside the vocabulary) of each glimpse centre ``uv`` (B, K, 2);
+    the text heads' (B, 2) from the instruction's target and reference (``IGNORE`` without one).
+
+    ``cfg.glimpse_targets`` "nearest": the object whose centre projects nearest the glimpse centre, within half
+    a window (``crop_frac / 2`` of the image height), else none. "footprint" (needs ``objects_radius``; an
+    object without one is a point): with ``rho`` an object's footprint radius projected at its centre's depth
+    and ``d`` its centre's distance from the glimpse centre, the glimpse names the object with the smallest
+    ``d / rho`` among those with ``d <= max(rho, crop_frac / 4)``; it is none when every object has
+    ``d - rho > crop_frac / 2`` (none reaches into the window), and ``IGNORE`` otherwise (a part of an object
+    off the centre)."""
     B, K, _ = uv.shape
     colours = {c: i for i, c in enumerate(cfg.colours)}
     categories = {c: i for i, c in enumerate(cfg.categories)}
@@ -290,6 +304,10 @@ def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConf
     t_cat = torch.full((B, 2), IGNORE, dtype=torch.long)
     H, W = glimpse.source_size
     aspect = W / H
+    half = glimpse.crop_frac / 2
+    footprint = cfg.glimpse_targets == "footprint"
+    c0, R = camera_axes(glimpse.camera)
+    F_cam = focal(glimpse.camera)
     uv_np = uv.detach().cpu().numpy()
     for b, m in enumerate(metadata):
         objs = parse_objects_attr(m)
@@ -299,12 +317,24 @@ def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConf
             for r, role in enumerate(("target", "reference")):
                 if name == m.get(role):
                     t_col[b, r], t_cat[b, r] = colours.get(colour, IGNORE), categories.get(category, IGNORE)
-        centres, front = project_np(glimpse.camera, np.stack([o[3] for o in objs]), aspect)  # (n, 2)
+        xyz = np.stack([o[3] for o in objs])  # (n, 3)
+        centres, front = project_np(glimpse.camera, xyz, aspect)  # (n, 2)
         d = np.hypot((uv_np[b, :, None, 0] - centres[None, :, 0]) * aspect, uv_np[b, :, None, 1] - centres[None, :, 1])
         d[:, ~front] = np.inf  # (K, n) distances in units of the image height
+        if footprint:
+            radius = parse_objects_radius(m)
+            depth = np.maximum((xyz - c0) @ R[2], 1e-6)  # (n,) along the camera's forward axis
+            rho = F_cam * np.array([radius.get(o[0], 0.0) for o in objs]) / depth  # (n,) image heights
         for k in range(K):
-            j = int(np.argmin(d[k]))
-            if d[k, j] <= glimpse.crop_frac / 2:
+            if footprint:
+                on = d[k] <= np.maximum(rho, half / 2)
+                j = int(np.argmin(np.where(on, d[k] / np.maximum(rho, 1e-9), np.inf))) if on.any() else -1
+                if j < 0 and not (d[k] - rho > half).all():
+                    continue  # part of an object in the window, off its centre: IGNORE
+            else:
+                j = int(np.argmin(d[k]))
+                j = j if d[k, j] <= half else -1
+            if j >= 0:
                 g_col[b, k] = colours.get(objs[j][1], IGNORE)
                 g_cat[b, k] = categories.get(objs[j][2], IGNORE)
             else:

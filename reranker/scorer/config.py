@@ -45,6 +45,7 @@ TEXT_COLOURS = ("learned", "words")
 TEXT_CATEGORIES = ("learned", "words")
 GLIMPSE_COLOURS = ("cnn", "pixels")
 HEAD_GRADIENTS = ("joint", "own")
+GLIMPSE_TARGETS = ("nearest", "footprint")  # AttributeConfig.glimpse_targets
 # The catalogue's nouns for each category (envs/tabletop/catalogue.py): what ``text_category: words`` matches.
 CATEGORY_WORDS = {"block": ("block",), "can": ("can",), "bottle": ("bottle",),
                   "fruit": ("fruit", "apple", "orange", "lime"), "receptacle": ("bowl", "plate", "tray")}
@@ -185,7 +186,8 @@ class CameraConfig:
         _check(0.0 < self.fovy_deg < 180.0, f"camera.fovy_deg must be in (0, 180); got {self.fovy_deg}")
 
 
-GLIMPSE_KEYFRAMES = ("grasp", "release", "end")
+GLIMPSE_KEYFRAMES = ("grasp", "release", "end")  # the default glimpses
+KEYFRAME_NAMES = ("grasp", "contact", "release", "end")  # every keyframe glimpse.py knows
 
 
 @dataclass
@@ -212,9 +214,9 @@ class GlimpseConfig:
         self.keyframes = tuple(str(k) for k in self.keyframes)  # type: ignore[assignment]
         self.source_size = tuple(int(s) for s in self.source_size)  # type: ignore[assignment]
         self.channels = tuple(int(c) for c in self.channels)  # type: ignore[assignment]
-        bad = sorted(set(self.keyframes) - set(GLIMPSE_KEYFRAMES))
+        bad = sorted(set(self.keyframes) - set(KEYFRAME_NAMES))
         if bad or not self.keyframes or len(set(self.keyframes)) != len(self.keyframes):
-            raise UnknownNameError(f"glimpse.keyframes must be distinct names from {GLIMPSE_KEYFRAMES}; "
+            raise UnknownNameError(f"glimpse.keyframes must be distinct names from {KEYFRAME_NAMES}; "
                                    f"got {list(self.keyframes)}")
         _check(len(self.source_size) == 2 and min(self.source_size) >= 8,
                f"glimpse.source_size must be (H, W) >= 8; got {self.source_size}")
@@ -272,6 +274,20 @@ class AttributeConfig:
     # against the pixel head's collapse in the scorer's training (yellow and orange windows called "none"),
     # which it did not cure.
     head_gradients: str = "joint"
+    # Which glimpses the heads learn an object from: "nearest" (the object whose centre projects nearest the
+    # glimpse centre, within half a window; "none" beyond) or "footprint" (the object whose projected footprint,
+    # or a quarter window around its centre, holds the glimpse centre; "none" only when no object's footprint
+    # reaches into the window; a glimpse in between is ignored). With "nearest", 47% of the training windows
+    # were "none", and 3,941 of 8,999 had part of an object in them (the rim of a grasp that missed, the blue
+    # plate beside an off-centre release), so "none" and "yellow" shared their pixels; the per-pixel head then
+    # learned yellow and orange last (trained alone) or never (in the scorer's training).
+    glimpse_targets: str = "nearest"
+    # The share of training samples whose logits are the gate's alone (Eq. 10's logits dropped, per sample):
+    # the main path learns names, templates and the trajectory's shape as wholes and the agreement composes
+    # attributes, so a gate fitted beside a confident main path weighs the agreement for the training
+    # distribution and too little on held-out templates and objects, where the agreement alone picked the
+    # target in 91-98% of pick scenes and the two together in 75-94%. 0 = the plain sum.
+    main_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.text_colour not in TEXT_COLOURS:
@@ -282,6 +298,9 @@ class AttributeConfig:
         if self.glimpse_colour not in GLIMPSE_COLOURS:
             raise UnknownNameError(f"attributes.glimpse_colour must be one of {GLIMPSE_COLOURS}; got "
                                    f"{self.glimpse_colour!r}")
+        if self.glimpse_targets not in GLIMPSE_TARGETS:
+            raise UnknownNameError(f"attributes.glimpse_targets must be one of {GLIMPSE_TARGETS}; got "
+                                   f"{self.glimpse_targets!r}")
         if self.head_gradients not in HEAD_GRADIENTS:
             raise UnknownNameError(f"attributes.head_gradients must be one of {HEAD_GRADIENTS}; got "
                                    f"{self.head_gradients!r}")
@@ -302,8 +321,9 @@ class AttributeConfig:
             _check(all(len(v) >= 1 and all(w.strip() for w in v) for v in self.category_words.values()),
                    f"attributes.category_words: every category needs >= 1 non-empty noun; got {self.category_words}")
         _check(self.weight >= 0, f"attributes.weight must be >= 0; got {self.weight}")
-        if self.keyframe not in GLIMPSE_KEYFRAMES:
-            raise UnknownNameError(f"attributes.keyframe must be one of {GLIMPSE_KEYFRAMES}; got {self.keyframe!r}")
+        _check(0.0 <= self.main_dropout < 1.0, f"attributes.main_dropout must be in [0, 1); got {self.main_dropout}")
+        if self.keyframe not in KEYFRAME_NAMES:
+            raise UnknownNameError(f"attributes.keyframe must be one of {KEYFRAME_NAMES}; got {self.keyframe!r}")
 
 
 @dataclass

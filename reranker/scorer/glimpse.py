@@ -6,8 +6,11 @@ the images changed its accuracy by 0.1 point): at the 64 x 64 input a can is 3 x
 same-size cans a grasp lands on was decided by guesswork. A glimpse hands the network the pixels instead:
 
 1. **keyframes** of each candidate, read from its gripper column (``keyframe_indices``): ``grasp``, the first
-   waypoint with the gripper closed (or, if it never closes, the lowest one); ``release``, the first open
-   waypoint after that (else the last); ``end``, the last waypoint;
+   waypoint with the gripper closed (or, if it never closes, the lowest one); ``contact``, where the closed
+   gripper acts (``contact_span``): where it closed before its lowest closed waypoint (a grasp), or, for a
+   gripper closed in the air and lowered closed (a push), the middle of that lowest stretch, where the pushed
+   object stands; ``release``, the first open waypoint
+   after the grasp (else the last); ``end``, the last waypoint;
 2. their TCP positions [m] are projected with the calibrated camera (``camera.py``) into the full-resolution
    input image, and a square window of ``crop_frac`` of the image height around each is resampled to
    ``patch_px`` x ``patch_px`` pixels (``crop_grid``: one bilinear ``grid_sample`` for all candidates);
@@ -40,7 +43,8 @@ def keyframe_indices(x_trj: torch.Tensor, lengths: torch.Tensor, keyframes, thre
     """Waypoint index (N, K) of each named keyframe (``grasp`` / ``release`` / ``end``) of every trajectory.
 
     ``x_trj`` (N, T_max, J) with ``lengths`` (N,) real waypoints each; a gripper command >= ``threshold`` is
-    closed. ``grasp``: the first closed waypoint, or the lowest (min z) one if the gripper never closes;
+    closed. ``grasp``: the first closed waypoint, or the lowest (min z) one if the gripper never closes (also
+    given for ``contact``, whose point ``GlimpseEncoder.points`` takes from ``contact_span`` instead);
     ``release``: the first open waypoint after a closed ``grasp``, else the last; ``end``: the last.
     """
     N, T, _ = x_trj.shape
@@ -55,8 +59,41 @@ def keyframe_indices(x_trj: torch.Tensor, lengths: torch.Tensor, keyframes, thre
     last = lengths - 1
     release = torch.where(reopened, t, T).amin(1)
     release = torch.where(release < T, release, last)
-    index = {"grasp": grasp, "release": release, "end": last}
+    index = {"grasp": grasp, "contact": grasp, "release": release, "end": last}  # contact: GlimpseEncoder.points
     return torch.stack([index[k] for k in keyframes], 1)  # (N, K)
+
+
+CONTACT_AIR = 0.03  # [m] a gripper closed this far above its lowest closed waypoint closed in the air (a push)
+CONTACT_LOW = 0.01  # [m] the lowest stretch: the closed waypoints within this of the lowest
+
+
+def contact_span(x_trj: torch.Tensor, lengths: torch.Tensor,
+                 threshold: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
+    """First and last waypoint indices (N,), (N,) of where the closed gripper acts, from its lowest closed
+    waypoint and the closed stretch around it: if the gripper closed there ``CONTACT_AIR`` or more above that
+    lowest point (closed in the air, then lowered: a push), the first and last waypoints of the stretch's
+    lowest part (within ``CONTACT_LOW`` of it); else where the stretch closed (a grasp), twice; a trajectory
+    that never closes gives its lowest waypoint. A push closes the fingers above the object's far side and
+    lowers them to push through it: the middle of the lowest part is where the object stands (the scripted
+    expert's push starts ``r + 0.045`` m before the object's centre and ends ``0.10 - r`` m after it). Unlike
+    ``grasp`` (the first closed waypoint) this ignores a gripper that is closed before the motion that acts."""
+    N, T, _ = x_trj.shape
+    t = torch.arange(T, device=x_trj.device)[None, :]  # (1, T)
+    valid = t < lengths[:, None]
+    closed = (x_trj[..., GRIPPER] >= threshold) & valid  # (N, T)
+    opened = ~closed & valid
+    z = x_trj[..., 2]
+    ever = closed.any(1)
+    z_closed = z.masked_fill(~closed, float("inf"))
+    lowest = torch.where(ever, z_closed.argmin(1), z.masked_fill(~valid, float("inf")).argmin(1))  # (N,)
+    start = torch.where(opened & (t < lowest[:, None]), t, -1).amax(1) + 1  # where the stretch closed
+    stop = torch.where(opened & (t > lowest[:, None]), t, T).amin(1)  # its first open waypoint after (or T)
+    z_low = z.gather(1, lowest[:, None])[:, 0]
+    pushed = ever & (z.gather(1, start[:, None])[:, 0] - z_low >= CONTACT_AIR)
+    low = closed & (t >= start[:, None]) & (t < stop[:, None]) & (z <= z_low[:, None] + CONTACT_LOW)
+    first = torch.where(pushed, torch.where(low, t, T).amin(1), torch.where(ever, start, lowest))
+    last = torch.where(pushed, torch.where(low, t, -1).amax(1), first)
+    return first, last
 
 
 def crop_grid(uv: torch.Tensor, crop_frac: float, patch: int, aspect: float) -> torch.Tensor:
@@ -103,7 +140,13 @@ class GlimpseEncoder(nn.Module):
     def points(self, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """TCP positions [m] (N, K, 3) of the keyframes of raw (un-normalised) trajectories."""
         idx = keyframe_indices(x_trj, lengths, self.cfg.keyframes, self.cfg.gripper_threshold)  # (N, K)
-        return torch.gather(x_trj[..., POS], 1, idx[..., None].expand(*idx.shape, 3))
+        points = torch.gather(x_trj[..., POS], 1, idx[..., None].expand(*idx.shape, 3))  # (N, K, 3)
+        if "contact" not in self.cfg.keyframes:
+            return points
+        j = self.cfg.keyframes.index("contact")
+        span = torch.stack(contact_span(x_trj, lengths, self.cfg.gripper_threshold), 1)  # (N, 2)
+        mid = torch.gather(x_trj[..., POS], 1, span[..., None].expand(*span.shape, 3)).mean(1, keepdim=True)
+        return torch.cat([points[:, :j], mid, points[:, j + 1:]], 1)  # (N, K, 3)
 
     def windows(self, source: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
         """The resampled windows (N, K, 3, p, p) around ``uv`` (N, K, 2) of ``source`` (1 or N, 3, H, W)."""

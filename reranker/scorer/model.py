@@ -225,6 +225,10 @@ class PMAPModel(nn.Module):
                                                   visible)  # (N, 2), the same values
             else:
                 agree = self.attributes.agreement(g_col, g_cat, t_col, t_cat, visible)  # (N, 2)
+            p_drop = self.cfg.model.attributes.main_dropout
+            if self.training and p_drop > 0:  # these samples' logits are the gate's alone (torch's RNG)
+                keep = (torch.rand(logits.shape[0], device=logits.device) >= p_drop).to(logits.dtype)
+                logits = logits * keep[:, None]
             logits = logits + self.attributes.gate(agree)
             aux = {"glimpse_colour": g_col, "glimpse_category": g_cat, "text_colour": t_col, "text_category": t_cat,
                    "reference_colour": ref[0], "reference_category": ref[1], "glimpse_uv": uv, "agreement": agree}
