@@ -43,13 +43,12 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("the checkpoint has no attribute heads")
     cfg = m.cfg.model.attributes
     for i, split in enumerate(("seen", "unseen_templates", "unseen_objects")):
-        if split == "unseen_templates":
-            continue
         path = args.cache / f"{split}_s{bg.DEFAULT_SEED + i * 1_000_000}_n{args.scenes}"
         if not path.with_suffix(".npz").is_file():
             raise SystemExit(f"{path}.npz missing: run benchmarks/bench_grounding.py --scenes {args.scenes} first")
         res: dict[str, list] = {k: [] for k in ("main", "agree", "full", "tcol", "tcat", "gcol", "gcat")}
         said = Counter()
+        family: dict[str, dict[str, list]] = {}
         for s in bg.load_split(path)["scenes"]:
             ctx = sc.context(resize_image(s["image"], tuple(sc.image_size)), s["instruction"])
             x, L = pad_trajectories(s["candidates"])
@@ -63,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
             res["main"].append(np.argmax(md) == c)
             res["agree"].append(np.argmax(gd) == c)
             res["full"].append(np.argmax(md + gd) == c)
+            fam = family.setdefault(s["family"], {"main": [], "agree": [], "full": []})
+            for k in fam:
+                fam[k].append(res[k][-1])
             target = get_object(s["objects"][c])
             if target.colour in apply_lexicon(s["instruction"], sc.lexicon).split():
                 named = cfg.colours[int(t_col.argmax())]
@@ -75,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
                 res["gcat"].append((*cfg.categories, "none")[int(g_cat[j].argmax())] == o.category.value)
         figures = ", ".join(f"{k} {100 * np.mean(v):.1f}% (n = {len(v)})" for k, v in res.items())
         print(f"{split}: {figures}; text colours named: {dict(said)}")
+        print(f"  {split} by family: " + "; ".join(
+            f"{f} (n = {len(d['full'])}): " + ", ".join(f"{k} {100 * np.mean(v):.0f}%" for k, v in d.items())
+            for f, d in sorted(family.items())))
     return 0
 
 

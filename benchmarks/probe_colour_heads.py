@@ -63,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
                 vis = front & (uv >= 0).all(-1) & (uv < 1).all(-1)
                 w = G.windows(G.prepare(b.images), torch.where(vis[..., None], uv, torch.full_like(uv, 0.5)))
             gc = attribute_targets(b.metadata, uv, A, cfg.model.glimpse)[0]
+            counts["visible"] += int(vis.sum()) if not grasp_only else 0
+            counts["ignored"] += int((vis & (gc < 0)).sum()) if not grasp_only else 0
+            counts["none"] += int((vis & (gc == len(A.colours))).sum()) if not grasp_only else 0
             keep = vis & (gc >= 0)
             if grasp_only:
                 keep[:, [j for j in range(keep.shape[1]) if j != k]] = False
@@ -70,12 +73,14 @@ def main(argv: list[str] | None = None) -> int:
             Y.append(gc[keep])
         return torch.cat(W), torch.cat(Y)
 
+    counts: dict[str, int] = defaultdict(int)  # the training windows under --targets
     t0 = time.perf_counter()
     train = windows("train", args.train_samples, args.seed, grasp_only=False)
     evals = {"val": windows("val", 1000, args.seed + 1, True),
              "test_unseen_objects": windows("test_unseen_objects", 500, args.seed + 2, True)}
     print(f"windows: train {len(train[1])}, " + ", ".join(f"{s} {len(v[1])}" for s, v in evals.items())
-          + f" ({time.perf_counter() - t0:.0f} s)", flush=True)
+          + f" ({time.perf_counter() - t0:.0f} s); of the {counts['visible']} visible training windows "
+          f"{counts['none']} are none and {counts['ignored']} ignored ({args.targets} targets)", flush=True)
 
     def report(label: str, predict) -> None:
         for split, (W, Y) in evals.items():
