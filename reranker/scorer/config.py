@@ -290,20 +290,11 @@ class AttributeConfig:
     main_dropout: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.text_colour not in TEXT_COLOURS:
-            raise UnknownNameError(f"attributes.text_colour must be one of {TEXT_COLOURS}; got {self.text_colour!r}")
-        if self.text_category not in TEXT_CATEGORIES:
-            raise UnknownNameError(f"attributes.text_category must be one of {TEXT_CATEGORIES}; got "
-                                   f"{self.text_category!r}")
-        if self.glimpse_colour not in GLIMPSE_COLOURS:
-            raise UnknownNameError(f"attributes.glimpse_colour must be one of {GLIMPSE_COLOURS}; got "
-                                   f"{self.glimpse_colour!r}")
-        if self.glimpse_targets not in GLIMPSE_TARGETS:
-            raise UnknownNameError(f"attributes.glimpse_targets must be one of {GLIMPSE_TARGETS}; got "
-                                   f"{self.glimpse_targets!r}")
-        if self.head_gradients not in HEAD_GRADIENTS:
-            raise UnknownNameError(f"attributes.head_gradients must be one of {HEAD_GRADIENTS}; got "
-                                   f"{self.head_gradients!r}")
+        for option, allowed in (("text_colour", TEXT_COLOURS), ("text_category", TEXT_CATEGORIES),
+                                ("glimpse_colour", GLIMPSE_COLOURS), ("glimpse_targets", GLIMPSE_TARGETS),
+                                ("head_gradients", HEAD_GRADIENTS)):
+            if getattr(self, option) not in allowed:
+                raise UnknownNameError(f"attributes.{option} must be one of {allowed}; got {getattr(self, option)!r}")
         self.colours = tuple(str(c) for c in self.colours)  # type: ignore[assignment]
         self.categories = tuple(str(c) for c in self.categories)  # type: ignore[assignment]
         _check(len(self.colours) >= 2 and len(self.categories) >= 2 and len(set(self.colours)) == len(self.colours)
