@@ -263,11 +263,15 @@ class AttributeHeads(nn.Module):
         return torch.stack(out, -1) * visible[:, None].to(g_colour.dtype)  # (N, 2)
 
 
+def _records(metadata: dict, key: str) -> dict[str, str]:
+    """``metadata[key]``'s "name=value;..." records as a dict ({} without the key)."""
+    return dict(item.split("=", 1) for item in metadata.get(key, "").split(";") if item)
+
+
 def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]:
     """(name, colour, category, centre [m]) of every object a sample records (``objects_attr``: "name=colour,
     category;...", ``objects_xyz``: "name=x,y,z;..."); [] when it records none."""
-    xyz = {k: np.array([float(v) for v in p.split(",")]) for k, p in
-           (item.split("=") for item in metadata.get("objects_xyz", "").split(";") if item)}
+    xyz = {k: np.array([float(v) for v in p.split(",")]) for k, p in _records(metadata, "objects_xyz").items()}
     out = []
     for item in metadata.get("objects_attr", "").split(";"):
         if item:
@@ -280,7 +284,7 @@ def parse_objects_attr(metadata: dict) -> list[tuple[str, str, str, np.ndarray]]
 
 def parse_objects_radius(metadata: dict) -> dict[str, float]:
     """Footprint radius [m] of each object a sample records (``objects_radius``: "name=r;..."); {} without."""
-    return {k: float(v) for k, v in (item.split("=") for item in metadata.get("objects_radius", "").split(";") if item)}
+    return {k: float(v) for k, v in _records(metadata, "objects_radius").items()}
 
 
 def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConfig, glimpse: GlimpseConfig):

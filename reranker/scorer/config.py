@@ -279,8 +279,8 @@ class AttributeConfig:
     # or a quarter window around its centre, holds the glimpse centre; "none" only when no object's footprint
     # reaches into the window; a glimpse in between is ignored). With "nearest", 47% of the training windows
     # were "none", and 3,941 of 8,999 had part of an object in them (the rim of a grasp that missed, the blue
-    # plate beside an off-centre release), so "none" and "yellow" shared their pixels; the per-pixel head then
-    # learned yellow and orange last (trained alone) or never (in the scorer's training).
+    # plate beside an off-centre release), so "none" and "yellow" shared their pixels: the per-pixel head named
+    # 95% of the yellow windows trained alone and 0-24% inside the scorer's training.
     glimpse_targets: str = "nearest"
     # The share of training samples whose logits are the gate's alone (Eq. 10's logits dropped, per sample):
     # the main path learns names, templates and the trajectory's shape as wholes and the agreement composes
