@@ -29,14 +29,22 @@ def consensus_distances(cands, columns: np.ndarray | None = None) -> np.ndarray:
     """(N, C) distances [m] of the consensus term between every candidate and the candidates ``columns``
     (default: all): mean waypoint distance after resampling both to ``CONSENSUS_WAYPOINTS``, plus
     ``GRIPPER_DISTANCE_M`` per unit of mean gripper mismatch."""
-    PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
-    P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
+    if isinstance(cands, np.ndarray) and cands.ndim == 3:  # one length: resampled at once
+        P, G = resample_position_gripper(np.asarray(cands, dtype=np.float64), CONSENSUS_WAYPOINTS)
+    else:
+        PG = [resample_position_gripper(np.asarray(c, dtype=np.float64), CONSENSUS_WAYPOINTS) for c in cands]
+        P, G = np.stack([p for p, _ in PG]), np.stack([g for _, g in PG])  # (N, K, 3), (N, K)
     cols = np.arange(len(P)) if columns is None else np.asarray(columns)
-    Pc, Gc = P[cols], G[cols]  # (C, K, 3), (C, K)
+    Pt = np.ascontiguousarray(P.transpose(2, 0, 1))  # (3, N, K): each coordinate's (N, C, K) difference is contiguous
+    Pc, Gc = Pt[:, cols], G[cols]  # (3, C, K), (C, K)
     d = np.empty((len(P), len(cols)))
     for r in range(0, len(P), _DISTANCE_ROWS):
         rows = slice(r, r + _DISTANCE_ROWS)
-        d[rows] = np.linalg.norm(P[rows, None] - Pc[None], axis=-1).mean(-1)  # mean waypoint distance [m]
+        sq = np.zeros((len(G[rows]), len(cols), CONSENSUS_WAYPOINTS))
+        for c in range(3):
+            diff = Pt[c, rows, None, :] - Pc[c][None]
+            sq += diff * diff
+        d[rows] = np.sqrt(sq).mean(-1)  # mean waypoint distance [m]
         d[rows] += GRIPPER_DISTANCE_M * np.abs(G[rows, None] - Gc[None]).mean(-1)
     return d
 

@@ -244,7 +244,10 @@ def time_parameterize(q_path: np.ndarray, robot_or_limits, *, dt: float, max_dur
         raise InvalidInputError(f"max_deviation_rad must be >= 0 [rad]; got {max_deviation_rad}")
     upper = float(duration_bounds(q, lim)[1])
     for kappa in KAPPA_TRIES if max_deviation_rad > 0 else (0.0,):
-        segments, res = _chain(q, _waypoint_velocities(q, lim, kappa), lim)
+        v = _waypoint_velocities(q, lim, kappa)
+        if kappa > 0.0 and not np.any(v):  # nothing to blend (two waypoints, or every tangent zero): rest to rest
+            continue
+        segments, res = _chain(q, v, lim)
         if res != Result.Finished:
             if kappa == 0.0:
                 empty = np.zeros((0, q.shape[1]))

@@ -254,11 +254,13 @@ def resample(trajectory, T: int) -> np.ndarray:
 
 def resample_position_gripper(x: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
     """The position (T, 3) and gripper (T,) columns of ``resample(x, T)`` for an already validated ``x``,
-    without the orientation (slerp is most of ``resample``'s cost)."""
-    T0 = len(x)
+    without the orientation (slerp is most of ``resample``'s cost). ``x`` may also be a stack (N, T0, 8) of
+    trajectories of one length: then (N, T, 3) and (N, T), computed at once."""
+    T0 = x.shape[-2]
     if T0 == 1:
-        return np.repeat(x[:, POS], T, axis=0), np.repeat(x[:, GRIPPER], T)
+        return np.repeat(x[..., POS], T, axis=-2), np.repeat(x[..., GRIPPER], T, axis=-1)
     s = np.linspace(0.0, T0 - 1, T)
-    idx = np.arange(T0)
-    pos = np.stack([np.interp(s, idx, x[:, c]) for c in range(3)], axis=1)
-    return pos, x[np.rint(s).astype(int), GRIPPER]
+    i0 = np.minimum(np.floor(s).astype(int), T0 - 2)  # the waypoint before each sample (np.interp's segment)
+    f = (s - i0)[:, None]
+    pos = x[..., i0, POS] * (1.0 - f) + x[..., i0 + 1, POS] * f
+    return pos, x[..., np.rint(s).astype(int), GRIPPER]

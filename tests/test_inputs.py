@@ -158,6 +158,37 @@ def test_consensus_is_exact_below_the_neighbour_cap_and_bounded_above():
                                rtol=1e-9)
 
 
+def test_consensus_distances_match_their_definition():
+    """The vectorised distances (one (N, T, 8) stack, or a list of several lengths) against the docstring's
+    definition written out: np.interp per coordinate, the nearest waypoint's gripper, a loop over pairs."""
+    from reranker.consensus import CONSENSUS_WAYPOINTS, GRIPPER_DISTANCE_M
+
+    rng = np.random.default_rng(3)
+
+    def traj(T):
+        x = np.zeros((T, 8))
+        x[:, :3] = np.cumsum(rng.normal(0, 0.02, (T, 3)), 0) + [0.5, 0.0, 0.2]
+        x[:, 6], x[:, 7] = 1.0, (np.arange(T) >= rng.integers(1, T)).astype(float)
+        return x
+
+    def reference(cands):
+        K = CONSENSUS_WAYPOINTS
+        PG = []
+        for c in cands:
+            s = np.linspace(0, len(c) - 1, K)
+            PG.append((np.stack([np.interp(s, np.arange(len(c)), c[:, k]) for k in range(3)], 1),
+                       c[np.rint(s).astype(int), 7]))
+        return np.array([[np.mean(np.linalg.norm(pi - pj, axis=1)) + GRIPPER_DISTANCE_M * np.mean(np.abs(gi - gj))
+                          for pj, gj in PG] for pi, gi in PG])
+
+    same = np.stack([traj(40) for _ in range(9)])
+    np.testing.assert_allclose(consensus_distances(same), reference(same), rtol=0, atol=1e-12)
+    mixed = [traj(T) for T in (5, 17, 40, 64, 2, 33)]
+    np.testing.assert_allclose(consensus_distances(mixed), reference(mixed), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(consensus_distances(mixed, np.array([4, 1])), reference(mixed)[:, [4, 1]], atol=1e-12)
+    assert np.all(np.diag(consensus_distances(same)) == 0.0)
+
+
 @pytest.mark.slow
 def test_select_with_a_config_keeps_the_checkpoints_calibration(scene):
     """Issue 17.4: overriding one field of SelectConfig keeps the shipped temperature (the one build-model fitted

@@ -94,6 +94,23 @@ def test_a_blend_that_ruckig_refuses_falls_back_to_the_next_and_then_to_rest_to_
     assert r.result == TimingResult.RUCKIG_ERROR and len(r.q) == 0 and not r.limits_ok
 
 
+def test_a_path_with_nothing_to_blend_is_timed_once_from_rest_to_rest(monkeypatch):
+    """Two waypoints (a gripper interval of the executor) have no interior tangent: every blending factor gives
+    the rest-to-rest chain, so it is computed once, and the result is the max_deviation_rad=0 timing exactly."""
+    import reranker.timing as timing
+
+    robot = load_robot("panda")
+    q = np.stack([robot.q_start, robot.q_start + np.r_[0.3, -0.2, 0.1, 0.2, 0.0, -0.1, 0.4]])
+    real_chain, calls = timing._chain, []
+    monkeypatch.setattr(timing, "_chain", lambda q, v, lim: calls.append(np.abs(v).max()) or real_chain(q, v, lim))
+    blended = time_parameterize(q, robot, dt=DT, max_deviation_rad=0.05)
+    assert calls == [0.0] and blended.kappa == 0.0 and blended.limits_ok
+    exact = time_parameterize(q, robot, dt=DT, max_deviation_rad=0.0)
+    for name in ("t", "q", "qd", "qdd", "waypoint_times"):
+        np.testing.assert_array_equal(getattr(blended, name), getattr(exact, name))
+    assert blended.duration == exact.duration
+
+
 @pytest.mark.parametrize("which", ["qd", "qdd", "jerk"])
 def test_limits_ok_refuses_a_sample_just_past_its_tolerance(which):
     """``limits_ok`` (what a timed plan is trusted on) allows LIMIT_TOL of each limit and float noise, not a

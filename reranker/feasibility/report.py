@@ -67,9 +67,12 @@ class FeasibilityReport:
     ik_rot_err: np.ndarray | None = field(repr=False, default=None)  # (T,) [rad]
 
 
+_REASONS = tuple(Reason)  # in definition order (iterating the Enum class itself is slow: a check makes N reports)
+
+
 def make_report(reason_waypoints: dict[Reason, int], **fields) -> FeasibilityReport:
     """Build a report whose reasons, order and first failing waypoint follow from ``reason_waypoints``."""
-    reasons = tuple(r for r in Reason if r in reason_waypoints)
+    reasons = tuple(r for r in _REASONS if r in reason_waypoints) if reason_waypoints else ()
     first = min(reason_waypoints.values()) if reason_waypoints else None
     return FeasibilityReport(feasible=not reasons, reasons=reasons, first_failing_waypoint=first,
                              reason_waypoints={r: reason_waypoints[r] for r in reasons}, **fields)
