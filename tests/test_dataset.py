@@ -126,6 +126,12 @@ def test_hindsight_relabels_share_the_execution_and_keep_the_balance(tmp_path):
         s = ds[i]
         assert s.label == labels[i] and s.metadata["hindsight"] == str(j is not None)
         assert s.instruction == (r.instruction if j is None else r.candidates[k].hindsight[j]["instruction"])
+    groups = ds.ranking_groups()  # one decision per group: the same image and instruction, other trajectories
+    assert len(groups) == len(ds) and len(set(groups)) < len(groups)
+    for g in set(groups):
+        members = [i for i, x in enumerate(groups) if x == g]
+        assert len({ds[i].instruction for i in members}) == 1 and len({ds.image(i).tobytes() for i in members}) == 1
+        assert len({train[i][0].index for i in members}) == 1
 
 
 def test_round_size_shrinks_near_the_end():

@@ -11,6 +11,7 @@ reranker.dataset.pmap:load_split`` and ``data.options: {root: <dataset dir>}`` i
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,13 @@ class PMAPLeRobotDataset:
     @property
     def labels(self) -> np.ndarray:
         return np.array([m["label"] for m in self.meta], dtype=np.int64)
+
+    def ranking_groups(self) -> list[str]:
+        """Per sample, the decision it belongs to: one scene (or its image twin), one instruction; the samples
+        of a group differ in their trajectory only, as the N candidates of a reranker's decision do
+        (``TrainConfig.ranking_weight``)."""
+        keys = ("split", "scene_index", "twin", "swap")
+        return [json.dumps([m.get(k) for k in keys] + [m["instruction"]]) for m in self.meta]
 
     def image(self, i: int) -> np.ndarray:
         """Frame 0 of episode ``i``, uint8 (H, W, 3), resized to ``image_size`` (the scorer's

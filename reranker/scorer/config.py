@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -371,8 +372,14 @@ class TrainConfig:
     seed: int = 0
     num_workers: int = 0
     eval_batch_size: int = 256
+    # Not in the paper: a pairwise ranking loss between the aligned and misaligned samples of one decision (a
+    # scene and an instruction; the dataset's ranking_groups), added to the cross-entropy with this weight. The
+    # batches then hold whole groups (group order shuffled per epoch). 0 = off (the paper's objective).
+    ranking_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        _check(math.isfinite(self.ranking_weight) and self.ranking_weight >= 0,
+               f"train.ranking_weight must be a finite number >= 0; got {self.ranking_weight}")
         self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
         _check(self.lr > 0, f"train.lr must be > 0; got {self.lr}")
         _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), f"train.betas invalid: {self.betas}")

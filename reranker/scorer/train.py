@@ -82,6 +82,67 @@ class ResizeCache:
         return torch.stack([self.images[i] for i in indices])
 
 
+def ranking_groups(ds: PMAPDataset) -> list[str]:
+    """Per sample of ``ds``, the decision it belongs to (``ds.ranking_groups()``), for ``train.ranking_weight``."""
+    fn = getattr(ds, "ranking_groups", None)
+    if fn is None:
+        raise InvalidInputError(f"train.ranking_weight > 0 needs a dataset with ranking_groups() (the decision each "
+                                f"sample belongs to, e.g. reranker.dataset.pmap.PMAPLeRobotDataset); "
+                                f"{type(ds).__name__} has none: set train.ranking_weight: 0")
+    groups = list(fn())
+    if len(groups) != len(ds):
+        raise InvalidInputError(f"ranking_groups() gave {len(groups)} keys for {len(ds)} samples")
+    return groups
+
+
+def ranking_order(groups: Sequence[str], generator: torch.Generator) -> list[int]:
+    """A permutation of the samples in which each group's samples are contiguous: the groups in a random order,
+    the samples of a group in a random order (both from ``generator``)."""
+    members: dict[str, list[int]] = {}
+    for i in torch.randperm(len(groups), generator=generator).tolist():
+        members.setdefault(groups[i], []).append(i)
+    keys = list(members)
+    return [i for g in torch.randperm(len(keys), generator=generator).tolist() for i in members[keys[g]]]
+
+
+def ranking_loss(logits: torch.Tensor, labels: torch.Tensor, groups: Sequence[str]) -> torch.Tensor:
+    """Mean over the (aligned i, misaligned j) pairs of one group in the batch of ``softplus(s_j - s_i)``, with
+    ``s = logit_1 - logit_0`` (B,): a pairwise logistic (RankNet) loss on the order the reranker acts on. Zero,
+    with a gradient path, when the batch has no such pair."""
+    s = logits[:, 1] - logits[:, 0]  # (B,)
+    ids = {g: k for k, g in enumerate(dict.fromkeys(groups))}
+    gid = torch.tensor([ids[g] for g in groups], device=s.device)
+    y = labels.to(s.device).bool()
+    pairs = (gid[:, None] == gid[None, :]) & y[:, None] & ~y[None, :]  # (B, B) i aligned, j misaligned
+    if not bool(pairs.any()):
+        return s.sum() * 0.0
+    return F.softplus(s[None, :] - s[:, None])[pairs].mean()
+
+
+def _training_loss(model, extractor, batch, cfg: ScorerConfig, dev, groups: list[str] | None) -> torch.Tensor:
+    """Cross-entropy on the 2-way logits (Eq. 10), plus the ranking loss over the batch's ``groups``
+    (``train.ranking_weight``) and the attribute heads' loss (``model.attributes.weight``) where they are on."""
+    attr = cfg.model.attributes
+    logits, aux = model(*extractor.model_inputs(batch, dev), with_aux=True)
+    loss = F.cross_entropy(logits, batch.labels.to(dev))
+    if groups is not None:
+        loss = loss + cfg.train.ranking_weight * ranking_loss(logits, batch.labels, groups)
+    if attr.enabled:
+        targets = attribute_targets(batch.metadata, aux["glimpse_uv"], attr, cfg.model.glimpse)
+        loss = loss + attr.weight * attribute_loss(aux, targets)
+    return loss
+
+
+def _epoch_shard(n: int, groups: Sequence[str] | None, generator: torch.Generator, rank: int, world: int,
+                 n_local: int) -> list[int]:
+    """This process's sample indices for one epoch: a random permutation dealt out over the processes, or with
+    ranking groups a contiguous slice of the group-contiguous order (``ranking_order``); ``n_local`` each, as
+    equal shard sizes keep DDP in step."""
+    if groups is None:
+        return torch.randperm(n, generator=generator)[rank::world][:n_local].tolist()
+    return ranking_order(groups, generator)[rank * n_local:(rank + 1) * n_local]
+
+
 def _validate(model, val_ds, extractor, cfg, accelerator) -> dict[str, Any]:
     # accelerate is imported where it is used (ARCHITECTURE.md)
     from accelerate.utils import gather_object
@@ -132,17 +193,17 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
             best, history = state["best_val_accuracy"], state["history"]
             torch.set_rng_state(rng)
             log_(f"resumed from {last_dir} at epoch {start_epoch} (best val accuracy {best:.4f})")
-        attr = cfg.model.attributes
         # with glimpses the CNN sees the input resized (the model's own resize_images): once per sample
         resize_cache = ResizeCache(cfg.encoders.image_size) if cfg.input_image_size != cfg.encoders.image_size \
             and cfg.encoders.image == "cnn" else None
+        groups = ranking_groups(train_ds) if t.ranking_weight > 0 else None
         n_local = len(train_ds) // world
         total_steps = t.epochs * -(-n_local // (t.batch_size // world))
         model, optimizer = accelerator.prepare(model, optimizer)
         for epoch in range(start_epoch, t.epochs):
             model.train()
-            perm = torch.randperm(len(train_ds), generator=torch.Generator().manual_seed(t.seed * 100003 + epoch))
-            shard = perm[rank::world][:n_local].tolist()  # equal shard sizes keep DDP in step
+            shard = _epoch_shard(len(train_ds), groups, torch.Generator().manual_seed(t.seed * 100003 + epoch),
+                                 rank, world, n_local)
             local_bs = t.batch_size // world
             losses, t0 = [], time.perf_counter()
             bar = tqdm(range(0, len(shard), local_bs), desc=f"epoch {epoch + 1}/{t.epochs}",
@@ -153,12 +214,8 @@ def train(cfg: ScorerConfig, train_ds: PMAPDataset, val_ds: PMAPDataset, out_dir
                 batch = collate([train_ds[i] for i in idx], cfg.input_image_size)
                 if resize_cache is not None:
                     batch.encoder_images = resize_cache.get(idx, batch.images)
-                dev = accelerator.device
-                logits, aux = model(*extractor.model_inputs(batch, dev), with_aux=True)
-                loss = F.cross_entropy(logits, batch.labels.to(dev))
-                if attr.enabled:
-                    targets = attribute_targets(batch.metadata, aux["glimpse_uv"], attr, cfg.model.glimpse)
-                    loss = loss + attr.weight * attribute_loss(aux, targets)
+                loss = _training_loss(model, extractor, batch, cfg, accelerator.device,
+                                      None if groups is None else [groups[i] for i in idx])
                 accelerator.backward(loss)
                 if t.grad_clip:
                     accelerator.clip_grad_norm_(model.parameters(), t.grad_clip)
