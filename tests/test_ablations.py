@@ -77,7 +77,7 @@ def test_every_model_ablation_config_loads_and_has_a_table_row():
         assert cfg.data == full.data and cfg.train == full.train, name
     base = variant_configs("configs/scorer/default.yaml")  # the same overlays on another base
     assert [n for n, _, _ in base] == [n for n, _, _ in variants] and base[0][2].model.d_model == 512
-    assert all(cfg.model.d_model == 512 for _, _, cfg in base)
+    assert all(cfg.model.d_model == (256 if n in ("wide", "previous_default") else 512) for n, _, cfg in base)
 
 
 def test_plots_label_every_bar_with_its_rate_and_counts(tmp_path):

@@ -31,23 +31,32 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
     ("no_colour_invariant", lambda c: not c.model.attributes.colour_invariant),
     ("no_lexicon", lambda c: c.encoders.lexicon == {}),
     ("learned_text_colour", lambda c: c.model.attributes.text_colour == "learned"),
-    ("text_category_words", lambda c: c.model.attributes.text_category == "words"),
-    ("pixel_glimpse_colour", lambda c: c.model.attributes.glimpse_colour == "pixels"
-     and c.model.attributes.head_gradients == "own"),
-    ("own_head_gradients", lambda c: c.model.attributes.head_gradients == "own"
-     and c.model.attributes.glimpse_colour == "cnn"),
-    ("footprint_targets", lambda c: c.model.attributes.glimpse_targets == "footprint"
-     and c.model.attributes.glimpse_colour == "cnn"),
-    ("footprint_pixel_colour", lambda c: c.model.attributes.glimpse_targets == "footprint"
-     and c.model.attributes.glimpse_colour == "pixels" and c.model.attributes.text_category == "words"),
-    ("contact_keyframe", lambda c: c.model.glimpse.keyframes == ("contact", "release", "end")
-     and c.model.attributes.keyframe == "contact" and c.model.attributes.main_dropout == 0.0),
-    ("main_dropout", lambda c: c.model.attributes.keyframe == "contact" and c.model.attributes.main_dropout == 0.3),
+    ("learned_text_category", lambda c: c.model.attributes.text_category == "learned"),
+    ("own_head_gradients", lambda c: c.model.attributes.head_gradients == "own"),
+    ("nearest_targets", lambda c: c.model.attributes.glimpse_targets == "nearest"),
+    ("cnn_glimpse_colour", lambda c: c.model.attributes.glimpse_colour == "cnn"),
+    ("grasp_keyframe", lambda c: c.model.glimpse.keyframes == ("grasp", "release", "end")
+     and c.model.attributes.keyframe == "grasp"),
+    ("no_main_dropout", lambda c: c.model.attributes.main_dropout == 0.0),
+    ("wide", lambda c: c.model.d_model == 256 and c.model.glimpse.channels == (32, 64, 128)),
+    ("previous_default", lambda c: c.model.d_model == 256 and c.model.attributes.keyframe == "grasp"
+     and c.model.attributes.glimpse_targets == "nearest" and c.model.attributes.main_dropout == 0.0),
 ])
 def test_ablation_overlays_on_the_paper_config(name, check) -> None:
     cfg = load_config(CONFIGS / "default.yaml", read_overlay(CONFIGS / "ablations" / f"{name}.yaml"))
     assert check(cfg)
-    assert cfg.model.d_model == 512 and cfg.train.lr == 1e-5  # everything else from the base
+    assert cfg.train.lr == 1e-5 and cfg.model.n_heads == 8  # everything else from the base
+    if name not in ("wide", "previous_default"):  # the two overlays that set the width
+        assert cfg.model.d_model == 512
+
+
+def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
+    m = load_config(CONFIGS / "shipped.yaml", read_overlay(CONFIGS / "ablations" / "previous_default.yaml")).model
+    assert (m.d_model, m.glimpse.channels, m.glimpse.keyframes, m.attributes.keyframe) == (
+        256, (32, 64, 128), ("grasp", "release", "end"), "grasp")
+    assert (m.attributes.glimpse_colour, m.attributes.glimpse_targets, m.attributes.text_category,
+            m.attributes.main_dropout) == ("cnn", "nearest", "learned", 0.0)
+    assert load_config(CONFIGS / "ranking_loss.yaml").train.ranking_weight == 1.0
 
 
 def test_an_overlay_names_no_base(tmp_path) -> None:

@@ -26,21 +26,20 @@ from reranker.resources import config_path
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer, trj-img then txt-it, glimpses, colour-invariant attribute heads, colour "
-                    "words, object lexicon (shipped)"),
+    "full": ("3-5", "S4 + transformer at d' = 128, trj-img then txt-it, glimpses (contact keyframe), colour-invariant "
+                    "attribute heads (per-pixel colour, footprint targets, colour and category words, main-path "
+                    "dropout), object lexicon (shipped)"),
+    "previous_default": ("-", "the scorer shipped before: d' = 256, grasp keyframe, CNN colour, nearest targets, "
+                              "learned category, no main-path dropout"),
+    "wide": ("-", "d' = 256 and the glimpse CNN twice as wide (2.8x the arithmetic)"),
+    "no_main_dropout": ("-", "without main-path dropout"),
+    "cnn_glimpse_colour": ("-", "the glimpse's colour from a CNN, not per pixel"),
+    "nearest_targets": ("-", "the heads' targets from the nearest object's centre, not the footprints"),
+    "grasp_keyframe": ("-", "the glimpse at the first closed waypoint, not where the gripper acts"),
+    "learned_text_category": ("-", "the instruction's category from a learned classifier, not the category nouns"),
+    "own_head_gradients": ("-", "+ heads trained on their own targets alone (not shipped)"),
     "no_lexicon": ("-", "without the object lexicon (names read as written)"),
     "learned_text_colour": ("-", "the instruction's colour from a learned classifier, not the colour words"),
-    "text_category_words": ("-", "+ the instruction's category from the category nouns (not shipped)"),
-    "pixel_glimpse_colour": ("-", "+ category nouns, the glimpse's colour per pixel, heads on their own targets "
-                                  "(not shipped)"),
-    "own_head_gradients": ("-", "+ category nouns, heads on their own targets (not shipped)"),
-    "footprint_targets": ("-", "+ the heads' targets from the objects' footprints (not shipped)"),
-    "footprint_pixel_colour": ("-", "+ footprint targets, the glimpse's colour per pixel, category nouns "
-                                    "(not shipped)"),
-    "contact_keyframe": ("-", "+ the heads' glimpse where the gripper acts (a push's middle), footprint targets, "
-                              "per-pixel colour, category nouns (not shipped)"),
-    "main_dropout": ("-", "contact_keyframe + the main path's logits dropped for 30% of the training samples "
-                          "(not shipped)"),
     "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
     "no_attributes": ("-", "glimpses without the attribute heads"),
     "no_glimpse": ("-", "without glimpses (the paper's MTF + TCI)"),
