@@ -256,19 +256,25 @@ def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
             st = stats[k]
             out.append(f"- `{k}` (dynamic int8 weights of the linear layers) is rejected: the winner changes in "
                        f"{st['n'] - st['same']} of {st['n']} decisions and calibrated p moves by up to "
-                       f"{st['dp_cal']:.2f}; on this AVX2 CPU (no VNNI) the int8 GEMMs of 256-wide layers also gain "
-                       "little over float32 once the activations are quantised per call.")
+                       f"{st['dp_cal']:.2f}; on this AVX2 CPU (no VNNI) the int8 GEMMs of these narrow layers also "
+                       "gain little over float32 once the activations are quantised per call.")
     if "compile" in lat:
         out.append(f"- `compile` (`torch.compile`, inductor): {lat['compile'][64][0]:.1f} ms per call at N = 64.")
     else:
-        out.append("- `torch.compile` (run with `--compile`): measured once on this model (load ~3.9, 1 thread): 175 s "
-                   "to compile, then no gain over eager (100-119 ms vs 91-108 ms per call at N = 64, interleaved): the "
-                   "time is in GEMMs and convolutions, which inductor hands to the same MKL / oneDNN kernels. "
-                   "Rejected.")
-    out += [f"- The target (<= 0.2 ms per candidate at N = 64 on one thread) is below this model's arithmetic floor "
-            f"({floor_ms:.3f} ms per candidate at the measured float32 GEMM rate): the glimpse CNN, MTF and TCI of "
-            "the shipped config need ~30 MFLOP per candidate. Reaching 0.2 ms on this core needs a model of about "
-            "a third of the FLOPs (e.g. a narrower glimpse CNN or d' = 128), a faster core, or a GPU.", ""]
+        out.append("- `torch.compile` (run with `--compile`): measured once on the d' = 256 scorer shipped "
+                   "before (load ~3.9, 1 thread): 175 s to compile, then no gain over eager (100-119 ms vs 91-108 ms "
+                   "per call at N = 64, interleaved): the time is in GEMMs and convolutions, which inductor hands to "
+                   "the same MKL / oneDNN kernels. Rejected.")
+    per_cand = lat[best][64][0] / 64
+    if per_cand <= 0.2:
+        out += [f"- The target (<= 0.2 ms per candidate at N = 64 on one thread) is met: {per_cand:.3f} ms.", ""]
+    else:
+        out += [f"- The target (<= 0.2 ms per candidate at N = 64 on one thread) is not met: {per_cand:.3f} ms, "
+                f"{per_cand / floor_ms:.1f}x this model's arithmetic floor ({floor_ms:.3f} ms per candidate at the "
+                "measured float32 GEMM rate)" + (": the floor itself is above the target, so it needs fewer FLOPs, a "
+                "faster core or a GPU." if floor_ms > 0.2 else ": the floor is below it, so the gap is the cost per "
+                "operator at these small shapes (8-channel S4 blocks, 128-wide layers, 24-pixel glimpse windows), "
+                "not the arithmetic."), ""]
     return out
 
 
