@@ -56,7 +56,8 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
         256, (32, 64, 128), ("grasp", "release", "end"), "grasp")
     assert (m.attributes.glimpse_colour, m.attributes.glimpse_targets, m.attributes.text_category,
             m.attributes.main_dropout) == ("cnn", "nearest", "learned", 0.0)
-    assert load_config(CONFIGS / "ranking_loss.yaml").train.ranking_weight == 1.0
+    assert load_config(CONFIGS / "shipped.yaml").train.ranking_weight == 1.0
+    assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
 
 
 def test_an_overlay_names_no_base(tmp_path) -> None:

@@ -4,7 +4,8 @@
 # tokens) and attribute heads (model.attributes: the colour and category under the contact glimpse and of the
 # instruction's target, their agreement added to the logits through a gate that starts at zero; in training the
 # main path sees each image with its colour channels permuted, so colour enters only through the heads, and for
-# 30% of the samples the logits are the gate's alone), trained on the default-size simulated dataset
+# 30% of the samples the logits are the gate's alone; a ranking loss within each decision beside the
+# cross-entropy), trained on the default-size simulated dataset
 # (configs/dataset/default.yaml: hindsight relabels, image twins, same-category scenes) on a 2-core CPU:
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 #   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
@@ -63,3 +64,6 @@ train:
   epochs: 8
   batch_size: 64
   seed: 0
+  # Not in the paper: a pairwise ranking loss between the aligned and misaligned samples of one decision (a scene
+  # and an instruction), added to the cross-entropy; without it: no_ranking_loss.yaml.
+  ranking_weight: 1.0
