@@ -192,7 +192,8 @@ def test_consensus_distances_match_their_definition():
 @pytest.mark.slow
 def test_select_with_a_config_keeps_the_checkpoints_calibration(scene):
     """Issue 17.4: overriding one field of SelectConfig keeps the shipped temperature (the one build-model fitted
-    and recorded in the model's metrics.json)."""
+    and recorded in the model's metrics.json); temperature=1.0 in the config replaces it, which moves every p away
+    from 0.5 when the fitted T > 1 and towards it when T < 1."""
     import json
 
     from reranker.decision import DEFAULT_CHECKPOINT
@@ -200,9 +201,12 @@ def test_select_with_a_config_keeps_the_checkpoints_calibration(scene):
     image, text, cands, q0 = scene
     default = Reranker.from_pretrained()
     fitted = json.loads((DEFAULT_CHECKPOINT / "metrics.json").read_text())["calibration"]["temperature"]
-    assert default.temperature == pytest.approx(fitted, abs=1e-9) and abs(fitted - 1.0) > 0.1
+    assert default.temperature == pytest.approx(fitted, abs=1e-9) and abs(fitted - 1.0) > 0.01
     ref = default.select(image, text, cands, q_start=q0)
     res = reranker.select(image, text, cands, q_start=q0, config=SelectConfig(threshold=0.3))
     np.testing.assert_allclose([s.p_aligned for s in res.scores], [s.p_aligned for s in ref.scores], rtol=1e-9)
     hot = reranker.select(image, text, cands, q_start=q0, config=SelectConfig(temperature=1.0))
-    assert all(abs(h.p_aligned - 0.5) >= abs(s.p_aligned - 0.5) for h, s in zip(hot.scores, ref.scores, strict=True))
+    sharper, softer = (hot, ref) if fitted > 1.0 else (ref, hot)
+    assert all(abs(h.p_aligned - 0.5) >= abs(s.p_aligned - 0.5) - 1e-12
+               for h, s in zip(sharper.scores, softer.scores, strict=True))
+    assert max(abs(h.p_aligned - s.p_aligned) for h, s in zip(hot.scores, ref.scores, strict=True)) > 1e-4
