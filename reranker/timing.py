@@ -191,6 +191,12 @@ def _chain(q: np.ndarray, v: np.ndarray, lim: JointLimits):
 
 
 def _sample(q: np.ndarray, segments, dt: float):
+    """Samples every ``dt`` of the chain ``segments`` through ``q``: t, Q, QD, QDD, the waypoint times and the
+    largest distance of a sample from its chord."""
+    return _sample_one(q, segments[0], dt) if len(segments) == 1 else _sample_chain(q, segments, dt)
+
+
+def _sample_chain(q: np.ndarray, segments, dt: float):
     durations = np.array([s.duration for s in segments])
     starts = np.concatenate([[0.0], np.cumsum(durations)])  # (T,)
     total = float(starts[-1])
@@ -210,6 +216,19 @@ def _sample(q: np.ndarray, segments, dt: float):
     s = np.clip(np.sum((Q - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
     dev = float(np.linalg.norm(Q - (a + s[:, None] * ab), axis=1).max())
     return t, Q, QD, QDD, starts, dev
+
+
+def _sample_one(q: np.ndarray, segment, dt: float):
+    """``_sample`` of a one-segment chain (a two-waypoint path), the same numbers without the segment lookup."""
+    total = float(segment.duration)
+    t: np.ndarray = np.arange(0.0, total, dt)
+    if len(t) == 0 or total - t[-1] > 1e-9:
+        t = np.append(t, total)
+    Q, QD, QDD = _at_times(segment, np.minimum(t, total).tolist())
+    a, ab = q[0], q[1] - q[0]
+    s = np.clip(np.sum((Q - a) * ab, axis=1) / np.maximum(np.sum(ab * ab), 1e-18), 0.0, 1.0)
+    dev = float(np.linalg.norm(Q - (a + s[:, None] * ab), axis=1).max())
+    return t, Q, QD, QDD, np.array([0.0, total]), dev
 
 
 def _limits_ok(t, qd, qdd, lim: JointLimits) -> bool:
@@ -242,7 +261,7 @@ def time_parameterize(q_path: np.ndarray, robot_or_limits, *, dt: float, max_dur
         raise InvalidInputError(f"dt must be positive [s]; got {dt}")
     if not max_deviation_rad >= 0:
         raise InvalidInputError(f"max_deviation_rad must be >= 0 [rad]; got {max_deviation_rad}")
-    upper = float(duration_bounds(q, lim)[1])
+    upper = None  # duration_bounds' upper bound, needed by a blended try only (not by a two-waypoint path)
     for kappa in KAPPA_TRIES if max_deviation_rad > 0 else (0.0,):
         v = _waypoint_velocities(q, lim, kappa)
         if kappa > 0.0 and not np.any(v):  # nothing to blend (two waypoints, or every tangent zero): rest to rest
@@ -255,8 +274,11 @@ def time_parameterize(q_path: np.ndarray, robot_or_limits, *, dt: float, max_dur
                                  TimingResult.RUCKIG_ERROR, False, float("nan"), kappa)
             continue
         duration = float(sum(s.duration for s in segments))
-        if kappa > 0.0 and duration > upper:
-            continue
+        if kappa > 0.0:
+            if upper is None:
+                upper = float(duration_bounds(q, lim)[1])
+            if duration > upper:
+                continue
         t, Q, QD, QDD, starts, dev = _sample(q, segments, dt)
         if kappa > 0.0 and dev > max_deviation_rad:
             continue

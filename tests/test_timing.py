@@ -136,3 +136,27 @@ def test_limits_ok_refuses_a_sample_just_past_its_tolerance(which):
         assert timing._limits_ok(t, qd, qdd, lim)
         qdd[2:, 3] += 1e-3 * 1e-3 + 1e-6 * 1e-3
     assert not timing._limits_ok(t, qd, qdd, lim)
+
+
+@pytest.mark.parametrize("kind", ["straight", "ruckig"])
+def test_one_segment_sampling_equals_the_chain_sampler(kind):
+    """``_sample_one`` (a two-waypoint path's shortcut) gives the chain sampler's numbers exactly, for a straight
+    rest-to-rest segment and for an n-DoF Ruckig segment, on sample grids that do and do not end on ``dt``."""
+    import reranker.timing as timing
+
+    robot = load_robot("panda")
+    lim = JointLimits.of(robot)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = np.stack([robot.q_start, robot.q_start + rng.uniform(-0.5, 0.5, robot.nq) * rng.choice([1e-4, 1.0])])
+        if kind == "straight":
+            seg = timing._StraightSegment(q[0], q[1] - q[0], lim)
+        else:
+            otg, inp, seg = Ruckig(robot.nq), InputParameter(robot.nq), Trajectory(robot.nq)
+            inp.max_velocity, inp.max_acceleration, inp.max_jerk = lim.v_max, lim.a_max, lim.j_max
+            inp.current_position, inp.target_position = q[0], q[1]
+            assert otg.calculate(inp, seg) is not None
+        for dt in (DT, seg.duration / 7, 0.013):
+            fast, ref = timing._sample_one(q, seg, dt), timing._sample_chain(q, [seg], dt)
+            for a, b in zip(fast, ref, strict=True):
+                np.testing.assert_array_equal(a, b)
