@@ -178,6 +178,9 @@ def main() -> int:
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (below --policy.threshold)")
     ap.add_argument("--pmap-only", action="store_true",
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
+    ap.add_argument("--skip-base", action="store_true",
+                    help="leave out the base-alone condition (it does not depend on --scorer: one candidate, no "
+                         "choice), e.g. to compare scorers")
     ap.add_argument("--report", type=Path, default=default_report("lerobot"),
                     help="Markdown report (benchmarks/results/lerobot.md updates the tracked figures)")
     args = ap.parse_args()
@@ -198,6 +201,8 @@ def main() -> int:
     conditions[1] = (None, lerobot_eval_args(n=args.n, extra=extra, **common))
     if args.pmap_only:
         conditions.append((None, lerobot_eval_args(n=args.n, extra=(*extra, "--policy.consensus_weight=0"), **common)))
+    if args.skip_base:
+        conditions = conditions[1:]
     runs = []
     for label, eval_args in conditions:
         print(f"lerobot-eval {' '.join(eval_args)}", flush=True)
@@ -224,8 +229,9 @@ def write(args, runs) -> None:
         lo, hi = wilson_interval(sum(s), len(s))
         return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)}; {100 * lo:.0f}-{100 * hi:.0f})"
 
-    base, rr = runs[0], runs[1]
-    extra = rr["seconds"]["total"] - base["seconds"]["total"]
+    base = None if getattr(args, "skip_base", False) else runs[0]
+    rr = runs[0 if base is None else 1]
+    extra = None if base is None else rr["seconds"]["total"] - base["seconds"]["total"]
     cmd = " ".join(["OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python", *sys.argv])
     lines = [
         "# LeRobot policy alone vs reranked", "",
@@ -257,7 +263,8 @@ def write(args, runs) -> None:
         lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | "
                      f"{r['abstentions']} {r['reasons'] or ''} | {s['total']:.2f} ({s['sample']:.2f} / "
                      f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) |")
-    lines += ["", f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
+    lines += ["", "The base alone was not run (`--skip-base`)." if extra is None else
+              f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
     text = "\n".join(lines)
     print(text)
     print(f"wrote {write_report(args.report, text)}")

@@ -112,3 +112,28 @@ def test_the_bench_env_is_lerobots_make_env_plus_a_recorder():
     finally:
         ours.close()
         theirs.close()
+
+
+def test_the_report_with_and_without_the_base_condition(tmp_path):
+    """``--skip-base`` leaves the base alone out of the report (no "extra time" line); with it, the extra time is
+    the reranked decision's minus the base's."""
+    import argparse
+
+    def run(n, successes, total, label=None):
+        return {"n": n, "consensus_weight": 1.0, "abstain": False, "args": [f"--policy.num_candidates={n}"],
+                "successes": successes, "picked": successes, "on_target": [True, False], "decisions": 2,
+                "abstentions": 0, "reasons": [], "label": label,
+                "seconds": {"total": total, "sample": 0.1, "feasibility": 0.01, "scoring": 0.02, "timing": 0.005}}
+
+    common = dict(task="TabletopPanda-PickUp-v0", seed=0, episodes=4, episode_length=400, base="b", scorer="s",
+                  hold_steps=25)
+    both = tmp_path / "both.md"
+    bench_lerobot.write(argparse.Namespace(**common, skip_base=False, report=both),
+                        [run(1, [0, 0, 0, 1], 0.07, "base policy alone (N = 1)"), run(16, [1, 1, 0, 1], 0.25)])
+    text = both.read_text()
+    assert "| base policy alone (N = 1) | 25 % (1/4;" in text and "| reranked (N = 16," in text
+    assert "(reranked - base): **0.18 s**" in text
+    only = tmp_path / "only.md"
+    bench_lerobot.write(argparse.Namespace(**common, skip_base=True, report=only), [run(16, [1, 1, 0, 1], 0.25)])
+    text = only.read_text()
+    assert "base policy alone" not in text and "75 % (3/4;" in text and "not run (`--skip-base`)" in text
