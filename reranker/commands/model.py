@@ -90,9 +90,9 @@ def run(args: argparse.Namespace) -> int:
             "data": base.data.options, "lexicon": base.encoders.lexicon, "summary_mean_std": summary,
             "per_seed": per_seed, "calibration": cal}
     (ship / "metrics.json").write_text(json.dumps(card, indent=2) + "\n")
-    data_card = Path(str(base.data.options.get("root", ""))) / "README.md"
-    if data_card.is_file():  # the dataset card travels with the model
-        shutil.copy(data_card, ship / "DATASET.md")
+    data_card = dataset_card(base.data.options)
+    if data_card is not None:  # the dataset card travels with the model
+        (ship / "DATASET.md").write_text(data_card)
     from reranker.hub import card as model_card
     from reranker.scorer.hub import TAGS, USAGE
 
@@ -100,6 +100,20 @@ def run(args: argparse.Namespace) -> int:
     (ship / "README.md").write_text(model_card(_card_markdown(card) + "\n" + USAGE.format(ref=ref), tags=TAGS))
     print((ship / "README.md").read_text())
     return 0
+
+
+def dataset_card(options: dict) -> str | None:
+    """The card of the training data of ``data.options``: ``<root>/README.md``, followed by the ``train`` split's
+    card of each ``extra_train`` folder; None when the root has none."""
+    root_card = Path(str(options.get("root", ""))) / "README.md"
+    if not root_card.is_file():
+        return None
+    text = root_card.read_text()
+    for extra in options.get("extra_train", ()):
+        extra_card = Path(str(extra)) / "train" / "README.md"
+        if extra_card.is_file():
+            text += f"\n\n# Extra training data: `{extra}` (`data.options.extra_train`)\n\n{extra_card.read_text()}"
+    return text
 
 
 def _card_markdown(card: dict) -> str:

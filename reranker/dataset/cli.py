@@ -1,4 +1,4 @@
-"""Subcommands: ``generate-dataset``, ``import-lerobot``, ``dataset-stats``."""
+"""Subcommands: ``generate-dataset``, ``generate-proposals``, ``import-lerobot``, ``dataset-stats``."""
 
 from __future__ import annotations
 
@@ -18,6 +18,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray-address", help="Ray cluster address (default: start a local one)")
     p.add_argument("--seed", type=int, help="override the config's base_seed (first scene seed)")
     p.set_defaults(func=_generate)
+
+    p = sub.add_parser("generate-proposals",
+                       help="a LeRobot base policy's own proposals, executed and labelled, as PMAP training samples")
+    p.add_argument("--config", default="configs/dataset/base_proposals.yaml",
+                   help="proposals config YAML: a file, or a shipped config's name")
+    p.add_argument("--out", required=True, help="output folder (resumes if it holds a partial run)")
+    p.add_argument("--base", help="override the config's base policy (a LeRobot pretrained_model folder)")
+    p.add_argument("--scenes", type=int, help="override the config's scene count")
+    p.add_argument("--workers", type=int, help="override the config's worker processes")
+    p.set_defaults(func=_proposals)
 
     p = sub.add_parser("import-lerobot", help="PMAP samples from a LeRobotDataset with per-episode success labels")
     p.add_argument("--repo-id", required=True, help="the dataset's repo id (a label offline, e.g. local/name)")
@@ -45,6 +55,17 @@ def _generate(args) -> int:
     summary = generate(cfg.replace(**changes) if changes else cfg, args.out)
     summary.pop("selector", None)
     print(json.dumps(summary))
+    return 0
+
+
+def _proposals(args) -> int:
+    # imported when the command runs: `reranker --help` imports every command module (ARCHITECTURE.md)
+    from reranker.dataset.proposals import ProposalsConfig, generate_proposals
+
+    cfg = ProposalsConfig.from_yaml(args.config)
+    changes = {k: v for k, v in (("base_policy", args.base), ("scenes", args.scenes), ("workers", args.workers))
+               if v is not None}
+    print(json.dumps(generate_proposals(cfg.replace(**changes) if changes else cfg, args.out)))
     return 0
 
 

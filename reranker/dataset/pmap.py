@@ -6,7 +6,9 @@ Each item (``reranker.scorer.data.Sample``): ``image`` uint8 (H, W, 3), the pre-
 candidate_family, failure_reason, scene_seed, split, ... from ``meta/pmap_episodes.jsonl``).
 
 ``load_split`` is the scorer's data-source factory: set ``data.source:
-reranker.dataset.pmap:load_split`` and ``data.options: {root: <dataset dir>}`` in a scorer config.
+reranker.dataset.pmap:load_split`` and ``data.options: {root: <dataset dir>}`` in a scorer config; ``extra_train:
+[<dir>, ...]`` adds more training samples (e.g. ``reranker generate-proposals``' base-policy proposals), each a
+folder holding a ``train`` split, concatenated after the dataset's own (``ConcatPMAP``).
 """
 
 from __future__ import annotations
@@ -111,12 +113,64 @@ def _footprint_radius(obj: dict) -> float | None:
         return None
 
 
-def load_split(split: str, image_size: tuple[int, int], root: str,
-               repo_id_prefix: str | None = None) -> PMAPLeRobotDataset:
-    """``<root>/<split>`` as a scorer dataset (the factory named by ``data.source``)."""
+class ConcatPMAP:
+    """PMAP datasets one after the other; a sample's ranking group is its part's, prefixed with the part, so two
+    parts' scene numbers never meet in one group."""
+
+    def __init__(self, parts: list[PMAPLeRobotDataset]):
+        if not parts:
+            raise InvalidInputError("ConcatPMAP needs at least one dataset")
+        self.parts = list(parts)
+        self._starts = np.cumsum([0] + [len(p) for p in self.parts])
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _locate(self, i: int) -> tuple[PMAPLeRobotDataset, int]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} samples")
+        i = i % len(self)
+        k = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return self.parts[k], i - int(self._starts[k])
+
+    def __getitem__(self, i: int):
+        part, j = self._locate(i)
+        return part[j]
+
+    @property
+    def labels(self) -> np.ndarray:
+        return np.concatenate([p.labels for p in self.parts])
+
+    @property
+    def meta(self) -> list[dict]:
+        return [m for p in self.parts for m in p.meta]
+
+    def ranking_groups(self) -> list[str]:
+        return [f"{k}:{g}" for k, p in enumerate(self.parts) for g in p.ranking_groups()]
+
+    def image(self, i: int) -> np.ndarray:
+        part, j = self._locate(i)
+        return part.image(j)
+
+
+def _split_dir(root: str | Path, split: str) -> Path:
     path = Path(root) / split
     if not path.is_dir():
         avail = sorted(p.name for p in Path(root).iterdir() if (p / "meta").is_dir()) if Path(root).is_dir() else []
         raise InvalidInputError(f"no split {split!r} under {root}; available: {avail}")
+    return path
+
+
+def load_split(split: str, image_size: tuple[int, int], root: str, repo_id_prefix: str | None = None,
+               extra_train: list[str] | tuple[str, ...] = ()) -> PMAPLeRobotDataset | ConcatPMAP:
+    """``<root>/<split>`` as a scorer dataset (the factory named by ``data.source``); for ``split`` ``train``,
+    followed by the ``train`` split of each folder of ``extra_train``."""
+    if isinstance(extra_train, str):
+        raise InvalidInputError(f"data.options.extra_train must be a list of folders; got the string {extra_train!r}")
+    path = _split_dir(root, split)
     repo_id = None if repo_id_prefix is None else f"{repo_id_prefix}-{split}"
-    return PMAPLeRobotDataset(path, repo_id=repo_id, image_size=tuple(image_size))
+    own = PMAPLeRobotDataset(path, repo_id=repo_id, image_size=tuple(image_size))
+    if split != "train" or not extra_train:
+        return own
+    extra = [PMAPLeRobotDataset(_split_dir(r, "train"), image_size=tuple(image_size)) for r in extra_train]
+    return ConcatPMAP([own, *extra])

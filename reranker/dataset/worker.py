@@ -152,35 +152,9 @@ class SceneWorker:
         rec.template_id, rec.template_group = task.template_id, task.template_group
         rec.target, rec.direction = names[task.target], task.direction
         rec.reference = None if task.reference is None else names[task.reference]
-        rec.objects = _objects(env.objects)
+        rec.objects = scene_objects(env.objects)
         rec.q_start = obs.state.astype(np.float32)
-        for c, fr in zip(cands, reports, strict=True):
-            env.restore_state(saved)
-            te = time.perf_counter()
-            # A feasible plan runs the joint path the checker verified, as the pipeline executes it; an
-            # infeasible one is solved by the executor itself and labelled by what execution does.
-            er = self.executor.execute(env, c.trajectory, q_path=fr.q_path if fr.feasible else None)
-            hindsight = []
-            # refused (never moved) or stopped by the protective stop: the execution fails whatever the instruction
-            refused = er.failure_reason in ("infeasible", "blocked")
-            for t in alt_tasks:
-                o = None if refused else env.outcome_for(t)
-                hindsight.append({"instruction": t.instruction, "task_family": t.family, "template_id": t.template_id,
-                                  "template_group": t.template_group, "target": names[t.target],
-                                  "reference": None if t.reference is None else names[t.reference],
-                                  "direction": t.direction, "label": 0 if refused else int(bool(o.success)),
-                                  "failure_reason": er.failure_reason if refused else o.failure_reason.value})
-            rec.candidates.append(CandidateRecord(
-                trajectory=c.trajectory.astype(np.float32), family=c.family, info=_plain(c.info),
-                label=int(bool(er.success)), exec_status=er.status.value, failure_reason=str(er.failure_reason),
-                duration_s=float(er.duration), max_tracking_error_ee_m=float(er.max_tracking_error_ee),
-                feasible=bool(fr.feasible), feasibility_reasons=[r.value for r in fr.reasons],
-                first_failing_waypoint=None if fr.first_failing_waypoint is None else int(fr.first_failing_waypoint),
-                margins={"collision_distance_m": float(fr.margins.collision_distance),
-                         "joint_limit_distance_rad": float(fr.margins.joint_limit_distance),
-                         "manipulability": float(fr.margins.manipulability)},
-                exec_time_s=time.perf_counter() - te, hindsight=hindsight))
-        env.restore_state(saved)
+        rec.candidates = execute_and_label(self.executor, env, saved, cands, reports, alt_tasks, names)
         t4 = time.perf_counter()
         if split in cfg.twin_splits:
             rec.twin = self.twin(env, index, [c.trajectory for c in cands], reports)
@@ -218,11 +192,46 @@ class SceneWorker:
             labels.append(int(bool(er.success)))
             reasons.append(str(er.failure_reason))
             status.append(er.status.value)
-        return TwinRecord((objects[a].spec.name, objects[b].spec.name), obs["pixels"], _objects(env.objects),
+        return TwinRecord((objects[a].spec.name, objects[b].spec.name), obs["pixels"], scene_objects(env.objects),
                           labels, reasons, status)
 
 
-def _objects(objects) -> list[dict]:
+def execute_and_label(executor, env, saved, cands, reports, alt_tasks, names: list[str]) -> list[CandidateRecord]:
+    """Run every candidate from the saved state ``saved`` and record what the physics says: its label under the
+    scene's own instruction and, for each task of ``alt_tasks``, its hindsight label (the same execution judged
+    against that instruction). ``reports``: the checker's verdicts, one per candidate."""
+    out = []
+    for c, fr in zip(cands, reports, strict=True):
+        env.restore_state(saved)
+        te = time.perf_counter()
+        # A feasible plan runs the joint path the checker verified, as the pipeline executes it; an
+        # infeasible one is solved by the executor itself and labelled by what execution does.
+        er = executor.execute(env, c.trajectory, q_path=fr.q_path if fr.feasible else None)
+        hindsight = []
+        # refused (never moved) or stopped by the protective stop: the execution fails whatever the instruction
+        refused = er.failure_reason in ("infeasible", "blocked")
+        for t in alt_tasks:
+            o = None if refused else env.outcome_for(t)
+            hindsight.append({"instruction": t.instruction, "task_family": t.family, "template_id": t.template_id,
+                              "template_group": t.template_group, "target": names[t.target],
+                              "reference": None if t.reference is None else names[t.reference],
+                              "direction": t.direction, "label": 0 if refused else int(bool(o.success)),
+                              "failure_reason": er.failure_reason if refused else o.failure_reason.value})
+        out.append(CandidateRecord(
+            trajectory=c.trajectory.astype(np.float32), family=c.family, info=_plain(c.info),
+            label=int(bool(er.success)), exec_status=er.status.value, failure_reason=str(er.failure_reason),
+            duration_s=float(er.duration), max_tracking_error_ee_m=float(er.max_tracking_error_ee),
+            feasible=bool(fr.feasible), feasibility_reasons=[r.value for r in fr.reasons],
+            first_failing_waypoint=None if fr.first_failing_waypoint is None else int(fr.first_failing_waypoint),
+            margins={"collision_distance_m": float(fr.margins.collision_distance),
+                     "joint_limit_distance_rad": float(fr.margins.joint_limit_distance),
+                     "manipulability": float(fr.margins.manipulability)},
+            exec_time_s=time.perf_counter() - te, hindsight=hindsight))
+    env.restore_state(saved)
+    return out
+
+
+def scene_objects(objects) -> list[dict]:
     """The scene's objects as JSON-friendly dicts (name, attributes, resting pose)."""
     return [{"name": o.spec.name, "category": o.spec.category.value, "colour": o.spec.colour,
              "size_word": o.spec.size_word, "noun": o.spec.noun, "radius": float(o.spec.footprint_radius),

@@ -1,0 +1,271 @@
+"""Training samples from a LeRobot base policy's own proposals, executed and labelled by the physics.
+
+``reranker generate-proposals --base DIR --out data/base_proposals`` (``configs/dataset/base_proposals.yaml``).
+
+The simulated dataset's candidates come from the VLA-like sampler (``policies.vla_sampler``); at deployment the
+reranker ranks what a real policy proposes, whose trajectories look otherwise (a 6.4 s action chunk, a
+learned approach, its own failure modes). This builds the deployment decision itself as training data:
+
+1. a scene of the pick-up family (seen templates and seen objects only, as the ``train`` split; same-category
+   scenes at ``same_category_share``) is reset to its seed, ``scene_seed(base_seed, i)``; seeds below
+   ``MIN_SEED`` are skipped, so no scene is one of the LeRobot evaluation's (``--seed 0``, episodes 0 .. 59) or
+   of the base policy's demonstrations (seeds from 1000);
+2. the base policy proposes ``candidates_per_scene`` chunks at the reset state (``LeRobotSource.sample``: a
+   target-first policy proposes for every object of the scene in turn), the feasibility checker checks them,
+   and each is executed from the same state (``worker.execute_and_label``: a feasible one on the checked joint
+   path, as the reranker executes it);
+3. every execution is judged against every instruction the scene hosts (hindsight, all four families): which
+   object, if any, it picked up, and whether that also did what another verb asks. A sample is (image,
+   instruction, trajectory, label); the samples of one scene and one instruction are one decision
+   (``PMAPLeRobotDataset.ranking_groups``), so the ranking loss orders exactly the candidates a reranker would
+   have to order. Kept per scene (``selected``): its own instruction; up to ``instructions_per_scene - 1``
+   other pick-up instructions (another object: those some proposal achieved first); and
+   ``other_family_instructions`` instructions of another family (another verb on an object some proposal
+   picked up first), whose labels the physics decides too (almost all 0: a pick-up is not a pick-and-place),
+   so that learning which object a proposal goes for does not teach that any grasp of the named object is
+   aligned whatever the verb.
+
+Scenes are cached under ``<out>/.work/scenes`` as the dataset generator caches them (``generate.SceneCache``:
+no pickle), so an interrupted run resumes; the result depends on ``(config, scene index)`` only.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from reranker.config_io import from_dict, read_yaml
+from reranker.dataset.worker import SceneRecord, scene_seed
+from reranker.errors import InvalidInputError, ResumeError
+from reranker.resources import config_path
+
+MIN_SEED = 1_000_000  # seeds below are the LeRobot evaluation's (0 ..) and the demonstrations' (1000 ..)
+SPLIT = "train"
+SHIPPED_BASE = Path(__file__).resolve().parent.parent / "lerobot_data" / "checkpoints" / "diffusion_pickup"
+FAMILY = "base_policy"  # the candidate family of every proposal
+
+
+@dataclass(frozen=True)
+class ProposalsConfig:
+    base_policy: str | None = None  # a LeRobot pretrained_model folder; None: the shipped one (SHIPPED_BASE)
+    scenes: int = 300
+    candidates_per_scene: int = 16
+    instructions_per_scene: int = 2  # pick-up instructions: the scene's own and up to this many - 1 hindsight ones
+    other_family_instructions: int = 1  # hindsight instructions of another family (another verb) per scene
+    base_seed: int = 20_261_218
+    template_groups: tuple[str, ...] = ("A",)
+    heldout_objects: tuple[str, ...] = ("7up can", "blue block")  # never in a scene (held-out objects split)
+    same_category_share: float | None = 0.6
+    denoising_steps: int | None = None  # the base's own (a Diffusion policy's num_inference_steps) when None
+    workers: int = 2
+    repo_id: str = "local/pmap-sim-base-proposals"
+
+    def __post_init__(self):
+        for name in ("scenes", "candidates_per_scene", "instructions_per_scene", "workers",
+                     "other_family_instructions"):
+            v, low = getattr(self, name), 0 if name == "other_family_instructions" else 1
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise InvalidInputError(f"ProposalsConfig.{name} must be an integer >= {low}; got {v!r}")
+        if self.same_category_share is not None and not 0.0 <= self.same_category_share <= 1.0:
+            raise InvalidInputError(f"same_category_share must be in [0, 1] or None; got {self.same_category_share!r}")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> ProposalsConfig:
+        return from_dict(cls, read_yaml(config_path(path)))
+
+    def replace(self, **changes) -> ProposalsConfig:
+        return type(self)(**{**{f.name: getattr(self, f.name) for f in fields(self)}, **changes})
+
+    def record(self) -> dict:
+        """What the scenes depend on (not ``workers``), for the resume check."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "workers"}
+
+
+def proposal_seed(config: ProposalsConfig, index: int) -> int | None:
+    """The env seed of scene ``index``, or None when it falls below ``MIN_SEED`` (the scene is skipped)."""
+    seed = scene_seed(config.base_seed, index)
+    return seed if seed >= MIN_SEED else None
+
+
+class ProposalWorker:
+    """One env, the base policy, the checker and the executor; ``run(index)`` is a function of (config, index)."""
+
+    def __init__(self, config: ProposalsConfig):
+        # the simulation stack loads with a worker, not with the module (its readers need none of it)
+        import gymnasium as gym
+        import torch
+
+        import envs  # noqa: F401 - registers the ids
+        from envs.tabletop.catalogue import CATALOGUE
+        from policies.lerobot_source import LeRobotSource
+        from reranker.executor import Executor
+        from reranker.feasibility import FeasibilityChecker
+
+        torch.set_num_threads(1)
+        self.config = config
+        seen = tuple(o.name for o in CATALOGUE if o.name not in config.heldout_objects)
+        self.env: Any = gym.make("TabletopPanda-v0", task_family="pick_up",
+                                 template_groups=tuple(config.template_groups), objects=seen,
+                                 same_category_share=config.same_category_share).unwrapped
+        self.source = LeRobotSource.from_pretrained(config.base_policy or SHIPPED_BASE,
+                                                    denoising_steps=config.denoising_steps)
+        self.checker = FeasibilityChecker("panda")
+        self.executor = Executor("panda")
+
+    def run(self, index: int) -> SceneRecord:
+        from envs.tabletop.tasks import all_tasks
+        from policies.lerobot_source import LeRobotObservation
+        from reranker.dataset.worker import execute_and_label, scene_objects
+
+        cfg, env = self.config, self.env
+        seed = proposal_seed(cfg, index)
+        rec = SceneRecord(index, -1 if seed is None else seed, SPLIT)
+        if seed is None:
+            rec.status = "rejected"
+            return rec
+        obs, _ = env.reset(seed=seed)
+        task = env.current_task
+        names = [o.spec.name for o in env.objects]
+        saved = env.save_state()
+        o = LeRobotObservation(obs["pixels"], obs["agent_pos"], task.instruction, env, obs["environment_state"])
+        cands = self.source.sample(o, cfg.candidates_per_scene, np.random.default_rng([cfg.base_seed, index, 2]))
+        cands = [type(c)(c.trajectory, FAMILY, {**c.info, "object_name": names[c.info["object"]]}
+                         if "object" in c.info else c.info) for c in cands]
+        q0 = env.joint_positions()
+        reports = self.checker.check([c.trajectory for c in cands], q0)
+        key = (task.family, task.target, task.reference, task.direction)
+        alt = [t for t in all_tasks(env.objects, np.random.default_rng([cfg.base_seed, index, 3]), env.template_groups)
+               if (t.family, t.target, t.reference, t.direction) != key]
+        rec.image, rec.instruction, rec.task_family = obs["pixels"], task.instruction, task.family
+        rec.template_id, rec.template_group = task.template_id, task.template_group
+        rec.target, rec.direction, rec.reference = names[task.target], task.direction, None
+        rec.objects = scene_objects(env.objects)
+        rec.q_start = np.asarray(obs["agent_pos"], dtype=np.float32)
+        rec.candidates = execute_and_label(self.executor, env, saved, cands, reports, alt, names)
+        return rec
+
+
+_WORKER: ProposalWorker | None = None
+
+
+def _init(config: ProposalsConfig) -> None:
+    global _WORKER
+    _WORKER = ProposalWorker(config)
+
+
+def _run(index: int) -> SceneRecord:
+    assert _WORKER is not None
+    return _WORKER.run(index)
+
+
+def _scenes(config: ProposalsConfig, todo: list[int]) -> Iterator[SceneRecord]:
+    if config.workers == 1:
+        worker = ProposalWorker(config)
+        yield from (worker.run(i) for i in todo)
+        return
+    with mp.get_context("spawn").Pool(config.workers, initializer=_init, initargs=(config,)) as pool:
+        yield from pool.imap_unordered(_run, todo)
+
+
+def selected(rec: SceneRecord, config: ProposalsConfig) -> list[tuple[int, int | None]]:
+    """The (candidate, hindsight index or None) samples kept from one scene: every candidate under the scene's
+    own instruction; under up to ``instructions_per_scene - 1`` other pick-up instructions, those that some
+    candidate achieved first; and under up to ``other_family_instructions`` instructions of another family,
+    those about an object some candidate picked up first (each list then in the scene's task order)."""
+    if rec.status != "ok" or not rec.candidates:
+        return []
+    alts = rec.candidates[0].hindsight
+    achieved = [j for j in range(len(alts)) if any(c.hindsight[j]["label"] for c in rec.candidates)]
+    picked = {c.info.get("object_name") for c in rec.candidates if c.label} | {
+        alts[j]["target"] for j in achieved if alts[j]["task_family"] == "pick_up"}
+    pick = [j for j in range(len(alts)) if alts[j]["task_family"] == "pick_up"]
+    other = [j for j in range(len(alts)) if alts[j]["task_family"] != "pick_up"]
+    pick = [j for j in pick if j in achieved] + [j for j in pick if j not in achieved]
+    other = [j for j in other if alts[j]["target"] in picked] + [j for j in other if alts[j]["target"] not in picked]
+    keep: list[int | None] = [None, *pick[: config.instructions_per_scene - 1],
+                              *other[: config.other_family_instructions]]
+    return [(k, j) for j in keep for k in range(len(rec.candidates))]
+
+
+def generate_proposals(config: ProposalsConfig, out: str | Path, *, progress: bool = True) -> dict:
+    """Simulate (or resume) ``config.scenes`` scenes into ``<out>/.work`` and write ``<out>/train``; the summary."""
+    from reranker.dataset.generate import SceneCache
+    from reranker.dataset.lerobot_io import PMAPWriter, episode_meta
+
+    out = Path(out)
+    work = out / ".work"
+    work.mkdir(parents=True, exist_ok=True)
+    run_file = work / "run.json"
+    record = json.loads(json.dumps(config.record()))
+    if run_file.is_file():
+        before = json.loads(run_file.read_text())
+        if before != record:
+            diff = {k: (before.get(k), record.get(k)) for k in sorted(set(before) | set(record))
+                    if before.get(k) != record.get(k)}
+            raise ResumeError(f"{out} holds scenes of another configuration {diff}; use a new --out or delete {work}")
+    else:
+        run_file.write_text(json.dumps(record, indent=2) + "\n")
+    cache = SceneCache(work)
+    todo = [i for i in range(config.scenes) if not cache.has(i)]
+    bar = tqdm(total=config.scenes, initial=config.scenes - len(todo), desc="scenes", unit="scene",
+               disable=not progress)
+    for rec in _scenes(config, todo):
+        cache.save(rec)
+        bar.update(1)
+    bar.close()
+    root = out / SPLIT
+    if root.exists():
+        shutil.rmtree(root)
+    writer = PMAPWriter(root, config.repo_id, fps=10)
+    counts = {"scenes": 0, "samples": 0, "positives": 0, "groups": 0, "groups_with_a_positive": 0,
+              "samples_under_another_verb": 0, "positives_under_another_verb": 0,
+              "proposals": 0, "proposals_for_the_instructions_object": 0, "those_that_picked_it_up": 0}
+    for i in tqdm(range(config.scenes), desc="written", unit="scene", disable=not progress):
+        rec = cache.load(i)
+        picks = selected(rec, config)
+        if not picks:
+            continue
+        counts["scenes"] += 1
+        for c in rec.candidates:
+            counts["proposals"] += 1
+            if c.info.get("object_name") == rec.target:
+                counts["proposals_for_the_instructions_object"] += 1
+                counts["those_that_picked_it_up"] += c.label
+        by_group: dict[int | None, int] = {}
+        assert rec.image is not None and rec.q_start is not None  # an "ok" scene record holds both
+        for k, j in picks:
+            meta = episode_meta(rec, k, j)
+            writer.add(rec.image, rec.q_start, rec.candidates[k].trajectory, meta["label"], meta["instruction"], meta,
+                       image_id=rec.index)
+            counts["samples"] += 1
+            counts["positives"] += meta["label"]
+            if meta["task_family"] != "pick_up":
+                counts["samples_under_another_verb"] += 1
+                counts["positives_under_another_verb"] += meta["label"]
+            by_group[j] = by_group.get(j, 0) + meta["label"]
+        counts["groups"] += len(by_group)
+        counts["groups_with_a_positive"] += sum(v > 0 for v in by_group.values())
+    writer.close(card(config, counts))
+    return {"out": str(root), **counts}
+
+
+def card(config: ProposalsConfig, counts: dict) -> str:
+    rows = "\n".join(f"| {k.replace('_', ' ')} | {v} |" for k, v in counts.items())
+    return (f"# Base-policy proposals, executed and labelled\n\n"
+            f"`reranker generate-proposals` (`reranker/dataset/proposals.py`): pick-up scenes (templates "
+            f"{list(config.template_groups)}, no {list(config.heldout_objects)}, same-category share "
+            f"{config.same_category_share}), scene seeds `SeedSequence([{config.base_seed}, i])` >= {MIN_SEED}; "
+            f"{config.candidates_per_scene} proposals of `{config.base_policy or 'the shipped base policy'}` per "
+            f"scene, each executed in MuJoCo and judged against the scene's own instruction, up to "
+            f"{config.instructions_per_scene - 1} other pick-up instruction(s) and "
+            f"{config.other_family_instructions} instruction(s) of another family (hindsight).\n\n"
+            f"| count | value |\n|---|---|\n{rows}\n")
+
