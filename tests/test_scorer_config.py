@@ -60,6 +60,16 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
     assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
 
 
+def test_the_shipped_recipe_adds_the_base_policys_proposals_and_the_two_before_do_not() -> None:
+    shipped = load_config(CONFIGS / "shipped.yaml")
+    assert shipped.data.options == {"root": "data/pmap_sim", "extra_train": ["data/base_proposals"]}
+    for name in ("no_base_proposals", "no_ranking_loss"):  # the scorers shipped before: the simulated data alone
+        cfg = load_config(CONFIGS / f"{name}.yaml")
+        assert cfg.data.options == {"root": "data/pmap_sim"}, name
+        assert cfg.model == shipped.model and cfg.encoders == shipped.encoders, name
+    assert load_config(CONFIGS / "no_base_proposals.yaml").train == shipped.train
+
+
 def test_an_overlay_names_no_base(tmp_path) -> None:
     (tmp_path / "o.yaml").write_text("base: ../shipped.yaml\nmodel: {d_model: 64}\n")
     with pytest.raises(InvalidInputError, match="overlay"):

@@ -6,9 +6,14 @@
 # main path sees each image with its colour channels permuted, so colour enters only through the heads, and for
 # 30% of the samples the logits are the gate's alone; a ranking loss within each decision beside the
 # cross-entropy), trained on the default-size simulated dataset
-# (configs/dataset/default.yaml: hindsight relabels, image twins, same-category scenes) on a 2-core CPU:
+# (configs/dataset/default.yaml: hindsight relabels, image twins, same-category scenes) plus the shipped LeRobot
+# base policy's own proposals, executed and labelled (configs/dataset/base_proposals.yaml: 300 pick-up scenes x 16
+# proposals, each under the scene's instruction, another object's pick-up and another verb; seeds disjoint from
+# the LeRobot evaluation's), on a 2-core CPU:
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
+#   reranker generate-proposals --config configs/dataset/base_proposals.yaml --out data/base_proposals
 #   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
+# Without the proposals (the scorer shipped before this one): no_base_proposals.yaml.
 # Departures from the paper's settings (configs/scorer/default.yaml), forced by a 2-core CPU: d' = 128 with
 # d_ff = d' and no decoder self-attention (about a tenth of the paper's arithmetic per candidate; slim.yaml is
 # d' = 256), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr 3e-4
@@ -56,7 +61,7 @@ encoders:
   cnn_channels: [32, 64, 128]
 data:
   source: reranker.dataset.pmap:load_split
-  options: {root: data/pmap_sim}
+  options: {root: data/pmap_sim, extra_train: [data/base_proposals]}
 train:
   lr: 3.0e-4
   lr_schedule: cosine
