@@ -178,6 +178,8 @@ def main() -> int:
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (below --policy.threshold)")
     ap.add_argument("--pmap-only", action="store_true",
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
+    ap.add_argument("--consensus-weight", type=float, default=None,
+                    help="the reranked condition's --policy.consensus_weight (default: the plugin's)")
     ap.add_argument("--skip-base", action="store_true",
                     help="leave out the base-alone condition (it does not depend on --scorer: one candidate, no "
                          "choice), e.g. to compare scorers")
@@ -198,7 +200,8 @@ def main() -> int:
                   None]
     if args.denoising_steps is not None:  # the reranked conditions only: the base alone keeps its own steps
         extra = (*extra, f"--policy.denoising_steps={args.denoising_steps}")
-    conditions[1] = (None, lerobot_eval_args(n=args.n, extra=extra, **common))
+    weight = () if args.consensus_weight is None else (f"--policy.consensus_weight={args.consensus_weight:g}",)
+    conditions[1] = (None, lerobot_eval_args(n=args.n, extra=(*extra, *weight), **common))
     if args.pmap_only:
         conditions.append((None, lerobot_eval_args(n=args.n, extra=(*extra, "--policy.consensus_weight=0"), **common)))
     if args.skip_base:
