@@ -9,7 +9,7 @@ import pytest
 from reranker.dataset.pmap import ConcatPMAP, PMAPLeRobotDataset, load_split
 from reranker.dataset.proposals import MIN_SEED, ProposalsConfig, generate_proposals, proposal_seed, selected
 from reranker.dataset.worker import scene_seed
-from reranker.errors import InvalidInputError, ResumeError
+from reranker.errors import InvalidInputError, ResumeError, UnknownNameError
 
 TINY = ProposalsConfig(scenes=2, candidates_per_scene=6, instructions_per_scene=2, other_family_instructions=1,
                        workers=1, base_seed=5)
@@ -78,6 +78,10 @@ def test_seeds_below_the_evaluations_are_skipped():
     assert proposal_seed(TINY, 0) == scene_seed(TINY.base_seed, 0) >= MIN_SEED
     with pytest.raises(InvalidInputError, match="scenes"):
         ProposalsConfig(scenes=0)
+    with pytest.raises(UnknownNameError, match="sprite can.*valid"):
+        ProposalsConfig(heldout_objects=("sprite can",))
+    with pytest.raises(UnknownNameError, match="template_groups"):
+        ProposalsConfig(template_groups=("C",))
 
 
 def test_extra_train_concatenates_the_training_split_only(proposals, tmp_path):

@@ -42,9 +42,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from envs.tabletop.catalogue import CATALOGUE
 from reranker.config_io import from_dict, read_yaml
+from reranker.dataset.config import TEMPLATE_GROUPS
 from reranker.dataset.worker import SceneRecord, scene_seed
-from reranker.errors import InvalidInputError, ResumeError
+from reranker.errors import InvalidInputError, ResumeError, UnknownNameError
 from reranker.resources import config_path
 
 MIN_SEED = 1_000_000  # seeds below are the LeRobot evaluation's (0 ..) and the demonstrations' (1000 ..)
@@ -74,6 +76,13 @@ class ProposalsConfig:
             v, low = getattr(self, name), 0 if name == "other_family_instructions" else 1
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise InvalidInputError(f"ProposalsConfig.{name} must be an integer >= {low}; got {v!r}")
+        names = {o.name for o in CATALOGUE}
+        if set(self.heldout_objects) - names:
+            raise UnknownNameError(f"heldout_objects {sorted(set(self.heldout_objects) - names)} are not in the "
+                                   f"catalogue; valid: {sorted(names)}")
+        if not self.template_groups or set(self.template_groups) - set(TEMPLATE_GROUPS):
+            raise UnknownNameError(f"template_groups must be a non-empty subset of {list(TEMPLATE_GROUPS)}; got "
+                                   f"{list(self.template_groups)}")
         if self.same_category_share is not None and not 0.0 <= self.same_category_share <= 1.0:
             raise InvalidInputError(f"same_category_share must be in [0, 1] or None; got {self.same_category_share!r}")
 
@@ -104,7 +113,6 @@ class ProposalWorker:
         import torch
 
         import envs  # noqa: F401 - registers the ids
-        from envs.tabletop.catalogue import CATALOGUE
         from policies.lerobot_source import LeRobotSource
         from reranker.executor import Executor
         from reranker.feasibility import FeasibilityChecker
