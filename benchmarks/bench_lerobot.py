@@ -232,7 +232,7 @@ def write(args, runs) -> None:
         lo, hi = wilson_interval(sum(s), len(s))
         return f"{100 * np.mean(s):.0f} % ({sum(s)}/{len(s)}; {100 * lo:.0f}-{100 * hi:.0f})"
 
-    base = None if getattr(args, "skip_base", False) else runs[0]
+    base = None if args.skip_base else runs[0]
     rr = runs[0 if base is None else 1]
     extra = None if base is None else rr["seconds"]["total"] - base["seconds"]["total"]
     cmd = " ".join(["OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 .venv/bin/python", *sys.argv])

@@ -149,7 +149,11 @@ def work_record(config: DatasetConfig) -> dict:
 def claim_work_folder(work: Path, config: DatasetConfig) -> None:
     """Start ``work`` for ``config``, or check that a partial run there was made with the same config and
     code; raises ``ResumeError`` with the differences otherwise."""
-    record = work_record(config)
+    claim_work(work, work_record(config))
+
+
+def claim_work(work: Path, record: dict) -> None:
+    """``claim_work_folder`` for any JSON ``record`` of what the cached scenes depend on (its config and code)."""
     f = work / RUN_FILE
     scenes = work / "scenes"
     if not f.is_file():

@@ -141,10 +141,6 @@ class ConcatPMAP:
     def labels(self) -> np.ndarray:
         return np.concatenate([p.labels for p in self.parts])
 
-    @property
-    def meta(self) -> list[dict]:
-        return [m for p in self.parts for m in p.meta]
-
     def ranking_groups(self) -> list[str]:
         return [f"{k}:{g}" for k, p in enumerate(self.parts) for g in p.ranking_groups()]
 

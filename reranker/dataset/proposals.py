@@ -26,7 +26,8 @@ learned approach, its own failure modes). This builds the deployment decision it
    aligned whatever the verb.
 
 Scenes are cached under ``<out>/.work/scenes`` as the dataset generator caches them (``generate.SceneCache``:
-no pickle), so an interrupted run resumes; the result depends on ``(config, scene index)`` only.
+no pickle; ``generate.claim_work``: a resume with another config or code is refused), so an interrupted run
+resumes; the result depends on ``(config, scene index)`` only.
 """
 
 from __future__ import annotations
@@ -46,13 +47,14 @@ from envs.tabletop.catalogue import CATALOGUE
 from reranker.config_io import from_dict, read_yaml
 from reranker.dataset.config import TEMPLATE_GROUPS
 from reranker.dataset.worker import SceneRecord, scene_seed
-from reranker.errors import InvalidInputError, ResumeError, UnknownNameError
+from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.resources import config_path
 
 MIN_SEED = 1_000_000  # seeds below are the LeRobot evaluation's (0 ..) and the demonstrations' (1000 ..)
 SPLIT = "train"
 SHIPPED_BASE = Path(__file__).resolve().parent.parent / "lerobot_data" / "checkpoints" / "diffusion_pickup"
 FAMILY = "base_policy"  # the candidate family of every proposal
+WORK_FORMAT = "pmap-base-proposals-work/1"
 
 
 @dataclass(frozen=True)
@@ -205,22 +207,12 @@ def selected(rec: SceneRecord, config: ProposalsConfig) -> list[tuple[int, int |
 
 def generate_proposals(config: ProposalsConfig, out: str | Path, *, progress: bool = True) -> dict:
     """Simulate (or resume) ``config.scenes`` scenes into ``<out>/.work`` and write ``<out>/train``; the summary."""
-    from reranker.dataset.generate import SceneCache
+    from reranker.dataset.generate import SceneCache, claim_work, code_version
     from reranker.dataset.lerobot_io import PMAPWriter, episode_meta
 
     out = Path(out)
     work = out / ".work"
-    work.mkdir(parents=True, exist_ok=True)
-    run_file = work / "run.json"
-    record = json.loads(json.dumps(config.record()))
-    if run_file.is_file():
-        before = json.loads(run_file.read_text())
-        if before != record:
-            diff = {k: (before.get(k), record.get(k)) for k in sorted(set(before) | set(record))
-                    if before.get(k) != record.get(k)}
-            raise ResumeError(f"{out} holds scenes of another configuration {diff}; use a new --out or delete {work}")
-    else:
-        run_file.write_text(json.dumps(record, indent=2) + "\n")
+    claim_work(work, json.loads(json.dumps({"format": WORK_FORMAT, "config": config.record(), "code": code_version()})))
     cache = SceneCache(work)
     todo = [i for i in range(config.scenes) if not cache.has(i)]
     bar = tqdm(total=config.scenes, initial=config.scenes - len(todo), desc="scenes", unit="scene",
