@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import platform
 import sys
@@ -139,8 +140,10 @@ def run_condition(eval_args: list[str]) -> dict:
     d = policy.decisions
     starts = [i for i, x in enumerate(d) if x.step == 0] + [len(d)]  # each episode's first decision is at step 0
     on_target = []  # target-first bases: was each executed winner proposed for the instruction's object?
-    for (_, target), a, b in zip(episodes, starts[:-1], starts[1:], strict=False):
+    records = []  # per decision: what was proposed, what passed, what the scorer thought, what ran
+    for ep, ((_, target), a, b) in enumerate(zip(episodes, starts[:-1], starts[1:], strict=False)):
         on_target += [x.winner_object == target for x in d[a:b] if x.winner_object is not None]
+        records += [decision_record(x, ep, target) for x in d[a:b]]
     for e, (picked, _) in zip(per_episode, episodes, strict=False):
         print(f"  episode {e['episode_ix']} (seed {e['seed']}): success={e['success']} picked={picked}", flush=True)
     sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
@@ -151,7 +154,15 @@ def run_condition(eval_args: list[str]) -> dict:
             "decisions": len(d), "abstentions": sum(x.abstained for x in d),
             "trace": [(x.step, x.winner) for x in d],  # (env step, executed candidate or None) per decision
             "reasons": sorted({x.reason for x in d if x.reason}), "seconds": sec, "wall": wall,
-            "seeds": [e["seed"] for e in per_episode]}
+            "seeds": [e["seed"] for e in per_episode], "records": records}
+
+
+def decision_record(x, episode: int, target: int) -> dict:
+    """One ``Decision`` of the reranked policy as plain JSON: the episode, the instruction's object, every candidate's
+    object, verdict, calibrated p(aligned) and total score, and the winner (None when it held still)."""
+    return {"episode": episode, "step": x.step, "target": int(target), "winner": x.winner, "abstained": x.abstained,
+            "objects": list(x.objects), "feasible": [s.feasible for s in x.scores],
+            "p_aligned": [round(s.p_aligned, 4) for s in x.scores], "total": [round(s.total, 4) for s in x.scores]}
 
 
 def main() -> int:
@@ -183,6 +194,9 @@ def main() -> int:
     ap.add_argument("--skip-base", action="store_true",
                     help="leave out the base-alone condition (it does not depend on --scorer: one candidate, no "
                          "choice), e.g. to compare scorers")
+    ap.add_argument("--decisions", type=Path, default=None,
+                    help="also write every decision of every condition (candidates' objects, verdicts, p(aligned), "
+                         "scores, the winner) as JSON, for diagnosis")
     ap.add_argument("--report", type=Path, default=default_report("lerobot"),
                     help="Markdown report (benchmarks/results/lerobot.md updates the tracked figures)")
     args = ap.parse_args()
@@ -211,6 +225,11 @@ def main() -> int:
         print(f"lerobot-eval {' '.join(eval_args)}", flush=True)
         runs.append({**run_condition(eval_args), "label": label})
     write(args, runs)
+    if args.decisions is not None:
+        args.decisions.parent.mkdir(parents=True, exist_ok=True)
+        args.decisions.write_text(json.dumps([{"label": r["label"], "args": r["args"], "records": r["records"]}
+                                              for r in runs], indent=1))
+        print(f"wrote {args.decisions}")
     return 0
 
 

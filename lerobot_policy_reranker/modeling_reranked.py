@@ -60,7 +60,7 @@ from lerobot_policy_reranker.configuration_reranked import (
 from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
 from policies.candidates import PerturbationConfig
 from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
-from reranker.decision import Reranker, SelectConfig
+from reranker.decision import CandidateScore, Reranker, SelectConfig
 from reranker.errors import RerankerError, config_error
 from reranker.hub import resolve_pretrained
 
@@ -78,6 +78,7 @@ class Decision:
     duration: float  # [s] of the queued motion (the Ruckig-timed plan, or the hold)
     seconds: dict[str, float] = field(default_factory=dict)  # wall time per stage [s]
     objects: tuple[int, ...] = ()  # the object of every candidate (target-first bases), in candidate order
+    scores: tuple[CandidateScore, ...] = ()  # every candidate's verdict, p(aligned) and score terms, in order
 
     @property
     def winner_object(self) -> int | None:
@@ -284,14 +285,16 @@ class RerankedPolicy(PreTrainedPolicy):
                 hold = torch.as_tensor(np.append(state[:nq], snap_gripper(state[nq])), dtype=torch.float32)
             n = self.config.abstain_hold_steps
             self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=True, reason=reason, winner=None,
-                                           n_feasible=n_feasible, duration=n * dt, seconds=seconds, objects=objects))
+                                           n_feasible=n_feasible, duration=n * dt, seconds=seconds, objects=objects,
+                                           scores=tuple(res.scores)))
             log.warning("reranked: env %d step %d: abstained (%s, %d/%d feasible): holding still for %d steps",
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
         self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=False, reason=None, winner=res.index,
-                                       n_feasible=n_feasible, duration=plan.duration, seconds=seconds, objects=objects))
+                                       n_feasible=n_feasible, duration=plan.duration, seconds=seconds, objects=objects,
+                                       scores=tuple(res.scores)))
         log.info("reranked: env %d step %d: executing candidate %d of %d (%d feasible, p(aligned) %.2f): %.1f s of "
                  "motion, decided in %.2f s", b, self._steps[b], res.index, len(cands), n_feasible,
                  res.scores[res.index].p_aligned, plan.duration, seconds["total"])

@@ -166,6 +166,9 @@ def as_batch(candidates, *, name: str = "candidates") -> list[np.ndarray]:
     """Validate a non-empty sequence of trajectories (arrays, ``EETrajectory``, ``Candidate`` objects, torch
     tensors) or a ``(N, T, 8)`` array, within the supported batch sizes (``check_batch_size``)."""
     candidates = to_numpy(candidates)
+    X = valid_stack(candidates)  # the common case, all checks vectorised (the same arrays, tests/test_trajectory.py)
+    if X is not None:
+        return list(X)
     if isinstance(candidates, np.ndarray) and candidates.ndim == 3:
         check_batch_size(candidates.shape[0], candidates.shape[0] * candidates.shape[1], name=name)
         candidates = list(candidates)

@@ -137,3 +137,22 @@ def test_the_report_with_and_without_the_base_condition(tmp_path):
     bench_lerobot.write(argparse.Namespace(**common, skip_base=True, report=only), [run(16, [1, 1, 0, 1], 0.25)])
     text = only.read_text()
     assert "base policy alone" not in text and "75 % (3/4;" in text and "not run (`--skip-base`)" in text
+
+
+def test_a_decision_record_keeps_every_candidate_in_order():
+    """``--decisions``: one plain-JSON record per decision, the candidates' objects, verdicts and scores in
+    candidate order, so that a wrong-object winner can be traced to what was proposed and how it scored."""
+    import json
+
+    from lerobot_policy_reranker.modeling_reranked import Decision
+    from reranker.decision import CandidateScore
+
+    scores = tuple(CandidateScore(index=i, p_aligned=p, p_raw=p, feasible=f, reasons=() if f else ("IK_FAILED",),
+                                  margins={}, terms={"pmap": p}, total=p)
+                   for i, (p, f) in enumerate([(0.9, False), (0.7, True), (0.2, True)]))
+    x = Decision(env_index=0, step=40, abstained=False, reason=None, winner=1, n_feasible=2, duration=1.0,
+                 objects=(2, 0, 2), scores=scores)
+    r = bench_lerobot.decision_record(x, episode=3, target=2)
+    assert r == {"episode": 3, "step": 40, "target": 2, "winner": 1, "abstained": False, "objects": [2, 0, 2],
+                 "feasible": [False, True, True], "p_aligned": [0.9, 0.7, 0.2], "total": [0.9, 0.7, 0.2]}
+    assert json.loads(json.dumps(r)) == r

@@ -151,6 +151,11 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     n_objects = len(env.unwrapped.objects)
     assert sorted(set(d.objects)) == list(range(n_objects)) and len(d.objects) == 6
     assert not d.abstained and d.winner_object == d.objects[d.winner], d.reason
+    # every candidate's verdict and score is kept, in candidate order; the winner passed the filter and has the
+    # best total among those that did
+    assert [s.index for s in d.scores] == list(range(6)) and d.scores[d.winner].feasible
+    assert d.scores[d.winner].total == max(s.total for s in d.scores if s.feasible)
+    assert d.n_feasible == sum(s.feasible for s in d.scores)
 
     # no filter, no abstention: the single candidate is timed and its joint targets are queued
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),

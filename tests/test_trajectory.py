@@ -53,6 +53,52 @@ def test_batch_validation():
         as_batch(_traj())
 
 
+
+@pytest.mark.parametrize("bad", [None, "nan", "quat", "gripper"])
+def test_the_vectorised_batch_is_the_one_by_one_validation(bad):
+    """``as_batch`` takes an equal-length batch through ``valid_stack`` (all checks at once): the same arrays as
+    ``validate_trajectory`` one at a time, renormalised quaternions included, and for a batch with one bad
+    trajectory the same error, naming it."""
+    rng = np.random.default_rng(0)
+    X = np.stack([_traj(9) for _ in range(6)])
+    X[..., :3] += rng.normal(0, 0.01, X[..., :3].shape)
+    X[..., 3:7] += rng.normal(0, 1e-4, X[..., 3:7].shape)  # within the unit tolerance: renormalised
+    if bad == "nan":
+        X[4, 2, 1] = np.nan
+    elif bad == "quat":
+        X[4, 2, 3:7] *= 2.0
+    elif bad == "gripper":
+        X[4, 3, 7] = 1.5
+    if bad is not None:
+        with pytest.raises(InvalidTrajectoryError, match=r"candidates\[4\].*waypoint [23]"):
+            as_batch(X)
+        return
+    for batch in (X, list(X)):
+        out = as_batch(batch)
+        assert len(out) == 6
+        for got, x in zip(out, X, strict=True):
+            np.testing.assert_array_equal(got, validate_trajectory(x))
+    assert not np.shares_memory(as_batch(X)[0], X)  # a copy: the caller's array is never renormalised in place
+
+
+def test_padding_stacks_equal_lengths_and_pads_the_others():
+    from reranker.scorer.data import pad_trajectories
+
+    a, b = _traj(5), _traj(7)
+    x, lengths = pad_trajectories([a, a + 0.01])
+    assert x.dtype == torch_float32() and x.shape == (2, 5, 8) and lengths.tolist() == [5, 5]
+    np.testing.assert_array_equal(x[1].numpy(), (a + 0.01).astype(np.float32))
+    x, lengths = pad_trajectories([a, b])
+    assert x.shape == (2, 7, 8) and lengths.tolist() == [5, 7] and (x[0, 5:] == 0).all()
+    np.testing.assert_array_equal(x[0, :5].numpy(), a.astype(np.float32))
+
+
+def torch_float32():
+    import torch
+
+    return torch.float32
+
+
 def test_resample_keeps_ends_switches_and_unit_quaternions():
     from scipy.spatial.transform import Rotation
 

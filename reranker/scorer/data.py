@@ -113,6 +113,8 @@ def pad_trajectories(trajectories: Sequence[np.ndarray]) -> tuple[torch.Tensor, 
     if len(trajectories) == 0:
         raise InvalidTrajectoryError(f"empty batch: pass at least one (T, {J}) trajectory")
     lengths = torch.tensor([len(t) for t in trajectories], dtype=torch.long)
+    if all(len(t) == len(trajectories[0]) for t in trajectories):  # nothing to pad: one stacked copy
+        return torch.from_numpy(np.stack(trajectories).astype(np.float32, copy=False)), lengths
     out = torch.zeros(len(trajectories), int(lengths.max()), J)
     for i, t in enumerate(trajectories):
         out[i, : len(t)] = torch.from_numpy(np.asarray(t, dtype=np.float32))
