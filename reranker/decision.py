@@ -471,7 +471,8 @@ def _margins(report) -> dict[str, float]:
     m = report.margins
     if isinstance(m, dict):
         return m
-    return dataclasses.asdict(m)
+    # the fields one by one: dataclasses.asdict deep-copies, 40 us a candidate
+    return {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
 
 
 def _rank_key(s: CandidateScore, tol: float):

@@ -72,6 +72,35 @@ def test_resume_reuses_the_scenes_and_refuses_another_config(proposals, tmp_path
         generate_proposals(TINY.replace(candidates_per_scene=4), out, progress=False)
 
 
+def test_a_later_decision_is_taken_after_a_wrong_pick_and_labelled_from_there(tmp_path):
+    """``later_decision_share``: the scene is decided after one proposal for another object than the instruction's
+    ran from the reset; the record's image and joints are that state's, every candidate was proposed and executed
+    from there (its labels the physics' from there), and the card counts those scenes."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+    from reranker.dataset.generate import SceneCache
+    from reranker.dataset.proposals import ProposalWorker
+
+    cfg = TINY.replace(scenes=1, later_decision_share=1.0, base_seed=7)
+    summary = generate_proposals(cfg, tmp_path, progress=False)
+    rec = SceneCache(tmp_path / ".work").load(0)
+    assert rec.status == "ok" and {c.info["decision"] for c in rec.candidates} == {2}
+    assert summary["scenes_decided_after_a_wrong_pick"] == 1 and summary["their_samples"] == summary["samples"] > 0
+    assert summary["their_positives"] == summary["positives"]
+    env = gym.make("TabletopPanda-v0", task_family="pick_up", template_groups=cfg.template_groups,
+                   objects=tuple(ProposalWorker.seen_objects(cfg)), same_category_share=cfg.same_category_share)
+    obs, _ = env.reset(seed=rec.seed)
+    assert env.unwrapped.current_task.instruction == rec.instruction
+    moved = np.abs(rec.q_start[:7] - obs["agent_pos"][:7]).max()
+    assert moved > 0.05, moved  # the arm is where the first proposal left it, not at the reset pose
+    assert np.abs(rec.image.astype(int) - obs["pixels"].astype(int)).mean() > 1.0  # and the image is that state's
+    env.close()
+    assert "decided later" in (tmp_path / "train" / "README.md").read_text()
+    with pytest.raises(InvalidInputError, match="later_decision_share"):
+        ProposalsConfig(later_decision_share=1.5)
+
+
 def test_seeds_below_the_evaluations_are_skipped():
     low = next(i for i in range(200_000) if scene_seed(TINY.base_seed, i) < MIN_SEED)
     assert proposal_seed(TINY, low) is None

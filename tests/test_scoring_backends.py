@@ -42,6 +42,21 @@ def test_in_process_backends_return_the_check_and_the_scorers_output(backend_cls
     assert on_caller == [backend_cls is InlineScoring] * 2
 
 
+def test_the_thread_backend_computes_the_consensus_distances_beside_the_check():
+    """``consensus=True``: the scorer's thread also computes ``consensus_distances`` (off the caller's thread, as the
+    worker process does); the same matrix as computed on the caller's thread."""
+    from reranker.consensus import consensus_distances
+
+    rng = np.random.default_rng(0)
+    cands = np.concatenate([rng.uniform(0.2, 0.6, (5, 9, 3)), np.tile([1.0, 0, 0, 0], (5, 9, 1)),
+                            rng.uniform(0, 1, (5, 9, 1))], axis=-1)
+    backend = ThreadScoring(_Scorer())
+    _, scores = backend.score(np.zeros((8, 8, 3), np.uint8), "red", cands, meanwhile=lambda: None, consensus=True)
+    backend.close()
+    assert scores.distances is not None and scores.distances.shape == (5, 5)
+    np.testing.assert_array_equal(scores.distances, consensus_distances(cands))
+
+
 class _Worker:
     """Stands in for ScorerProcess: answers, or fails as a killed worker does."""
 

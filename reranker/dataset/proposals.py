@@ -10,7 +10,10 @@ learned approach, its own failure modes). This builds the deployment decision it
    scenes at ``same_category_share``) is reset to its seed, ``scene_seed(base_seed, i)``; seeds below
    ``MIN_SEED`` are skipped, so no scene is one of the LeRobot evaluation's (``--seed 0``, episodes 0 .. 59) or
    of the base policy's demonstrations (seeds from 1000);
-2. the base policy proposes ``candidates_per_scene`` chunks at the reset state (``LeRobotSource.sample``: a
+2. the base policy proposes ``candidates_per_scene`` chunks at the reset state (or, in a share
+   ``later_decision_share`` of the scenes, at the state after one of its proposals for another object than the
+   instruction's was executed from the reset: the wrong first pick from which a reranked policy decides again,
+   the decisions its training on reset states alone got wrong, ``bench_lerobot.py --decisions``) (``LeRobotSource.sample``: a
    target-first policy proposes for every object of the scene in turn), the feasibility checker checks them,
    and each is executed from the same state (``worker.execute_and_label``: a feasible one on the checked joint
    path, as the reranker executes it);
@@ -68,6 +71,9 @@ class ProposalsConfig:
     template_groups: tuple[str, ...] = ("A",)
     heldout_objects: tuple[str, ...] = ("7up can", "blue block")  # never in a scene (held-out objects split)
     same_category_share: float | None = 0.6
+    # share of scenes decided later: after one proposal for another object than the instruction's was executed
+    # from the reset (a wrong first pick), the state from which a reranked policy decides again
+    later_decision_share: float = 0.0
     denoising_steps: int | None = None  # the base's own (a Diffusion policy's num_inference_steps) when None
     workers: int = 2
     repo_id: str = "local/pmap-sim-base-proposals"
@@ -85,6 +91,9 @@ class ProposalsConfig:
         if not self.template_groups or set(self.template_groups) - set(TEMPLATE_GROUPS):
             raise UnknownNameError(f"template_groups must be a non-empty subset of {list(TEMPLATE_GROUPS)}; got "
                                    f"{list(self.template_groups)}")
+        if not isinstance(self.later_decision_share, (int, float)) or isinstance(self.later_decision_share, bool) \
+                or not 0.0 <= self.later_decision_share <= 1.0:
+            raise InvalidInputError(f"later_decision_share must be in [0, 1]; got {self.later_decision_share!r}")
         if self.same_category_share is not None and not 0.0 <= self.same_category_share <= 1.0:
             raise InvalidInputError(f"same_category_share must be in [0, 1] or None; got {self.same_category_share!r}")
 
@@ -121,14 +130,18 @@ class ProposalWorker:
 
         torch.set_num_threads(1)
         self.config = config
-        seen = tuple(o.name for o in CATALOGUE if o.name not in config.heldout_objects)
         self.env: Any = gym.make("TabletopPanda-v0", task_family="pick_up",
-                                 template_groups=tuple(config.template_groups), objects=seen,
+                                 template_groups=tuple(config.template_groups), objects=self.seen_objects(config),
                                  same_category_share=config.same_category_share).unwrapped
         self.source = LeRobotSource.from_pretrained(config.base_policy or SHIPPED_BASE,
                                                     denoising_steps=config.denoising_steps)
         self.checker = FeasibilityChecker("panda")
         self.executor = Executor("panda")
+
+    @staticmethod
+    def seen_objects(config: ProposalsConfig) -> tuple[str, ...]:
+        """The catalogue without the held-out objects: what a scene may hold."""
+        return tuple(o.name for o in CATALOGUE if o.name not in config.heldout_objects)
 
     def run(self, index: int) -> SceneRecord:
         from envs.tabletop.tasks import all_tasks
@@ -144,23 +157,51 @@ class ProposalWorker:
         obs, _ = env.reset(seed=seed)
         task = env.current_task
         names = [o.spec.name for o in env.objects]
-        saved = env.save_state()
         o = LeRobotObservation(obs["pixels"], obs["agent_pos"], task.instruction, env, obs["environment_state"])
+        decision = 1
+        if np.random.default_rng([cfg.base_seed, index, 4]).random() < cfg.later_decision_share:
+            o, decision = self.after_a_wrong_pick(o, index)
+        saved = env.save_state()
         cands = self.source.sample(o, cfg.candidates_per_scene, np.random.default_rng([cfg.base_seed, index, 2]))
-        cands = [type(c)(c.trajectory, FAMILY, {**c.info, "object_name": names[c.info["object"]]}
-                         if "object" in c.info else c.info) for c in cands]
+        cands = [type(c)(c.trajectory, FAMILY, {**c.info, "decision": decision, **(
+            {"object_name": names[c.info["object"]]} if "object" in c.info else {})}) for c in cands]
         q0 = env.joint_positions()
         reports = self.checker.check([c.trajectory for c in cands], q0)
         key = (task.family, task.target, task.reference, task.direction)
         alt = [t for t in all_tasks(env.objects, np.random.default_rng([cfg.base_seed, index, 3]), env.template_groups)
                if (t.family, t.target, t.reference, t.direction) != key]
-        rec.image, rec.instruction, rec.task_family = obs["pixels"], task.instruction, task.family
+        rec.instruction, rec.task_family = task.instruction, task.family
         rec.template_id, rec.template_group = task.template_id, task.template_group
         rec.target, rec.direction, rec.reference = names[task.target], task.direction, None
         rec.objects = scene_objects(env.objects)
-        rec.q_start = np.asarray(obs["agent_pos"], dtype=np.float32)
+        rec.image, rec.q_start = o.image, np.asarray(o.state, dtype=np.float32)
         rec.candidates = execute_and_label(self.executor, env, saved, cands, reports, alt, names)
         return rec
+
+    def after_a_wrong_pick(self, o, index: int):
+        """The env after one of the base's proposals for another object than the instruction's, executed from
+        the reset as the reranked policy executes a winner (the checked joint path when it is feasible): its
+        observation there and decision 2; or, when no such proposal exists or its execution already did what
+        the instruction asks (the episode would have ended), the reset state restored, ``o`` and decision 1."""
+        from envs.tabletop.env import low_dim_obs
+        from policies.lerobot_source import LeRobotObservation
+
+        cfg, env = self.config, self.env
+        task = env.current_task
+        reset = env.save_state()
+        first = self.source.sample(o, cfg.candidates_per_scene, np.random.default_rng([cfg.base_seed, index, 5]))
+        wrong = [c for c in first if c.info.get("object", task.target) != task.target]
+        if not wrong:
+            return o, 1
+        c = wrong[int(np.random.default_rng([cfg.base_seed, index, 6]).integers(len(wrong)))]
+        rep = self.checker.check([c.trajectory], env.joint_positions())[0]
+        self.executor.execute(env, c.trajectory, q_path=rep.q_path if rep.feasible else None)
+        if env.outcome_for(task).success:
+            env.restore_state(reset)
+            return o, 1
+        low = low_dim_obs(env)
+        return LeRobotObservation(env.egocentric_image(), low["agent_pos"], task.instruction, env,
+                                  low["environment_state"]), 2
 
 
 _WORKER: ProposalWorker | None = None
@@ -227,13 +268,16 @@ def generate_proposals(config: ProposalsConfig, out: str | Path, *, progress: bo
     writer = PMAPWriter(root, config.repo_id, fps=10)
     counts = {"scenes": 0, "samples": 0, "positives": 0, "groups": 0, "groups_with_a_positive": 0,
               "samples_under_another_verb": 0, "positives_under_another_verb": 0,
-              "proposals": 0, "proposals_for_the_instructions_object": 0, "those_that_picked_it_up": 0}
+              "proposals": 0, "proposals_for_the_instructions_object": 0, "those_that_picked_it_up": 0,
+              "scenes_decided_after_a_wrong_pick": 0, "their_samples": 0, "their_positives": 0}
     for i in tqdm(range(config.scenes), desc="written", unit="scene", disable=not progress):
         rec = cache.load(i)
         picks = selected(rec, config)
         if not picks:
             continue
         counts["scenes"] += 1
+        later = rec.candidates[0].info.get("decision", 1) == 2
+        counts["scenes_decided_after_a_wrong_pick"] += later
         for c in rec.candidates:
             counts["proposals"] += 1
             if c.info.get("object_name") == rec.target:
@@ -247,6 +291,8 @@ def generate_proposals(config: ProposalsConfig, out: str | Path, *, progress: bo
                        image_id=rec.index)
             counts["samples"] += 1
             counts["positives"] += meta["label"]
+            counts["their_samples"] += later
+            counts["their_positives"] += later * meta["label"]
             if meta["task_family"] != "pick_up":
                 counts["samples_under_another_verb"] += 1
                 counts["positives_under_another_verb"] += meta["label"]
@@ -266,6 +312,8 @@ def card(config: ProposalsConfig, counts: dict) -> str:
             f"{config.candidates_per_scene} proposals of `{config.base_policy or 'the shipped base policy'}` per "
             f"scene, each executed in MuJoCo and judged against the scene's own instruction, up to "
             f"{config.instructions_per_scene - 1} other pick-up instruction(s) and "
-            f"{config.other_family_instructions} instruction(s) of another family (hindsight).\n\n"
+            f"{config.other_family_instructions} instruction(s) of another family (hindsight). A share "
+            f"{config.later_decision_share} of the scenes is decided later: after one proposal for another object "
+            f"than the instruction's was executed from the reset (their image and joints are that state's).\n\n"
             f"| count | value |\n|---|---|\n{rows}\n")
 

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
+from reranker.consensus import consensus_distances
 from reranker.errors import ScorerWorkerError
 
 if TYPE_CHECKING:
@@ -96,9 +97,11 @@ class ThreadScoring(ScoringBackend):
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
         scoring = self._pool.submit(_timed, self.scorer.score, image, text, candidates)
+        # the consensus distances need no scorer: on the same thread, after the scoring, while the check runs
+        distances = self._pool.submit(consensus_distances, candidates) if consensus else None
         out = meanwhile()
         p, seconds = scoring.result()
-        return out, Scores(p_raw=p, seconds=seconds)
+        return out, Scores(p_raw=p, seconds=seconds, distances=None if distances is None else distances.result())
 
     def close(self) -> None:
         if self._pool is not None:
