@@ -15,8 +15,8 @@ learned approach, its own failure modes). This builds the deployment decision it
    instruction's was executed from the reset: the wrong first pick from which a reranked policy decides again,
    the decisions its training on reset states alone got wrong, ``bench_lerobot.py --decisions``)
    (``LeRobotSource.sample``: a target-first policy proposes for every object of the scene in turn), the
-   feasibility checker checks them, and each is executed from the same state (``worker.execute_and_label``: a feasible one on the checked joint
-   path, as the reranker executes it);
+   feasibility checker checks them, and each is executed from the same state (``worker.execute_and_label``: a
+   feasible one on the checked joint path, as the reranker executes it);
 3. every execution is judged against every instruction the scene hosts (hindsight, all four families): which
    object, if any, it picked up, and whether that also did what another verb asks. A sample is (image,
    instruction, trajectory, label); the samples of one scene and one instruction are one decision
