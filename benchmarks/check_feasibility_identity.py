@@ -18,7 +18,8 @@ same process on the same inputs as the working tree's:
 * ``dip``: each of those segments as a candidate from its first end, there and back.
 
 Compared: verdict, reasons, first failing waypoint, per-reason waypoints, the IK joint path and errors, the
-duration and its bounds (exactly), the margins (to 1e-9; the count of bitwise-equal ones is printed too).
+duration and its bounds (exactly), the margins and a joint path's closest distance (to 1e-9; the count of
+bitwise-equal report margins is printed too).
 ``--timing R``: old and new interleaved on the real batches, R repeats each, medians [ms]. Exit status 1 when
 anything differs.
 """
@@ -143,7 +144,7 @@ def compare_report(new, old, tol: float = 1e-9) -> tuple[list[str], int]:
     return bad, equal
 
 
-def compare_path(new, old) -> list[str]:
+def compare_path(new, old, tol: float = 1e-9) -> list[str]:
     bad = []
     if new.feasible != old.feasible:
         bad.append("feasible")
@@ -151,7 +152,7 @@ def compare_path(new, old) -> list[str]:
         bad.append("reasons")
     if {r.value: t for r, t in new.reason_samples.items()} != {r.value: t for r, t in old.reason_samples.items()}:
         bad.append("reason_samples")
-    if new.collision_distance != old.collision_distance:
+    if not abs(new.collision_distance - old.collision_distance) <= tol:  # a margin: to 1e-9, as the reports'
         bad.append("collision_distance")
     return bad
 

@@ -220,3 +220,34 @@ def dls_rows(qT, R_des, p_des, iters, pos_tol, rot_tol, refine_fraction, damping
         for k in range(nq):
             out_q[k, b] = q[k]
         out_pos[b], out_rot[b] = pos, rot
+
+
+@njit(cache=True, nogil=True)
+def joint_frames(qT, parents, H, prismatic, F):
+    """``BatchKinematics.transforms`` compiled: the aligned joint frames of every column of ``qT (nq, B)`` into
+    ``F (nj+1, 3, 4, B)`` (index 0 = universe), the forward kinematics of ``_fk_jacobian`` column by column (the
+    batch innermost, as the array lies). Equal to the numpy form to float rounding (tests/test_ik.py)."""
+    nj = parents.shape[0]
+    B = qT.shape[1]
+    for k in range(3):
+        for c in range(4):
+            v = 1.0 if k == c else 0.0
+            for b in range(B):
+                F[0, k, c, b] = v
+    for i in range(nj):
+        par = parents[i]
+        Hi = H[i]
+        for b in range(B):
+            for k in range(3):  # [R_i | p_i] = [R_par | p_par] @ H_i
+                f0, f1, f2, f3 = F[par, k, 0, b], F[par, k, 1, b], F[par, k, 2, b], F[par, k, 3, b]
+                for c in range(4):
+                    F[i + 1, k, c, b] = f0 * Hi[0, c] + f1 * Hi[1, c] + f2 * Hi[2, c] + f3 * Hi[3, c]
+            if prismatic[i]:
+                for k in range(3):
+                    F[i + 1, k, 3, b] += F[i + 1, k, 2, b] * qT[i, b]
+            else:  # [x0 x1 x2 p] @ Rz(q): (c x0 + s x1, c x1 - s x0, x2, p)
+                cq, sq = np.cos(qT[i, b]), np.sin(qT[i, b])
+                for k in range(3):
+                    x0, x1 = F[i + 1, k, 0, b], F[i + 1, k, 1, b]
+                    F[i + 1, k, 0, b] = cq * x0 + sq * x1
+                    F[i + 1, k, 1, b] = cq * x1 - sq * x0

@@ -34,6 +34,25 @@ def test_batch_kinematics_matches_pinocchio(name):
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_compiled_joint_frames_are_the_numpy_frames(name):
+    """``transforms_compiled`` (the checker's) against ``transforms`` (numpy) and Pinocchio's ee placement, both
+    batch layouts, one column and many."""
+    robot = load_robot(name)
+    kin = BatchKinematics(robot.model, robot.ee_frame_id)
+    Q = np.random.default_rng(2).uniform(robot.q_lower, robot.q_upper, (37, robot.nq))
+    for q in (Q, Q[:1]):
+        F = kin.transforms_compiled(q)
+        assert F.shape == (kin.nj + 1, 3, 4, len(q))
+        np.testing.assert_allclose(F, kin.transforms(q), atol=1e-14, rtol=0)
+        np.testing.assert_array_equal(F, kin.transforms_compiled(q.T.copy(), batch_last=True))
+    T_ee = kin.ee_transform(kin.transforms_compiled(Q))  # (3, 4, B)
+    for b, q in enumerate(Q):
+        oMf = robot.fk(q)
+        np.testing.assert_allclose(T_ee[:, :3, b], oMf.rotation, atol=1e-12)
+        np.testing.assert_allclose(T_ee[:, 3, b], oMf.translation, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
 def test_compiled_kernel_kinematics_and_pose_error_match_pinocchio(name):
     from reranker.ik_kernel import _fk_jacobian, _pose_error
 

@@ -128,7 +128,7 @@ class FeasibilityChecker:
         if out.any():
             found.note(0, Reason.JOINT_LIMIT, int(np.argmax(out)))
         with _single_threaded_blas():
-            F = cm.kin.transforms(Q.T, batch_last=True)  # (nj+1, 3, 4, K)
+            F = cm.kin.transforms_compiled(Q.T, batch_last=True)  # (nj+1, 3, 4, K)
             body = cm.body_bounds(F)
             d_self, d_scene = self._distances(F, cfg.collision_horizon_m, body)  # (P, K), (S, K)
             for reason, d in ((Reason.SELF_COLLISION, d_self), (Reason.SCENE_COLLISION, d_scene)):
@@ -169,7 +169,7 @@ class FeasibilityChecker:
         N, T, nq = Q.shape
         Qall = np.empty((nq, 1 + N * T))
         Qall[:, 0], Qall[:, 1:] = q0, Q.reshape(N * T, nq).T
-        F = kin.transforms(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
+        F = kin.transforms_compiled(Qall, batch_last=True)  # (nj+1, 3, 4, 1 + N T) joint frames
         # the numba kernel is imported (and compiled) on first use: importing the checker loads no numba
         from reranker.feasibility.manipulability_kernel import manipulability
 
@@ -411,7 +411,7 @@ class FeasibilityChecker:
                                  return_inverse=True)
             kq, iq = np.divmod(keys, span)
             Q = a[kq] + (iq / pieces[kq])[:, None] * step[kq]
-            F = cm.kin.transforms(Q)
+            F = cm.kin.transforms_compiled(Q)
             cols = np.split(at.ravel(), [len(stretches[0][0])])
             for kind, ((p, k, i0, i1, L, d0, d1), mid, col) in enumerate(zip(stretches, mids, cols, strict=True)):
                 dm = self._distances_at(F, kind == 1, p, col, margin)
