@@ -285,6 +285,15 @@ def write(args, runs) -> None:
         lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | "
                      f"{r['abstentions']} {r['reasons'] or ''} | {s['total']:.2f} ({s['sample']:.2f} / "
                      f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) |")
+    for r in runs:  # the executed decisions by when they were taken: at the reset, or after a first motion
+        recs = [x for x in r.get("records", []) if x["winner"] is not None and x["objects"]]
+        if recs and r["label"] is None:
+            first = [x["objects"][x["winner"]] == x["target"] for x in recs if x["step"] == 0]
+            later = [x["objects"][x["winner"]] == x["target"] for x in recs if x["step"] > 0]
+            terms = "PMAP + consensus" if r["consensus_weight"] > 0 else "PMAP alone"
+            lines += ["", f"Winner for the instruction's object (N = {r['n']}, {terms}): at the episode's first "
+                      f"decision {rate(first) if first else '-'}, at a later one (after the first motion did not "
+                      f"succeed) {rate(later) if later else '-'}."]
     lines += ["", "The base alone was not run (`--skip-base`)." if extra is None else
               f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
     text = "\n".join(lines)

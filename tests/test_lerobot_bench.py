@@ -137,6 +137,14 @@ def test_the_report_with_and_without_the_base_condition(tmp_path):
     bench_lerobot.write(argparse.Namespace(**common, skip_base=True, report=only), [run(16, [1, 1, 0, 1], 0.25)])
     text = only.read_text()
     assert "base policy alone" not in text and "75 % (3/4;" in text and "not run (`--skip-base`)" in text
+    # with the decisions recorded: the winners on target at the first decision and at later ones, apart
+    rec = [{"step": 0, "winner": 0, "objects": [1, 2], "target": 1}, {"step": 0, "winner": 1, "objects": [1, 2],
+            "target": 1}, {"step": 240, "winner": 1, "objects": [1, 2], "target": 2}]
+    bench_lerobot.write(argparse.Namespace(**common, skip_base=True, report=only),
+                        [{**run(16, [1, 1, 0, 1], 0.25), "records": rec}])
+    text = only.read_text()
+    assert "first decision 50 % (1/2;" in text and "later one (after the first motion did not succeed) 100 % (1/1;" \
+        in text
 
 
 def test_a_decision_record_keeps_every_candidate_in_order():
