@@ -1,8 +1,9 @@
 # More of the shipped LeRobot base policy's own proposals (configs/dataset/base_proposals.yaml), half of them at a
 # later decision: after one proposal for another object than the instruction's was executed from the reset, the
 # state from which the reranked policy decides again after a wrong first pick (in the LeRobot benchmark the
-# scorer trained on reset states alone chose another wrong object there in 14 of 16 later decisions:
-# bench_lerobot.py --decisions). Other scene seeds than base_proposals.yaml's.
+# scorer trained on reset states alone chose a proposal for another object in 10 of the 11 later decisions it
+# executed, against 7 of 60 first decisions: bench_lerobot.py --decisions). Other scene seeds than
+# base_proposals.yaml's.
 # reranker generate-proposals --config configs/dataset/base_proposals_later.yaml --out data/base_proposals_later
 scenes: 300
 candidates_per_scene: 16
