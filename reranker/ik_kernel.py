@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from reranker.kinematics import NEAR_PI, SMALL_ANGLE  # compile-time constants of the kernel
+from reranker.angles import NEAR_PI, SMALL_ANGLE  # compile-time constants of the kernel
 
 
 @njit(cache=True, nogil=True)

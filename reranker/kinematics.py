@@ -21,8 +21,7 @@ import functools
 import numpy as np
 import pinocchio as pin
 
-SMALL_ANGLE = 1e-6  # [rad] below this log3 uses its Taylor expansion
-NEAR_PI = 1e-4  # [rad] within this of pi log3 reads the axis from the symmetric part of R
+from reranker.angles import NEAR_PI, SMALL_ANGLE  # the rotation logarithm's thresholds (also the IK kernel's)
 
 
 def _skew(a: np.ndarray) -> np.ndarray:  # (3,) -> (3, 3)

@@ -309,7 +309,13 @@ def test_compiled_manipulability_equals_the_numpy_form(panda):
     assert ok.sum() > 200
     np.testing.assert_allclose(got[ok], want[ok], rtol=1e-12, atol=1e-15)
     checker_w = FeasibilityChecker(panda)._frames(Q[0], Q[None, 1:])[1][0]
-    np.testing.assert_array_equal(checker_w, want)  # the checker's, the numpy fallback included
+    # the checker's, the numpy fallback included, on its own (compiled) joint frames, which equal the numpy
+    # frames to float rounding: bit for bit the numpy form on those frames, and the numpy form's to 1e-12
+    Fc = kin.transforms_compiled(Q.T, batch_last=True)
+    want_c = _manipulability(kin.ee_jacobian_world(Fc[:, :, :3, 1:], Fc[:, :, 3, 1:],
+                                                   kin.ee_transform(Fc[..., 1:])[:, 3]))
+    np.testing.assert_array_equal(checker_w, want_c)
+    np.testing.assert_allclose(checker_w, want, rtol=1e-10, atol=1e-15)
 
 
 def test_waypoint_distances_keep_every_candidates_closest_distance_and_first_contact(panda):

@@ -145,13 +145,17 @@ def test_the_swept_test_evaluates_only_the_segments_grid(panda, checker, referen
     the bisection claims equal to checking every one of them."""
     cm, res = checker.collision, checker.config.swept_resolution_m
     rng = np.random.default_rng(6)
-    real, seen = cm.kin.transforms, []
+    seen: list = []
+    real = {name: getattr(cm.kin, name) for name in ("transforms", "transforms_compiled")}  # numpy and compiled
 
-    def recording(Q, *args, **kwargs):
-        seen.append(np.array(Q, copy=True) if not kwargs.get("batch_last") else None)
-        return real(Q, *args, **kwargs)
+    def recording(name):
+        def call(Q, *args, **kwargs):
+            seen.append(np.array(Q, copy=True) if not kwargs.get("batch_last") else None)
+            return real[name](Q, *args, **kwargs)
+        return call
 
-    cm.kin.transforms = recording
+    for name in real:
+        setattr(cm.kin, name, recording(name))
     try:
         interior = 0
         for which in ("scene", "self"):
@@ -171,4 +175,5 @@ def test_the_swept_test_evaluates_only_the_segments_grid(panda, checker, referen
                     interior += 1
         assert interior >= 20  # the dips do need the swept test
     finally:
-        cm.kin.transforms = real
+        for name, f in real.items():
+            setattr(cm.kin, name, f)
