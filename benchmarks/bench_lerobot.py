@@ -165,6 +165,15 @@ def decision_record(x, episode: int, target: int) -> dict:
             "p_aligned": [round(s.p_aligned, 4) for s in x.scores], "total": [round(s.total, 4) for s in x.scores]}
 
 
+def own_denoising_steps(base: str | Path) -> int | None:
+    """A Diffusion base's own ``num_inference_steps`` (its ``config.json``; ``num_train_timesteps`` when
+    null); None for another policy type."""
+    cfg = json.loads((Path(base) / "config.json").read_text())
+    if cfg.get("type") != "diffusion":
+        return None
+    return int(cfg.get("num_inference_steps") or cfg["num_train_timesteps"])
+
+
 def main() -> int:
     from reranker.reports import default_report
 
@@ -185,7 +194,8 @@ def main() -> int:
     ap.add_argument("--chunk-steps", type=int, default=None,
                     help="waypoints executed per decision (default: the base policy's n_action_steps)")
     ap.add_argument("--denoising-steps", type=int, default=None,
-                    help="the Diffusion base's num_inference_steps in the reranked conditions (default: its own)")
+                    help="the Diffusion base's num_inference_steps in the reranked conditions (default: as recorded "
+                         "in its reranker_source.json, else its own; the base alone always samples with its own)")
     ap.add_argument("--abstain", action="store_true", help="let the reranked policy abstain (below --policy.threshold)")
     ap.add_argument("--pmap-only", action="store_true",
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
@@ -209,10 +219,12 @@ def main() -> int:
                                   ("--policy.abstain=true", args.abstain)) if on)
     common = dict(base=args.base, scorer=args.scorer, episodes=args.episodes, seed=args.seed, task=args.task,
                   episode_length=args.episode_length)
+    own = own_denoising_steps(args.base)  # the base alone samples as it was trained
     conditions = [("base policy alone (N = 1)",
-                   lerobot_eval_args(n=1, extra=(*extra, "--policy.feasibility=false"), **common)),
+                   lerobot_eval_args(n=1, extra=(*extra, "--policy.feasibility=false",
+                                                 *((f"--policy.denoising_steps={own}",) if own else ())), **common)),
                   None]
-    if args.denoising_steps is not None:  # the reranked conditions only: the base alone keeps its own steps
+    if args.denoising_steps is not None:  # the reranked conditions only (else as recorded for the base)
         extra = (*extra, f"--policy.denoising_steps={args.denoising_steps}")
     weight = () if args.consensus_weight is None else (f"--policy.consensus_weight={args.consensus_weight:g}",)
     conditions[1] = (None, lerobot_eval_args(n=args.n, extra=(*extra, *weight), **common))

@@ -60,8 +60,8 @@ def main() -> int:
 
     torch.set_num_threads(1)
     load0 = os.getloadavg()
-    src = LeRobotSource.from_pretrained(args.base)
-    own = src.diffusion.num_inference_steps
+    own = bench_lerobot.own_denoising_steps(args.base)  # as trained (not the steps recorded for the reranker)
+    src = LeRobotSource.from_pretrained(args.base, denoising_steps=own)
     rr = Reranker.from_pretrained(args.scorer)
     rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False)
     env = gym.make("TabletopPanda-PickUp-v0")

@@ -28,7 +28,8 @@ def main() -> int:
     ap.add_argument("--scenes", type=int, default=5)
     ap.add_argument("--n", type=int, default=8, help="candidates per scene")
     ap.add_argument("--denoising-steps", type=int, default=None,
-                    help="the Diffusion base's num_inference_steps (default: its own)")
+                    help="the Diffusion base's num_inference_steps (default: as recorded in its "
+                         "reranker_source.json, else its own)")
     args = ap.parse_args()
 
     import bench_lerobot

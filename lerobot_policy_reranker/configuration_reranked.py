@@ -104,7 +104,9 @@ class RerankedConfig(PreTrainedConfig):
     sampling: str = "auto"  # auto (ACT is deterministic: perturbed; others: sampled), stochastic or perturb
     planning_stride: int = 10  # env control steps per base-policy frame (50 Hz env / 5 Hz planning)
     chunk_steps: int | None = None  # waypoints of a chunk per candidate; None: the base's n_action_steps
-    denoising_steps: int | None = None  # a Diffusion base's num_inference_steps when sampling; None: its own
+    # a Diffusion base's num_inference_steps when sampling; None: as recorded in the base's reranker_source.json
+    # (the shipped base: 2, measured to keep its proposals' quality), else the base's own
+    denoising_steps: int | None = None
     # a base trained with the instruction's object in slot 0 of environment_state proposes for every object
     # (policies/lerobot_source.py); None: as recorded in the base's reranker_source.json (else False)
     target_first: bool | None = None  # propose for every object (a target-first base); None: as the base was trained

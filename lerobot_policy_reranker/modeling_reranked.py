@@ -59,7 +59,14 @@ from lerobot_policy_reranker.configuration_reranked import (
 )
 from lerobot_policy_reranker.processor_reranked import make_reranked_pre_post_processors
 from policies.candidates import PerturbationConfig
-from policies.lerobot_source import OBS_IMAGE, OBS_STATE, LeRobotSource, snap_gripper, trained_target_first
+from policies.lerobot_source import (
+    OBS_IMAGE,
+    OBS_STATE,
+    LeRobotSource,
+    recorded_denoising_steps,
+    snap_gripper,
+    trained_target_first,
+)
 from reranker.decision import CandidateScore, Reranker, SelectConfig
 from reranker.errors import RerankerError, config_error
 from reranker.hub import resolve_pretrained
@@ -120,7 +127,8 @@ class RerankedPolicy(PreTrainedPolicy):
         self.source = LeRobotSource(
             self.base, base_pre, base_post, robot=config.robot, sampling=config.sampling,
             perturbation=PerturbationConfig(config.perturb_pos_sigma_m, config.perturb_rot_sigma_rad),
-            chunk_steps=config.chunk_steps, denoising_steps=config.denoising_steps,
+            chunk_steps=config.chunk_steps,
+            denoising_steps=recorded_denoising_steps(config.base_policy_path, config.denoising_steps),
             target_first=trained_target_first(config.base_policy_path, config.target_first))
         nq = self.source.robot.nq
         self._fill_features()

@@ -23,6 +23,8 @@ Sampling (``LeRobotSource.sample_history``):
   (``row_noise``), so row i of the batch is the chunk that one call with that noise gives (exactly,
   with DDIM, whose steps add no noise; in distribution with DDPM). ``denoising_steps`` overrides
   its ``num_inference_steps`` (fewer steps, less time; ``benchmarks/results/lerobot_steps.md``);
+  ``from_pretrained`` takes it, when not given, from the policy's ``reranker_source.json`` (the shipped
+  base records 2: its proposals picked their object as often as at its own 10 steps), else the policy's own;
 - **deterministic** policies (ACT at inference: its latent is zero) give one chunk, whose
   trajectory goes through ``PerturbationSource`` (Gaussian perturbation around the plan).
 
@@ -135,11 +137,26 @@ def observation_to_frame(observation: Observation, needs_env_state: bool) -> dic
 SOURCE_INFO = "reranker_source.json"  # beside a dataset's meta/ or in a policy's pretrained_model folder
 
 
-def write_source_info(folder: str | Path, *, target_first: bool) -> Path:
-    """Record how ``environment_state`` is laid out, for the candidate source of a policy trained on it."""
+def write_source_info(folder: str | Path, *, target_first: bool, denoising_steps: int | None = None) -> Path:
+    """Record how ``environment_state`` is laid out, for the candidate source of a policy trained on it, and
+    (``denoising_steps``) how many denoising steps a Diffusion policy samples its candidates with by default
+    (a step count measured to keep its proposals' quality: ``benchmarks/bench_lerobot_steps.py``)."""
     path = Path(folder) / SOURCE_INFO
-    path.write_text(json.dumps({"target_first": bool(target_first)}) + "\n")
+    info: dict = {"target_first": bool(target_first)}
+    if denoising_steps is not None:
+        info["denoising_steps"] = denoising_steps
+    _check_source_info(info, path)
+    path.write_text(json.dumps(info) + "\n")
     return path
+
+
+def _check_source_info(info, path: Path) -> None:
+    expected = '{"target_first": true|false, "denoising_steps": an integer >= 1 (optional)}'
+    if not isinstance(info, dict) or not isinstance(info.get("target_first", False), bool):
+        raise InvalidInputError(f"{path} must hold {expected}; got {info!r}")
+    steps = info.get("denoising_steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise InvalidInputError(f"{path}: denoising_steps must be an integer >= 1; got {steps!r} (expected {expected})")
 
 
 def read_source_info(folder: str | Path) -> dict:
@@ -150,8 +167,7 @@ def read_source_info(folder: str | Path) -> dict:
         info = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise InvalidInputError(f"{path} is not valid JSON ({e}); expected e.g. {{\"target_first\": true}}") from None
-    if not isinstance(info, dict) or not isinstance(info.get("target_first", False), bool):
-        raise InvalidInputError(f"{path} must hold {{\"target_first\": true|false}}; got {info!r}")
+    _check_source_info(info, path)
     return info
 
 
@@ -173,6 +189,12 @@ def source_info(path: str | Path) -> dict:
 def trained_target_first(path: str | Path, override: bool | None = None) -> bool:
     """``override``, or when None whether the policy at ``path`` was trained target first (``source_info``)."""
     return source_info(path).get("target_first", False) if override is None else bool(override)
+
+
+def recorded_denoising_steps(path: str | Path, override: int | None = None) -> int | None:
+    """``override``, or when None the denoising steps recorded for the policy at ``path`` (``source_info``;
+    None when none is recorded: the policy's own ``num_inference_steps``)."""
+    return source_info(path).get("denoising_steps") if override is None else override
 
 
 def deal_objects(environment_state: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -242,9 +264,11 @@ class LeRobotSource:
 
     @classmethod
     def from_pretrained(cls, path: str | Path, *, device: str = "cpu", target_first: bool | None = None,
-                        **kwargs) -> LeRobotSource:
-        """``target_first=None``: as the policy was trained (``trained_target_first``)."""
-        return cls(*load_base_policy(path, device), target_first=trained_target_first(path, target_first), **kwargs)
+                        denoising_steps: int | None = None, **kwargs) -> LeRobotSource:
+        """``target_first=None``: as the policy was trained (``trained_target_first``); ``denoising_steps=None``:
+        as recorded for it (``recorded_denoising_steps``), else its own."""
+        return cls(*load_base_policy(path, device), target_first=trained_target_first(path, target_first),
+                   denoising_steps=recorded_denoising_steps(path, denoising_steps), **kwargs)
 
     # ------------------------------------------------------------------ the CandidateSource interface
     def sample(self, observation: Observation, n: int, rng: np.random.Generator) -> list[Candidate]:

@@ -327,6 +327,36 @@ def test_target_first_layout_and_the_objects_dealt_to_the_rows(base_dir, scene, 
         source_info(pol)
 
 
+def test_denoising_steps_recorded_for_a_base_are_its_default_and_checked(base_dir, tmp_path):
+    """A base's reranker_source.json may record the denoising steps its candidates are sampled with (the
+    shipped base: 2); ``from_pretrained`` uses them when the caller gives none, an explicit value wins, and
+    a bad record is refused naming the field."""
+    import json
+    import shutil
+
+    from policies.lerobot_source import read_source_info, recorded_denoising_steps, write_source_info
+    from reranker.errors import InvalidInputError
+
+    own = LeRobotSource.from_pretrained(base_dir).diffusion.num_inference_steps
+    pol = tmp_path / "pol"
+    shutil.copytree(base_dir, pol)
+    write_source_info(pol, target_first=False, denoising_steps=own + 1)
+    assert read_source_info(pol) == {"target_first": False, "denoising_steps": own + 1}
+    assert recorded_denoising_steps(pol) == own + 1 and recorded_denoising_steps(pol, 4) == 4
+    assert LeRobotSource.from_pretrained(pol).diffusion.num_inference_steps == own + 1
+    assert LeRobotSource.from_pretrained(pol, denoising_steps=own + 2).diffusion.num_inference_steps == own + 2
+    assert recorded_denoising_steps(base_dir) is None  # nothing recorded: the policy's own
+    for bad in (0, 2.5, True, "2"):
+        (pol / "reranker_source.json").write_text(json.dumps({"target_first": False, "denoising_steps": bad}))
+        with pytest.raises(InvalidInputError, match="denoising_steps must be an integer >= 1"):
+            LeRobotSource.from_pretrained(pol)
+    with pytest.raises(InvalidInputError, match="denoising_steps"):
+        write_source_info(pol, target_first=False, denoising_steps=0)
+    # the shipped base records 2 (benchmarks/results/lerobot_steps.md: its proposals kept their quality)
+    shipped = Path(__file__).resolve().parent.parent / "reranker/lerobot_data/checkpoints/diffusion_pickup"
+    assert read_source_info(shipped) == {"target_first": True, "denoising_steps": 2}
+
+
 def test_recording_shows_one_progress_bar(tmp_path, capfd):
     """lerobot-record's own bar over the episodes, not LeRobot's per-episode "Map" bars (restored after)."""
     import datasets

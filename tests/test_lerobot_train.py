@@ -85,5 +85,5 @@ def test_the_shipped_checkpoint_is_a_target_first_end_effector_policy():
     cfg = json.loads((SHIPPED / "config.json").read_text())
     assert cfg["output_features"]["action"]["shape"] == [EE_DIM]
     assert cfg["input_features"]["observation.environment_state"]["shape"] == [48]
-    assert source_info(SHIPPED) == {"target_first": True}
+    assert source_info(SHIPPED) == {"target_first": True, "denoising_steps": 2}  # sampled with 2 DDIM steps
     assert "reranker_source.json" in SCRIPT.read_text()

@@ -6,6 +6,7 @@
 scenes: 300
 candidates_per_scene: 16
 instructions_per_scene: 2  # the scene's own pick-up instruction and one for another object
+denoising_steps: 10  # the base's own (the shipped scorer's data); the plugin samples with 2 (reranker_source.json)
 other_family_instructions: 1  # and one of another verb (pick-and-place, move near, push) on a picked object
 base_seed: 20261218
 template_groups: [A]

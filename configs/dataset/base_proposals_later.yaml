@@ -9,6 +9,7 @@ scenes: 300
 candidates_per_scene: 16
 instructions_per_scene: 2
 other_family_instructions: 1
+denoising_steps: 10  # the base's own (the shipped scorer's data); the plugin samples with 2 (reranker_source.json)
 later_decision_share: 0.5
 base_seed: 20261219
 template_groups: [A]

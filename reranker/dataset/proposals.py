@@ -74,7 +74,7 @@ class ProposalsConfig:
     # share of scenes decided later: after one proposal for another object than the instruction's was executed
     # from the reset (a wrong first pick), the state from which a reranked policy decides again
     later_decision_share: float = 0.0
-    denoising_steps: int | None = None  # the base's own (a Diffusion policy's num_inference_steps) when None
+    denoising_steps: int | None = None  # None: as recorded for the base (reranker_source.json), else its own
     workers: int = 2
     repo_id: str = "local/pmap-sim-base-proposals"
 
