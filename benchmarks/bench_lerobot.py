@@ -146,8 +146,12 @@ def run_condition(eval_args: list[str]) -> dict:
         records += [decision_record(x, ep, target) for x in d[a:b]]
     for e, (picked, _) in zip(per_episode, episodes, strict=False):
         print(f"  episode {e['episode_ix']} (seed {e['seed']}): success={e['success']} picked={picked}", flush=True)
-    sec = {k: float(np.mean([x.seconds.get(k, 0.0) for x in d])) for k in ("sample", "feasibility", "scoring",
-                                                                          "timing", "total")}
+    # medians over the decisions after the process's first, which also builds the scorer's ONNX session and
+    # compiles the checker's kernels (seconds, reported apart as "first"; a mean would spread it over the run)
+    warm = d[1:] or d
+    sec = {k: float(np.median([x.seconds.get(k, 0.0) for x in warm])) if warm else 0.0
+           for k in ("sample", "feasibility", "scoring", "timing", "total")}
+    sec["first"] = float(d[0].seconds.get("total", 0.0)) if d else 0.0
     c = cfg.policy
     return {"n": c.num_candidates, "consensus_weight": c.consensus_weight, "abstain": c.abstain, "args": eval_args,
             "successes": successes, "picked": [bool(p) for p, _ in episodes], "on_target": on_target,
@@ -285,8 +289,9 @@ def write(args, runs) -> None:
         "the instruction names one of them). Winner for the instruction's object: of the executed decisions, "
         "the share whose winner the (target-first) base proposed for the object the instruction names.", "",
         "| condition | success | picked any object | winner for the instruction's object | decisions | abstentions "
-        "| time per decision [s] (sample / feasibility / scoring / timing) |",
-        "|---|---|---|---|---|---|---|",
+        "| time per decision [s], median after the first (sample / feasibility / scoring / timing) | the first "
+        "decision [s] (warm-up) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         terms = "PMAP + consensus" if r["consensus_weight"] > 0 else "PMAP alone"
@@ -296,7 +301,7 @@ def write(args, runs) -> None:
         tgt = rate(r["on_target"]) if r["on_target"] else "-"
         lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | "
                      f"{r['abstentions']} {r['reasons'] or ''} | {s['total']:.2f} ({s['sample']:.2f} / "
-                     f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) |")
+                     f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) | {s.get('first', 0.0):.2f} |")
     for r in runs:  # the executed decisions by when they were taken: at the reset, or after a first motion
         recs = [x for x in r.get("records", []) if x["winner"] is not None and x["objects"]]
         if recs and r["label"] is None:
