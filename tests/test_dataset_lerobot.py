@@ -32,13 +32,19 @@ def test_round_trip_through_lerobot_dataset(generated):
     assert raw.meta.info["codebase_version"] == "v3.0" and raw.num_episodes == len(pairs)
     ds = PMAPLeRobotDataset(out / "train")
     assert len(ds) == len(pairs)
-    for i, (rec, k, _) in enumerate(pairs):
+    from reranker.scorer.attributes import intent_name
+    from reranker.scorer.config import INTENTS
+
+    for i, (rec, k, j) in enumerate(pairs):
         s = ds[i]
         c = rec.candidates[k]
         np.testing.assert_array_equal(s.image, rec.image)  # PNG is lossless
         np.testing.assert_allclose(s.trajectory, c.trajectory, atol=1e-7)
         assert s.instruction == rec.instruction and s.label == c.label
         assert s.metadata["candidate_family"] == c.family and s.metadata["scene_seed"] == str(rec.seed)
+        assert intent_name(s.metadata) in INTENTS  # what the intent heads learn: the family, a push's direction
+        if j is None:
+            assert s.metadata["direction"] == str(rec.direction) and s.metadata["task_family"] == rec.task_family
     card = (out / "train" / "README.md").read_text()
     assert "execute" in card.lower() and "generate-dataset" in card
     assert (out / "README.md").is_file()

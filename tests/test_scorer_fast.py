@@ -18,6 +18,7 @@ from .test_scorer_helpers import TINY
 
 CONTACT_PIXELS = {"glimpse": {"keyframes": ["contact", "release", "end"]},
                   "attributes": {"keyframe": "contact", "glimpse_colour": "pixels"}}  # a push-aware, per-pixel variant
+INTENT = {"attributes": {"intent": True}}  # the intent heads, their own gate beside the attributes'
 
 
 def _cfg(ordering: str = "trj-img/txt-it", attributes: bool = True, variant: dict | None = None):
@@ -45,6 +46,9 @@ def _scorer(cfg, backend: str, seed: int = 0) -> PMAPScorer:
         with torch.no_grad():
             model.attributes.gate.weight.copy_(torch.randn(2, 2, generator=g))
             model.attributes.gate.bias.copy_(torch.randn(2, generator=g))
+            if model.attributes.intent is not None:
+                model.attributes.intent.gate.weight.copy_(torch.randn(2, 1, generator=g))
+                model.attributes.intent.gate.bias.copy_(torch.randn(2, generator=g))
     return PMAPScorer(model, ex, backend=backend)
 
 
@@ -59,7 +63,7 @@ def _decision(seed: int, n: int):
 def test_inference_graph_equals_the_training_graph():
     """``score_candidates`` (keyframe-only attribute heads) gives the logits of ``_logits`` (all K heads, as
     training computes them), and the gate really moves the logits (so the heads are exercised)."""
-    for variant in (None, CONTACT_PIXELS):
+    for variant in (None, CONTACT_PIXELS, INTENT):
         _inference_equals_training(_scorer(_cfg(variant=variant), "eager"))
 
 
@@ -76,12 +80,15 @@ def _inference_equals_training(scorer) -> None:
         ref, aux = model._logits(ctx, x, lengths)
     torch.testing.assert_close(fast, ref, atol=1e-5, rtol=0)
     assert float(model.attributes.gate(aux["agreement"]).detach().abs().max()) > 1e-2
+    if model.attributes.intent is not None:
+        assert float(model.attributes.intent.gate(aux["intent_agreement"]).detach().abs().max()) > 1e-2
 
 
 @pytest.mark.parametrize("ordering, attributes, variant", [("trj-img/txt-it", True, None),
                                                            ("txt-img/trj-it", False, None),
                                                            ("trj-txt/img-it", True, None),
-                                                           ("trj-img/txt-it", True, CONTACT_PIXELS)])
+                                                           ("trj-img/txt-it", True, CONTACT_PIXELS),
+                                                           ("trj-img/txt-it", True, INTENT)])
 def test_onnx_graph_matches_eager(ordering, attributes, variant):
     """ONNX Runtime's graph gives eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
     lengths, two instructions (different token counts) and two images, through one graph per S."""

@@ -28,7 +28,8 @@ VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
     "full": ("3-5", "S4 + transformer at d' = 128, trj-img then txt-it, glimpses (contact keyframe), colour-invariant "
                     "attribute heads (per-pixel colour, footprint targets, colour and category words, main-path "
-                    "dropout), object lexicon, ranking loss (shipped)"),
+                    "dropout), intent heads, object lexicon, ranking loss (shipped)"),
+    "no_intent": ("-", "without the intent heads (the scorer shipped before)"),
     "previous_default": ("-", "the scorer shipped before: d' = 256, grasp keyframe, CNN colour, nearest targets, "
                               "learned category, no main-path dropout"),
     "wide": ("-", "d' = 256 and the glimpse CNN twice as wide (2.8x the arithmetic)"),

@@ -24,8 +24,8 @@ from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.scorer.data import Sample, resize_image
 
 META_FIELDS = ("task_family", "template_id", "template_group", "candidate_family", "failure_reason",
-               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "hindsight",
-               "twin", "candidate_index")
+               "exec_status", "feasible", "scene_seed", "scene_index", "split", "target", "reference", "direction",
+               "hindsight", "twin", "candidate_index")
 
 
 class PMAPLeRobotDataset:

@@ -30,6 +30,10 @@ so the grounding is factored through them:
 - ``gate``: a 2 x 2 linear map of ``(a_colour, a_category)`` added to Eq. 10's logits (zero at initialisation,
   so the option starts as the plain model).
 
+With ``intent`` (``IntentHeads``) the same factoring names what the arm is asked to do: the instruction's intent
+(its task family, a push's direction) from its tokens, the trajectory's from its own MTF tokens, and their agreement
+through a gate of its own.
+
 In training the heads get their own cross-entropies (``attribute_targets``): the object under each glimpse's
 centre names its colour and category (``glimpse_targets``: the nearest object's centre within half a window, or
 the object whose footprint holds the centre, with the windows that show only a part of an object ignored), and
@@ -113,6 +117,58 @@ class PixelColour(nn.Module):
         return self.out(torch.cat([mean, f.amax((2, 3))], -1))
 
 
+def intent_name(metadata: dict) -> str | None:
+    """The intent a sample's instruction names (``AttributeConfig.intents``): its ``task_family``, and for a push
+    ``push_<direction>``; None when the metadata does not say."""
+    family = metadata.get("task_family")
+    if not family:
+        return None
+    if family == "push":
+        direction = metadata.get("direction")
+        return f"push_{direction}" if direction not in (None, "", "None") else None
+    return str(family)
+
+
+class IntentHeads(nn.Module):
+    """``attributes.intent``: the instruction's intent from two learned queries over its tokens, the trajectory's
+    from its MTF tokens (masked mean and max, then a two-layer MLP), both logits over ``intents``; their
+    agreement ``log sum_v p_traj(v) p_text(v)`` (N, 1) enters the logits through ``gate`` (1 -> 2, zero at
+    initialisation). The trajectory head sees no image and no instruction: a push to the left is one whatever
+    it was asked."""
+
+    def __init__(self, n: int, d: int) -> None:
+        super().__init__()
+        self.queries = nn.Parameter(torch.zeros(2, d))  # set by reset
+        self.text = nn.Linear(2 * d, n)
+        self.trajectory = nn.Sequential(nn.Linear(2 * d, d), nn.GELU(), nn.Linear(d, n))
+        self.gate = nn.Linear(1, 2)  # zeroed by reset
+
+    def reset(self, generator: torch.Generator) -> None:
+        nn.init.zeros_(self.gate.weight)
+        nn.init.zeros_(self.gate.bias)
+        with torch.no_grad():
+            self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
+
+    def text_logits(self, h_txt: torch.Tensor, txt_mask: torch.Tensor) -> torch.Tensor:
+        """(B, S, d'), (B, S) -> (B, n)."""
+        scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
+        attn = torch.softmax(scores.masked_fill(~txt_mask[:, None, :], float("-inf")), -1)
+        return self.text((attn @ h_txt).flatten(1))  # (B, n)
+
+    def trajectory_logits(self, h_trj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """MTF's sub-trajectory tokens (N, S, d') and their mask (N, S), True where valid -> (N, n)."""
+        w = mask.to(h_trj.dtype)[..., None]  # (N, S, 1)
+        mean = (h_trj * w).sum(1) / w.sum(1).clamp(min=1.0)
+        top = h_trj.masked_fill(~mask[..., None], float("-inf")).amax(1)
+        return self.trajectory(torch.cat([mean, top], -1))  # (N, n)
+
+    @staticmethod
+    def agreement(traj: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """(N, n) and (1 or N, n) logits -> (N, 1): the log probability that the two name the same intent."""
+        p = (torch.softmax(traj, -1) * torch.softmax(text, -1)).sum(-1, keepdim=True)
+        return torch.log(p.clamp(min=AGREEMENT_FLOOR))
+
+
 class AttributeHeads(nn.Module):
     colour_prototypes: torch.Tensor  # buffer (text_colour "words"), registered in __init__
     category_prototypes: torch.Tensor  # buffer (text_category "words"): one row per noun of category_words
@@ -156,6 +212,7 @@ class AttributeHeads(nn.Module):
         if not self.category_words:
             self.text_category = nn.Linear(d, K)
         self.gate = nn.Linear(2, 2)  # zeroed by reset after the model's weight init
+        self.intent = IntentHeads(len(cfg.intents), d) if cfg.intent else None
 
     def reset(self, generator: torch.Generator) -> None:
         """After the model's weight init: the gate at zero (the option starts as the plain model), the two
@@ -164,6 +221,8 @@ class AttributeHeads(nn.Module):
         nn.init.zeros_(self.gate.bias)
         with torch.no_grad():
             self.queries.copy_(0.02 * torch.randn(self.queries.shape, generator=generator))
+        if self.intent is not None:
+            self.intent.reset(generator)
 
     def _copy_prototypes(self, kind: str, enabled: bool, option: str, prototypes: torch.Tensor) -> None:
         buffer = getattr(self, f"{kind}_prototypes", None)
@@ -344,6 +403,28 @@ def attribute_targets(metadata: list[dict], uv: torch.Tensor, cfg: AttributeConf
             else:
                 g_col[b, k], g_cat[b, k] = len(colours), len(categories)
     return g_col, g_cat, t_col, t_cat
+
+
+def intent_targets(metadata: list[dict], labels: torch.Tensor,
+                   cfg: AttributeConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Targets of the intent heads (B,) each: the text head's, every sample's instruction's intent
+    (``intent_name``); the trajectory head's, the same where the trajectory achieved the instruction (label 1),
+    else ``IGNORE`` (what a failed trajectory was doing is not recorded). An intent outside ``cfg.intents`` is
+    ``IGNORE``."""
+    index = {v: i for i, v in enumerate(cfg.intents)}
+    text = torch.tensor([index.get(intent_name(m) or "", IGNORE) for m in metadata], dtype=torch.long)
+    traj = torch.where(labels.to(torch.long).cpu() == 1, text, torch.full_like(text, IGNORE))
+    return text, traj
+
+
+def intent_loss(aux: dict, targets: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """The two intent heads' cross-entropies (each 0 when it has no target in the batch)."""
+    loss = aux["text_intent"].new_zeros(())
+    for logits, target in ((aux["text_intent"], targets[0]), (aux["trajectory_intent"], targets[1])):
+        target = target.to(logits.device)
+        if (target != IGNORE).any():
+            loss = loss + F.cross_entropy(logits, target, ignore_index=IGNORE)
+    return loss
 
 
 def attribute_loss(aux: dict, targets) -> torch.Tensor:

@@ -47,6 +47,9 @@ TEXT_CATEGORIES = ("learned", "words")
 GLIMPSE_COLOURS = ("cnn", "pixels")
 HEAD_GRADIENTS = ("joint", "own")
 GLIMPSE_TARGETS = ("nearest", "footprint")  # AttributeConfig.glimpse_targets
+# AttributeConfig.intents: what an instruction asks the arm to do, as the tabletop tasks name it: the task family,
+# and a push's direction with it (metadata "task_family" and "direction"; attributes.intent_name)
+INTENTS = ("pick_up", "pick_place", "move_near", "push_left", "push_right", "push_forward", "push_back")
 # The catalogue's nouns for each category (envs/tabletop/catalogue.py): what ``text_category: words`` matches.
 CATEGORY_WORDS = {"block": ("block",), "can": ("can",), "bottle": ("bottle",),
                   "fruit": ("fruit", "apple", "orange", "lime"), "receptacle": ("bowl", "plate", "tray")}
@@ -289,8 +292,21 @@ class AttributeConfig:
     # distribution and too little on held-out templates and objects, where the agreement alone picked the
     # target in 91-98% of pick scenes and the two together in 75-94%. 0 = the plain sum.
     main_dropout: float = 0.0
+    # Intent heads (``attributes.IntentHeads``): what the instruction asks the arm to do (``intents``: the task
+    # family, a push with its direction), named twice, from the instruction's tokens (two learned queries) and
+    # from the trajectory's own MTF tokens (pooled), and their agreement ``log sum_v p_traj(v) p_text(v)`` added
+    # to the logits through a gate of its own (zero at initialisation). In training the text head learns every
+    # sample's intent, the trajectory head the intent of the samples whose trajectory achieved their
+    # instruction (label 1). Without it the feasibility-filtered PMAP scorer's errors on the VLA-like sampler
+    # were mostly the verb and the push direction (11 of 24 in 100 episodes: a push the wrong way, a pick-up
+    # that puts the object down), which the trajectory alone tells.
+    intent: bool = False
+    intents: tuple[str, ...] = INTENTS
 
     def __post_init__(self) -> None:
+        self.intents = tuple(str(v) for v in self.intents)  # type: ignore[assignment]
+        _check(len(self.intents) >= 2 and len(set(self.intents)) == len(self.intents),
+               f"attributes.intents must hold >= 2 distinct names; got {self.intents}")
         for option, allowed in (("text_colour", TEXT_COLOURS), ("text_category", TEXT_CATEGORIES),
                                 ("glimpse_colour", GLIMPSE_COLOURS), ("glimpse_targets", GLIMPSE_TARGETS),
                                 ("head_gradients", HEAD_GRADIENTS)):

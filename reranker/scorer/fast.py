@@ -42,7 +42,8 @@ CHECK_ATOL = 1e-3  # [logit] a new graph's agreement with the eager branch on it
 
 # The context tensors the per-candidate branch reads (TCI.forward, the glimpses, the attribute gate).
 CONTEXT_FIELDS = ("mem_it.k", "mem_it.v", "mem_it.mask", "q_itl.x", "q_itl.q", "q_itl.mask",
-                  "mem_itl.k", "mem_itl.v", "mem_itl.mask", "glimpse_source", "text_colour", "text_category")
+                  "mem_itl.k", "mem_itl.v", "mem_itl.mask", "glimpse_source", "text_colour", "text_category",
+                  "text_intent")
 SEQ_AXIS = {"k": 2, "v": 2, "mask": 1, "x": 1, "q": 2}  # the token axis of each Memory / Queries tensor
 
 
@@ -71,6 +72,7 @@ def context_tensors(ctx: TCIContext) -> dict[str, torch.Tensor]:
     out["glimpse_source"] = ctx.glimpse_source
     if ctx.text_attributes is not None:
         (out["text_colour"], out["text_category"]), _ = ctx.text_attributes
+    out["text_intent"] = ctx.text_intent
     return {k: v for k, v in out.items() if v is not None}
 
 
@@ -82,7 +84,7 @@ def context_from_tensors(t: dict[str, torch.Tensor]) -> TCIContext:
     q = Queries(t["q_itl.x"], t["q_itl.q"], t.get("q_itl.mask")) if "q_itl.x" in t else None
     attrs = ((t["text_colour"], t["text_category"]), None) if "text_colour" in t else None
     return TCIContext(None, None, None, mem_it=memory("mem_it"), q_itl=q, mem_itl=memory("mem_itl"),
-                      glimpse_source=t.get("glimpse_source"), text_attributes=attrs)
+                      glimpse_source=t.get("glimpse_source"), text_attributes=attrs, text_intent=t.get("text_intent"))
 
 
 class _Branch(nn.Module):

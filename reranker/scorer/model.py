@@ -188,6 +188,8 @@ class PMAPModel(nn.Module):
         ctx = self.tci.prepare(h_img, h_txt, txt_mask)
         if self.attributes is not None:
             ctx.text_attributes = self.attributes.text_heads(h_txt, txt_mask, txt_tokens)  # target's, reference's
+            if self.attributes.intent is not None:
+                ctx.text_intent = self.attributes.intent.text_logits(h_txt, txt_mask)  # (B, n_intents)
         return ctx
 
     # -- the per-candidate side --
@@ -232,6 +234,10 @@ class PMAPModel(nn.Module):
             logits = logits + self.attributes.gate(agree)
             aux = {"glimpse_colour": g_col, "glimpse_category": g_cat, "text_colour": t_col, "text_category": t_cat,
                    "reference_colour": ref[0], "reference_category": ref[1], "glimpse_uv": uv, "agreement": agree}
+            if self.attributes.intent is not None:
+                a_int, traj_intent = self._intent(ctx, h_trj, mask, glimpses)
+                logits = logits + self.attributes.intent.gate(a_int)
+                aux.update(text_intent=ctx.text_intent, trajectory_intent=traj_intent, intent_agreement=a_int)
         return logits, aux
 
     def score_candidates(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -254,7 +260,20 @@ class PMAPModel(nn.Module):
             (t_col, t_cat), _ = ctx.text_attributes  # the target's (B_c, C), (B_c, Kc)
             agree = self.attributes.keyframe_agreement(g_col, g_cat, t_col, t_cat, visible[:, self.attributes.k])
             logits = logits + self.attributes.gate(agree)  # (N, 2)
+            if self.attributes.intent is not None:
+                logits = logits + self.attributes.intent.gate(self._intent(ctx, h_trj, mask, glimpses)[0])
         return logits
+
+    def _intent(self, ctx: TCIContext, h_trj: torch.Tensor, mask: torch.Tensor, glimpses) -> tuple[torch.Tensor,
+                                                                                                 torch.Tensor]:
+        """The intent agreement (N, 1) and the trajectory's intent logits (N, n) from MTF's own tokens (the
+        glimpse tokens after them left out: the trajectory head reads no image)."""
+        assert self.attributes is not None and self.attributes.intent is not None
+        if ctx.text_intent is None:
+            raise InvalidInputError("model.attributes.intent is on but the context holds no instruction intent")
+        S = h_trj.shape[1] - (0 if glimpses is None else glimpses[0].shape[1])
+        traj = self.attributes.intent.trajectory_logits(h_trj[:, :S], mask[:, :S])  # (N, n)
+        return self.attributes.intent.agreement(traj, ctx.text_intent), traj
 
     def forward(self, image, txt_tokens, txt_mask, x_trj, lengths, raw_image=None, with_aux: bool = False):
         """Training: one context per sample; all batch sizes B. Returns logits (B, 2), and with ``with_aux``

@@ -56,6 +56,7 @@ class TCIContext:
     mem_itl: Memory | None = None  # Eq. 9's memory when it is trajectory-independent (ordering (i))
     glimpse_source: torch.Tensor | None = None  # (B_c, 3, H, W) the image glimpses are cut from (model.glimpse)
     text_attributes: tuple | None = None  # the target's and the reference's (colour (B_c, C), category (B_c, K))
+    text_intent: torch.Tensor | None = None  # (B_c, n_intents) logits of the instruction's intent (attributes.intent)
 
     @property
     def batch_size(self) -> int:

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from reranker.errors import InvalidInputError
-from reranker.scorer.attributes import attribute_loss, attribute_targets
+from reranker.scorer.attributes import attribute_loss, attribute_targets, intent_loss, intent_targets
 from reranker.scorer.checkpoint import load_train_state, save_checkpoint
 from reranker.scorer.config import ScorerConfig
 from reranker.scorer.data import PMAPDataset, as_sample, collate, resize_images
@@ -121,7 +121,8 @@ def ranking_loss(logits: torch.Tensor, labels: torch.Tensor, groups: Sequence[st
 
 def _training_loss(model, extractor, batch, cfg: ScorerConfig, dev, groups: list[str] | None) -> torch.Tensor:
     """Cross-entropy on the 2-way logits (Eq. 10), plus the ranking loss over the batch's ``groups``
-    (``train.ranking_weight``) and the attribute heads' loss (``model.attributes.weight``) where they are on."""
+    (``train.ranking_weight``) and the attribute and intent heads' losses (``model.attributes.weight``) where they
+    are on."""
     attr = cfg.model.attributes
     logits, aux = model(*extractor.model_inputs(batch, dev), with_aux=True)
     loss = F.cross_entropy(logits, batch.labels.to(dev))
@@ -130,6 +131,8 @@ def _training_loss(model, extractor, batch, cfg: ScorerConfig, dev, groups: list
     if attr.enabled:
         targets = attribute_targets(batch.metadata, aux["glimpse_uv"], attr, cfg.model.glimpse)
         loss = loss + attr.weight * attribute_loss(aux, targets)
+        if attr.intent:
+            loss = loss + attr.weight * intent_loss(aux, intent_targets(batch.metadata, batch.labels, attr))
     return loss
 
 
