@@ -232,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    from reranker.reports import write_report
     from reranker.scorer.model import PMAPScorer
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -268,9 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     report = markdown(results, args)
     print(report)
     if args.out:
-        args.out.write_text(report)
+        write_report(args.out, report)
     if args.json:
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
+        write_report(args.json, json.dumps(results, indent=1) + "\n")
     return 0
 
 

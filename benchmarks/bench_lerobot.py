@@ -163,9 +163,11 @@ def run_condition(eval_args: list[str]) -> dict:
 
 def decision_record(x, episode: int, target: int) -> dict:
     """One ``Decision`` of the reranked policy as plain JSON: the episode, the instruction's object, every candidate's
-    object, verdict, calibrated p(aligned) and total score, and the winner (None when it held still)."""
+    object, verdict (and the feasibility reasons of an infeasible one), calibrated p(aligned) and total score, and
+    the winner (None when it held still)."""
     return {"episode": episode, "step": x.step, "target": int(target), "winner": x.winner, "abstained": x.abstained,
             "objects": list(x.objects), "feasible": [s.feasible for s in x.scores],
+            "reasons": [list(s.reasons) for s in x.scores],
             "p_aligned": [round(s.p_aligned, 4) for s in x.scores], "total": [round(s.total, 4) for s in x.scores]}
 
 

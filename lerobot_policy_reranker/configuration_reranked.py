@@ -112,7 +112,7 @@ class RerankedConfig(PreTrainedConfig):
     target_first: bool | None = None  # propose for every object (a target-first base); None: as the base was trained
     perturb_pos_sigma_m: float = 0.01  # [m] position noise of the perturbation wrapper (deterministic bases)
     perturb_rot_sigma_rad: float = 0.05  # [rad] rotation noise of the perturbation wrapper
-    seed: int = 0  # of the candidate generator (np.random.default_rng), created once per policy
+    seed: int = 0  # of the candidate generators: each decision's is np.random.default_rng((seed, rollout, env, step))
 
     # --- the reranker
     scorer_path: str | None = None  # PMAP scorer checkpoint folder or cached Hub repo id; None: the shipped scorer
@@ -144,6 +144,8 @@ class RerankedConfig(PreTrainedConfig):
             self._fail(f"sampling must be one of {SAMPLING_MODES}; got {self.sampling!r}")
         if not 0.0 <= self.threshold <= 1.0:
             self._fail(f"threshold must be in [0, 1]; got {self.threshold!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            self._fail(f"seed must be an integer >= 0; got {self.seed!r}")
         if not self.consensus_weight >= 0:
             self._fail(f"consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:

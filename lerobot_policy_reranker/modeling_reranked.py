@@ -140,7 +140,7 @@ class RerankedPolicy(PreTrainedPolicy):
                                   consensus_weight=config.consensus_weight)
         self.reranker = Reranker.from_pretrained(config.scorer_path, robot=self.source.robot, config=select_cfg,
                                                  device=device)
-        self._rng = np.random.default_rng(config.seed)
+        self._episode = -1  # rollouts begun (``reset`` counts them): one key of each decision's generator
         self.decisions: list[Decision] = []
         self.reset()
         if config.pretrained_path is None:  # --policy.type=reranked: LeRobot warned it builds a policy "from scratch"
@@ -203,6 +203,7 @@ class RerankedPolicy(PreTrainedPolicy):
 
     def reset(self):
         """Clear every env's history and action queue (LeRobot calls this at each rollout's start)."""
+        self._episode += 1
         self.base.reset()
         self._history: list[deque] = []
         self._queues: list[deque] = []
@@ -264,6 +265,13 @@ class RerankedPolicy(PreTrainedPolicy):
         idx = [max(0, len(h) - 1 - j * s) for j in reversed(range(self.source.n_obs_steps))]
         return [h[i] for i in idx]
 
+    def _generator(self, b: int) -> np.random.Generator:
+        """The candidate generator of env ``b``'s decision now: seeded with (``config.seed``, the rollout, ``b``, the
+        env step), so an episode's candidates do not depend on how many decisions earlier episodes took (a
+        scorer that abstained more in episode 3 would otherwise hand episode 4 other candidates, and two
+        scorers could not be compared on the same proposals)."""
+        return np.random.default_rng([self.config.seed, self._episode, b, self._steps[b]])
+
     def _image(self, batch: dict, b: int) -> np.ndarray:
         key = OBS_IMAGE if OBS_IMAGE in batch else next(
             (k for k in sorted(batch) if k.startswith("observation.images.")), None)
@@ -277,7 +285,7 @@ class RerankedPolicy(PreTrainedPolicy):
         t0 = time.perf_counter()
         state = batch[OBS_STATE][b].detach().double().cpu().numpy()
         nq = self.source.robot.nq
-        cands = self.source.sample_history(self._window(b), self.config.num_candidates, self._rng)
+        cands = self.source.sample_history(self._window(b), self.config.num_candidates, self._generator(b))
         t1 = time.perf_counter()
         tasks = batch.get("task") or [""] * self._batch_size(batch)
         res = self.reranker.select(self._image(batch, b), tasks[b], [c.trajectory for c in cands],

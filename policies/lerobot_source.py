@@ -9,10 +9,17 @@ says which. One sampled action chunk ``a_1 .. a_H`` becomes one candidate end-ef
     x_0 = (FK(q_now), g_1),   x_h = (FK(a_h[:7]), g_h)  or  (a_h[:3], quat(a_h[3:9]), g_h),
     g_h = 1 if the sampled gripper >= 0.5 else 0
 
-so the reranker checks and ranks end-effector trajectories (T = H + 1, starting where the robot is),
-and the executor re-times the winner with Ruckig. The gripper is snapped to open / closed because
-the executor treats every gripper change as a dwell (arm at rest while the fingers move); a
-sampled gripper that wobbles by 1e-3 would otherwise stop the arm at every waypoint.
+so the reranker checks and ranks end-effector trajectories (T = H + 1 + k, starting where the robot is),
+and the executor re-times the winner with Ruckig. When ``x_1`` is farther from where the robot is than one
+approach step (``APPROACH_STEP_M``, ``APPROACH_STEP_RAD``), straight-line waypoints (positions linear,
+orientations slerped) are put between ``x_0`` and ``x_1`` so that no step is larger (``approach``). A policy
+trained from one start state predicts a first waypoint near it: from anywhere else (after a first motion
+that did not succeed) that first step was up to 0.37 m and 1.3 rad, which the checker's IK reads as a
+branch flip (a joint step over ``IKConfig.max_joint_jump_rad``), and every one of the N candidates was refused
+(``benchmarks/results/lerobot.md``). From the start state the first step is a policy step and nothing
+changes. The gripper is snapped to open / closed because the executor treats every gripper change as a
+dwell (arm at rest while the fingers move); a sampled gripper that wobbles by 1e-3 would otherwise stop the
+arm at every waypoint.
 
 Sampling (``LeRobotSource.sample_history``):
 
@@ -61,6 +68,11 @@ OBS_ENV_STATE = "observation.environment_state"
 OBS_IMAGE = "observation.image"
 OBS_IMAGES = "observation.images"
 GRIPPER_CLOSED = 0.5  # a sampled gripper command >= this is "closed" (1), below it "open" (0)
+# The largest step of the approach from where the robot is to a chunk's first waypoint (``approach``): a policy
+# step is up to ~8 cm and ~0.2 rad (the shipped base's 5 Hz waypoints); a rotation step half the IK's branch-flip
+# threshold (``IKConfig.max_joint_jump_rad``, 0.5 rad) keeps a straight-line approach on one IK branch.
+APPROACH_STEP_M = 0.1  # [m]
+APPROACH_STEP_RAD = 0.25  # [rad]
 DETERMINISTIC_TYPES = frozenset({"act"})  # LeRobot policy types whose inference is deterministic
 SAMPLING_MODES = ("auto", "stochastic", "perturb")
 
@@ -95,9 +107,44 @@ def snap_gripper(g: np.ndarray) -> np.ndarray:
     return (np.asarray(g) >= GRIPPER_CLOSED).astype(np.float64)
 
 
-def chunk_to_trajectory(robot, chunk: np.ndarray, q_now: np.ndarray) -> np.ndarray:
-    """(H, nq + 1) joint waypoints [rad] + gripper, or (H, 10) end-effector waypoints, -> the (H + 1, 8)
-    end-effector trajectory from ``q_now``."""
+def approach(x0: np.ndarray, x1: np.ndarray, max_step_m: float = APPROACH_STEP_M,
+             max_step_rad: float = APPROACH_STEP_RAD) -> np.ndarray:
+    """The waypoints (k, 8) strictly between the poses ``x0`` and ``x1`` (8,) on the straight line (positions
+    linear, orientations slerped along the shorter arc, the gripper ``x1``'s), as few as keep every step within
+    ``max_step_m`` and ``max_step_rad``; (0, 8) when the step is within both already."""
+    p0, p1 = np.asarray(x0[:3], dtype=np.float64), np.asarray(x1[:3], dtype=np.float64)
+    q0, q1 = unit_quat(x0[3:7]), unit_quat(x1[3:7])
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:  # the same rotation: the shorter arc
+        q1, dot = -q1, -dot
+    angle = 2.0 * np.arccos(min(1.0, dot))
+    k = int(np.ceil(max(np.linalg.norm(p1 - p0) / max_step_m, angle / max_step_rad) - 1e-9))
+    if k <= 1:
+        return np.zeros((0, 8))
+    s = np.arange(1, k) / k  # (k - 1,)
+    out = np.empty((k - 1, 8))
+    out[:, :3] = p0 + s[:, None] * (p1 - p0)
+    half = angle / 2.0
+    if np.sin(half) < 1e-9:
+        out[:, 3:7] = q0
+    else:
+        w0, w1 = np.sin((1 - s) * half) / np.sin(half), np.sin(s * half) / np.sin(half)
+        out[:, 3:7] = w0[:, None] * q0 + w1[:, None] * q1
+    out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
+    out[:, 7] = x1[7]
+    return out
+
+
+def unit_quat(q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q)
+
+
+def chunk_to_trajectory(robot, chunk: np.ndarray, q_now: np.ndarray, *, max_step_m: float = APPROACH_STEP_M,
+                        max_step_rad: float = APPROACH_STEP_RAD) -> np.ndarray:
+    """(H, nq + 1) joint waypoints [rad] + gripper, or (H, 10) end-effector waypoints, -> the (H + 1 + k, 8)
+    end-effector trajectory from ``q_now``: where the robot is, the ``k`` approach waypoints to the first
+    waypoint (``approach``; none when it is within one step), then the chunk's waypoints."""
     chunk = np.asarray(chunk, dtype=np.float64)
     nq = robot.nq
     if chunk.ndim != 2 or chunk.shape[1] not in (nq + 1, EE_DIM):
@@ -114,7 +161,8 @@ def chunk_to_trajectory(robot, chunk: np.ndarray, q_now: np.ndarray) -> np.ndarr
             x[t + 1, :7] = robot.fk_xyzquat(qt)
     g = snap_gripper(chunk[:, -1])  # (H,)
     x[:, 7] = np.concatenate([g[:1], g])
-    return x
+    between = approach(x[0], x[1], max_step_m, max_step_rad)
+    return np.vstack([x[:1], between, x[1:]]) if len(between) else x
 
 
 def observation_to_frame(observation: Observation, needs_env_state: bool) -> dict[str, torch.Tensor]:

@@ -148,8 +148,8 @@ def test_the_report_with_and_without_the_base_condition(tmp_path):
 
 
 def test_a_decision_record_keeps_every_candidate_in_order():
-    """``--decisions``: one plain-JSON record per decision, the candidates' objects, verdicts and scores in
-    candidate order, so that a wrong-object winner can be traced to what was proposed and how it scored."""
+    """``--decisions``: one plain-JSON record per decision, the candidates' objects, verdicts (with an infeasible
+    one's reasons) and scores in candidate order, so that a wrong-object winner can be traced to what was proposed and how it scored."""
     import json
 
     from lerobot_policy_reranker.modeling_reranked import Decision
@@ -162,5 +162,6 @@ def test_a_decision_record_keeps_every_candidate_in_order():
                  objects=(2, 0, 2), scores=scores)
     r = bench_lerobot.decision_record(x, episode=3, target=2)
     assert r == {"episode": 3, "step": 40, "target": 2, "winner": 1, "abstained": False, "objects": [2, 0, 2],
-                 "feasible": [False, True, True], "p_aligned": [0.9, 0.7, 0.2], "total": [0.9, 0.7, 0.2]}
+                 "feasible": [False, True, True], "reasons": [["IK_FAILED"], [], []], "p_aligned": [0.9, 0.7, 0.2],
+                 "total": [0.9, 0.7, 0.2]}
     assert json.loads(json.dumps(r)) == r

@@ -171,6 +171,42 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     env.close()
 
 
+def test_an_episodes_candidates_do_not_depend_on_earlier_episodes(paths):
+    """Each decision's generator is seeded with (seed, rollout, env, step): the second rollout's first decision
+    gets the same candidates whether the first rollout took one decision or three (abstaining), and two
+    decisions of one rollout get different ones."""
+    from envs.lerobot_env import TabletopEnvConfig
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+
+    _, scorer = paths
+    ecfg = TabletopEnvConfig(episode_length=50)
+    env = gym.make(ecfg.gym_id, disable_env_checker=True, **ecfg.gym_kwargs)
+    seen = []
+    for first_decisions in (1, 3):
+        policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),
+                                               num_candidates=4, target_first=True, abstain=True, threshold=1.0,
+                                               abstain_hold_steps=2, device="cpu"))
+        policy.reset()
+        obs, _ = env.reset(seed=3)
+        for _ in range(2 * first_decisions - 1):  # every decision abstains and holds 2 steps
+            a = policy.select_action(_batch(env, obs))
+            obs, *_ = env.step(a[0].numpy())
+        assert len(policy.decisions) == first_decisions
+        policy.reset()
+        obs, _ = env.reset(seed=4)
+        policy.select_action(_batch(env, obs))
+        d = policy.decisions[-1]
+        seen.append((d.objects, [s.p_aligned for s in d.scores]))
+        if first_decisions == 3:
+            first = policy.decisions[:2]
+            assert [s.p_aligned for s in first[0].scores] != [s.p_aligned for s in first[1].scores]
+    assert seen[0] == seen[1]
+    env.close()
+    with pytest.raises(Exception, match="seed must be an integer >= 0"):
+        RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer), seed=-1)
+
+
 def test_a_lerobot_train_checkpoint_folder_gets_a_did_you_mean(paths, tmp_path):
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
 

@@ -86,6 +86,50 @@ def test_chunk_to_trajectory_is_fk_of_the_waypoints_from_where_the_robot_is():
     np.testing.assert_array_equal(x[:, 7], [0, 0, 1, 0, 1, 1])  # snapped; row 0 copies the first waypoint's
 
 
+def _steps(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of a trajectory: the position step [m] and the rotation angle [rad]."""
+    dots = np.abs(np.sum(x[:-1, 3:7] * x[1:, 3:7], axis=1))
+    return np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1), 2 * np.arccos(np.clip(dots, 0.0, 1.0))
+
+
+def test_the_approach_from_afar_is_a_straight_line_the_checker_accepts():
+    """A first waypoint far from where the robot is (what a policy trained from one start predicts after a first
+    motion: 0.3 m and 1.2 rad away here) gets straight-line waypoints in between, no step over the approach
+    limits, the chunk's waypoints unchanged; the checker refuses the candidate without them (a joint step it
+    reads as a branch flip) and accepts it with them. Within one step nothing is added."""
+    from scipy.spatial.transform import Rotation
+
+    from policies.lerobot_source import APPROACH_STEP_M, APPROACH_STEP_RAD, approach
+    from reranker.feasibility import FeasibilityChecker
+    from reranker.feasibility.report import Reason
+
+    robot = load_robot("panda")
+    q_now = np.asarray(robot.q_start)
+    home = robot.fk_xyzquat(q_now)
+    turn = Rotation.from_quat(home[3:7]) * Rotation.from_rotvec([0, 0, 1.2])  # about the tool's own z axis
+    first = np.concatenate([home[:3] + [0.1, 0.25, -0.1], turn.as_quat()])
+    chunk = np.array([np.concatenate([first[:3] + [0.0, 0.0, -0.02 * h], first[3:]]) for h in range(5)])
+    ee = np.column_stack([chunk[:, :3], np.stack([np.concatenate([m[:, 0], m[:, 1]]) for m in
+                                                  Rotation.from_quat(chunk[:, 3:]).as_matrix()]), np.zeros(5)])
+    x = chunk_to_trajectory(robot, ee, q_now)
+    plain = chunk_to_trajectory(robot, ee, q_now, max_step_m=np.inf, max_step_rad=np.inf)
+    assert plain.shape == (6, 8) and len(x) > 6
+    np.testing.assert_array_equal(x[0], plain[0])
+    np.testing.assert_array_equal(x[-5:], plain[1:])  # the chunk's waypoints as they were
+    k = len(x) - 6  # inserted
+    dp, da = _steps(x[: k + 2])
+    assert dp.max() <= APPROACH_STEP_M + 1e-12 and da.max() <= APPROACH_STEP_RAD + 1e-9
+    np.testing.assert_allclose(dp, dp[0], rtol=1e-9)  # evenly spaced on the line
+    np.testing.assert_allclose(da, da[0], rtol=1e-6)
+    assert k + 1 == int(np.ceil(max(np.linalg.norm(first[:3] - home[:3]) / APPROACH_STEP_M, 1.2 / APPROACH_STEP_RAD)))
+    checker = FeasibilityChecker("panda")
+    without, with_ = checker.check([plain, x], q_now)
+    assert Reason.IK_JUMP in without.reasons and with_.feasible, (without.reasons, with_.reasons)
+    # within one step: nothing between; the same rotation with the other quaternion sign is no rotation at all
+    near = np.concatenate([home[:3] + [0.02, 0.0, 0.0], -home[3:7], [1.0]])
+    assert approach(np.concatenate([home, [0.0]]), near).shape == (0, 8)
+
+
 def test_samples_are_seeded_diverse_and_leave_the_global_rng_alone(base_dir, scene):
     _, obs, info = scene
     src = LeRobotSource.from_pretrained(base_dir)
@@ -95,11 +139,12 @@ def test_samples_are_seeded_diverse_and_leave_the_global_rng_alone(base_dir, sce
     assert torch.equal(torch.get_rng_state(), torch_state)
     b = src.sample(o, 4, np.random.default_rng(7))
     c = src.sample(o, 4, np.random.default_rng(8))
-    assert len(a) == 4 and all(x.trajectory.shape == (7, 8) for x in a)  # 6 waypoints + where the robot is
+    # 6 waypoints after where the robot is, and the approach to the first (the untrained tiny base's is far)
+    assert len(a) == 4 and all(x.trajectory.shape[1] == 8 and len(x.trajectory) >= 7 for x in a)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.trajectory, y.trajectory)
-    assert np.abs(a[0].trajectory - a[1].trajectory).max() > 1e-3  # N samples in one batch differ
-    assert np.abs(a[0].trajectory - c[0].trajectory).max() > 1e-3
+    assert np.abs(a[0].trajectory[-6:] - a[1].trajectory[-6:]).max() > 1e-3  # N samples in one batch differ
+    assert np.abs(a[0].trajectory[-6:] - c[0].trajectory[-6:]).max() > 1e-3
     assert {x.family for x in a} == {"sampled"}
 
 
@@ -201,8 +246,9 @@ def test_end_effector_actions_round_trip_and_become_the_trajectory():
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)
     np.testing.assert_allclose(R[:, 0], noisy[:3] / np.linalg.norm(noisy[:3]), atol=1e-12)
-    # the candidate: where the robot is, then the waypoints' poses (same rotation as FK up to the quaternion sign)
-    x = chunk_to_trajectory(robot, chunk, q_now)
+    # the candidate: where the robot is, then the waypoints' poses (same rotation as FK up to the quaternion sign;
+    # without the approach waypoints, tested above)
+    x = chunk_to_trajectory(robot, chunk, q_now, max_step_m=np.inf, max_step_rad=np.inf)
     assert x.shape == (6, 8)
     np.testing.assert_allclose(x[0, :7], robot.fk_xyzquat(q_now), atol=1e-12)
     for h in range(5):
