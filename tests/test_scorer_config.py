@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from reranker.errors import InvalidInputError, UnknownNameError
@@ -38,6 +40,7 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
     ("grasp_keyframe", lambda c: c.model.glimpse.keyframes == ("grasp", "release", "end")
      and c.model.attributes.keyframe == "grasp"),
     ("no_main_dropout", lambda c: c.model.attributes.main_dropout == 0.0),
+    ("no_intent", lambda c: not c.model.attributes.intent),
     ("wide", lambda c: c.model.d_model == 256 and c.model.glimpse.channels == (32, 64, 128)),
     ("previous_default", lambda c: c.model.d_model == 256 and c.model.attributes.keyframe == "grasp"
      and c.model.attributes.glimpse_targets == "nearest" and c.model.attributes.main_dropout == 0.0),
@@ -57,6 +60,9 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
     assert (m.attributes.glimpse_colour, m.attributes.glimpse_targets, m.attributes.text_category,
             m.attributes.main_dropout) == ("cnn", "nearest", "learned", 0.0)
     assert load_config(CONFIGS / "shipped.yaml").train.ranking_weight == 1.0
+    assert load_config(CONFIGS / "shipped.yaml").model.attributes.intent  # the intent heads are shipped
+    assert not load_config(CONFIGS / "shipped.yaml", read_overlay(CONFIGS / "ablations" / "no_intent.yaml")
+                           ).model.attributes.intent
     assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
 
 
@@ -66,7 +72,10 @@ def test_the_shipped_recipe_adds_the_base_policys_proposals_and_the_two_before_d
     for name in ("no_base_proposals", "no_ranking_loss"):  # the scorers shipped before: the simulated data alone
         cfg = load_config(CONFIGS / f"{name}.yaml")
         assert cfg.data.options == {"root": "data/pmap_sim"}, name
-        assert cfg.model == shipped.model and cfg.encoders == shipped.encoders, name
+        # the same model as the shipped one but for the intent heads, which came after them
+        assert not cfg.model.attributes.intent and cfg.encoders == shipped.encoders, name
+        assert cfg.model == dataclasses.replace(
+            shipped.model, attributes=dataclasses.replace(shipped.model.attributes, intent=False)), name
     assert load_config(CONFIGS / "no_base_proposals.yaml").train == shipped.train
 
 

@@ -10,3 +10,5 @@
 base: shipped.yaml
 data:
   options: {root: data/pmap_sim, extra_train: [data/base_proposals, data/base_proposals_later]}
+model:
+  attributes: {intent: false}  # measured before the intent heads were shipped

@@ -5,3 +5,5 @@
 base: shipped.yaml
 data:
   options: {root: data/pmap_sim}  # the options replace the base's whole: no extra_train
+model:
+  attributes: {intent: false}  # measured before the intent heads were shipped

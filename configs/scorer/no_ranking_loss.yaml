@@ -9,3 +9,5 @@ train:
   ranking_weight: 0.0
 data:
   options: {root: data/pmap_sim}  # the options replace the base's whole: no extra_train
+model:
+  attributes: {intent: false}  # measured before the intent heads were shipped

@@ -5,7 +5,9 @@
 # instruction's target, their agreement added to the logits through a gate that starts at zero; in training the
 # main path sees each image with its colour channels permuted, so colour enters only through the heads, and for
 # 30% of the samples the logits are the gate's alone; a ranking loss within each decision beside the
-# cross-entropy), trained on the default-size simulated dataset
+# cross-entropy; intent heads: the instruction's task family and push direction named from its words and the
+# trajectory's from its own MTF tokens, their agreement added through a gate of its own), trained on the default-size
+# simulated dataset
 # (configs/dataset/default.yaml: hindsight relabels, image twins, same-category scenes) plus the shipped LeRobot
 # base policy's own proposals, executed and labelled (configs/dataset/base_proposals.yaml: 300 pick-up scenes x 16
 # proposals, each under the scene's instruction, another object's pick-up and another verb; seeds disjoint from
@@ -13,13 +15,15 @@
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 #   reranker generate-proposals --config configs/dataset/base_proposals.yaml --out data/base_proposals
 #   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
-# Without the proposals (the scorer shipped before this one): no_base_proposals.yaml.
+# Without the intent heads (the scorer shipped before this one): ablations/no_intent.yaml; without the proposals
+# either (the one before that): no_base_proposals.yaml.
 # Departures from the paper's settings (configs/scorer/default.yaml), forced by a 2-core CPU: d' = 128 with
 # d_ff = d' and no decoder self-attention (about a tenth of the paper's arithmetic per candidate; slim.yaml is
 # d' = 256), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr 3e-4
 # with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. The pieces not in the paper each
 # have an overlay that takes it out (configs/scorer/ablations/, rows of reranker model-ablations): the object
-# lexicon (no_lexicon.yaml), the instruction's colour and category from their words (learned_text_colour.yaml,
+# lexicon (no_lexicon.yaml), the intent heads (no_intent.yaml), the instruction's colour and category from their
+# words (learned_text_colour.yaml,
 # learned_text_category.yaml), the contact keyframe (grasp_keyframe.yaml), footprint targets
 # (nearest_targets.yaml), the per-pixel colour head (cnn_glimpse_colour.yaml), main-path dropout
 # (no_main_dropout.yaml), the colour permutation (no_colour_invariant.yaml), the attribute heads
@@ -47,6 +51,7 @@ model:
     glimpse_colour: pixels  # the glimpse's colour read pixel by pixel, pooled towards the window's centre
     glimpse_targets: footprint  # the heads learn an object from glimpses on its footprint only
     main_dropout: 0.3  # for 30% of the training samples the logits are the gate's alone
+    intent: true  # the instruction's intent (task family, a push's direction) against the trajectory's (IntentHeads)
 encoders:
   image_size: [64, 64]
   # The tabletop catalogue's objects whose names do not say their colour (envs/tabletop/catalogue.py;
