@@ -117,6 +117,14 @@ class PixelColour(nn.Module):
         return self.out(torch.cat([mean, f.amax((2, 3))], -1))
 
 
+def query_pool(queries: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Learned queries (Q, d') attending over tokens (B, S, d') with mask (B, S) (True where valid): the attention
+    (B, Q, S) and the pooled tokens (B, Q, d'), scaled dot products as in attention."""
+    scores = torch.einsum("qd,bsd->bqs", queries, h) / h.shape[-1] ** 0.5  # (B, Q, S)
+    attn = torch.softmax(scores.masked_fill(~mask[:, None, :], float("-inf")), -1)
+    return attn, attn @ h
+
+
 def intent_name(metadata: dict) -> str | None:
     """The intent a sample's instruction names (``AttributeConfig.intents``): its ``task_family``, and for a push
     ``push_<direction>``; None when the metadata does not say."""
@@ -151,9 +159,7 @@ class IntentHeads(nn.Module):
 
     def text_logits(self, h_txt: torch.Tensor, txt_mask: torch.Tensor) -> torch.Tensor:
         """(B, S, d'), (B, S) -> (B, n)."""
-        scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
-        attn = torch.softmax(scores.masked_fill(~txt_mask[:, None, :], float("-inf")), -1)
-        return self.text((attn @ h_txt).flatten(1))  # (B, n)
+        return self.text(query_pool(self.queries, h_txt, txt_mask)[1].flatten(1))  # (B, n)
 
     def trajectory_logits(self, h_trj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """MTF's sub-trajectory tokens (N, S, d') and their mask (N, S), True where valid -> (N, n)."""
@@ -264,10 +270,7 @@ class AttributeHeads(nn.Module):
         then the shared classifiers, so a word read in one role ("the blue plate") names the same value in the
         other ("the blue block"); with ``text_colour: words`` the colour from the attended tokens' similarity
         to the colour words (``txt_tokens`` needed)."""
-        scores = torch.einsum("qd,bsd->bqs", self.queries, h_txt) / h_txt.shape[-1] ** 0.5  # (B, 2, S)
-        scores = scores.masked_fill(~txt_mask[:, None, :], float("-inf"))
-        attn = torch.softmax(scores, -1)  # (B, 2, S)
-        pooled = attn @ h_txt  # (B, 2, d')
+        attn, pooled = query_pool(self.queries, h_txt, txt_mask)  # (B, 2, S), (B, 2, d')
         if (self.colour_words or self.category_words) and txt_tokens is None:
             raise InvalidInputError("attributes.text_colour / text_category 'words' need the text encoder's tokens")
         unit = F.normalize(txt_tokens, dim=-1) if txt_tokens is not None else None
