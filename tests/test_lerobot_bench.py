@@ -149,7 +149,8 @@ def test_the_report_with_and_without_the_base_condition(tmp_path):
 
 def test_a_decision_record_keeps_every_candidate_in_order():
     """``--decisions``: one plain-JSON record per decision, the candidates' objects, verdicts (with an infeasible
-    one's reasons) and scores in candidate order, so that a wrong-object winner can be traced to what was proposed and how it scored."""
+    one's reasons) and scores in candidate order, so that a wrong-object winner can be traced to what was proposed
+    and how it scored."""
     import json
 
     from lerobot_policy_reranker.modeling_reranked import Decision

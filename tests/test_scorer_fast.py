@@ -90,8 +90,10 @@ def _inference_equals_training(scorer) -> None:
                                                            ("trj-img/txt-it", True, CONTACT_PIXELS),
                                                            ("trj-img/txt-it", True, INTENT)])
 def test_onnx_graph_matches_eager(ordering, attributes, variant):
-    """ONNX Runtime's graph gives eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
-    lengths, two instructions (different token counts) and two images, through one graph per S."""
+    """ONNX Runtime's graphs give eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
+    lengths, two instructions (different token counts) and two images, through one graph per S: the whole
+    decision's (``score``: ``OnnxDecisionGraph``) and the per-candidate branch's against a context computed
+    eagerly (``score_with_context``: ``OnnxCandidateGraph``)."""
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     cfg = _cfg(ordering, attributes, variant)
@@ -100,15 +102,42 @@ def test_onnx_graph_matches_eager(ordering, attributes, variant):
     for seed, n in ((11, 1), (12, 5), (13, 9)):
         image, text, cands = _decision(seed, n)
         for instruction in (text, text + " and then stop there"):
-            np.testing.assert_allclose(fast.score(image, instruction, cands), ref.score(image, instruction, cands),
-                                       atol=1e-5, rtol=0)
-    graphs = fast._graph._graphs
-    assert graphs and all(g is not None for g in graphs.values())  # none fell back to eager
-    # new weights (a different seed's, loaded in place): a new graph, not the stale one
+            p_ref = ref.score(image, instruction, cands)
+            np.testing.assert_allclose(fast.score(image, instruction, cands), p_ref, atol=1e-5, rtol=0)
+            ctx = fast.context(image, instruction)
+            np.testing.assert_allclose(fast.score_with_context(ctx, cands), p_ref, atol=1e-5, rtol=0)
+    for graphs in (fast._decision._graphs, fast._graph._graphs):
+        assert graphs and all(g is not None for g in graphs.values())  # none fell back to eager
+    # new weights (a different seed's, loaded in place): new graphs, not the stale ones
     other = _scorer(cfg, "eager", seed=5)
     fast.model.load_state_dict(other.model.state_dict())
     image, text, cands = _decision(14, 4)
-    np.testing.assert_allclose(fast.score(image, text, cands), other.score(image, text, cands), atol=1e-5, rtol=0)
+    p_other = other.score(image, text, cands)
+    assert np.abs(p_other - ref.score(image, text, cands)).max() > 1e-3  # the new weights do change p
+    np.testing.assert_allclose(fast.score(image, text, cands), p_other, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(fast.score_with_context(fast.context(image, text), cands), p_other, atol=1e-5, rtol=0)
+
+
+def test_prepared_score_runs_on_another_thread_without_torch():
+    """``prepare_score`` validates now and returns the run; the run, on another thread, gives ``score``'s
+    probabilities, and bad input is refused by ``prepare_score`` itself (on the caller's thread)."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    from concurrent.futures import ThreadPoolExecutor
+
+    from reranker.errors import InvalidInputError
+
+    fast = _scorer(_cfg(variant=INTENT), "onnx")
+    image, text, cands = _decision(15, 6)
+    run = fast.prepare_score(image, text, cands)
+    with ThreadPoolExecutor(1) as pool:
+        p = pool.submit(run).result()
+    assert p.dtype == np.float32 and p.shape == (6,)
+    np.testing.assert_allclose(p, _scorer(_cfg(variant=INTENT), "eager").score(image, text, cands), atol=1e-5, rtol=0)
+    with pytest.raises(InvalidInputError, match="instruction"):
+        fast.prepare_score(image, "   ", cands)
+    with pytest.raises(InvalidInputError, match="image"):
+        fast.prepare_score(image[:10], text, cands)
 
 
 def test_long_trajectories_use_the_eager_branch():
@@ -122,7 +151,7 @@ def test_long_trajectories_use_the_eager_branch():
     T = cfg.model.mtf.s4.toeplitz_max_len + 10
     long = [np.concatenate([c, np.repeat(c[-1:], T - len(c), 0)]) for c in cands]
     np.testing.assert_allclose(fast.score(image, text, long), ref.score(image, text, long), atol=1e-6, rtol=0)
-    assert not fast._graph._graphs
+    assert not fast._graph._graphs and not fast._decision._graphs
 
 
 def test_backend_names_and_padding():

@@ -6,8 +6,10 @@ checker, at most once) beside the scoring and returns its result with the scores
 back-end holds; a closed back-end starts again on its next ``score``.
 
 - ``InlineScoring``: the check, then the scoring, one after the other on the caller's thread;
-- ``ThreadScoring``: the scoring on a second thread while the check runs (``SelectConfig.concurrent``); torch
-  releases the interpreter lock inside its kernels, so the two overlap partly;
+- ``ThreadScoring``: the scoring on a second thread while the check runs (``SelectConfig.concurrent``). The
+  scorer's inputs are prepared on the caller's thread first (``PMAPScorer.prepare_score``), so that the second
+  thread runs one ONNX Runtime call, which holds no interpreter lock: the two overlap fully (eager PyTorch gives
+  the lock up and takes it back at each of its operators, and beside the checker's Python each take waited);
 - ``ProcessScoring``: the scoring in a worker process (``reranker.scorer.service.ScorerProcess``,
   ``SelectConfig.scorer_process``), started on first use; a worker fault (a missed deadline, a death) kills
   it, starts a fresh one and scores again, up to ``WorkerSettings.retries`` times, then raises a
@@ -69,6 +71,12 @@ def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - t
 
 
+def _timed_since(fn: Callable[[], Any], t0: float) -> tuple[Any, float]:
+    """``fn()`` and the seconds since ``t0`` (when its preparation began on the caller's thread)."""
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
 class InlineScoring(ScoringBackend):
     """The check, then the scoring, on the caller's thread."""
 
@@ -96,7 +104,13 @@ class ThreadScoring(ScoringBackend):
               consensus: bool = False) -> tuple[R, Scores]:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmap-scorer")
-        scoring = self._pool.submit(_timed, self.scorer.score, image, text, candidates)
+        t0 = time.perf_counter()
+        prepare = getattr(self.scorer, "prepare_score", None)
+        if prepare is not None:  # the PyTorch glue here; the scorer thread gets one lock-free ONNX Runtime run
+            run = prepare(image, text, candidates)
+            scoring = self._pool.submit(_timed_since, run, t0)
+        else:
+            scoring = self._pool.submit(_timed, self.scorer.score, image, text, candidates)
         # the consensus distances need no scorer: on the same thread, after the scoring, while the check runs
         distances = self._pool.submit(consensus_distances, candidates) if consensus else None
         out = meanwhile()

@@ -18,6 +18,15 @@ What the exported graph fixes and what stays free:
 
 Every new graph is checked against the eager branch on the inputs it was exported from; a graph that
 disagrees (max |logit difference| above ``CHECK_ATOL``) is not used, and the eager branch is used instead.
+
+``OnnxDecisionGraph`` is the whole decision in one graph: ``PMAPModel.encode_context`` (the image CNN, the text
+projections, TCI's keys and values, the text heads) and then the per-candidate branch, for the trained CNN image
+encoder. ``PMAPScorer.prepare_score`` builds its inputs (the resized image, the instruction's tokens, the padded
+trajectories) on the caller's thread and returns the run, which is one ONNX Runtime call that holds no interpreter
+lock. Why that matters: the decision scores on a second thread while the feasibility checker runs in Python on
+the first, and a thread that needs the interpreter lock back waits up to ``sys.getswitchinterval()`` (5 ms) each
+time. The eager context is about a hundred PyTorch operators, each giving the lock up and taking it back, so
+beside the checker both ran two to three times slower (``benchmarks/results/decision.md``); one call gives it up once.
 """
 
 from __future__ import annotations
@@ -26,8 +35,10 @@ import importlib.util
 import io
 import logging
 import warnings
+from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -106,22 +117,23 @@ class OnnxCandidateGraph:
         self.threads = int(threads or torch.get_num_threads())
         self.L = model.cfg.model.mtf.segment_length
         self._graphs: dict[tuple, Any] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
+        self._params = list(model.parameters())  # their versions key the graphs: new weights, new graph
+
+    def weights_version(self) -> tuple[int, ...]:
+        """Changes whenever a parameter is written in place (``load_state_dict``, an optimiser step)."""
+        return tuple(p._version for p in self._params)
 
     def supports(self, ctx: TCIContext, x_trj: torch.Tensor) -> bool:
         """A batch-1 context on the CPU in eval mode, and an S4 that convolves by its Toeplitz matrix (the FFT
         path of long trajectories has no ONNX export)."""
-        s4 = self.model.cfg.model.mtf.s4
-        T = -(-x_trj.shape[1] // self.L) * self.L
-        toeplitz = s4.conv_mode == "toeplitz" or (s4.conv_mode == "auto" and T <= s4.toeplitz_max_len)
-        return (ctx.batch_size == 1 and x_trj.device.type == "cpu" and not self.model.training
-                and (toeplitz or not self.model.cfg.model.mtf.use_s4))
+        return ctx.batch_size == 1 and exportable(self.model, x_trj, self.L)
 
     def __call__(self, ctx: TCIContext, x_trj: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """Logits (N, 2) of ``x_trj`` (N, T_max, J) with ``lengths`` (N,) (validated) against ``ctx`` (batch 1)."""
         tensors = context_tensors(ctx)
         S = -(-x_trj.shape[1] // self.L)
         x = pad_steps(x_trj, S * self.L)  # (N, S L, J): what pad_to_segments reads, so the result is the same
-        key = (S, tuple(tensors), tuple(p._version for p in self.model.parameters()))  # new weights: new graph
+        key = (S, tuple(tensors), self.weights_version())  # new weights: new graph
         if key not in self._graphs:
             self._graphs[key] = self._export(tensors, x, lengths)
         sess = self._graphs[key]
@@ -141,9 +153,6 @@ class OnnxCandidateGraph:
             return None
 
     def _export_checked(self, tensors: dict[str, torch.Tensor], x: torch.Tensor, lengths: torch.Tensor):
-        # ONNX Runtime is optional (the [onnx] extra): imported on use
-        import onnxruntime as ort
-
         names = tuple(tensors)
         # Trace with N = 2 so that every batch-1-context broadcast (``layers.attend``) takes its N > 1 path.
         x2, l2 = x[:1].expand(2, -1, -1).clone(), lengths[:1].expand(2).clone()
@@ -164,17 +173,142 @@ class OnnxCandidateGraph:
             # buf: torch documents a file-like f, its annotation names only paths
             torch.onnx.export(branch, args, buf, input_names=inputs,  # type: ignore[arg-type]
                               output_names=["logits"], opset_version=OPSET, dynamic_axes=dynamic, dynamo=False)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads, so.inter_op_num_threads = self.threads, 1
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads yield the core
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        sess = ort.InferenceSession(buf.getvalue(), so, providers=["CPUExecutionProvider"])
+        sess = _session(buf.getvalue(), self.threads)
         out = sess.run(None, {n: a.numpy() for n, a in zip(inputs, args, strict=True)})[0]
         err = float((torch.from_numpy(out) - ref).abs().max())
         if not err <= CHECK_ATOL:
             log.warning("the ONNX scorer graph (S = %d) disagrees with the eager one by %.3g logits; using eager",
                         x.shape[1] // self.L, err)
             return None
+        return sess
+
+
+def exportable(model: Any, x_trj: torch.Tensor, L: int) -> bool:
+    """``x_trj`` on the CPU, ``model`` in eval mode, and an S4 that convolves by its Toeplitz matrix at this
+    length (the FFT path of long trajectories has no ONNX export)."""
+    s4 = model.cfg.model.mtf.s4
+    T = -(-x_trj.shape[1] // L) * L
+    toeplitz = s4.conv_mode == "toeplitz" or (s4.conv_mode == "auto" and T <= s4.toeplitz_max_len)
+    return x_trj.device.type == "cpu" and not model.training and (toeplitz or not model.cfg.model.mtf.use_s4)
+
+
+def _session(onnx_bytes: bytes, threads: int):
+    """A CPU ONNX Runtime session on ``threads`` intra-op threads whose idle threads yield the core."""
+    # ONNX Runtime is optional (the [onnx] extra): imported on use
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads yield the core
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(onnx_bytes, so, providers=["CPUExecutionProvider"])
+
+
+class _Decision(nn.Module):
+    """``encode_context`` then ``_branch_logits`` on flat tensors (what the exporter traces)."""
+
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, image: torch.Tensor, txt: torch.Tensor, txt_mask: torch.Tensor, x_trj: torch.Tensor,
+                lengths: torch.Tensor, *raw: torch.Tensor) -> torch.Tensor:
+        ctx = self.model.encode_context(image, txt, txt_mask, raw[0] if raw else None)
+        return self.model._branch_logits(ctx, x_trj, lengths)
+
+
+class OnnxDecisionGraph:
+    """One decision (``encode_context`` + ``score_candidates``) on ONNX Runtime, one exported graph per ``S``.
+
+    ``prepare`` takes torch tensors on the caller's thread and returns the run: a call that feeds numpy arrays to
+    one ``InferenceSession.run`` (which gives the interpreter lock up for its whole length) and returns the
+    logits (N, 2) as numpy. Dynamic: N, the instruction's token count, the candidates' lengths."""
+
+    INPUTS = ("image", "txt", "txt_mask", "x_trj", "lengths", "raw")
+    CHECK_N = 8  # candidates a new graph is checked on against the eager one
+    CHUNK = 64  # candidates per run: a decision's peak memory stays within MEMORY_BOUND_MIB at N = 256, T = 256
+
+    def __init__(self, model: Any, threads: int | None = None) -> None:
+        self.model = model
+        self.threads = int(threads or torch.get_num_threads())
+        self.L = model.cfg.model.mtf.segment_length
+        self._graphs: dict[tuple, Any] = {}  # (S, weights) -> InferenceSession or None (rejected: eager)
+        self._params = list(model.parameters())
+
+    def supports(self, x_trj: torch.Tensor) -> bool:
+        """The trained CNN image encoder (a frozen encoder's features come from outside the model) and an
+        exportable branch (``exportable``)."""
+        return self.model.image_encoder is not None and exportable(self.model, x_trj, self.L)
+
+    def prepare(self, image: torch.Tensor, txt: torch.Tensor, txt_mask: torch.Tensor, x_trj: torch.Tensor,
+                lengths: torch.Tensor, raw: torch.Tensor | None) -> Callable[[], np.ndarray] | None:
+        """The run for uint8 ``image`` (1, h, w, 3) at the CNN's size, text (1, S_txt, D) and (1, S_txt), raw
+        trajectories ``x_trj`` (N, T_max, J) with validated ``lengths`` (N,), and the full-resolution uint8
+        ``raw`` image (1, H, W, 3) the glimpses crop from (None without glimpses); None when this graph is
+        rejected (the caller scores eagerly). Exports (and checks) the graph on first use of its ``S``."""
+        S = -(-x_trj.shape[1] // self.L)
+        x = pad_steps(x_trj, S * self.L)
+        args = [image, txt, txt_mask, x, lengths] + ([raw] if raw is not None else [])
+        key = (S, tuple(p._version for p in self._params))
+        if key not in self._graphs:
+            self._graphs[key] = self._export(args)
+        sess = self._graphs[key]
+        if sess is None:
+            return None
+        feed = {name: a.numpy() for name, a in zip(self.INPUTS, args, strict=False)}
+        N, c = len(x), self.CHUNK
+        if N <= c:
+            return lambda: sess.run(None, feed)[0]  # (N, 2)
+        # more candidates than a chunk: a run per chunk (each recomputes the context, ~1 ms), so that the
+        # activations, and the memory the session keeps for them, stay those of a chunk
+        feeds = [{**feed, "x_trj": feed["x_trj"][i: i + c], "lengths": feed["lengths"][i: i + c]}
+                 for i in range(0, N, c)]
+        return lambda: np.concatenate([sess.run(None, f)[0] for f in feeds])  # (N, 2)
+
+    def _export(self, args: list[torch.Tensor]):
+        try:
+            return self._export_checked(args)
+        except Exception as e:  # noqa: BLE001 - an operator without an ONNX export: the eager path serves
+            log.warning("the ONNX decision graph (S = %d) could not be built (%s: %s); using eager",
+                        args[3].shape[1] // self.L, type(e).__name__, e)
+            return None
+
+    def _export_checked(self, args: list[torch.Tensor]):
+        names = list(self.INPUTS[: len(args)])
+        # checked on (at most) the first CHECK_N candidates: the eager reference at a large N would hold all
+        # their activations at once
+        args = list(args)
+        args[3], args[4] = args[3][: self.CHECK_N], args[4][: self.CHECK_N]
+        # Trace with N = 2 so that every batch-1-context broadcast (``layers.attend``) takes its N > 1 path.
+        x, lengths = args[3], args[4]
+        traced = [a.clone() for a in args]
+        traced[3], traced[4] = x[:1].expand(2, -1, -1).clone(), lengths[:1].expand(2).clone()
+        dynamic = {"txt": {1: "tokens"}, "txt_mask": {1: "tokens"}, "x_trj": {0: "N"}, "lengths": {0: "N"},
+                   "logits": {0: "N"}}
+        graph = _Decision(self.model).eval()
+        buf = io.BytesIO()
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape-dependent branches: checked below
+            warnings.simplefilter("ignore", DeprecationWarning)  # the legacy exporter, chosen: dynamo needs onnxscript
+            # checked on the decision's own inputs and on one more (masked) instruction token: the dynamic axes.
+            # The eager runs come first: they also fill the S4's kernel cache, which the trace then reads as a
+            # constant (the kernel's complex arithmetic has no ONNX export).
+            padded = list(args)
+            padded[1] = torch.cat([args[1], torch.zeros_like(args[1][:, :1])], 1)
+            padded[2] = torch.cat([args[2], torch.zeros_like(args[2][:, :1])], 1)
+            checks = [(a, graph(*a)) for a in (args, padded)]
+            # buf: torch documents a file-like f, its annotation names only paths
+            torch.onnx.export(graph, tuple(a.clone() for a in traced), buf,  # type: ignore[arg-type]
+                              input_names=names, output_names=["logits"], opset_version=OPSET, dynamic_axes=dynamic,
+                              dynamo=False)
+        sess = _session(buf.getvalue(), self.threads)
+        for a, ref in checks:
+            out = sess.run(None, {n: t.numpy() for n, t in zip(names, a, strict=True)})[0]
+            err = float((torch.from_numpy(out) - ref).abs().max())
+            if not err <= CHECK_ATOL:
+                log.warning("the ONNX decision graph (S = %d) disagrees with the eager one by %.3g logits; using "
+                            "eager", x.shape[1] // self.L, err)
+                return None
         return sess
 
 

@@ -19,7 +19,7 @@ adds the encoders, the feature cache and input validation on numpy inputs, and l
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -40,7 +40,7 @@ from reranker.scorer.encoders import (
     build_frozen_image_encoder,
     build_text_encoder,
 )
-from reranker.scorer.fast import OnnxCandidateGraph, resolve_backend
+from reranker.scorer.fast import OnnxCandidateGraph, OnnxDecisionGraph, resolve_backend
 from reranker.scorer.glimpse import GlimpseEncoder
 from reranker.scorer.hub import ScorerHubMixin
 from reranker.scorer.layers import sinusoidal_positions
@@ -381,6 +381,7 @@ class PMAPScorer(ScorerHubMixin):
         self.image_size = model.input_image_size
         self.backend = resolve_backend(backend) if self.device.type == "cpu" else "eager"
         self._graph = OnnxCandidateGraph(self.model) if self.backend == "onnx" else None
+        self._decision = OnnxDecisionGraph(self.model) if self.backend == "onnx" else None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str = "cpu", cache_dir: str | Path | None = None,
@@ -427,4 +428,32 @@ class PMAPScorer(ScorerHubMixin):
 
     def score(self, image: np.ndarray, instruction: str, candidates: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
         """p(aligned) for each candidate: ``image`` uint8 (H, W, 3), ``candidates`` N trajectories (T_i, 8)."""
-        return self.score_with_context(self.context(image, instruction), candidates)
+        return self.prepare_score(image, instruction, candidates)()
+
+    def prepare_score(self, image: np.ndarray, instruction: str,
+                      candidates: Sequence[np.ndarray] | np.ndarray) -> Callable[[], np.ndarray]:
+        """``score`` in two halves: validates and prepares the inputs now (on the caller's thread) and returns
+        the call that computes p(aligned) (N,). With the ONNX backend and the trained CNN that call is one ONNX
+        Runtime run of the whole decision (``fast.OnnxDecisionGraph``), which holds no interpreter lock, so it
+        runs beside Python work on another thread at full speed; otherwise it is ``score_with_context``."""
+        img = torch.from_numpy(validate_image(image, self.image_size))[None]  # (1, H, W, 3)
+        cands = as_batch(candidates)
+        x, lengths = pad_trajectories(cands)  # (N, T_max, 8), (N,)
+        x, lengths = x.to(self.device), as_lengths(lengths, x).to(self.device)
+        txt, txt_mask = self.extractor.text([instruction])  # (1, S, D), (1, S); validates the instruction
+        if self._decision is not None and self._decision.supports(x):
+            glimpse = self.model.glimpse is not None
+            small = resize_images(img, tuple(self.model.cfg.encoders.image_size)) if glimpse else img
+            with torch.inference_mode():
+                run = self._decision.prepare(small, txt, txt_mask, x, lengths, img if glimpse else None)
+            if run is not None:
+                return lambda: _p_aligned(run())
+        return lambda: self.score_with_context(self.context(image, instruction), cands)
+
+
+def _p_aligned(logits: np.ndarray) -> np.ndarray:
+    """softmax(logits)[:, 1] of (N, 2) float32 logits, in numpy (as ``torch.softmax`` computes it: shifted by the
+    row's max), so the scorer thread's run needs no PyTorch operator."""
+    z = logits - logits.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return (e[:, 1] / e.sum(axis=1)).astype(np.float32)
