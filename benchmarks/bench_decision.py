@@ -94,7 +94,10 @@ def main() -> None:
     args = ap.parse_args()
     load_start = os.getloadavg()
     rr = Reranker.from_pretrained(args.scorer)
-    modes = ("process", "thread", "serial")
+    # "thread_eager": the scorer thread as it was before ``OnnxDecisionGraph`` (the context by eager PyTorch on
+    # the scorer thread, the candidates on ONNX Runtime), measured in the same run for the comparison
+    modes = ("process", "thread", "thread_eager", "serial")
+    decision_graph = rr.scorer._decision
     rows, floors = [], {}
     for N in [int(n) for n in args.ns.split(",")]:
         per_scene = []  # per scene: {mode: median timings}, sampling time, execution time, success, n_infeasible
@@ -105,8 +108,9 @@ def main() -> None:
                 floors[N] = floor_ms(rr, image, text, cands, q0)
             res = {}
             for mode in modes:
-                rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, concurrent=mode == "thread",
-                                         scorer_process=mode == "process")
+                rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False,
+                                         concurrent=mode.startswith("thread"), scorer_process=mode == "process")
+                rr.scorer._decision = None if mode == "thread_eager" else decision_graph
                 rr.select(image, text, cands, q_start=q0)  # warm-up
                 runs = []
                 for _ in range(args.repeats):
@@ -142,16 +146,20 @@ def main() -> None:
              "scene in brackets). *Decision* = feasibility + scoring + Ruckig timing of the winner "
              "(sampling excluded), in three modes: the scorer in a worker process while the checker runs "
              "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
-             "time), on a second thread (`concurrent=True`, the default), and one after the other. Execution = "
+             "time), on a second thread (`concurrent=True`, the default), the same with the context computed by eager "
+             "PyTorch on the scorer thread (as before `OnnxDecisionGraph`: the same probabilities), and one after "
+             "the other. Execution = "
              "simulating the winner of the first scene in MuJoCo (no rendering), once.", "",
              "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer "
-             "thread) | decision (serial) | execution | infeasible | winner succeeded |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "thread) | decision (scorer thread, eager context: before) | decision (serial) | execution | infeasible "
+             "| winner succeeded |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for N, ts, med, worst, te, ok, ninf in rows:
         p = med["process"]
         lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * p['feasibility']:.1f} | {1e3 * p['scoring']:.1f} | "
                      f"{1e3 * p['timing']:.1f} | **{1e3 * p['decision']:.1f}** ({1e3 * worst['process']:.1f}) | "
                      f"{1e3 * med['thread']['decision']:.1f} ({1e3 * worst['thread']:.1f}) | "
+                     f"{1e3 * med['thread_eager']['decision']:.1f} ({1e3 * worst['thread_eager']:.1f}) | "
                      f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | "
                      f"{ok} |")
     lines += ["", "Floors (first scene of each N, measured in this run): Pinocchio frame FK + Jacobian once per "

@@ -164,11 +164,12 @@ def run_condition(eval_args: list[str]) -> dict:
 def decision_record(x, episode: int, target: int) -> dict:
     """One ``Decision`` of the reranked policy as plain JSON: the episode, the instruction's object, every candidate's
     object, verdict (and the feasibility reasons of an infeasible one), calibrated p(aligned) and total score, and
-    the winner (None when it held still)."""
+    the winner (None when it held still), and the decision's stage times [s]."""
     return {"episode": episode, "step": x.step, "target": int(target), "winner": x.winner, "abstained": x.abstained,
             "objects": list(x.objects), "feasible": [s.feasible for s in x.scores],
             "reasons": [list(s.reasons) for s in x.scores],
-            "p_aligned": [round(s.p_aligned, 4) for s in x.scores], "total": [round(s.total, 4) for s in x.scores]}
+            "p_aligned": [round(s.p_aligned, 4) for s in x.scores], "total": [round(s.total, 4) for s in x.scores],
+            "seconds": {k: round(float(v), 5) for k, v in x.seconds.items()}}
 
 
 def own_denoising_steps(base: str | Path) -> int | None:
@@ -291,7 +292,7 @@ def write(args, runs) -> None:
         "the instruction names one of them). Winner for the instruction's object: of the executed decisions, "
         "the share whose winner the (target-first) base proposed for the object the instruction names.", "",
         "| condition | success | picked any object | winner for the instruction's object | decisions | abstentions "
-        "| time per decision [s], median after the first (sample / feasibility / scoring / timing) | the first "
+        "| time per decision [ms], median after the first (sample / feasibility / scoring / timing) | the first "
         "decision [s] (warm-up) |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -302,8 +303,9 @@ def write(args, runs) -> None:
         s = r["seconds"]
         tgt = rate(r["on_target"]) if r["on_target"] else "-"
         lines.append(f"| {name} | {rate(r['successes'])} | {rate(r['picked'])} | {tgt} | {r['decisions']} | "
-                     f"{r['abstentions']} {r['reasons'] or ''} | {s['total']:.2f} ({s['sample']:.2f} / "
-                     f"{s['feasibility']:.2f} / {s['scoring']:.3f} / {s['timing']:.3f}) | {s.get('first', 0.0):.2f} |")
+                     f"{r['abstentions']} {r['reasons'] or ''} | {1e3 * s['total']:.1f} ({1e3 * s['sample']:.1f} / "
+                     f"{1e3 * s['feasibility']:.1f} / {1e3 * s['scoring']:.1f} / {1e3 * s['timing']:.1f}) | "
+                     f"{s.get('first', 0.0):.2f} |")
     for r in runs:  # the executed decisions by when they were taken: at the reset, or after a first motion
         recs = [x for x in r.get("records", []) if x["winner"] is not None and x["objects"]]
         if recs and r["label"] is None:
@@ -314,7 +316,8 @@ def write(args, runs) -> None:
                       f"decision {rate(first) if first else '-'}, at a later one (after the first motion did not "
                       f"succeed) {rate(later) if later else '-'}."]
     lines += ["", "The base alone was not run (`--skip-base`)." if extra is None else
-              f"Extra time per decision (reranked - base): **{extra:.2f} s**.", ""]
+              f"Extra time per decision (reranked - base): **{1e3 * extra:.1f} ms**; the reranked decision takes "
+              f"**{rr['seconds']['total'] / base['seconds']['total']:.2f}x** the base policy's alone (medians).", ""]
     text = "\n".join(lines)
     print(text)
     print(f"wrote {write_report(args.report, text)}")

@@ -103,6 +103,8 @@ def variants(scorer, include_compile: bool) -> dict:
         graph = OnnxCandidateGraph(model, threads=1)
         out["onnx"] = graph
         out["onnx-int8"] = _OnnxInt8(graph)
+        if model.image_encoder is not None:
+            out["onnx-decision"] = _DecisionGraph(scorer)
     q = copy.deepcopy(model)
     for mod in q.modules():  # the S4 kernel caches are rebuilt on the copy
         if hasattr(mod, "_cache"):
@@ -115,6 +117,38 @@ def variants(scorer, include_compile: bool) -> dict:
     if include_compile:
         out["compile"] = torch.compile(model.score_candidates)
     return out
+
+
+class _DecisionGraph:
+    """The whole decision on ONNX Runtime (``fast.OnnxDecisionGraph``, what ``PMAPScorer.score`` runs): the context
+    from the image and instruction, then the candidates, in one run. It takes the decision's inputs
+    (``takes_inputs``), and its time includes the context's."""
+
+    takes_inputs = True
+
+    def __init__(self, scorer) -> None:
+        from reranker.scorer.fast import OnnxDecisionGraph
+
+        self.scorer, self.graph = scorer, OnnxDecisionGraph(scorer.model, threads=1)
+
+    def __call__(self, ctx, x, lengths, image, instruction):
+        import torch
+
+        from reranker.scorer.data import resize_images
+
+        model = self.scorer.model
+        txt, mask = self.scorer.extractor.text([instruction])
+        img = torch.from_numpy(np.ascontiguousarray(image))[None]
+        glimpse = model.glimpse is not None
+        small = resize_images(img, tuple(model.cfg.encoders.image_size)) if glimpse else img
+        run = self.graph.prepare(small, txt, mask, x, lengths, img if glimpse else None)
+        assert run is not None, "the ONNX decision graph was rejected (see the log)"
+        return torch.from_numpy(run())
+
+
+def _call(fn, ctx, x, lengths, image, instruction):
+    """A variant on one decision: the context-taking ones get ``ctx``; ``takes_inputs`` ones the inputs too."""
+    return fn(ctx, x, lengths, image, instruction) if getattr(fn, "takes_inputs", False) else fn(ctx, x, lengths)
 
 
 class _OnnxInt8:
@@ -163,11 +197,12 @@ def agreement(scorer, fns: dict, decisions: list[dict], temperature: float) -> d
     size = tuple(scorer.image_size)
     stats = {k: {"n": 0, "same": 0, "dp": 0.0, "dp_cal": 0.0, "dmargin": 0.0} for k in fns if k != "reference"}
     for i, d in enumerate(decisions):
-        ctx = scorer.context(resize_image(d["image"], size), d["instruction"])
+        img = resize_image(d["image"], size)
+        ctx = scorer.context(img, d["instruction"])
         x, lengths = pad_trajectories(as_batch(d["candidates"]))
         lengths = as_lengths(lengths, x)
         with torch.inference_mode():
-            out = {k: fn(ctx, x, lengths).float() for k, fn in fns.items()}
+            out = {k: _call(fn, ctx, x, lengths, img, d["instruction"]).float() for k, fn in fns.items()}
         ref = out.pop("reference")
         m_ref = ref[:, 1] - ref[:, 0]
         for k, lg in out.items():
@@ -197,19 +232,20 @@ def latency(scorer, fns: dict, decisions: list[dict], repeats: int) -> dict:
     for N in (64, 16):
         calls = []
         for d in decisions:
-            ctx = scorer.context(resize_image(d["image"], size), d["instruction"])
+            img = resize_image(d["image"], size)
+            ctx = scorer.context(img, d["instruction"])
             x, lengths = pad_trajectories(as_batch(d["candidates"][:N]))
-            calls.append((ctx, x, as_lengths(lengths, x)))
+            calls.append((ctx, x, as_lengths(lengths, x), img, d["instruction"]))
         times: dict[str, list[float]] = {k: [] for k in fns}
         with torch.inference_mode():
             for fn in fns.values():  # warm-up (exports, compiles, caches)
                 for c in calls:
-                    fn(*c)
+                    _call(fn, *c)
             for _ in range(repeats):
                 for k, fn in fns.items():
                     for c in calls:
                         t0 = time.perf_counter()
-                        fn(*c)
+                        _call(fn, *c)
                         times[k].append(time.perf_counter() - t0)
         for k, ts in times.items():
             out.setdefault(k, {})[N] = (1e3 * statistics.median(ts), 1e3 * min(ts))
@@ -240,7 +276,8 @@ def flops_per_call(scorer, decision: dict) -> float:
 def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
     """Which variant is kept and why, from this run's figures."""
     ok = [k for k, st in stats.items() if st["same"] / st["n"] >= 0.99 and st["dp_cal"] <= 0.01]
-    best = min(ok, key=lambda k: lat[k][64][0]) if ok else "reference"
+    branch = [k for k in ok if k != "onnx-decision"]  # the per-candidate branch alone (its time has no context)
+    best = min(branch, key=lambda k: lat[k][64][0]) if branch else "reference"
     out = ["## Verdict", "",
            f"- Kept: **{best}** ({lat[best][64][0] / 64:.3f} ms per candidate at N = 64, "
            f"{lat['reference'][64][0] / lat[best][64][0]:.2f}x the reference), the fastest variant that keeps the "
@@ -251,6 +288,14 @@ def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
            "- `onnx`: the same graph on ONNX Runtime, which fuses the element-wise operators (GELU, LayerNorm, "
            "GroupNorm, residual adds) into its GEMMs and convolutions and pays less per operator; agreement to ~1e-5.",
            ]
+    if "onnx-decision" in stats:
+        st, (d64, d16) = stats["onnx-decision"], (lat["onnx-decision"][64][0], lat["onnx-decision"][16][0])
+        o64, o16 = lat["onnx"][64][0] + lat["context_ms"], lat["onnx"][16][0] + lat["context_ms"]
+        out.append(f"- `onnx-decision` (the default's path: context and candidates in one ONNX Runtime run, which "
+                   "holds no interpreter lock, so it runs beside the feasibility checker at full speed): "
+                   f"{d64:.1f} / {d16:.1f} ms per call at N = 64 / 16 against {o64:.1f} / {o16:.1f} ms for `onnx` + "
+                   f"the eager context; the same winner in {st['same']} of {st['n']} decisions, calibrated p within "
+                   f"{st['dp_cal']:.1e} ({'meets' if 'onnx-decision' in ok else '**fails**'} the criterion).")
     for k in ("int8", "onnx-int8"):
         if k in stats and k not in ok:
             st = stats[k]
@@ -328,7 +373,9 @@ def checkpoint_main(args) -> int:
     for k in fns:
         (m64, n64), (m16, n16) = lat[k][64], lat[k][16]
         lines.append(f"| {k} | {m64:.1f} ({n64:.1f}) | {m64 / 64:.3f} | {m16:.1f} ({n16:.1f}) | {ref64 / m64:.2f}x |")
-    lines += ["", f"Context (image CNN, text encoder, keys/values; once per decision): {lat['context_ms']:.1f} ms.", "",
+    lines += ["", f"Context (image CNN, text encoder, keys/values; once per decision): {lat['context_ms']:.1f} ms. "
+              "`onnx-decision` is the whole decision in one ONNX Runtime run (`fast.OnnxDecisionGraph`, what "
+              "`PMAPScorer.score` runs): its times include the context; compare it with `onnx` + the context.", "",
               f"## Agreement with the reference on {len(decisions)} recorded decisions "
               f"({n_g} grounding-benchmark scenes with their own 2-6 candidates, {len(decisions) - n_g} VLA-sampler "
               f"scenes with N = 64; {t_agree:.0f} s)", "",

@@ -83,9 +83,11 @@ class SelectConfig:
     # none); a number overrides it. So SelectConfig(threshold=0.3) keeps the checkpoint's temperature.
     temperature: float | None = None
     tie_tolerance: float = 1e-6  # totals closer than this are ties
-    # Score on a second thread while the checker runs: torch releases the GIL inside its kernels, so the
-    # Pinocchio/coal checks and the network overlap on two cores (the scorer then scores every candidate,
-    # including those the checker rejects; the ranking is the same).
+    # Score on a second thread while the checker runs (the scorer then scores every candidate, including those
+    # the checker rejects; the ranking is the same). The scorer's inputs are prepared on this thread and the
+    # second one runs the whole network as one ONNX Runtime call (``PMAPScorer.prepare_score``), which holds no
+    # interpreter lock, so the Pinocchio/coal checks and the network overlap on two cores. (Eager PyTorch takes
+    # the lock back after each operator and waited for the checker's Python each time: both ran 2-3x slower.)
     concurrent: bool = True
     # Score in a worker process instead (``reranker.scorer.service.ScorerProcess``, started on the first
     # decision; needs a checkpoint on disk, i.e. ``Reranker.from_pretrained``): no interpreter lock shared

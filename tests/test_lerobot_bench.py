@@ -132,7 +132,8 @@ def test_the_report_with_and_without_the_base_condition(tmp_path):
                         [run(1, [0, 0, 0, 1], 0.07, "base policy alone (N = 1)"), run(16, [1, 1, 0, 1], 0.25)])
     text = both.read_text()
     assert "| base policy alone (N = 1) | 25 % (1/4;" in text and "| reranked (N = 16," in text
-    assert "(reranked - base): **0.18 s**" in text
+    assert "(reranked - base): **180.0 ms**; the reranked decision takes **3.57x**" in text
+    assert "| 250.0 (100.0 / 10.0 / 20.0 / 5.0) |" in text
     only = tmp_path / "only.md"
     bench_lerobot.write(argparse.Namespace(**common, skip_base=True, report=only), [run(16, [1, 1, 0, 1], 0.25)])
     text = only.read_text()
@@ -160,9 +161,9 @@ def test_a_decision_record_keeps_every_candidate_in_order():
                                   margins={}, terms={"pmap": p}, total=p)
                    for i, (p, f) in enumerate([(0.9, False), (0.7, True), (0.2, True)]))
     x = Decision(env_index=0, step=40, abstained=False, reason=None, winner=1, n_feasible=2, duration=1.0,
-                 objects=(2, 0, 2), scores=scores)
+                 objects=(2, 0, 2), scores=scores, seconds={"sample": 0.0312345678, "total": 0.05})
     r = bench_lerobot.decision_record(x, episode=3, target=2)
     assert r == {"episode": 3, "step": 40, "target": 2, "winner": 1, "abstained": False, "objects": [2, 0, 2],
                  "feasible": [False, True, True], "reasons": [["IK_FAILED"], [], []], "p_aligned": [0.9, 0.7, 0.2],
-                 "total": [0.9, 0.7, 0.2]}
+                 "total": [0.9, 0.7, 0.2], "seconds": {"sample": 0.03123, "total": 0.05}}
     assert json.loads(json.dumps(r)) == r

@@ -42,6 +42,36 @@ def test_in_process_backends_return_the_check_and_the_scorers_output(backend_cls
     assert on_caller == [backend_cls is InlineScoring] * 2
 
 
+class _PreparingScorer(_Scorer):
+    """A scorer with ``prepare_score`` (as ``PMAPScorer``): where each half runs is recorded."""
+
+    def __init__(self):
+        super().__init__()
+        self.prepared, self.ran = [], []
+
+    def prepare_score(self, image, text, candidates):
+        self.prepared.append(threading.current_thread().name)
+        p = self.score(image, text, candidates)
+
+        def run():
+            self.ran.append(threading.current_thread().name)
+            return p
+        return run
+
+
+def test_the_thread_backend_prepares_on_the_callers_thread_and_runs_on_its_own():
+    """With ``prepare_score``, the PyTorch glue stays on the caller's thread and only the returned run (one
+    lock-free ONNX Runtime call for ``PMAPScorer``) goes to the scorer's thread; scoring time counts both."""
+    scorer = _PreparingScorer()
+    backend = ThreadScoring(scorer)
+    out, scores = backend.score(np.zeros((8, 8, 3), np.uint8), "red", np.zeros((3, 4, 8)), meanwhile=lambda: "reports")
+    backend.close()
+    me = threading.current_thread().name
+    assert out == "reports" and scorer.prepared == [me] and len(scorer.ran) == 1 and scorer.ran[0] != me
+    np.testing.assert_array_equal(scores.p_raw, [0.75] * 3)
+    assert scores.seconds >= 0
+
+
 def test_the_thread_backend_computes_the_consensus_distances_beside_the_check():
     """``consensus=True``: the scorer's thread also computes ``consensus_distances`` (off the caller's thread, as the
     worker process does); the same matrix as computed on the caller's thread."""
