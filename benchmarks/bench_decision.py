@@ -9,7 +9,8 @@ candidates from the VLA-like sampler (its default failure rates), each resampled
 Ruckig timing of the winner; candidate sampling is timed separately and excluded, as the issue's
 target states. Reported: per scene the median over ``--repeats`` decisions (after one warm-up), then the
 median and the worst over ``--scenes`` scenes, with the scorer in a worker process, on a second thread
-while the checker runs (``SelectConfig.concurrent``, the default) and one after the other; execution of
+while the checker runs (``SelectConfig.concurrent``, the default), on that thread with the context by eager
+PyTorch (as before ``OnnxDecisionGraph``, for comparison in the same run) and one after the other; execution of
 the winner in MuJoCo (simulated, with no rendering) is measured once per N.
 """
 
@@ -144,7 +145,7 @@ def main() -> None:
              + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + " at the end of the run.", "",
              "Wall times [ms]: the median over the repeats in each scene, then the median over the scenes (the worst "
              "scene in brackets). *Decision* = feasibility + scoring + Ruckig timing of the winner "
-             "(sampling excluded), in three modes: the scorer in a worker process while the checker runs "
+             "(sampling excluded), in four modes: the scorer in a worker process while the checker runs "
              "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
              "time), on a second thread (`concurrent=True`, the default), the same with the context computed by eager "
              "PyTorch on the scorer thread (as before `OnnxDecisionGraph`: the same probabilities), and one after "
