@@ -119,10 +119,6 @@ class OnnxCandidateGraph:
         self._graphs: dict[tuple, Any] = {}  # (S, context names, weights) -> InferenceSession or None (rejected)
         self._params = list(model.parameters())  # their versions key the graphs: new weights, new graph
 
-    def weights_version(self) -> tuple[int, ...]:
-        """Changes whenever a parameter is written in place (``load_state_dict``, an optimiser step)."""
-        return tuple(p._version for p in self._params)
-
     def supports(self, ctx: TCIContext, x_trj: torch.Tensor) -> bool:
         """A batch-1 context on the CPU in eval mode, and an S4 that convolves by its Toeplitz matrix (the FFT
         path of long trajectories has no ONNX export)."""
@@ -133,7 +129,7 @@ class OnnxCandidateGraph:
         tensors = context_tensors(ctx)
         S = -(-x_trj.shape[1] // self.L)
         x = pad_steps(x_trj, S * self.L)  # (N, S L, J): what pad_to_segments reads, so the result is the same
-        key = (S, tuple(tensors), self.weights_version())  # new weights: new graph
+        key = (S, tuple(tensors), weights_version(self._params))  # new weights: new graph
         if key not in self._graphs:
             self._graphs[key] = self._export(tensors, x, lengths)
         sess = self._graphs[key]
@@ -181,6 +177,11 @@ class OnnxCandidateGraph:
                         x.shape[1] // self.L, err)
             return None
         return sess
+
+
+def weights_version(params: list[torch.Tensor]) -> tuple[int, ...]:
+    """Changes whenever a parameter is written in place (``load_state_dict``, an optimiser step)."""
+    return tuple(p._version for p in params)
 
 
 def exportable(model: Any, x_trj: torch.Tensor, L: int) -> bool:
@@ -249,7 +250,7 @@ class OnnxDecisionGraph:
         S = -(-x_trj.shape[1] // self.L)
         x = pad_steps(x_trj, S * self.L)
         args = [image, txt, txt_mask, x, lengths] + ([raw] if raw is not None else [])
-        key = (S, tuple(p._version for p in self._params))
+        key = (S, weights_version(self._params))
         if key not in self._graphs:
             self._graphs[key] = self._export(args)
         sess = self._graphs[key]
