@@ -134,14 +134,9 @@ class _DecisionGraph:
     def __call__(self, ctx, x, lengths, image, instruction):
         import torch
 
-        from reranker.scorer.data import resize_images
-
-        model = self.scorer.model
         txt, mask = self.scorer.extractor.text([instruction])
-        img = torch.from_numpy(np.ascontiguousarray(image))[None]
-        glimpse = model.glimpse is not None
-        small = resize_images(img, tuple(model.cfg.encoders.image_size)) if glimpse else img
-        run = self.graph.prepare(small, txt, mask, x, lengths, img if glimpse else None)
+        small, raw = self.scorer.decision_images(torch.from_numpy(np.ascontiguousarray(image))[None])
+        run = self.graph.prepare(small, txt, mask, x, lengths, raw)
         assert run is not None, "the ONNX decision graph was rejected (see the log)"
         return torch.from_numpy(run())
 

@@ -442,13 +442,20 @@ class PMAPScorer(ScorerHubMixin):
         x, lengths = x.to(self.device), as_lengths(lengths, x).to(self.device)
         txt, txt_mask = self.extractor.text([instruction])  # (1, S, D), (1, S); validates the instruction
         if self._decision is not None and self._decision.supports(x):
-            glimpse = self.model.glimpse is not None
-            small = resize_images(img, tuple(self.model.cfg.encoders.image_size)) if glimpse else img
+            small, raw = self.decision_images(img)
             with torch.inference_mode():
-                run = self._decision.prepare(small, txt, txt_mask, x, lengths, img if glimpse else None)
+                run = self._decision.prepare(small, txt, txt_mask, x, lengths, raw)
             if run is not None:
                 return lambda: _p_aligned(run())
         return lambda: self.score_with_context(self.context(image, instruction), cands)
+
+    def decision_images(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``OnnxDecisionGraph``'s two image inputs from the validated uint8 input ``img`` (1, H, W, 3): the CNN's
+        (resized to ``encoders.image_size`` when the glimpses crop from the full-resolution one, as
+        ``encode_context`` would) and the full-resolution image for the glimpses (None without them)."""
+        if self.model.glimpse is None:
+            return img, None
+        return resize_images(img, tuple(self.model.cfg.encoders.image_size)), img
 
 
 def _p_aligned(logits: np.ndarray) -> np.ndarray:
