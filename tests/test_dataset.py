@@ -175,3 +175,51 @@ def test_image_twins_trade_two_objects_and_are_labelled_by_the_physics(tmp_path)
         assert s.instruction == (r.instruction if j in (None, "twin") else r.candidates[k].hindsight[j]["instruction"])
         np.testing.assert_array_equal(s.image, r.twin.image if j == "twin" else r.image)
         np.testing.assert_array_equal(s.trajectory, r.candidates[k].trajectory)
+
+
+def test_generation_libraries_are_pinned_to_what_is_installed():
+    """A scene record depends on the simulation libraries' exact versions (MuJoCo 4.1.0 and 4.2.0 give other
+    trajectories and labels from the same seeds: benchmarks/results/dataset_repro.md), so pyproject.toml pins each
+    of ``GENERATION_LIBRARIES`` and the environment holds exactly that version."""
+    import importlib.metadata
+    import re
+    import tomllib
+    from pathlib import Path
+
+    from reranker.dataset.generate import GENERATION_LIBRARIES
+
+    project = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())["project"]
+    pins = {}
+    for dep in project["dependencies"]:
+        m = re.fullmatch(r"\s*([A-Za-z0-9_.-]+)\s*==\s*([^\s;,]+)\s*(?:;.*)?", dep)
+        if m:
+            pins[m.group(1).lower().replace("_", "-")] = m.group(2)
+    for lib in GENERATION_LIBRARIES:
+        assert lib in pins, f"{lib} is not pinned with == in pyproject.toml: {project['dependencies']}"
+        assert importlib.metadata.version(lib) == pins[lib], lib
+
+
+def test_cached_scenes_simulate_again_to_the_same_records(tmp_path):
+    """benchmarks/check_dataset_repro.py: every cached scene of a generated dataset simulates again to a record
+    equal in every field, and a cached record that says another label is caught."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import check_dataset_repro as repro
+
+    generate(TINY, tmp_path / "d", write=False, progress=False)
+    repro._init(str(tmp_path / "d"))
+    cache, _ = repro._WORKER
+    cached = sorted(int(p.stem) for p in cache.dir.glob("*.npz"))
+    assert len(cached) >= 4
+    results = [repro._check(i) for i in cached]
+    assert all(diffs == [] for _, diffs, _ in results), results
+    ok = [i for i, _, labels in results if labels.get("candidate labels")]
+    rec = cache.load(ok[0])
+    rec.candidates[1].label ^= 1
+    rec.candidates[0].trajectory = rec.candidates[0].trajectory + np.float32(1e-6)
+    cache.save(rec)
+    _, diffs, labels = repro._check(ok[0])
+    assert diffs == ["candidates.0.trajectory", "candidates.1.label"]
+    assert labels["candidate labels changed"] == 1

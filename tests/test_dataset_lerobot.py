@@ -195,3 +195,30 @@ def test_samples_record_every_object_and_train_a_glimpse_model(generated, tmp_pa
     assert np.isfinite(res.history[-1]["train_loss"])
     ev = evaluate_checkpoint(res.best_dir, val)
     assert set(RELIANCE_VARIANTS) <= set(ev["reliance"]) and ev["reliance"]["n"] == len(val)
+
+
+def test_feature_statistics_equal_lerobots_bit_for_bit():
+    """``fast_feature_stats`` (the writer's per-episode statistics) returns LeRobot's ``get_feature_stats`` exactly:
+    the same keys, dtypes, shapes and bits, on trajectories, constant columns (a zero histogram step in float32),
+    integer counters, values on bin edges, non-finite values and images of more pixels than histogram bins."""
+    import lerobot.datasets.compute_stats as cs
+
+    from reranker.dataset.lerobot_io import fast_feature_stats
+
+    rng = np.random.default_rng(0)
+    cases = []
+    for k in range(60):
+        n, d = int(rng.integers(1, 120)), int(rng.integers(1, 9))
+        a = [rng.normal(size=(n, d)).astype(np.float32), rng.normal(size=(n, d)) * 10.0 ** rng.integers(-6, 7),
+             np.tile(rng.normal(size=(1, d)).astype(np.float32) * 1e4, (n, 1)), np.arange(n) + 10**6,
+             np.round(rng.normal(size=(n, d)), 1), (rng.integers(0, 2, size=(n, d)) * 1e6).astype(np.float32)][k % 6]
+        cases.append((a, 0, a.ndim == 1))
+    cases.append((np.array([[0.0, 1.0], [np.nan, 2.0], [3.0, np.inf]]), 0, False))
+    cases.append((rng.normal(size=(6000, 3)).astype(np.float32), 0, False))
+    cases.append((rng.integers(0, 256, (1, 3, 96, 96)).astype(np.uint8), (0, 2, 3), True))
+    for a, axis, keepdims in cases:
+        ref, new = cs.get_feature_stats(a, axis=axis, keepdims=keepdims), fast_feature_stats(a, axis, keepdims)
+        assert list(ref) == list(new)
+        for key in ref:
+            assert ref[key].dtype == new[key].dtype and ref[key].shape == new[key].shape, (key, a.dtype, a.shape)
+            assert np.array_equal(ref[key], new[key], equal_nan=True), (key, a.dtype, a.shape)

@@ -68,6 +68,21 @@ def test_same_seed_same_episode(env):
     assert (ic["task"], ic["objects"]) != (ia["task"], ia["objects"])
 
 
+def test_draw_task_is_the_draw_reset_makes_and_leaves_the_env_as_it_is(env):
+    """``draw_task(seed)`` (the dataset generator skips unwanted scenes with it) returns the objects and task that
+    ``reset(seed=seed)`` then places, and does not touch the physics or the env's own generator."""
+    e = env.unwrapped
+    for seed in (3, 11, 40, 41):
+        env.reset(seed=seed + 1000)
+        qpos, state = e.data.qpos.copy(), e.np_random.bit_generator.state
+        objects, task = e.draw_task(seed)
+        np.testing.assert_array_equal(e.data.qpos, qpos)
+        assert e.np_random.bit_generator.state == state
+        env.reset(seed=seed)
+        assert task.instruction == e.current_task.instruction and task.target == e.current_task.target
+        assert [(o.spec.name, o.init_yaw) for o in objects] == [(o.spec.name, o.init_yaw) for o in e.objects]
+
+
 def test_objects_do_not_overlap_and_rest_on_the_table(env):
     for seed in range(20):
         env.reset(seed=seed)

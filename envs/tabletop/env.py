@@ -53,6 +53,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from mujoco import rollout
 
 from envs.tabletop import tasks
@@ -347,17 +348,7 @@ class TabletopEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.seed_used = seed
-        rng = self.np_random
-        # The family is drawn once, then scenes are drawn until one hosts it, so every family keeps its
-        # share (re-drawing it per try would starve push, whose corridor constraint rejects most scenes).
-        family = self.task_family or str(rng.choice(tasks.FAMILIES))
-        for _ in range(200):
-            self.objects = self._sample_scene(rng)
-            task = tasks.make_task(family, self.objects, rng, self.template_groups)
-            if task is not None:
-                break
-        else:
-            raise InvalidInputError(f"could not sample a '{self.task_family}' task with objects {self._catalogue}")
+        self.objects, task = self._draw(self.np_random)
         self.current_task = task
         self.task = self.task_description = task.instruction
         self._place()
@@ -365,6 +356,23 @@ class TabletopEnv(gym.Env):
         self._steps = 0
         self._episode_over = False
         return self._obs(), self._info(is_success=False)
+
+    def draw_task(self, seed: int) -> tuple[list[tasks.SceneObject], tasks.Task]:
+        """The objects and the task ``reset(seed=seed)`` would make, without placing, simulating or rendering
+        anything (the env's state is left as it is): a caller that only wants some scenes (the dataset
+        generator's held-out-object split) can skip the others at no cost."""
+        return self._draw(seeding.np_random(seed)[0])
+
+    def _draw(self, rng: np.random.Generator) -> tuple[list[tasks.SceneObject], tasks.Task]:
+        # The family is drawn once, then scenes are drawn until one hosts it, so every family keeps its
+        # share (re-drawing it per try would starve push, whose corridor constraint rejects most scenes).
+        family = self.task_family or str(rng.choice(tasks.FAMILIES))
+        for _ in range(200):
+            objects = self._sample_scene(rng)
+            task = tasks.make_task(family, objects, rng, self.template_groups)
+            if task is not None:
+                return objects, task
+        raise InvalidInputError(f"could not sample a '{self.task_family}' task with objects {self._catalogue}")
 
     def reset_to(self, objects: list[tasks.SceneObject], task: tasks.Task):
         """Reset to exactly this scene and task (objects placed at their ``init_pos`` / ``init_yaw`` and let

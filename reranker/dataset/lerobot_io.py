@@ -39,6 +39,7 @@ ACTION_KEY = "action"
 LABEL_KEY = "label"
 EPISODES_FILE = "meta/pmap_episodes.jsonl"
 IMAGE_STATS_CACHE = 256  # frame-0 images whose statistics the fast writer keeps
+PNG_COMPRESS_LEVEL = 1  # zlib level of the images' PNG files (2.5 ms a 224 x 224 frame; PIL's default 6: 11.6 ms)
 
 
 def features(image_size: tuple[int, int] = (224, 224)) -> dict:
@@ -49,6 +50,93 @@ def features(image_size: tuple[int, int] = (224, 224)) -> dict:
         ACTION_KEY: {"dtype": "float32", "shape": (8,), "names": ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"]},
         LABEL_KEY: {"dtype": "int64", "shape": (1,), "names": None},
     }
+
+
+def single_batch_stats(batch: np.ndarray, quantile_list: list[float] | None = None,
+                       num_quantile_bins: int = 5000) -> dict[str, np.ndarray]:
+    """What LeRobot's ``RunningQuantileStats`` gives after one ``update(batch)`` (``batch`` (n >= 2, d)), the same
+    numbers bit for bit, without its Python loop over every (quantile, dimension) pair, each with its own
+    ``cumsum`` of the 5,000-bin histogram (most of a PMAP episode's write time).
+
+    The histogram is integer counts, so counting each value's bin with ``searchsorted`` (``np.histogram``'s rule:
+    ``[e_k, e_k+1)``, the last bin closed) gives the same counts; the cumulative sums of integer counts are exact
+    in any order; the bin edges, means and interpolation are LeRobot's own expressions. Batches with a non-finite
+    value go to LeRobot's class itself."""
+    # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
+    from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, RunningQuantileStats
+
+    quantiles = DEFAULT_QUANTILES if quantile_list is None else quantile_list
+    batch = batch.reshape(-1, batch.shape[-1])
+    n = batch.shape[0]
+    if not np.all(np.isfinite(batch)):
+        ref = RunningQuantileStats(quantile_list, num_quantile_bins)
+        ref.update(batch)
+        return ref.get_statistics()
+    mean, mean_sq = np.mean(batch, axis=0), np.mean(batch**2, axis=0)
+    lo, hi = np.min(batch, axis=0), np.max(batch, axis=0)
+    # RunningQuantileStats.update from count 0: the running means move by (batch mean - mean) * (n / n)
+    mean += (np.mean(batch, axis=0) - mean) * (n / n)
+    mean_sq += (np.mean(batch**2, axis=0) - mean_sq) * (n / n)
+    d, nb = batch.shape[1], num_quantile_bins
+    edges = _bin_edges(lo, hi, nb)  # (nb + 1, d)
+    # each value's bin (np.histogram's rule: [e_k, e_k+1), the last bin closed)
+    bins = np.stack([np.searchsorted(edges[:, i], batch[:, i], side="right") - 1 for i in range(d)], axis=1)
+    bins = np.minimum(bins, nb - 1)  # (n, d)
+    targets = np.array([q * n for q in quantiles])  # (K,) LeRobot's target counts
+    # idx = searchsorted(cumsum, target) (the first bin whose cumulative count reaches the target), before =
+    # cumsum[idx - 1], in_bin = cumsum[idx] - before: integer counts, exact whichever way they are counted
+    if n <= nb:  # few values: the bin of the ceil(target)-th smallest value, counts by comparison
+        ranked = np.sort(bins, axis=0)
+        need = np.clip(np.ceil(targets).astype(np.int64), 1, n) - 1
+        idx = np.where((targets <= 0)[:, None], 0, np.where((targets > n)[:, None], nb, ranked[need]))  # (K, d)
+        before = (ranked[None] < idx[:, None]).sum(axis=1).astype(np.float64)
+        in_bin = (ranked[None] <= idx[:, None]).sum(axis=1).astype(np.float64) - before
+    else:  # many values (an image's pixels): the histogram's cumulative counts
+        counts = np.bincount((bins + nb * np.arange(d)).ravel(), minlength=d * nb).reshape(d, nb)
+        cumsum = np.cumsum(np.zeros((d, nb)) + counts, axis=1)
+        idx = np.stack([np.searchsorted(cumsum[i], targets) for i in range(d)], axis=1)  # (K, d)
+        padded = np.concatenate([np.zeros((d, 1)), cumsum, cumsum[:, -1:]], axis=1)  # cumsum[-1 .. nb]
+        before = padded[np.arange(d)[None, :], idx]
+        in_bin = padded[np.arange(d)[None, :], idx + 1] - before
+    dims = np.arange(d)[None, :]
+    inner = np.minimum(idx, nb - 1)
+    lower, upper = edges[inner, dims], edges[inner + 1, dims]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        interpolated = lower + (targets[:, None] - before) / in_bin * (upper - lower)  # LeRobot's expression
+    mixed = (idx > 0) & (idx < nb) & (in_bin != 0)  # these interpolate; the others are bin edges
+    edge_values = np.where(idx == 0, edges[0][None, :], np.where(idx >= nb, edges[-1][None, :], lower))
+    stats = {"min": lo.copy(), "max": hi.copy(), "mean": mean.copy(),
+             "std": np.sqrt(np.maximum(0, mean_sq - mean**2)), "count": np.array([n])}
+    for k, q in enumerate(quantiles):
+        # LeRobot collects numpy scalars: float64 as soon as one interpolates, else the edges' own dtype
+        row = np.where(mixed[k], interpolated[k], edge_values[k])
+        stats[f"q{int(q * 100):02d}"] = row if mixed[k].any() else row.astype(edges.dtype)
+    return stats
+
+
+def _bin_edges(lo: np.ndarray, hi: np.ndarray, num_bins: int) -> np.ndarray:
+    """``np.linspace(lo[i] - 1e-10, hi[i] + 1e-10, num_bins + 1)`` for every i, as columns (num_bins + 1, d): one
+    vectorised call (the same arithmetic element by element) unless a step is zero, where ``linspace`` takes
+    another path for the whole array."""
+    start, stop = lo - 1e-10, hi + 1e-10
+    edges = np.linspace(start, stop, num_bins + 1)
+    if np.any((stop - start) / num_bins == 0):
+        edges = np.stack([np.linspace(start[i], stop[i], num_bins + 1) for i in range(len(lo))], axis=1)
+    return edges
+
+
+def fast_feature_stats(array: np.ndarray, axis, keepdims: bool, quantile_list: list[float] | None = None) -> dict:
+    """LeRobot's ``compute_stats.get_feature_stats`` with ``single_batch_stats`` for its one running update."""
+    # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
+    import lerobot.datasets.compute_stats as cs
+
+    reshaped, sample_count = cs._prepare_array_for_stats(array, axis)
+    if reshaped.shape[0] < 2:
+        return cs._reshape_stats_by_axis(cs._compute_basic_stats(reshaped, sample_count, quantile_list or
+                                                                 cs.DEFAULT_QUANTILES), axis, keepdims, array.shape)
+    stats = single_batch_stats(reshaped)  # LeRobot's RunningQuantileStats() there: its default quantiles
+    stats["count"] = np.array([sample_count])
+    return cs._reshape_stats_by_axis(stats, axis, keepdims, array.shape)
 
 
 @contextmanager
@@ -153,8 +241,9 @@ def _fast_episode_save(writer: PMAPWriter | None = None):
     """Patch LeRobot's episode save for PMAP episodes: image statistics over frame 0 (the format); with a
     ``writer`` also the fast path: the episode table built directly in Arrow (``_ArrowEpisodes``), task
     indices looked up once per episode instead of once per frame, a scene image's statistics computed once,
-    and ``meta/info.json`` / ``meta/stats.json`` written when the writer closes instead of after every
-    episode. ``None``: LeRobot's own path (the reference the fast path is tested against)."""
+    LeRobot's per-feature statistics by ``fast_feature_stats`` (bit for bit the same), and ``meta/info.json``,
+    ``meta/stats.json`` and ``meta/tasks.parquet`` written when the writer closes instead of after every episode.
+    ``None``: LeRobot's own path (the reference the fast path is tested against)."""
     # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
     import lerobot.datasets.lerobot_dataset as lrd
 
@@ -162,8 +251,11 @@ def _fast_episode_save(writer: PMAPWriter | None = None):
         with _frame0_image_stats():
             yield
         return
+    import lerobot.datasets.compute_stats as cs
+
     originals = (lrd.embed_images, lrd.datasets, lrd.LeRobotDatasetMetadata.get_task_index, lrd.write_info,
-                 lrd.write_stats)
+                 lrd.write_stats, lrd.write_tasks)
+    original_feature_stats = cs.get_feature_stats
     original_task_index = originals[2]
 
     def task_index(meta, task):
@@ -178,13 +270,16 @@ def _fast_episode_save(writer: PMAPWriter | None = None):
     lrd.embed_images = lambda dataset: dataset  # the table already holds the image bytes
     lrd.datasets = writer._arrow
     lrd.LeRobotDatasetMetadata.get_task_index = task_index
-    lrd.write_info = lrd.write_stats = lambda *args, **kwargs: None  # PMAPWriter.close writes both once
+    # PMAPWriter.close writes these once (LeRobot rewrites meta/tasks.parquet whenever an episode brings a new task)
+    lrd.write_info = lrd.write_stats = lrd.write_tasks = lambda *args, **kwargs: None
+    cs.get_feature_stats = fast_feature_stats  # the same numbers (single_batch_stats)
     try:
         with _frame0_image_stats(writer._image_stats):
             yield
     finally:
+        cs.get_feature_stats = original_feature_stats
         (lrd.embed_images, lrd.datasets, lrd.LeRobotDatasetMetadata.get_task_index, lrd.write_info,
-         lrd.write_stats) = originals
+         lrd.write_stats, lrd.write_tasks) = originals
 
 
 def scratch_dir(root: Path) -> Path:
@@ -232,7 +327,8 @@ class PMAPWriter:
             if image.shape != (*self.image_size, 3) or image.dtype != np.uint8:
                 raise InvalidInputError(f"image must be uint8 {(*self.image_size, 3)}; got {image.dtype} {image.shape}")
             p = self._tmp / f"img{len(self._images):07d}.png"
-            Image.fromarray(image).save(p)
+            # zlib level 1: the same pixels (PNG is lossless) in a quarter of the default level's time, ~23% larger
+            Image.fromarray(image).save(p, compress_level=PNG_COMPRESS_LEVEL)
             self._images[key] = p
         return self._images[key]
 
@@ -261,10 +357,12 @@ class PMAPWriter:
 
     def close(self, card: str | None = None) -> None:
         # LeRobot's dataset code is imported where it is used (ARCHITECTURE.md)
-        from lerobot.datasets.utils import write_info, write_stats
+        from lerobot.datasets.utils import write_info, write_stats, write_tasks
 
         self.ds.finalize()
         if self.fast:  # deferred by the fast episode save
+            if self.ds.meta.tasks is not None:
+                write_tasks(self.ds.meta.tasks, self.root)
             write_info(self.ds.meta.info, self.root)
             if self.ds.meta.stats is not None:
                 write_stats(self.ds.meta.stats, self.root)

@@ -123,15 +123,17 @@ class SceneWorker:
         seed = scene_seed(cfg.base_seed, index)
         kind = SPLIT_KINDS[split]
         env = self.env(kind)
-        obs0, _ = env.reset(seed=seed)
-        task = env.current_task
         rec = SceneRecord(index, seed, split)
-        names = [o.spec.name for o in env.objects]
+        # the scene and task are drawn first (no physics, no rendering), so a rejected scene costs no reset
+        objects, task = env.draw_task(seed)
+        names = [o.spec.name for o in objects]
         involved = {names[task.target]} | ({names[task.reference]} if task.reference is not None else set())
         if (kind == "unseen_objects" and not involved & set(cfg.heldout_objects)) or (
                 cfg.task_families is not None and task.family not in cfg.task_families):
             rec.status = REJECTED
             return rec
+        obs0, _ = env.reset(seed=seed)
+        task = env.current_task
         t1 = time.perf_counter()
         image = obs0["pixels"]  # the egocentric image of the reset state
         saved = env.save_state()
