@@ -81,8 +81,10 @@ def main(argv=None) -> int:
             f"{name} {'yes' if ok else 'NO'}" for name, ok in same.items()) + "."]
     full = sum(DatasetConfig().sizes.values())
     rate = max(n / wall for name, _, n, _, wall in rows if name == "local processes")
-    lines += ["", f"Default size ({full} samples) at the best local rate: {full / rate / 60:.0f} min "
-              f"(goal: 20 min).", "", markdown(fig, title=f"Figures of the {args.config} run")]
+    lines += ["", f"Default size ({full} samples) at this config's best local rate: {full / rate / 60:.0f} min, an "
+              "extrapolation only: the default config's samples cost another amount each (hindsight relabels, image "
+              "twins) and its own run is timed in `dataset_default.md` (goal of issue 18: 8 min).", "",
+              markdown(fig, title=f"Figures of the {args.config} run")]
     print("\n".join(lines))
     report = write_report(args.report, "\n".join(lines) + "\n")
     print(f"wrote {report}")
