@@ -81,6 +81,9 @@ def test_draw_task_is_the_draw_reset_makes_and_leaves_the_env_as_it_is(env):
         env.reset(seed=seed)
         assert task.instruction == e.current_task.instruction and task.target == e.current_task.target
         assert [(o.spec.name, o.init_yaw) for o in objects] == [(o.spec.name, o.init_yaw) for o in e.objects]
+    for bad in (None, -1, 1.5, True, "3"):
+        with pytest.raises(InvalidInputError, match="draw_task needs the non-negative integer seed"):
+            e.draw_task(bad)
 
 
 def test_objects_do_not_overlap_and_rest_on_the_table(env):

@@ -360,8 +360,15 @@ class TabletopEnv(gym.Env):
     def draw_task(self, seed: int) -> tuple[list[tasks.SceneObject], tasks.Task]:
         """The objects and the task ``reset(seed=seed)`` would make, without placing, simulating or rendering
         anything (the env's state is left as it is): a caller that only wants some scenes (the dataset
-        generator's held-out-object split) can skip the others at no cost."""
-        return self._draw(seeding.np_random(seed)[0])
+        generator's held-out-object split) can skip the others at no cost.
+
+        Raises:
+            InvalidInputError: ``seed`` not a non-negative integer (``reset(seed=None)`` continues the env's own
+                generator, which no draw made beforehand can know).
+        """
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise InvalidInputError(f"draw_task needs the non-negative integer seed reset will get; got {seed!r}")
+        return self._draw(seeding.np_random(int(seed))[0])
 
     def _draw(self, rng: np.random.Generator) -> tuple[list[tasks.SceneObject], tasks.Task]:
         # The family is drawn once, then scenes are drawn until one hosts it, so every family keeps its
