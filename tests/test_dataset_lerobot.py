@@ -50,6 +50,21 @@ def test_round_trip_through_lerobot_dataset(generated):
     assert (out / "README.md").is_file()
 
 
+def test_generated_cards_name_the_code_and_library_versions(generated):
+    """A generated dataset's cards say which code and simulation libraries made the samples (another MuJoCo gives
+    other samples from the same config)."""
+    import importlib.metadata
+
+    from reranker.dataset.generate import GENERATION_LIBRARIES, code_version
+
+    out, _ = generated
+    for card in (out / "README.md", out / "train" / "README.md"):
+        text = card.read_text()
+        assert f"source fingerprint `{code_version()['source_sha256']}`" in text
+        for lib in GENERATION_LIBRARIES:
+            assert f"{lib} {importlib.metadata.version(lib)}" in text, lib
+
+
 def test_scorer_collate_accepts_samples(generated):
     from reranker.scorer.data import collate
 

@@ -7,8 +7,14 @@ import json
 from reranker.dataset.stats import figures, markdown
 
 
-def dataset_card(config, split: str | None, episodes: list[dict]) -> str:
+def dataset_card(config, split: str | None, episodes: list[dict], code: dict | None = None) -> str:
+    """The card; ``code`` (``generate.code_version()``) names the code and library versions the samples were made with:
+    the same config on other versions of the simulation libraries gives other samples."""
     fig = figures(episodes) if episodes else None
+    made_with = "" if code is None else (
+        f"- Made with: reranker {code['reranker']} (source fingerprint `{code['source_sha256']}`), "
+        + ", ".join(f"{k} {v}" for k, v in code["libraries"].items())
+        + "; `benchmarks/check_dataset_repro.py` simulates the cached scenes again to check an installation.\n")
     where = f"split `{split}`" if split else "all splits"
     cfg = json.dumps(config.to_dict(), indent=1, default=str)
     return f"""---
@@ -49,7 +55,7 @@ each candidate was executed in the `TabletopPanda-v0` MuJoCo simulation from the
 - Balance: label-1 fraction {config.positive_fraction} per split (samples taken in scene order until each
   class quota is full).
 - Command: `reranker generate-dataset --config <yaml> --out <dir>`.
-
+{made_with}
 ## Format
 LeRobotDataset v3.0, one dataset per split, one episode per sample; frames are the trajectory's
 waypoints; `action` = waypoint (x, y, z [m], qx, qy, qz, qw, gripper in [0, 1]); `observation.image`

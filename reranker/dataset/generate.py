@@ -365,7 +365,7 @@ def generate(config: DatasetConfig, out: str | Path, *, progress: bool = True, w
     simulated = 0
     writers, pending = None, []  # samples selected but not written yet: (split, rec, k, j)
     if write:
-        writers = SplitWriters(config, out, progress=False)
+        writers = SplitWriters(config, out, progress=False, code=code_version())
 
     def drain() -> None:
         for sample in pending:

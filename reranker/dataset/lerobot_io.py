@@ -416,10 +416,11 @@ def episode_meta(rec, k: int, j: int | str | None = None) -> dict:
 class SplitWriters:
     """One ``PMAPWriter`` per split under ``<out>/<split>``, fed sample by sample (``add``), so a generation
     run can write while its workers simulate; ``close`` writes the dataset cards. A split directory left by
-    an interrupted run is replaced."""
+    an interrupted run is replaced. ``code``: the version of the code and libraries the samples were made with
+    (``generate.code_version``), named in the cards."""
 
-    def __init__(self, config, out: str | Path, *, progress: bool = True):
-        self.config, self.out, self.progress = config, Path(out), progress
+    def __init__(self, config, out: str | Path, *, progress: bool = True, code: dict | None = None):
+        self.config, self.out, self.progress, self.code = config, Path(out), progress, code
         self.writers: dict[str, PMAPWriter] = {}
         self.bar = None
 
@@ -445,12 +446,12 @@ class SplitWriters:
             w = self.writers.get(split)
             if w is None:
                 continue
-            w.close(dataset_card(self.config, split, w.meta))
+            w.close(dataset_card(self.config, split, w.meta, self.code))
             roots[split] = w.root
         if self.bar is not None:
             self.bar.close()
         (self.out / "README.md").write_text(dataset_card(self.config, None,
-                                                         [m for s in roots for m in _read_meta(roots[s])]))
+                                                         [m for s in roots for m in _read_meta(roots[s])], self.code))
         return roots
 
 
