@@ -72,11 +72,13 @@ def single_batch_stats(batch: np.ndarray, quantile_list: list[float] | None = No
         ref = RunningQuantileStats(quantile_list, num_quantile_bins)
         ref.update(batch)
         return ref.get_statistics()
-    mean, mean_sq = np.mean(batch, axis=0), np.mean(batch**2, axis=0)
+    batch_mean, batch_mean_sq = np.mean(batch, axis=0), np.mean(batch**2, axis=0)
     lo, hi = np.min(batch, axis=0), np.max(batch, axis=0)
-    # RunningQuantileStats.update from count 0: the running means move by (batch mean - mean) * (n / n)
-    mean += (np.mean(batch, axis=0) - mean) * (n / n)
-    mean_sq += (np.mean(batch**2, axis=0) - mean_sq) * (n / n)
+    # RunningQuantileStats.update from count 0: the running means start at the batch's and move by
+    # (batch mean - mean) * (n / n), which is kept for its rounding (-0.0 becomes 0.0)
+    mean, mean_sq = batch_mean.copy(), batch_mean_sq.copy()
+    mean += (batch_mean - mean) * (n / n)
+    mean_sq += (batch_mean_sq - mean_sq) * (n / n)
     d, nb = batch.shape[1], num_quantile_bins
     edges = _bin_edges(lo, hi, nb)  # (nb + 1, d)
     # each value's bin (np.histogram's rule: [e_k, e_k+1), the last bin closed)
