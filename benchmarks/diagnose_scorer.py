@@ -1,5 +1,5 @@
 """What a scorer checkpoint uses: accuracy with images or instructions shuffled across samples, mean
-p(aligned) per candidate family and within-scene ranking.
+p(aligned), accuracy and share of the errors per candidate family, and within-scene ranking.
 
     .venv/bin/python benchmarks/diagnose_scorer.py [--checkpoint reranker/checkpoints/default]
         [--data data/pmap_sim --split val --seed 0]
@@ -49,10 +49,14 @@ def main() -> None:
     fam = defaultdict(list)
     for s, q in zip(samples, p, strict=True):
         fam[s.metadata.get("candidate_family", "?")].append((s.label, q))
-    print("| candidate family | n | success rate | mean p(aligned) |\n|---|---|---|---|")
+    print("| candidate family | n | success rate | mean p(aligned) | accuracy | share of the errors |\n"
+          "|---|---|---|---|---|---|")
+    n_err = max(int(((p >= 0.5) != y).sum()), 1)
     for f, v in sorted(fam.items()):
         a = np.array(v)
-        print(f"| {f} | {len(a)} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.3f} |")
+        wrong = int(((a[:, 1] >= 0.5) != a[:, 0]).sum())
+        print(f"| {f} | {len(a)} | {a[:, 0].mean():.2f} | {a[:, 1].mean():.3f} | {1 - wrong / len(a):.3f} | "
+              f"{wrong / n_err:.2f} |")
 
 
 if __name__ == "__main__":

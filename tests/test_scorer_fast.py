@@ -19,6 +19,8 @@ from .test_scorer_helpers import TINY
 CONTACT_PIXELS = {"glimpse": {"keyframes": ["contact", "release", "end"]},
                   "attributes": {"keyframe": "contact", "glimpse_colour": "pixels"}}  # a push-aware, per-pixel variant
 INTENT = {"attributes": {"intent": True}}  # the intent heads, their own gate beside the attributes'
+# the workspace channels, with a table top and a reach that the synthetic paths cross (z 0.02-0.4 m, r 0.3-0.7 m)
+WORKSPACE = {"mtf": {"workspace": {"enabled": True, "table_z_m": 0.15, "reach_m": 0.5}}}
 
 
 def _cfg(ordering: str = "trj-img/txt-it", attributes: bool = True, variant: dict | None = None):
@@ -63,7 +65,7 @@ def _decision(seed: int, n: int):
 def test_inference_graph_equals_the_training_graph():
     """``score_candidates`` (keyframe-only attribute heads) gives the logits of ``_logits`` (all K heads, as
     training computes them), and the gate really moves the logits (so the heads are exercised)."""
-    for variant in (None, CONTACT_PIXELS, INTENT):
+    for variant in (None, CONTACT_PIXELS, INTENT, WORKSPACE):
         _inference_equals_training(_scorer(_cfg(variant=variant), "eager"))
 
 
@@ -88,7 +90,8 @@ def _inference_equals_training(scorer) -> None:
                                                            ("txt-img/trj-it", False, None),
                                                            ("trj-txt/img-it", True, None),
                                                            ("trj-img/txt-it", True, CONTACT_PIXELS),
-                                                           ("trj-img/txt-it", True, INTENT)])
+                                                           ("trj-img/txt-it", True, INTENT),
+                                                           ("trj-img/txt-it", True, WORKSPACE)])
 def test_onnx_graph_matches_eager(ordering, attributes, variant):
     """ONNX Runtime's graphs give eager PyTorch's probabilities for N = 1, 5 and 9 candidates of mixed
     lengths, two instructions (different token counts) and two images, through one graph per S: the whole

@@ -181,3 +181,43 @@ def test_benchmark_runs_on_the_tiny_config() -> None:
     rows = bench_config(load_config(TINY), repeats=1)
     assert [r["N"] for r in rows] == list(NS) and all(r["ms"] > 0 and r["gflop"] > 0 for r in rows)
     assert rows[-1]["gflop"] > rows[0]["gflop"] * 32  # FLOPs grow with N: nothing per-candidate is shared by mistake
+
+
+def test_workspace_channels_measure_depth_below_the_table_and_distance_beyond_the_reach(data) -> None:
+    """``model.mtf.workspace``: per waypoint, (table_z - z)+ and (|xy| - reach)+ in units of scale_m, 0 inside; the
+    option adds exactly these two MTF input channels, and a path that leaves the workspace scores differently from
+    the same path inside it only when the option is on."""
+    from reranker.scorer.config import WorkspaceConfig
+    from reranker.scorer.model import workspace_channels
+
+    ws = WorkspaceConfig(enabled=True, table_z_m=0.0, reach_m=0.8, scale_m=0.02)
+    x = torch.zeros(1, 4, 8)
+    x[0, :, :3] = torch.tensor([[0.3, 0.4, 0.10], [0.6, 0.8, -0.03], [0.0, 0.79, 0.0], [-0.9, 0.0, 0.2]])
+    ch = workspace_channels(x, ws)
+    torch.testing.assert_close(ch[0], torch.tensor([[0.0, 0.0], [1.5, 10.0], [0.0, 0.0], [0.0, 5.0]]))
+    with pytest.raises(InvalidInputError, match="reach_m"):
+        WorkspaceConfig(enabled=True, reach_m=0.0)
+
+    base = _cfg()
+    on = dataclasses.replace(base, model=dataclasses.replace(
+        base.model, mtf=dataclasses.replace(base.model.mtf, workspace=WorkspaceConfig(enabled=True, reach_m=0.5))))
+    assert on.model.mtf.n_channels == base.model.mtf.n_channels + 2 == 10
+    s = data[0]
+    path = np.asarray(s.trajectory, dtype=np.float64).copy()
+    path[len(path) // 2, 2] = -0.04  # one waypoint 4 cm through the table
+    for cfg in (base, on):
+        scorer = _scorer(cfg)
+        seen: list[torch.Tensor] = []
+        hook = scorer.model.mtf.register_forward_pre_hook(
+            lambda _m, args, seen=seen: seen.append(args[0].detach().clone()))
+        scorer.score(s.image, s.instruction, [path])
+        hook.remove()
+        x_mtf = seen[0][0, : len(path)]  # (T, channels) what MTF was given
+        x_raw = torch.as_tensor(path, dtype=torch.float32)
+        model = scorer.model
+        torch.testing.assert_close(x_mtf[:, :8], (x_raw - model.traj_mean) / model.traj_std)
+        if cfg is on:
+            torch.testing.assert_close(x_mtf[:, 8:], workspace_channels(x_raw[None], on.model.mtf.workspace)[0])
+            assert float(x_mtf[len(path) // 2, 8]) == pytest.approx(0.04 / 0.02)
+        else:
+            assert x_mtf.shape[1] == 8

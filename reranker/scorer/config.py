@@ -35,6 +35,7 @@ from reranker import config_io
 from reranker.errors import InvalidInputError, UnknownNameError
 from reranker.resources import config_path
 from reranker.scorer.lexicon import check_lexicon
+from reranker.trajectory import J
 
 S4_INITS = ("s4d-lin", "s4d-inv")
 TCI_ORDERINGS = ("trj-img/txt-it", "txt-img/trj-it", "trj-txt/img-it")
@@ -86,6 +87,24 @@ class S4Config:
 
 
 @dataclass
+class WorkspaceConfig:
+    """Not in the paper: two more input channels per waypoint beside the J normalised ones, how far the TCP is
+    below the table top and how far it is (horizontally) beyond the arm's reach, in units of ``scale_m``, both 0
+    inside the workspace. The robot's base frame: the table top at ``table_z_m``, the reach ``reach_m`` from the
+    base's z axis (the Panda's 0.855 m, ``policies.failure_modes.BASE_REACH``). Another robot or table is a config
+    change. Off: the paper's J channels alone."""
+
+    enabled: bool = False
+    table_z_m: float = 0.0
+    reach_m: float = 0.855
+    scale_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        _check(self.reach_m > 0, f"mtf.workspace.reach_m must be > 0 [m]; got {self.reach_m}")
+        _check(self.scale_m > 0, f"mtf.workspace.scale_m must be > 0 [m]; got {self.scale_m}")
+
+
+@dataclass
 class MTFConfig:
     """Multi-Level Trajectory Fusion: S4 over the whole trajectory, a transformer over sub-trajectories."""
 
@@ -94,10 +113,16 @@ class MTFConfig:
     n_layers: int = 2  # M (Table 1)
     segment_length: int = 16  # L: waypoints per sub-trajectory token
     s4: S4Config = field(default_factory=S4Config)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
 
     def __post_init__(self) -> None:
         _check(self.n_layers >= 1, f"mtf.n_layers must be >= 1; got {self.n_layers}")
         _check(self.segment_length >= 1, f"mtf.segment_length must be >= 1; got {self.segment_length}")
+
+    @property
+    def n_channels(self) -> int:
+        """MTF's input channels per waypoint: J, plus the two workspace channels when they are on."""
+        return J + (2 if self.workspace.enabled else 0)
 
 
 @dataclass

@@ -113,6 +113,14 @@ def init_weights(module: nn.Module, generator: torch.Generator) -> None:
                 nn.init.zeros_(m.bias)
 
 
+def workspace_channels(x_trj: torch.Tensor, ws) -> torch.Tensor:
+    """``model.mtf.workspace``'s channels of raw waypoints ``x_trj`` (N, T, J) [m]: (N, T, 2), the depth below the
+    table top and the horizontal distance beyond the reach, each in units of ``ws.scale_m`` (0 inside)."""
+    below = torch.relu(ws.table_z_m - x_trj[..., 2])
+    beyond = torch.relu(torch.sqrt(x_trj[..., 0] ** 2 + x_trj[..., 1] ** 2) - ws.reach_m)
+    return torch.stack([below, beyond], -1) / ws.scale_m
+
+
 class PMAPModel(nn.Module):
     traj_mean: torch.Tensor  # buffers, registered in __init__
     traj_std: torch.Tensor
@@ -130,7 +138,7 @@ class PMAPModel(nn.Module):
         self.txt_norm = nn.LayerNorm(d)
         self.register_buffer("traj_mean", torch.zeros(J))  # (J,) input normalisation, set from training data
         self.register_buffer("traj_std", torch.ones(J))  # (J,)
-        self.mtf = MTF(cfg.model, J, g)
+        self.mtf = MTF(cfg.model, cfg.model.mtf.n_channels, g)
         self.glimpse = GlimpseEncoder(cfg.model.glimpse, d) if cfg.model.glimpse.enabled else None
         ac = cfg.model.attributes
         self.attributes = (AttributeHeads(ac, cfg.model.glimpse.keyframes, d, spec.text_dim, cfg.model.glimpse.patch_px)
@@ -198,6 +206,9 @@ class PMAPModel(nn.Module):
         mask (N, S [+ K]) and the glimpse outputs (``h_g`` (N, K, d'), visible (N, K), ``uv`` (N, K, 2), the
         windows (N, K, 3, p, p)) or None; ``x_trj`` (N, T_max, J) raw, ``lengths`` (N,)."""
         x = (x_trj - self.traj_mean) / self.traj_std  # (N, T_max, J)
+        ws = self.cfg.model.mtf.workspace
+        if ws.enabled:
+            x = torch.cat([x, workspace_channels(x_trj, ws)], -1)  # (N, T_max, J + 2)
         h_trj, mask = self.mtf(x, lengths)  # (N, S, d'), (N, S)
         glimpses = None
         if self.glimpse is not None:
