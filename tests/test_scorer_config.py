@@ -41,6 +41,7 @@ def test_default_yaml_is_the_paper_setting_and_the_dataclass_default() -> None:
      and c.model.attributes.keyframe == "grasp"),
     ("no_main_dropout", lambda c: c.model.attributes.main_dropout == 0.0),
     ("no_intent", lambda c: not c.model.attributes.intent),
+    ("workspace", lambda c: c.model.mtf.workspace.enabled and c.model.mtf.n_channels == 10),
     ("wide", lambda c: c.model.d_model == 256 and c.model.glimpse.channels == (32, 64, 128)),
     ("previous_default", lambda c: c.model.d_model == 256 and c.model.attributes.keyframe == "grasp"
      and c.model.attributes.glimpse_targets == "nearest" and c.model.attributes.main_dropout == 0.0),
@@ -64,6 +65,10 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
     assert not load_config(CONFIGS / "shipped.yaml", read_overlay(CONFIGS / "ablations" / "no_intent.yaml")
                            ).model.attributes.intent
     assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
+    ws = load_config(CONFIGS / "workspace.yaml")  # build-model's config of the option: shipped + the channels
+    assert ws.model.mtf.workspace.enabled and not load_config(CONFIGS / "shipped.yaml").model.mtf.workspace.enabled
+    assert dataclasses.replace(ws.model, mtf=load_config(CONFIGS / "shipped.yaml").model.mtf) == load_config(
+        CONFIGS / "shipped.yaml").model
 
 
 def test_the_shipped_recipe_adds_the_base_policys_proposals_and_the_two_before_do_not() -> None:

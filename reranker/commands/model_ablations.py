@@ -39,6 +39,7 @@ TABLE = {  # variant file stem -> (paper table, row label)
     "grasp_keyframe": ("-", "the glimpse at the first closed waypoint, not where the gripper acts"),
     "learned_text_category": ("-", "the instruction's category from a learned classifier, not the category nouns"),
     "own_head_gradients": ("-", "+ heads trained on their own targets alone (not shipped)"),
+    "workspace": ("-", "+ the workspace channels: depth below the table, distance beyond the reach (not shipped)"),
     "no_lexicon": ("-", "without the object lexicon (names read as written)"),
     "learned_text_colour": ("-", "the instruction's colour from a learned classifier, not the colour words"),
     "no_colour_invariant": ("-", "attribute heads, the main path seeing true colours"),
