@@ -75,6 +75,8 @@ def test_seeds_and_splits_are_pure_functions():
     ({"heldout_objects": ("unicorn",)}, "unknown heldout object"),
     ({"task_families": ("juggle",)}, "unknown task family"),
     ({"seen_template_groups": ("A", "B")}, "overlap"),
+    ({"train_template_groups": ("A", "B")}, "train_template_groups .* overlap"),
+    ({"train_template_groups": ("A", "E")}, "train_template_groups must be None or a non-empty subset"),
     ({"hindsight_splits": ("training",)}, "unknown split .* in hindsight_splits"),
     ({"hindsight_negatives": -1}, "hindsight_negatives must be an integer >= 0"),
 ])

@@ -110,7 +110,7 @@ def test_seeds_below_the_evaluations_are_skipped():
     with pytest.raises(UnknownNameError, match="sprite can.*valid"):
         ProposalsConfig(heldout_objects=("sprite can",))
     with pytest.raises(UnknownNameError, match="template_groups"):
-        ProposalsConfig(template_groups=("C",))
+        ProposalsConfig(template_groups=("D",))
 
 
 def test_extra_train_concatenates_the_training_split_only(proposals, tmp_path):

@@ -127,7 +127,32 @@ def test_at_least_twenty_templates_in_two_groups():
     assert len(all_t) >= 20
     assert len({t.template_id for t in all_t}) == len(all_t)
     for fam, ts in tasks.TEMPLATES.items():
-        assert {t.group for t in ts} == {"A", "B"}, fam
+        assert {t.group for t in ts} == {"A", "B", "C"}, fam
+
+
+def test_the_training_only_paraphrases_stay_out_of_the_env_and_away_from_the_held_out_words():
+    """Group C (more training templates) is not drawn by the env's default groups, formats with its family's
+    words, and uses none of the held-out group's verbs or phrasings (so training on it does not leak group B)."""
+    e = TabletopEnv()
+    for seed in range(30):
+        e.reset(seed=seed)
+        assert e.current_task.template_group in ("A", "B")
+    e.close()
+    def words(group: str) -> set[str]:
+        return {w for ts in tasks.TEMPLATES.values() for t in ts if t.group == group
+                for w in t.text.replace(",", "").split()}
+
+    b_words = words("B") - words("A")  # the held-out group's own words (drop, set, beside, raise, shove, ...)
+    for ts in tasks.TEMPLATES.values():
+        for t in ts:
+            if t.group == "C":
+                assert not set(t.text.split()) & b_words, (t.template_id, set(t.text.split()) & b_words)
+                words = {"obj": "red block", "prep": "in", "dest": "bowl", "ref": "apple", "dir": "to the left"}
+                assert "{" not in t.text.format(**words)
+    e = TabletopEnv(template_groups=("C",))
+    e.reset(seed=0)
+    assert e.current_task.template_group == "C"
+    e.close()
 
 
 def test_held_out_template_group_is_respected():

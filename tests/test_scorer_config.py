@@ -65,6 +65,9 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
     assert not load_config(CONFIGS / "shipped.yaml", read_overlay(CONFIGS / "ablations" / "no_intent.yaml")
                            ).model.attributes.intent
     assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
+    more = load_config(CONFIGS / "more_templates.yaml")  # the shipped recipe on the data with more train templates
+    assert dataclasses.replace(more, data=load_config(CONFIGS / "shipped.yaml").data) == load_config(
+        CONFIGS / "shipped.yaml") and more.data.options["root"] == "data/pmap_sim_templates"
     ws = load_config(CONFIGS / "workspace.yaml")  # build-model's config of the option: shipped + the channels
     assert ws.model.mtf.workspace.enabled and not load_config(CONFIGS / "shipped.yaml").model.mtf.workspace.enabled
     assert dataclasses.replace(ws.model, mtf=load_config(CONFIGS / "shipped.yaml").model.mtf) == load_config(

@@ -54,7 +54,9 @@ class FailureReason(str, Enum):
 
 @dataclass(frozen=True)
 class Template:
-    """An instruction template; ``group`` lets a split hold some templates out ("A" seen, "B" held out)."""
+    """An instruction template; ``group`` lets a split hold some templates out ("A" seen, "B" held out). "C" holds
+    more paraphrases for training data only (``DatasetConfig.train_template_groups``), written without the
+    held-out group's verbs and phrasings; the env's default groups ("A", "B") leave them out."""
 
     template_id: str
     text: str
@@ -69,6 +71,10 @@ TEMPLATES: dict[str, tuple[Template, ...]] = {
         Template("pick_place/3", "move the {obj} {prep} the {dest}", "A"),
         Template("pick_place/4", "drop the {obj} {prep} the {dest}", "B"),
         Template("pick_place/5", "take the {obj} and set it {prep} the {dest}", "B"),
+        Template("pick_place/6", "transfer the {obj} {prep} the {dest}", "C"),
+        Template("pick_place/7", "grab the {obj} and place it {prep} the {dest}", "C"),
+        Template("pick_place/8", "carry the {obj} over and leave it {prep} the {dest}", "C"),
+        Template("pick_place/9", "the {obj} goes {prep} the {dest}", "C"),
     ),
     "move_near": (
         Template("move_near/0", "move the {obj} near the {ref}", "A"),
@@ -76,6 +82,10 @@ TEMPLATES: dict[str, tuple[Template, ...]] = {
         Template("move_near/2", "bring the {obj} close to the {ref}", "A"),
         Template("move_near/3", "place the {obj} beside the {ref}", "B"),
         Template("move_near/4", "set the {obj} down by the {ref}", "B"),
+        Template("move_near/5", "move the {obj} toward the {ref}", "C"),
+        Template("move_near/6", "bring the {obj} over to the {ref}", "C"),
+        Template("move_near/7", "get the {obj} close to the {ref}", "C"),
+        Template("move_near/8", "position the {obj} near the {ref}", "C"),
     ),
     "pick_up": (
         Template("pick_up/0", "pick up the {obj}", "A"),
@@ -83,6 +93,10 @@ TEMPLATES: dict[str, tuple[Template, ...]] = {
         Template("pick_up/2", "grab the {obj} and hold it up", "A"),
         Template("pick_up/3", "raise the {obj} off the table", "B"),
         Template("pick_up/4", "pick the {obj} up and keep holding it", "B"),
+        Template("pick_up/5", "pick up the {obj} and hold it in the air", "C"),
+        Template("pick_up/6", "lift the {obj} up high", "C"),
+        Template("pick_up/7", "get hold of the {obj} and lift it", "C"),
+        Template("pick_up/8", "get the {obj} up into the air", "C"),
     ),
     "push": (
         Template("push/0", "push the {obj} {dir}", "A"),
@@ -90,6 +104,10 @@ TEMPLATES: dict[str, tuple[Template, ...]] = {
         Template("push/2", "nudge the {obj} {dir}", "A"),
         Template("push/3", "shove the {obj} {dir}", "B"),
         Template("push/4", "without lifting it, push the {obj} {dir}", "B"),
+        Template("push/5", "give the {obj} a push {dir}", "C"),
+        Template("push/6", "slide the {obj} {dir} a little", "C"),
+        Template("push/7", "move the {obj} {dir} with a push", "C"),
+        Template("push/8", "gently push the {obj} {dir}", "C"),
     ),
 }
 
@@ -274,7 +292,7 @@ def realise_task(family: str, option: tuple[int, int | None, str | None], object
     target, reference, direction = option
     templates = [t for t in TEMPLATES[family] if t.group in template_groups]
     if not templates:
-        raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B'")
+        raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B', 'C'")
     tpl = templates[int(rng.integers(len(templates)))]
     words, kinds = {}, []
     words["obj"], kind = _noun_phrase(objects, target, rng)

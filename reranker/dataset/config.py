@@ -29,7 +29,7 @@ from reranker.resources import config_path
 SPLIT_KINDS = {"train": "seen", "val": "seen", "test": "seen",
                "test_unseen_templates": "unseen_templates", "test_unseen_objects": "unseen_objects"}
 BACKENDS = ("serial", "local", "ray")
-TEMPLATE_GROUPS = ("A", "B")
+TEMPLATE_GROUPS = ("A", "B", "C")  # envs/tabletop/tasks.py: seen, held out, training-only paraphrases
 
 
 def _default_sizes() -> dict[str, int]:
@@ -47,6 +47,9 @@ class DatasetConfig:
     task_families: tuple[str, ...] | None = None  # None = all four families
     seen_template_groups: tuple[str, ...] = ("A",)
     heldout_template_groups: tuple[str, ...] = ("B",)
+    # the train split's templates; None: seen_template_groups (val and the tests keep those, so adding "C", the
+    # training-only paraphrases, changes the training instructions and not one evaluation sample)
+    train_template_groups: tuple[str, ...] | None = None
     # green can, blue block: attributes seen, combinations not
     heldout_objects: tuple[str, ...] = ("7up can", "blue block")
     # --- candidates
@@ -99,9 +102,17 @@ class DatasetConfig:
             if not groups or set(groups) - set(TEMPLATE_GROUPS):
                 raise InvalidInputError(f"DatasetConfig.{key} must be a non-empty subset of {TEMPLATE_GROUPS}; got "
                                         f"{groups!r}")
+        train_groups = self.train_template_groups
+        if train_groups is not None and (not train_groups or set(train_groups) - set(TEMPLATE_GROUPS)):
+            raise InvalidInputError(f"DatasetConfig.train_template_groups must be None or a non-empty subset of "
+                                    f"{TEMPLATE_GROUPS}; got {train_groups!r}")
         if (self.sizes.get("test_unseen_templates", 0)
                 and set(self.seen_template_groups) & set(self.heldout_template_groups)):
             raise InvalidInputError(f"seen_template_groups {self.seen_template_groups} and heldout_template_groups "
+                                    f"{self.heldout_template_groups} overlap; the held-out split would not be held out")
+        if (self.sizes.get("test_unseen_templates", 0) and train_groups is not None
+                and set(train_groups) & set(self.heldout_template_groups)):
+            raise InvalidInputError(f"train_template_groups {train_groups} and heldout_template_groups "
                                     f"{self.heldout_template_groups} overlap; the held-out split would not be held out")
         names = {o.name for o in CATALOGUE}
         bad_o = sorted(set(self.heldout_objects) - names)

@@ -104,17 +104,21 @@ class SceneWorker:
         self.executor = Executor("panda")
         self._envs: dict[str, object] = {}
 
-    def env(self, kind: str):
-        if kind not in self._envs:
-            cfg = self.config
+    def env(self, kind: str, train: bool = False):
+        """The env of a split kind (``train``: the train split's, with ``train_template_groups``)."""
+        cfg = self.config
+        train = train and cfg.train_template_groups is not None
+        key = f"{kind}/train" if train else kind
+        if key not in self._envs:
             seen = tuple(o.name for o in CATALOGUE if o.name not in cfg.heldout_objects)
-            groups = cfg.heldout_template_groups if kind == "unseen_templates" else cfg.seen_template_groups
+            groups = (cfg.heldout_template_groups if kind == "unseen_templates" else
+                      cfg.train_template_groups if train else cfg.seen_template_groups)
             objects = None if kind == "unseen_objects" else seen
             families = cfg.task_families
             family = families[0] if families is not None and len(families) == 1 else None
-            self._envs[kind] = gym.make("TabletopPanda-v0", task_family=family, template_groups=tuple(groups),
-                                        objects=objects, same_category_share=cfg.same_category_share).unwrapped
-        return self._envs[kind]
+            self._envs[key] = gym.make("TabletopPanda-v0", task_family=family, template_groups=tuple(groups),
+                                       objects=objects, same_category_share=cfg.same_category_share).unwrapped
+        return self._envs[key]
 
     def run(self, index: int) -> SceneRecord:
         cfg = self.config
@@ -122,7 +126,7 @@ class SceneWorker:
         split = scene_split(cfg, index)
         seed = scene_seed(cfg.base_seed, index)
         kind = SPLIT_KINDS[split]
-        env = self.env(kind)
+        env = self.env(kind, train=split == "train")
         rec = SceneRecord(index, seed, split)
         # the scene and task are drawn first (no physics, no rendering), so a rejected scene costs no reset
         objects, task = env.draw_task(seed)
