@@ -42,6 +42,20 @@ def test_sizes_balance_and_split_disjointness(reference):
             assert r.template_group in TINY.seen_template_groups
 
 
+def test_train_template_groups_change_the_train_instructions_only(reference, tmp_path):
+    """``train_template_groups``: the train split draws its instructions from those groups; its scenes, candidates
+    and labels, and every sample of the other splits, stay those of the default groups."""
+    more = generate(TINY.replace(train_template_groups=("C",)), tmp_path / "more", write=False, progress=False)
+    ref, new = signature(reference), signature(more)
+    for split in ref:
+        if split == "train":
+            assert [x[:4] + x[5:] for x in new[split]] == [x[:4] + x[5:] for x in ref[split]]  # all but the text
+            assert {r.template_group for r, *_ in more["selector"].samples[split]} == {"C"}
+            assert all(a[4] != b[4] for a, b in zip(new[split], ref[split], strict=True))
+        else:
+            assert new[split] == ref[split]
+
+
 def test_same_seed_same_samples_and_resume(reference, tmp_path):
     out = tmp_path / "resumed"
     part = generate(TINY, out, write=False, progress=False, max_scenes=2)  # "interrupted" after 2 scenes
