@@ -16,6 +16,8 @@ def dataset_card(config, split: str | None, episodes: list[dict], code: dict | N
         + ", ".join(f"{k} {v}" for k, v in code["libraries"].items())
         + "; `benchmarks/check_dataset_repro.py` simulates the cached scenes again to check an installation.\n")
     where = f"split `{split}`" if split else "all splits"
+    train_templates = ("" if getattr(config, "train_template_groups", None) is None else
+                       f", the train split groups {list(config.train_template_groups)} (C: training-only paraphrases)")
     cfg = json.dumps(config.to_dict(), indent=1, default=str)
     return f"""---
 license: apache-2.0
@@ -40,7 +42,8 @@ each candidate was executed in the `TabletopPanda-v0` MuJoCo simulation from the
   stored next to the executed outcome.
 - Splits by scene (no scene in two splits); `test_unseen_templates` uses held-out instruction
   templates (groups {list(config.heldout_template_groups)}), `test_unseen_objects` tasks on held-out
-  objects {list(config.heldout_objects)}, which never appear in the other splits.
+  objects {list(config.heldout_objects)}, which never appear in the other splits. The other splits use the
+  seen templates (groups {list(config.seen_template_groups)}){train_templates}.
 - Hindsight relabelling in splits {list(config.hindsight_splits) or "(none)"}: each executed candidate is
   also evaluated against every other instruction its scene can host (the same success predicates, on the
   same physics, with per-object event tracking); up to {config.hindsight_positives} achieved and
