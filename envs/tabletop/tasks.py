@@ -292,7 +292,8 @@ def realise_task(family: str, option: tuple[int, int | None, str | None], object
     target, reference, direction = option
     templates = [t for t in TEMPLATES[family] if t.group in template_groups]
     if not templates:
-        raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are 'A', 'B', 'C'")
+        groups = sorted({t.group for t in TEMPLATES[family]})
+        raise UnknownNameError(f"no template of '{family}' in groups {template_groups}; groups are {groups}")
     tpl = templates[int(rng.integers(len(templates)))]
     words, kinds = {}, []
     words["obj"], kind = _noun_phrase(objects, target, rng)
