@@ -31,7 +31,7 @@ from torch import nn
 from reranker.errors import CheckpointError, InvalidInputError
 from reranker.scorer.attributes import AttributeHeads
 from reranker.scorer.checkpoint import check_fits, read_checkpoint
-from reranker.scorer.config import ScorerConfig
+from reranker.scorer.config import ScorerConfig, WorkspaceConfig
 from reranker.scorer.data import pad_trajectories, resize_images, validate_image
 from reranker.scorer.encoders import (
     ConvImageEncoder,
@@ -47,7 +47,7 @@ from reranker.scorer.layers import sinusoidal_positions
 from reranker.scorer.lexicon import check_lexicon
 from reranker.scorer.mtf import MTF
 from reranker.scorer.tci import TCI, TCIContext
-from reranker.trajectory import J, as_batch
+from reranker.trajectory import POS, J, as_batch
 
 
 @dataclass(frozen=True)
@@ -113,11 +113,12 @@ def init_weights(module: nn.Module, generator: torch.Generator) -> None:
                 nn.init.zeros_(m.bias)
 
 
-def workspace_channels(x_trj: torch.Tensor, ws) -> torch.Tensor:
+def workspace_channels(x_trj: torch.Tensor, ws: WorkspaceConfig) -> torch.Tensor:
     """``model.mtf.workspace``'s channels of raw waypoints ``x_trj`` (N, T, J) [m]: (N, T, 2), the depth below the
     table top and the horizontal distance beyond the reach, each in units of ``ws.scale_m`` (0 inside)."""
-    below = torch.relu(ws.table_z_m - x_trj[..., 2])
-    beyond = torch.relu(torch.sqrt(x_trj[..., 0] ** 2 + x_trj[..., 1] ** 2) - ws.reach_m)
+    p = x_trj[..., POS]  # (N, T, 3) the TCP position in the base frame
+    below = torch.relu(ws.table_z_m - p[..., 2])
+    beyond = torch.relu(torch.linalg.vector_norm(p[..., :2], dim=-1) - ws.reach_m)
     return torch.stack([below, beyond], -1) / ws.scale_m
 
 
