@@ -8,10 +8,10 @@ candidates from the VLA-like sampler (its default failure rates), each resampled
 (``reranker.trajectory.resample``). A decision = feasibility (Pinocchio + coal) + scoring (PMAP) +
 Ruckig timing of the winner; candidate sampling is timed separately and excluded, as the issue's
 target states. Reported: per scene the median over ``--repeats`` decisions (after one warm-up), then the
-median and the worst over ``--scenes`` scenes, with the scorer in a worker process, on a second thread
-while the checker runs (``SelectConfig.concurrent``, the default), on that thread with the context by eager
-PyTorch (as before ``OnnxDecisionGraph``, for comparison in the same run) and one after the other; execution of
-the winner in MuJoCo (simulated, with no rendering) is measured once per N.
+median and the worst over ``--scenes`` scenes, with the scorer on a second thread while the checker runs
+(``SelectConfig.concurrent``, the default), in a worker process and one after the other, every candidate checked
+(``check="all"``, the default) or lazily in rank order (``check="ranked"``); execution of the winner in MuJoCo
+(simulated, with no rendering) is measured once per N.
 """
 
 from __future__ import annotations
@@ -95,23 +95,24 @@ def main() -> None:
     args = ap.parse_args()
     load_start = os.getloadavg()
     rr = Reranker.from_pretrained(args.scorer)
-    # "thread_eager": the scorer thread as it was before ``OnnxDecisionGraph`` (the context by eager PyTorch on
-    # the scorer thread, the candidates on ONNX Runtime), measured in the same run for the comparison
-    modes = ("process", "thread", "thread_eager", "serial")
-    decision_graph = rr.scorer._decision
+    # (mode, label, SelectConfig fields): the default (the scorer on a thread, every candidate checked), the scorer in
+    # a worker process, one after the other, and the checker lazily in rank order (SelectConfig.check="ranked")
+    modes = (("thread", "scorer thread, check all (the default)", {}),
+             ("process", "scorer process, check all", {"scorer_process": True}),
+             ("serial", "serial, check all", {"concurrent": False}),
+             ("ranked", "scorer thread, check ranked", {"check": "ranked"}),
+             ("ranked_process", "scorer process, check ranked", {"scorer_process": True, "check": "ranked"}))
     rows, floors = [], {}
     for N in [int(n) for n in args.ns.split(",")]:
-        per_scene = []  # per scene: {mode: median timings}, sampling time, execution time, success, n_infeasible
+        per_scene = []  # per scene: {mode: median timings}, sampling time, execution time, success, {mode: result}
         for k in range(args.scenes):
             env, image, text, cands, t_sample = scene(args.seed + k, N, args.T)
             q0 = env.joint_positions()
             if k == 0:
                 floors[N] = floor_ms(rr, image, text, cands, q0)
-            res = {}
-            for mode in modes:
-                rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False,
-                                         concurrent=mode.startswith("thread"), scorer_process=mode == "process")
-                rr.scorer._decision = None if mode == "thread_eager" else decision_graph
+            res, last = {}, {}
+            for mode, _, fields in modes:
+                rr.config = SelectConfig(temperature=rr.config.temperature, abstain=False, **fields)
                 rr.select(image, text, cands, q_start=q0)  # warm-up
                 runs = []
                 for _ in range(args.repeats):
@@ -119,21 +120,23 @@ def main() -> None:
                     r = rr.select(image, text, cands, q_start=q0)
                     runs.append({**r.timings, "decision": time.perf_counter() - t0})
                 res[mode] = {key: float(np.median([x.get(key, 0.0) for x in runs])) for key in runs[0]}
+                last[mode] = r
             t_exec, ok = float("nan"), None
+            r = last["thread"]
             if k == 0 and r.index is not None:
                 t0 = time.perf_counter()
                 ok = rr.executor.execute(env, r.trajectory, q_path=r.feasibility[r.index].q_path).success
                 t_exec = time.perf_counter() - t0
-            per_scene.append((res, t_sample, t_exec, ok, r.n_infeasible))
+            per_scene.append((res, t_sample, t_exec, ok, last))
         med = {m: {key: float(np.median([sc[0][m].get(key, 0.0) for sc in per_scene])) for key in per_scene[0][0][m]}
-               for m in modes}
-        worst = {m: max(sc[0][m]["decision"] for sc in per_scene) for m in modes}
+               for m, _, _ in modes}
+        worst = {m: max(sc[0][m]["decision"] for sc in per_scene) for m, _, _ in modes}
+        checked = {m: float(np.median([N - sc[4][m].n_unchecked for sc in per_scene])) for m, _, _ in modes}
+        same = sum(sc[4]["ranked"].index == sc[4]["thread"].index for sc in per_scene)
         rows.append((N, float(np.median([sc[1] for sc in per_scene])), med, worst, per_scene[0][2], per_scene[0][3],
-                     int(np.median([sc[4] for sc in per_scene]))))
-        print(f"N={N}: decision {1e3 * med['process']['decision']:.1f} ms scorer process / "
-              f"{1e3 * med['thread']['decision']:.1f} ms scorer thread / {1e3 * med['serial']['decision']:.1f} ms "
-              f"serial (median of {args.scenes} scenes; worst {1e3 * worst['process']:.1f} / "
-              f"{1e3 * worst['thread']:.1f} / {1e3 * worst['serial']:.1f})")
+                     int(np.median([sc[4]["thread"].n_infeasible for sc in per_scene])), checked, same))
+        print(f"N={N}: " + ", ".join(f"{m} {1e3 * med[m]['decision']:.1f} ms (worst {1e3 * worst[m]:.1f})"
+                                     for m, _, _ in modes) + f"; the same winner ranked/all in {same} scenes")
     rr.close()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     seeds = f"{args.seed}" + (f"-{args.seed + args.scenes - 1}" if args.scenes > 1 else "")
@@ -144,25 +147,27 @@ def main() -> None:
              + ", ".join(f"{x:.2f}" for x in load_start) + " at the start, "
              + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + " at the end of the run.", "",
              "Wall times [ms]: the median over the repeats in each scene, then the median over the scenes (the worst "
-             "scene in brackets). *Decision* = feasibility + scoring + Ruckig timing of the winner "
-             "(sampling excluded), in four modes: the scorer in a worker process while the checker runs "
-             "(`SelectConfig(scorer_process=True)`; the stage columns are this mode's, scoring = the worker's own "
-             "time), on a second thread (`concurrent=True`, the default), the same with the context computed by eager "
-             "PyTorch on the scorer thread (as before `OnnxDecisionGraph`: the same probabilities), and one after "
-             "the other. Execution = "
-             "simulating the winner of the first scene in MuJoCo (no rendering), once.", "",
-             "| N | T | sampling | feasibility | scoring | timing | decision (scorer process) | decision (scorer "
-             "thread) | decision (scorer thread, eager context: before) | decision (serial) | execution | infeasible "
-             "| winner succeeded |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for N, ts, med, worst, te, ok, ninf in rows:
-        p = med["process"]
-        lines.append(f"| {N} | {args.T} | {1e3 * ts:.0f} | {1e3 * p['feasibility']:.1f} | {1e3 * p['scoring']:.1f} | "
-                     f"{1e3 * p['timing']:.1f} | **{1e3 * p['decision']:.1f}** ({1e3 * worst['process']:.1f}) | "
-                     f"{1e3 * med['thread']['decision']:.1f} ({1e3 * worst['thread']:.1f}) | "
-                     f"{1e3 * med['thread_eager']['decision']:.1f} ({1e3 * worst['thread_eager']:.1f}) | "
-                     f"{1e3 * med['serial']['decision']:.1f} ({1e3 * worst['serial']:.1f}) | {1e3 * te:.0f} | {ninf} | "
-                     f"{ok} |")
+             "scene in brackets). *Decision* = feasibility + scoring + consensus + Ruckig timing of the winner and the "
+             "check of its timed samples (sampling excluded), with the scorer on a second thread while the checker "
+             "runs (`SelectConfig(concurrent=True)`, the default), in a worker process (`scorer_process=True`; "
+             "scoring = the worker's own time) or one after the other, and with every candidate checked "
+             "(`check=\"all\"`, the default) or lazily in rank order (`check=\"ranked\"`: the checker stops at the "
+             "best-ranked feasible candidate, taking the consensus term's order while the scorer runs, and times the "
+             "first feasible one ahead). Stage columns: the seconds spent checking, scoring and timing (they overlap "
+             "with the scorer on a thread or in a process). Execution = simulating the default's winner of the "
+             "first scene in MuJoCo (no rendering), once.", "",
+             "| N | T | mode | feasibility | scoring | timing | **decision** (worst scene) | checked of N | "
+             "sampling | execution | infeasible | winner succeeded |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for N, ts, med, worst, te, ok, ninf, checked, _ in rows:
+        for m, label, _ in modes:
+            x = med[m]
+            lines.append(f"| {N} | {args.T} | {label} | {1e3 * x['feasibility']:.1f} | {1e3 * x['scoring']:.1f} | "
+                         f"{1e3 * x['timing']:.1f} | **{1e3 * x['decision']:.1f}** ({1e3 * worst[m]:.1f}) | "
+                         f"{checked[m]:.0f} | {1e3 * ts:.0f} | {1e3 * te:.0f} | {ninf} | {ok} |")
+    lines += ["", "The same winner with `check=\"ranked\"` as with the default (scorer thread): "
+              + ", ".join(f"{same} of {args.scenes} scenes at N = {N}" for N, *_, same in rows)
+              + " (the consensus density is over all candidates there, over the feasible ones in the default)."]
     lines += ["", "Floors (first scene of each N, measured in this run): Pinocchio frame FK + Jacobian once per "
               "waypoint of every candidate; the scorer's FLOPs at the float32 1024^3 GEMM rate.", "",
               "| N | FK + Jacobian floor [ms] | scorer floor [ms] | GEMM rate [GFLOP/s] |", "|---|---:|---:|---:|"]
@@ -173,11 +178,11 @@ def main() -> None:
             continue
         _, _, med, worst, *_ = row[0]
         verdict = []
-        for m, label in (("process", "the scorer process"), ("thread", "the scorer thread (the default)")):
+        for m, label, _ in modes:
             d, w = med[m]["decision"], worst[m]
             ok = d <= t_med and (t_worst is None or w <= t_worst)
-            verdict.append(f"{'met' if ok else 'not met'} with {label} ({1e3 * d:.1f} ms median, {1e3 * w:.1f} ms in "
-                           "the worst scene)")
+            verdict.append(f"{'met' if ok else 'not met'} with the {label} ({1e3 * d:.1f} ms median, {1e3 * w:.1f} ms "
+                           "in the worst scene)")
         goal = f"median <= {1e3 * t_med:.0f} ms" + ("" if t_worst is None else f", worst <= {1e3 * t_worst:.0f} ms")
         lines += ["", f"Target at N = {N}, T = {args.T} ({goal}): " + "; ".join(verdict) + "."]
     report = write_report(args.report, "\n".join(lines) + "\n")

@@ -42,6 +42,7 @@ SAFETY, REFERENCE, FEAS = "tests/test_safety.py", "tests/test_feasibility_refere
 DECISION, EXECUTOR = "tests/test_decision.py", "tests/test_executor.py"
 TIMING, IK = "tests/test_timing.py", "tests/test_ik.py"
 GOLDEN = "tests/test_shipped_model.py"
+RANKED = "tests/test_ranked_check.py"
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,33 @@ MUTANTS = (
     Mutant("M30", "the consensus term's sign flipped", "reranker/decision.py",
            (('terms["consensus"] = float(cfg.consensus_weight * log_density[i])',
              'terms["consensus"] = float(-cfg.consensus_weight * log_density[i])'),), (DECISION, GOLDEN)),
+    # --- SelectConfig(check="ranked"): the lazy check
+    Mutant("M32", "ranked: an unchecked candidate is taken for feasible (and timed without a check)",
+           "reranker/decision.py",
+           (("            todo = [i for i in group if i not in self.reports]", "            todo = []"),
+            ("            group.sort(key=lambda i: (-_collision_margin(self.reports[i]), i))",
+             "            group.sort(key=lambda i: (-_collision_margin(self.reports[i]) if i in self.reports "
+             "else 0, i))"),
+            ("            yield from (i for i in group if self.reports[i].feasible)",
+             "            yield from (i for i in group if i not in self.reports or self.reports[i].feasible)"),
+            ("self._plans[i] = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])",
+             "self._plans[i] = self.rr._checked_plan(self.cands[i], self.q0, self.reports.get(i))")),
+           (SAFETY, RANKED)),
+    Mutant("M33", "ranked: a tie group is cut into single candidates (ties no longer go to the margin)",
+           "reranker/decision.py",
+           (("            while stop < len(order) and q[order[stop]] == q[order[start]]:",
+             "            while False:"),), (RANKED,)),
+    Mutant("M34", "ranked: a plan timed ahead is filed under the wrong candidate", "reranker/decision.py",
+           (("self._plans[i] = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])",
+             "self._plans[i] = self.rr._checked_plan(self.cands[0], self.q0, self.reports[0])"),), (SAFETY, RANKED)),
+    Mutant("M35", "ranked: the abstention threshold is applied to the second feasible candidate",
+           "reranker/decision.py",
+           (("            if k == 0 and cfg.abstain and p_cal[i] < cfg.threshold:",
+             "            if k == 1 and cfg.abstain and p_cal[i] < cfg.threshold:"),), (RANKED,)),
+    Mutant("M36", "ranked: the consensus density over the feasible candidates checked so far", "reranker/decision.py",
+           (("consensus_log_density(self.cands, np.ones(N, dtype=bool), cfg.consensus_bandwidth_m)",
+             "consensus_log_density(self.cands, np.arange(N) < RANKED_BATCH, cfg.consensus_bandwidth_m)"),),
+           (RANKED,)),
 )
 
 

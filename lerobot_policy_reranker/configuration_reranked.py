@@ -121,6 +121,9 @@ class RerankedConfig(PreTrainedConfig):
     abstain: bool = False  # hold still when the best calibrated p(aligned) < threshold (off: always execute the best)
     threshold: float = 0.5  # p(aligned) in [0, 1] below which an abstaining policy holds still (only with abstain=true)
     consensus_weight: float = 1.0  # weight of the consensus term; 0: PMAP scores alone rank the candidates
+    # which candidates the filter checks (reranker.SelectConfig.check): "all", or "ranked": lazily in rank order,
+    # stopping at the best feasible one (those ranked below it are not checked)
+    check: str = "all"
     abstain_hold_steps: int = 25  # env steps (50 Hz) held still after an abstention before deciding again
 
     # --- LeRobot bookkeeping (the base policy normalises its own inputs; this wrapper sees raw units)
@@ -146,6 +149,8 @@ class RerankedConfig(PreTrainedConfig):
             self._fail(f"threshold must be in [0, 1]; got {self.threshold!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             self._fail(f"seed must be an integer >= 0; got {self.seed!r}")
+        if self.check not in ("all", "ranked"):
+            self._fail(f"check must be 'all' or 'ranked'; got {self.check!r}")
         if not self.consensus_weight >= 0:
             self._fail(f"consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:

@@ -137,7 +137,7 @@ class RerankedPolicy(PreTrainedPolicy):
             raise ValueError(f"reranked: the env action has shape {tuple(action.shape)}, but robot "
                              f"'{config.robot}' needs ({nq + 1},) = joint targets + gripper")
         select_cfg = SelectConfig(threshold=config.threshold, abstain=config.abstain, feasibility=config.feasibility,
-                                  consensus_weight=config.consensus_weight)
+                                  consensus_weight=config.consensus_weight, check=config.check)
         self.reranker = Reranker.from_pretrained(config.scorer_path, robot=self.source.robot, config=select_cfg,
                                                  device=device)
         self._episode = -1  # rollouts begun (``reset`` counts them): one key of each decision's generator

@@ -55,6 +55,7 @@ class StudyConfig:
     checkpoints: dict[str, str] = field(default_factory=dict)  # label -> checkpoint dir ("" = the shipped model)
     threshold: float = 0.5
     consensus_weight: float = 1.0  # SelectConfig.consensus_weight of the reranker arms (0: PMAP alone)
+    check: str = "all"  # SelectConfig.check of the reranker arms ("ranked": lazily, in rank order)
     x_axis: str = "strategy"  # "strategy", "n" or "checkpoint": what the plot's x axis shows
 
     def __post_init__(self):
@@ -63,6 +64,8 @@ class StudyConfig:
             raise InvalidInputError(f"unknown strategies {bad}; valid: {list(STRATEGIES)}")
         if self.episodes < 1 or any(n < 1 for n in self.n_values):
             raise InvalidInputError(f"episodes and every N must be >= 1; got {self.episodes}, {self.n_values}")
+        if self.check not in ("all", "ranked"):
+            raise InvalidInputError(f"check must be 'all' or 'ranked' (SelectConfig.check); got {self.check!r}")
         if self.x_axis not in ("strategy", "n", "checkpoint"):
             raise InvalidInputError(f"x_axis must be 'strategy', 'n' or 'checkpoint'; got {self.x_axis!r}")
 
@@ -113,7 +116,7 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, progress: bool = True) -
             rr = Reranker.from_pretrained(Path(ck) if ck else DEFAULT_CHECKPOINT) if needs_scorer else None
             if rr is not None:
                 rr.config = SelectConfig(threshold=cfg.threshold, temperature=rr.config.temperature,
-                                         consensus_weight=cfg.consensus_weight)
+                                         consensus_weight=cfg.consensus_weight, check=cfg.check)
             pipe = Pipeline(VLALikeSampler(), rr)
             arms = [(s, n) for n in cfg.n_values for s in cfg.strategies]
             todo = [(s, n, cfg.seed + i) for s, n in arms for i in range(cfg.episodes)

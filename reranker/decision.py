@@ -62,6 +62,9 @@ MAX_TEXT_CHARS = 1000
 MAX_IMAGE_SIDE = 4096  # [px] the scorer sees 224 x 224 anyway
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "default"
 CALIBRATION_FILE = "calibration.json"
+CHECK_MODES = ("all", "ranked")  # SelectConfig.check
+# check="ranked": candidates checked per checker call (a call costs ~2.5 ms plus ~0.4 ms a candidate at T = 64)
+RANKED_BATCH = 8
 
 
 class AbstainReason(str, Enum):
@@ -110,6 +113,17 @@ class SelectConfig:
     # the best success rate on the tuning episodes (seeds 2,000,000+, disjoint from the reported ones).
     consensus_weight: float = 1.0
     consensus_bandwidth_m: float = 0.03
+    # Which candidates the checker checks (with the filter on).
+    # "all": every one, before the ranking; every CandidateScore has its verdict, and the consensus density is
+    #   over the feasible candidates.
+    # "ranked": lazily, in rank order, until the best-ranked feasible candidate is found (lazy collision
+    #   checking, as in lazy motion planners): the winner and every candidate ranked above it are checked
+    #   exactly as with "all", those ranked below the winner are not (``CandidateScore.checked`` False, their
+    #   ``feasibility`` report None), and a winner's timed plan is checked as always. The consensus density is
+    #   then over all candidates, feasible or not (it cannot wait for every verdict): the one difference in
+    #   what wins. While the scorer runs, the checker takes the candidates in the consensus term's order (it
+    #   needs no scorer) and times the first feasible one of them ahead, in case it wins.
+    check: str = "all"
 
     def __post_init__(self):
         inf = math.inf
@@ -122,6 +136,8 @@ class SelectConfig:
         for key in ("abstain", "feasibility", "concurrent", "scorer_process"):
             if not isinstance(getattr(self, key), (bool, np.bool_)):
                 raise InvalidInputError(f"SelectConfig.{key} must be True or False; got {getattr(self, key)!r}")
+        if self.check not in CHECK_MODES:
+            raise InvalidInputError(f"SelectConfig.check must be one of {list(CHECK_MODES)}; got {self.check!r}")
         r = self.scorer_retries
         if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 0 <= r <= 10:
             raise InvalidInputError(f"SelectConfig.scorer_retries must be an integer in [0, 10]; got {r!r}")
@@ -148,6 +164,9 @@ class CandidateScore:
     margins: dict[str, float]  # collision distance [m], joint-limit distance [rad], manipulability
     terms: dict[str, float]
     total: float
+    # False: not checked, ranked below the winner with SelectConfig(check="ranked") (feasible False, no reasons,
+    # no margins, no feasibility term: it was never a candidate to execute)
+    checked: bool = True
 
 
 @dataclass
@@ -167,7 +186,13 @@ class SelectionResult:
 
     @property
     def n_infeasible(self) -> int:
-        return sum(not s.feasible for s in self.scores)
+        """Candidates the checker rejected (not those it never checked: ``n_unchecked``)."""
+        return sum(s.checked and not s.feasible for s in self.scores)
+
+    @property
+    def n_unchecked(self) -> int:
+        """Candidates ranked below the winner and never checked (``SelectConfig(check="ranked")``), else 0."""
+        return sum(not s.checked for s in self.scores)
 
     def __repr__(self) -> str:
         """A short summary: the winner (or why it abstained), its p(aligned), why the others were rejected."""
@@ -182,7 +207,10 @@ class SelectionResult:
         reasons = Counter(r for s in self.scores for r in s.reasons)
         why = ", ".join(f"{r} x{k}" for r, k in reasons.most_common()) or "none"
         tail = f"; {len(self.warnings)} warning(s)" if self.warnings else ""
-        return f"SelectionResult({head}; {n - self.n_infeasible}/{n} feasible; rejected for: {why}{tail})"
+        n_checked = n - self.n_unchecked
+        checked = f"{n_checked - self.n_infeasible}/{n} feasible" if n_checked == n else \
+            f"{n_checked - self.n_infeasible}/{n_checked} checked feasible ({self.n_unchecked} ranked below, unchecked)"
+        return f"SelectionResult({head}; {checked}; rejected for: {why}{tail})"
 
 
 def validate_image(image) -> np.ndarray:
@@ -365,6 +393,8 @@ class Reranker:
         timings = {}
         t0 = time.perf_counter()
         small = self._resize(image)
+        if cfg.feasibility and cfg.check == "ranked":
+            return self._select_ranked(small, text, cands, q0, t0, time_winner=time_winner)
 
         def check() -> list[FeasibilityReport | None]:
             reports: list[FeasibilityReport | None] = [None] * len(cands)  # the filter off: no verdicts
@@ -423,6 +453,59 @@ class Reranker:
                       report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
         return checked_plan(self.executor, self.checker, trajectory, q0, report)
 
+    def _select_ranked(self, small: np.ndarray, text: str, cands, q0: np.ndarray, t0: float, *,
+                       time_winner: bool) -> SelectionResult:
+        """``select`` with ``SelectConfig(check="ranked")``: stages 1-5 of the module docstring, the checker
+        taking the candidates in rank order and stopping at the best feasible one (``_RankedChecks``)."""
+        cfg = self.config
+        backend = self._scoring()
+        lazy = _RankedChecks(self, cands, q0, backend, time_ahead=time_winner)
+        _, scored = backend.score(small, text, cands, meanwhile=lazy.meanwhile, consensus=False)
+        timings = {"scoring": scored.seconds, "feasibility_and_scoring": time.perf_counter() - t0}
+        p_raw = scored.p_raw  # (N,)
+        p_cal = calibrate(p_raw, self.temperature)
+        terms = [{"log_p_aligned": float(np.log(p))} for p in p_cal]
+        if cfg.consensus_weight > 0:
+            for i, term in enumerate(terms):
+                term["consensus"] = float(cfg.consensus_weight * lazy.log_density[i])
+        totals = np.array([float(sum(term.values())) for term in terms])
+        result = SelectionResult(index=None, trajectory=None, abstained=True, abstain_reason=None, scores=[],
+                                 timings=timings, q_start=q0)
+        reason = AbstainReason.NO_FEASIBLE  # until a feasible candidate comes up
+        for k, i in enumerate(lazy.feasible_in_rank_order(totals, cfg.tie_tolerance)):
+            if k == 0 and cfg.abstain and p_cal[i] < cfg.threshold:
+                reason = AbstainReason.BELOW_THRESHOLD
+                break
+            reason = AbstainReason.TIMING_FAILED  # until one of them gets a checked plan
+            plan, retimed = None, False
+            if time_winner:
+                plan, retimed, why_not = lazy.plan(i)
+                if plan is None:
+                    result.dropped[i] = why_not
+                    continue  # the next feasible candidate in rank order
+            result.index, result.trajectory, result.plan, result.retimed = i, cands[i], plan, retimed
+            result.abstained = False
+            break
+        result.abstain_reason = None if not result.abstained else reason
+        for i, (p, pr, term) in enumerate(zip(p_cal, p_raw, terms, strict=True)):
+            rep = lazy.reports.get(i)
+            if rep is None:  # ranked below the winner: never checked, never a candidate to execute
+                result.scores.append(CandidateScore(index=i, p_aligned=float(p), p_raw=float(pr), feasible=False,
+                                                    reasons=(), margins={}, terms=term, total=float(totals[i]),
+                                                    checked=False))
+                continue
+            ok = bool(rep.feasible)
+            term = {"log_p_aligned": term["log_p_aligned"], "feasibility": 0.0 if ok else float("-inf"),
+                    **({"consensus": term["consensus"]} if "consensus" in term else {})}
+            result.scores.append(CandidateScore(index=i, p_aligned=float(p), p_raw=float(pr), feasible=ok,
+                                                reasons=tuple(r.name for r in rep.reasons),
+                                                margins={k: float(v) for k, v in _margins(rep).items()},
+                                                terms=term, total=float(sum(term.values()))))
+        result.feasibility = [lazy.reports.get(i) for i in range(len(cands))]
+        result.warnings = _hints(cands, q0, self.robot, any_feasible=reason is not AbstainReason.NO_FEASIBLE)
+        timings["feasibility"], timings["timing"] = lazy.seconds["feasibility"], lazy.seconds["timing"]
+        return result
+
 
 def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np.ndarray, q0: np.ndarray,
                  report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
@@ -449,6 +532,82 @@ def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np
     if verdict.feasible:
         return plan, True, ""
     return None, True, f"blended plan: {blended}; rest-to-rest plan: {_path_failure(verdict)}"
+
+
+class _RankedChecks:
+    """``SelectConfig(check="ranked")``: the checker's verdicts and the timed plans of one decision, taken lazily.
+
+    ``meanwhile`` runs while the scorer does (``ScoringBackend.score``): the consensus term over all candidates,
+    then batches of ``RANKED_BATCH`` candidates in its order, checked until the scores arrive, and the plan of
+    the first feasible one of them. ``feasible_in_rank_order`` then yields the feasible candidates in the order
+    ``Reranker.select`` with ``check="all"`` ranks them (``_rank_key``: total, then collision margin, then
+    index), checking every candidate before it yields one ranked below it, a whole tie group at once.
+    """
+
+    def __init__(self, rr: Reranker, cands, q0: np.ndarray, backend: ScoringBackend, *, time_ahead: bool) -> None:
+        self.rr, self.cands, self.q0, self.backend, self.time_ahead = rr, cands, q0, backend, time_ahead
+        self.reports: dict[int, FeasibilityReport] = {}
+        self._plans: dict[int, tuple[JointPlan | None, bool, str]] = {}
+        self.seconds = {"feasibility": 0.0, "timing": 0.0}
+        self.log_density = np.zeros(len(cands))
+
+    def check(self, idx: list[int]) -> None:
+        t = time.perf_counter()
+        batch = self.cands[idx] if isinstance(self.cands, np.ndarray) else [self.cands[i] for i in idx]
+        for i, rep in zip(idx, self.rr.checker.check(batch, self.q0), strict=True):
+            self.reports[i] = rep
+        self.seconds["feasibility"] += time.perf_counter() - t
+
+    def plan(self, i: int) -> tuple[JointPlan | None, bool, str]:
+        """``checked_plan`` of checked candidate ``i`` (once: a plan timed ahead is reused)."""
+        if i not in self._plans:
+            t = time.perf_counter()
+            self._plans[i] = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])
+            self.seconds["timing"] += time.perf_counter() - t
+        return self._plans[i]
+
+    def meanwhile(self) -> None:
+        cfg, N = self.rr.config, len(self.cands)
+        if cfg.consensus_weight > 0:
+            self.log_density = consensus_log_density(self.cands, np.ones(N, dtype=bool), cfg.consensus_bandwidth_m)
+        prior = sorted(range(N), key=lambda i: (-self.log_density[i], i))
+        k, timed_ahead = 0, not self.time_ahead
+        while not self.backend.ready():
+            if not timed_ahead:
+                first = next((i for i in prior[:k] if self.reports[i].feasible), None)
+                if first is not None:
+                    self.plan(first)
+                    timed_ahead = True
+                    continue
+            if k >= N:
+                break
+            self.check(prior[k:k + RANKED_BATCH])
+            k += RANKED_BATCH
+
+    def feasible_in_rank_order(self, totals: np.ndarray, tol: float):
+        """The feasible candidates, best first by ``_rank_key`` with ``totals`` (N,) (no feasibility term)."""
+        with np.errstate(invalid="ignore"):
+            q = np.floor(totals / tol) if tol > 0 else totals.copy()
+        q = np.where(np.isfinite(totals), q, totals)
+        order = sorted(range(len(totals)), key=lambda i: (-q[i], i))
+        start = 0
+        while start < len(order):
+            stop = start + 1
+            while stop < len(order) and q[order[stop]] == q[order[start]]:
+                stop += 1
+            group = order[start:stop]  # equal quantised totals: the collision margin decides among them
+            todo = [i for i in group if i not in self.reports]
+            if todo:
+                ahead = [i for i in order[stop:] if i not in self.reports][:max(0, RANKED_BATCH - len(todo))]
+                self.check(todo + ahead)
+            group.sort(key=lambda i: (-_collision_margin(self.reports[i]), i))
+            yield from (i for i in group if self.reports[i].feasible)
+            start = stop
+
+
+def _collision_margin(report: FeasibilityReport) -> float:
+    """The margin ``_rank_key`` breaks ties with."""
+    return next((float(v) for k, v in _margins(report).items() if "collision" in k), 0.0)
 
 
 def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *,

@@ -101,7 +101,10 @@ class Pipeline:
             t1 = time.perf_counter()
             reports = self.reranker.checker.check(trajs, q0)
             timings["feasibility"] = time.perf_counter() - t1
-        n_infeasible = 0 if reports is None or reports[0] is None else sum(not r.feasible for r in reports)
+        if sel is not None:  # (with SelectConfig(check="ranked"), those ranked below the winner are unchecked)
+            n_infeasible = sel.n_infeasible
+        else:
+            n_infeasible = 0 if reports is None or reports[0] is None else sum(not r.feasible for r in reports)
         chosen, abstained = self._pick(strategy, n, trajs, reports, sel, np.random.default_rng([seed, n, 1]))
         p_chosen = None
         if sel is not None and chosen is not None:

@@ -60,6 +60,7 @@ def _parse(args):
     ({"robot": "kuka"}, r"unknown robot 'kuka'; valid: \['panda'"),
     ({"scorer_path": "/nonexistent"}, r"--policy.scorer_path='/nonexistent': no PMAP scorer checkpoint at"),
     ({"consensus_weight": -1.0}, "consensus_weight must be >= 0"),
+    ({"check": "lazy"}, "check must be 'all' or 'ranked'; got 'lazy'"),
 ])
 def test_bad_config_fails_at_config_time_with_the_reason(paths, change, message):
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
@@ -156,6 +157,15 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     assert [s.index for s in d.scores] == list(range(6)) and d.scores[d.winner].feasible
     assert d.scores[d.winner].total == max(s.total for s in d.scores if s.feasible)
     assert d.n_feasible == sum(s.feasible for s in d.scores)
+    # check="ranked" reaches the reranker and, on the same proposals (the generator is seeded by the rollout),
+    # picks the same winner: its proposals are all feasible, so the consensus density is the same either way
+    ranked = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),
+                                           num_candidates=6, target_first=True, threshold=1.0, check="ranked",
+                                           device="cpu"))
+    assert ranked.reranker.config.check == "ranked"
+    obs, _ = env.reset(seed=1)
+    ranked.select_action(_batch(env, obs))
+    assert d.n_feasible == 6 and ranked.decisions[-1].winner == d.winner
 
     # no filter, no abstention: the single candidate is timed and its joint targets are queued
     policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),

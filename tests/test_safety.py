@@ -72,8 +72,9 @@ def _batches(panda, scenes=(0, 1, 2), generated=3):
 
 
 @pytest.mark.slow
-def test_select_never_returns_what_the_filter_rejects_even_when_the_scorer_prefers_it(panda, reference):
-    cfg = SelectConfig(threshold=0.0, abstain=False, consensus_weight=0.0, concurrent=False)
+@pytest.mark.parametrize("check", ["all", "ranked"])
+def test_select_never_returns_what_the_filter_rejects_even_when_the_scorer_prefers_it(panda, reference, check):
+    cfg = SelectConfig(threshold=0.0, abstain=False, consensus_weight=0.0, concurrent=False, check=check)
     rejected_on_top = winners = 0
     for q0, image, text, X in _batches(panda):
         scorer = AdversarialScorer(panda, q0)
@@ -83,9 +84,11 @@ def test_select_never_returns_what_the_filter_rejects_even_when_the_scorer_prefe
         order = np.argsort(-p, kind="stable")
         rejected_on_top += not res.scores[order[0]].feasible  # the adversary's favourite is one to reject
         if not any(s.feasible for s in res.scores):
-            assert res.abstained and res.abstain_reason is AbstainReason.NO_FEASIBLE
+            assert res.abstained and res.abstain_reason is AbstainReason.NO_FEASIBLE and res.n_unchecked == 0
             continue
         assert not res.abstained and res.scores[res.index].feasible, res.abstain_reason
+        assert res.scores[res.index].checked and res.feasibility[res.index] is not None
+        assert all(res.scores[i].checked for i in order[: int(np.flatnonzero(order == res.index)[0])])
         # the winner is the adversary's favourite among the feasible candidates, unless timing dropped it
         ahead = order[: int(np.flatnonzero(order == res.index)[0])]
         assert all(not res.scores[i].feasible or i in res.dropped for i in ahead)
@@ -115,7 +118,8 @@ def test_every_plan_of_the_timing_stage_is_safe(panda, reference):
     assert plans >= 30
 
 
-def test_a_blended_corner_below_the_margin_is_retimed_on_the_checked_path(panda, reference):
+@pytest.mark.parametrize("check", ["all", "ranked"])
+def test_a_blended_corner_below_the_margin_is_retimed_on_the_checked_path(panda, reference, check):
     """A joint-space walk just above the table whose blended plan cuts below the 5 mm margin (coal says so at its
     samples): select retimes it from rest at every waypoint, on the checked segments, and that plan clears the
     margin at every sample."""
@@ -135,13 +139,14 @@ def test_a_blended_corner_below_the_margin_is_retimed_on_the_checked_path(panda,
         pytest.fail("no walk over the table whose blended plan cuts below the margin in 60 draws")
     assert not checker.check_joint_path(blended.q).feasible
     res = Reranker(AdversarialScorer(panda, q0), robot=panda,
-                   config=SelectConfig(threshold=0.0, concurrent=False)).select(np.zeros((32, 32, 3), np.uint8),
-                                                                               "wipe the table", [x], q_start=q0)
+                   config=SelectConfig(threshold=0.0, concurrent=False, check=check)).select(
+        np.zeros((32, 32, 3), np.uint8), "wipe the table", [x], q_start=q0)
     assert res.index == 0 and res.retimed and res.plan.duration > blended.duration
     assert_safe_plan(res.plan, q0, rep.q_path, panda, reference, executor.config, retimed=True)
 
 
-def test_a_winner_whose_timing_fails_is_dropped_and_the_next_one_wins(panda):
+@pytest.mark.parametrize("check", ["all", "ranked"])
+def test_a_winner_whose_timing_fails_is_dropped_and_the_next_one_wins(panda, check):
     """The timing stage drops a winner whose plan is refused (here: longer than ExecutorConfig.max_duration)
     and returns the next feasible candidate, with the reason recorded."""
     env = gym.make("TabletopPanda-PickUp-v0").unwrapped
@@ -151,7 +156,7 @@ def test_a_winner_whose_timing_fails_is_dropped_and_the_next_one_wins(panda):
     q0 = env.joint_positions()
     env.close()
     rr = Reranker(AdversarialScorer(panda, q0), robot=panda,
-                  config=SelectConfig(threshold=0.0, concurrent=False, consensus_weight=0.0))
+                  config=SelectConfig(threshold=0.0, concurrent=False, consensus_weight=0.0, check=check))
     durations = [rr.executor.plan(x, q0)[0].duration for x in (long_plan, short)]
     rr.executor = Executor(panda, ExecutorConfig(max_duration=0.5 * (durations[0] + durations[1])))
     res = rr.select(obs["pixels"], info["task"], [long_plan, short], q_start=q0)

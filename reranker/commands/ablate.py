@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="override the first episode seed")
     p.add_argument("--consensus-weight", type=float, default=None,
                    help="override the study's consensus weight (SelectConfig.consensus_weight; 0: PMAP alone)")
+    p.add_argument("--check", choices=("all", "ranked"), default=None,
+                   help="override the study's SelectConfig.check (ranked: the checker stops at the best feasible)")
     p.add_argument("--strategies", default=None, help="comma-separated subset of the config's strategies")
     p.add_argument("--scorer", action="append", default=[], metavar="LABEL=DIR",
                    help="scorer checkpoint(s) to compare, repeatable (default: the shipped model)")
@@ -33,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, seed=args.seed)
     if args.consensus_weight is not None:
         cfg = dataclasses.replace(cfg, consensus_weight=args.consensus_weight)
+    if args.check is not None:
+        cfg = dataclasses.replace(cfg, check=args.check)
     if args.strategies:
         cfg = dataclasses.replace(cfg, strategies=tuple(args.strategies.split(",")))
     if args.scorer:
