@@ -23,6 +23,13 @@ The decision, for one image and one instruction:
    checked path (a low grasp over the table); such a plan is retimed from rest at every waypoint, exactly on
    the checked segments, and checked again. A winner whose timing or timed plan fails is dropped
    (``SelectionResult.dropped`` says why) and the next one is tried, so nothing that failed a check is returned.
+
+With ``SelectConfig(check="ranked")`` stage 1 is lazy, as collision checking is in lazy motion planners: the
+candidates are checked in rank order (batches of ``RANKED_BATCH``; a tie group whole) until the best-ranked
+feasible one is found, so the winner and every candidate ranked above it carry the same verdicts as with
+``check="all"`` and those ranked below it are not checked (``CandidateScore.checked``). While the scorer runs, the
+checker takes the first ``RANKED_BATCH`` candidates in the order of the consensus term (which needs no scorer). The
+consensus density is then over all candidates, not only the feasible ones.
 """
 
 from __future__ import annotations
@@ -121,8 +128,8 @@ class SelectConfig:
     #   exactly as with "all", those ranked below the winner are not (``CandidateScore.checked`` False, their
     #   ``feasibility`` report None), and a winner's timed plan is checked as always. The consensus density is
     #   then over all candidates, feasible or not (it cannot wait for every verdict): the one difference in
-    #   what wins. While the scorer runs, the checker takes the candidates in the consensus term's order (it
-    #   needs no scorer) and times the first feasible one of them ahead, in case it wins.
+    #   what wins. While the scorer runs, the checker takes the first RANKED_BATCH candidates in the consensus
+    #   term's order (it needs no scorer).
     check: str = "all"
 
     def __post_init__(self):
@@ -459,7 +466,7 @@ class Reranker:
         taking the candidates in rank order and stopping at the best feasible one (``_RankedChecks``)."""
         cfg = self.config
         backend = self._scoring()
-        lazy = _RankedChecks(self, cands, q0, backend, time_ahead=time_winner)
+        lazy = _RankedChecks(self, cands, q0)
         _, scored = backend.score(small, text, cands, meanwhile=lazy.meanwhile, consensus=False)
         timings = {"scoring": scored.seconds, "feasibility_and_scoring": time.perf_counter() - t0}
         p_raw = scored.p_raw  # (N,)
@@ -535,19 +542,18 @@ def checked_plan(executor: Executor, checker: FeasibilityChecker, trajectory: np
 
 
 class _RankedChecks:
-    """``SelectConfig(check="ranked")``: the checker's verdicts and the timed plans of one decision, taken lazily.
+    """``SelectConfig(check="ranked")``: the checker's verdicts of one decision, taken lazily.
 
     ``meanwhile`` runs while the scorer does (``ScoringBackend.score``): the consensus term over all candidates,
-    then batches of ``RANKED_BATCH`` candidates in its order, checked until the scores arrive, and the plan of
-    the first feasible one of them. ``feasible_in_rank_order`` then yields the feasible candidates in the order
-    ``Reranker.select`` with ``check="all"`` ranks them (``_rank_key``: total, then collision margin, then
-    index), checking every candidate before it yields one ranked below it, a whole tie group at once.
+    then the first ``RANKED_BATCH`` candidates in its order are checked. ``feasible_in_rank_order`` then yields the
+    feasible candidates in the order ``Reranker.select`` with ``check="all"`` ranks them (``_rank_key``: total, then
+    collision margin, then index), checking every candidate before it yields one ranked below it, a whole tie group
+    at once, in batches of ``RANKED_BATCH``.
     """
 
-    def __init__(self, rr: Reranker, cands, q0: np.ndarray, backend: ScoringBackend, *, time_ahead: bool) -> None:
-        self.rr, self.cands, self.q0, self.backend, self.time_ahead = rr, cands, q0, backend, time_ahead
+    def __init__(self, rr: Reranker, cands, q0: np.ndarray) -> None:
+        self.rr, self.cands, self.q0 = rr, cands, q0
         self.reports: dict[int, FeasibilityReport] = {}
-        self._plans: dict[int, tuple[JointPlan | None, bool, str]] = {}
         self.seconds = {"feasibility": 0.0, "timing": 0.0}
         self.log_density = np.zeros(len(cands))
 
@@ -559,30 +565,18 @@ class _RankedChecks:
         self.seconds["feasibility"] += time.perf_counter() - t
 
     def plan(self, i: int) -> tuple[JointPlan | None, bool, str]:
-        """``checked_plan`` of checked candidate ``i`` (once: a plan timed ahead is reused)."""
-        if i not in self._plans:
-            t = time.perf_counter()
-            self._plans[i] = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])
-            self.seconds["timing"] += time.perf_counter() - t
-        return self._plans[i]
+        """``checked_plan`` of the checked candidate ``i``."""
+        t = time.perf_counter()
+        out = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])
+        self.seconds["timing"] += time.perf_counter() - t
+        return out
 
     def meanwhile(self) -> None:
         cfg, N = self.rr.config, len(self.cands)
         if cfg.consensus_weight > 0:
             self.log_density = consensus_log_density(self.cands, np.ones(N, dtype=bool), cfg.consensus_bandwidth_m)
         prior = sorted(range(N), key=lambda i: (-self.log_density[i], i))
-        k, timed_ahead = 0, not self.time_ahead
-        while not self.backend.ready():
-            if not timed_ahead:
-                first = next((i for i in prior[:k] if self.reports[i].feasible), None)
-                if first is not None:
-                    self.plan(first)
-                    timed_ahead = True
-                    continue
-            if k >= N:
-                break
-            self.check(prior[k:k + RANKED_BATCH])
-            k += RANKED_BATCH
+        self.check(prior[:RANKED_BATCH])
 
     def feasible_in_rank_order(self, totals: np.ndarray, tol: float):
         """The feasible candidates, best first by ``_rank_key`` with ``totals`` (N,) (no feasibility term)."""

@@ -2,7 +2,9 @@
 
 ``draw_candidates`` returns the picture a person reads after a decision: the instruction above the image, every
 candidate's TCP path on it (coloured by calibrated p(aligned), infeasible ones grey, dashed and crossed, the
-winner thick and outlined in white), and below it the colour bar of p(aligned), a legend and the outcome.
+winner thick and outlined in white; a ``feasible`` entry of None, a candidate never checked because it ranked below
+the winner with ``SelectConfig(check="ranked")``, is drawn as a feasible one), and below it the colour bar of
+p(aligned), a legend and the outcome.
 
 A camera with vertical field of view ``fovy`` and image height ``H`` has the focal length
 ``f = (H / 2) / tan(fovy / 2)`` [px]. A point ``p_world`` maps to camera coordinates
@@ -118,7 +120,7 @@ def _draw_paths(image: np.ndarray, env, trajectories, scores, feasible, winner: 
         pts = [tuple(p) for p in uv if np.isfinite(p).all()]
         if len(pts) < 2:
             continue
-        if not feasible[i]:
+        if feasible[i] is not None and not feasible[i]:  # None: not checked (ranked below the winner)
             for a, b in zip(pts[:-1:2], pts[1::2], strict=False):
                 draw.line([a, b], fill=INFEASIBLE, width=1)
             _cross(draw, *pts[-1])

@@ -7,7 +7,7 @@ feasible one. What must hold, against ``check="all"`` (every candidate checked f
   the totals ``log p + w log density`` with the density over *all* candidates, computed here from the parts;
 - every candidate ranked above the winner is checked (a whole tie group at once); one never checked never
   wins and is reported as unchecked, not as infeasible;
-- the plan timed ahead while the scorer runs is the plan ``checked_plan`` gives the winner.
+- the winner's plan is the plan ``checked_plan`` gives it.
 """
 
 import gymnasium as gym
@@ -160,7 +160,7 @@ def test_abstentions_and_dropped_winners_match_checking_everything(panda, batche
     assert out["ranked"].dropped == out["all"].dropped and out["ranked"].n_unchecked == 0
 
 
-def test_the_plan_timed_ahead_is_the_checked_plan_and_the_repr_counts_unchecked(panda, batches):
+def test_the_winners_plan_is_its_checked_plan_and_the_repr_counts_unchecked(panda, batches):
     q0, image, text, X = batches[0]
     rr, res = _decide(panda, FixedScorer(3), batches[0], check="ranked")
     rep = res.feasibility[res.index]

@@ -60,8 +60,9 @@ def run_pipeline(args: argparse.Namespace) -> int:
         stem = args.out / f"episode_{i:02d}_seed{seed}"
         outcome = ("abstained: nothing executed" if res.abstained
                    else "success" if res.success else f"failed ({res.failure_reason})")
+        feasible = [s.feasible if s.checked else None for s in sel.scores]  # None: ranked below, never checked
         sel_image = draw_candidates(d.image, env, [c.trajectory for c in d.candidates],
-                                    [s.p_aligned for s in sel.scores], [s.feasible for s in sel.scores], sel.index,
+                                    [s.p_aligned for s in sel.scores], feasible, sel.index,
                                     instruction=res.instruction, outcome=outcome)
         imageio.imwrite(stem.with_name(stem.name + "_candidates.png"), sel_image)
         if report is not None and report.frames:

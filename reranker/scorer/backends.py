@@ -25,7 +25,7 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -59,11 +59,6 @@ class ScoringBackend(ABC):
         """(``meanwhile()``'s result, the scores of ``candidates`` (N, T, 8) for ``image`` (already resized to
         the scorer's input) and ``text``). ``consensus``: the back-end may also compute the consensus term's
         distances where it scores (``Scores.distances``; None means the caller computes them)."""
-
-    def ready(self) -> bool:
-        """Called by ``meanwhile`` during ``score``: whether the scores have arrived (so extra work done meanwhile
-        would now delay the decision). True where the scoring waits for ``meanwhile`` (``InlineScoring``)."""
-        return True
 
     @abstractmethod
     def close(self) -> None:
@@ -104,7 +99,6 @@ class ThreadScoring(ScoringBackend):
     def __init__(self, scorer: Any) -> None:
         self.scorer = scorer
         self._pool: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None  # the scoring of the decision in progress
 
     def score(self, image: np.ndarray, text: str, candidates: Any, *, meanwhile: Callable[[], R],
               consensus: bool = False) -> tuple[R, Scores]:
@@ -119,16 +113,9 @@ class ThreadScoring(ScoringBackend):
             scoring = self._pool.submit(_timed, self.scorer.score, image, text, candidates)
         # the consensus distances need no scorer: on the same thread, after the scoring, while the check runs
         distances = self._pool.submit(consensus_distances, candidates) if consensus else None
-        self._pending = scoring
-        try:
-            out = meanwhile()
-        finally:
-            self._pending = None
+        out = meanwhile()
         p, seconds = scoring.result()
         return out, Scores(p_raw=p, seconds=seconds, distances=None if distances is None else distances.result())
-
-    def ready(self) -> bool:
-        return self._pending is None or self._pending.done()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -185,7 +172,7 @@ class ProcessScoring(ScoringBackend):
                 worker = self._running_worker(restart=attempt > 0)
                 worker.submit(image, text, candidates, consensus=consensus)
                 if not done:
-                    done.append(meanwhile())  # ready() asks this worker
+                    done.append(meanwhile())
                 p = worker.result()
                 return done[0], Scores(p_raw=p, seconds=worker.last_seconds, distances=worker.last_distances)
             except ScorerWorkerError as e:
@@ -194,9 +181,6 @@ class ProcessScoring(ScoringBackend):
         raise ScorerWorkerError(f"scoring failed {len(errors)} time(s) in the worker process: {' | '.join(errors)}; "
                                 "nothing was selected (raise SelectConfig.scorer_timeout_s, or score in-process with "
                                 "scorer_process=False)")
-
-    def ready(self) -> bool:
-        return self._worker is None or self._worker.ready()
 
     def close(self) -> None:
         """Stop the worker (within ``reranker.scorer.service.CLOSE_TIMEOUT_S``, nothing left running)."""

@@ -182,16 +182,6 @@ class ScorerProcess:
         p, self.last_seconds, self.last_distances = value
         return np.asarray(p)
 
-    def ready(self) -> bool:
-        """Whether the submitted request's answer (or a fault ``result`` will report) can be read without
-        waiting; True when nothing is pending."""
-        if not self._pending:
-            return True
-        try:
-            return bool(self._conn.poll(0)) or not self._proc.is_alive()
-        except (EOFError, OSError):
-            return True
-
     @property
     def alive(self) -> bool:
         return not self._closed and self._proc.is_alive()
