@@ -152,8 +152,8 @@ def main() -> None:
              "runs (`SelectConfig(concurrent=True)`, the default), in a worker process (`scorer_process=True`; "
              "scoring = the worker's own time) or one after the other, and with every candidate checked "
              "(`check=\"all\"`, the default) or lazily in rank order (`check=\"ranked\"`: the checker stops at the "
-             "best-ranked feasible candidate, taking the consensus term's order while the scorer runs, and times the "
-             "first feasible one ahead). Stage columns: the seconds spent checking, scoring and timing (they overlap "
+             "best-ranked feasible candidate, taking a first batch in the consensus term's order while the scorer "
+             "runs). Stage columns: the seconds spent checking, scoring and timing (they overlap "
              "with the scorer on a thread or in a process). Execution = simulating the default's winner of the "
              "first scene in MuJoCo (no rendering), once.", "",
              "| N | T | mode | feasibility | scoring | timing | **decision** (worst scene) | checked of N | "
