@@ -175,9 +175,9 @@ MUTANTS = (
     Mutant("M32", "ranked: an unchecked candidate is taken for feasible (and timed without a check)",
            "reranker/decision.py",
            (("            todo = [i for i in group if i not in self.reports]", "            todo = []"),
-            ("            group.sort(key=lambda i: (-_collision_margin(self.reports[i]), i))",
-             "            group.sort(key=lambda i: (-_collision_margin(self.reports[i]) if i in self.reports "
-             "else 0, i))"),
+            ("            group.sort(key=lambda i: (-_collision_margin(_margins(self.reports[i])), i))",
+             "            group.sort(key=lambda i: (-_collision_margin(_margins(self.reports[i])) if i in "
+             "self.reports else 0, i))"),
             ("            yield from (i for i in group if self.reports[i].feasible)",
              "            yield from (i for i in group if i not in self.reports or self.reports[i].feasible)"),
             ("        out = self.rr._checked_plan(self.cands[i], self.q0, self.reports[i])",

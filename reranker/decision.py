@@ -594,14 +594,14 @@ class _RankedChecks:
             if todo:
                 ahead = [i for i in order[stop:] if i not in self.reports][:max(0, RANKED_BATCH - len(todo))]
                 self.check(todo + ahead)
-            group.sort(key=lambda i: (-_collision_margin(self.reports[i]), i))
+            group.sort(key=lambda i: (-_collision_margin(_margins(self.reports[i])), i))
             yield from (i for i in group if self.reports[i].feasible)
             start = stop
 
 
-def _collision_margin(report: FeasibilityReport) -> float:
-    """The margin ``_rank_key`` breaks ties with."""
-    return next((float(v) for k, v in _margins(report).items() if "collision" in k), 0.0)
+def _collision_margin(margins: Mapping[str, float]) -> float:
+    """The margin ties are broken with: the collision distance among ``margins`` (0 without one)."""
+    return next((float(v) for k, v in margins.items() if "collision" in k), 0.0)
 
 
 def _hints(cands: np.ndarray | list[np.ndarray], q0: np.ndarray, robot: Robot, *,
@@ -634,7 +634,7 @@ def _rank_key(s: CandidateScore, tol: float):
     """Best first: higher total (quantised by ``tol``), then larger collision margin, then lower index."""
     total = s.total if np.isfinite(s.total) else -np.inf
     q = np.floor(total / tol) if tol > 0 and np.isfinite(total) else total
-    margin = next((v for k, v in s.margins.items() if "collision" in k), 0.0)
+    margin = _collision_margin(s.margins)
     return (-q, -margin, s.index)
 
 
