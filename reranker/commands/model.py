@@ -2,8 +2,9 @@
 
 For each seed: train on the dataset's ``train`` split with model selection on ``val``, evaluate on
 ``test``, ``test_unseen_templates`` and ``test_unseen_objects``; report mean ± std over seeds (the
-paper's Table 2 layout) with the confusion matrix. The first seed's best model is calibrated by
-temperature scaling on ``val`` and copied, with a model card, to ``--ship`` (default
+paper's Table 2 layout) with the confusion matrix. The seed whose best model has the highest validation
+accuracy (``shipped_seed``; ``--ship-seed`` names another) is calibrated by temperature scaling on ``val`` and
+copied, with a model card, to ``--ship`` (default
 ``reranker/checkpoints/default``, the model ``reranker.select`` (``reranker.decision``) loads). Runs are
 resumable: a seed whose run folder holds a finished model is not retrained.
 """
@@ -24,13 +25,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, default=Path("configs/scorer/shipped.yaml"),
                    help="scorer config (a file, or a shipped config's name)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
-                   help="training seeds; the first one's model is calibrated and shipped")
+                   help="training seeds; the one with the best validation accuracy is calibrated and shipped")
+    p.add_argument("--ship-seed", type=int, default=None,
+                   help="ship this seed's model instead (one of --seeds)")
     p.add_argument("--runs", type=Path, default=Path("runs/build-model"),
                    help="folder of the per-seed run folders (resumable: finished seeds are not retrained)")
     p.add_argument("--ship", type=Path, default=None,
                    help="folder the calibrated model is copied to (default: reranker/checkpoints/default, the shipped "
                         "scorer)")
     p.set_defaults(func=run)
+
+
+def shipped_seed(per_seed: list[dict]) -> int:
+    """The seed to ship: the highest ``best_val_accuracy`` (model selection on the validation split only), the
+    first listed on a tie."""
+    if not per_seed:
+        raise ValueError("no trained seed to ship: --seeds is empty")
+    return max(per_seed, key=lambda s: s["best_val_accuracy"])["seed"]  # max keeps the first of equal keys
 
 
 def _metrics_table(per_seed: list[dict]) -> dict:
@@ -55,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from reranker.scorer.evaluate import evaluate_checkpoint
     from reranker.scorer.train import train
 
+    if args.ship_seed is not None and args.ship_seed not in args.seeds:
+        raise SystemExit(f"--ship-seed {args.ship_seed} is not one of --seeds {args.seeds}")
     base = load_config(args.config)
     size = base.input_image_size
     splits = {s: load_split(base.data, s, size) for s in ("train", "val", *EVAL_SPLITS)}
@@ -79,13 +92,15 @@ def run(args: argparse.Namespace) -> int:
               f"unseen objects {ev['test_unseen_objects']['metrics']['accuracy']:.3f}  within-scene pairs "
               f"{ev['test'].get('within_scene', {}).get('pairwise_accuracy', float('nan')):.3f}", flush=True)
     summary = _metrics_table(per_seed)
-    best = args.runs / f"seed{args.seeds[0]}" / "best"
+    chosen = shipped_seed(per_seed) if args.ship_seed is None else args.ship_seed
+    best = args.runs / f"seed{chosen}" / "best"
     cal = calibrate_checkpoint(best, splits["val"], splits["test"])
     ship = args.ship or DEFAULT_CHECKPOINT
     if ship.exists():
         shutil.rmtree(ship)
     shutil.copytree(best, ship, ignore=shutil.ignore_patterns("train_state.safetensors"))
-    card = {"config": str(args.config), "seeds": args.seeds, "shipped_seed": args.seeds[0],
+    card = {"config": str(args.config), "seeds": args.seeds, "shipped_seed": chosen,
+            "shipped_by": "validation accuracy" if args.ship_seed is None else "--ship-seed",
             "command": f"reranker build-model --config {args.config} --seeds {' '.join(map(str, args.seeds))}",
             "data": base.data.options, "lexicon": base.encoders.lexicon, "summary_mean_std": summary,
             "per_seed": per_seed, "calibration": cal}
@@ -119,7 +134,9 @@ def dataset_card(options: dict) -> str | None:
 def _card_markdown(card: dict) -> str:
     lines = ["# Default PMAP scorer", "",
              f"Trained with `{card['command']}` (config `{card['config']}`, data {card['data']}).", "",
-             f"Shipped: the seed-{card['shipped_seed']} model, selected on the validation split, calibrated by "
+             f"Shipped: the seed-{card['shipped_seed']} model, "
+             + ("named by --ship-seed" if card.get("shipped_by") == "--ship-seed"
+                else "the best of the seeds on the validation split") + ", calibrated by "
              f"temperature scaling (T = {card['calibration']['temperature']:.3f}).", "",
              "| split | accuracy (mean ± std over seeds) | ROC-AUC | ECE | within-scene pairwise accuracy |",
              "|---|---|---|---|---|"]
@@ -139,7 +156,8 @@ def _card_markdown(card: dict) -> str:
     lines += ["", f"ECE on val: {c['val']['ece_before']:.3f} before, {c['val']['ece_after']:.3f} after calibration"
               + (f"; on test: {c['test']['ece_before']:.3f} before, {c['test']['ece_after']:.3f} after." if "test" in c
                  else "."), "", "Confusion matrix of the shipped model on test (TP / TN / FP / FN): "]
-    m0 = card["per_seed"][0]["test"]["metrics"]
+    shipped = next(s for s in card["per_seed"] if s["seed"] == card["shipped_seed"])
+    m0 = shipped["test"]["metrics"]
     lines[-1] += f"{m0['tp']} / {m0['tn']} / {m0['fp']} / {m0['fn']}."
     lines += ["", "## Input reliance", "",
               "Accuracy of the shipped model with one input replaced (shuffled across the split's samples, or blank: a "
@@ -151,7 +169,7 @@ def _card_markdown(card: dict) -> str:
     from reranker.scorer.evaluate import RELIANCE_VARIANTS
 
     for split in ("val", *EVAL_SPLITS):
-        r = card["per_seed"][0].get(split, {}).get("reliance")
+        r = shipped.get(split, {}).get("reliance")
         if r:
             lines.append(f"| {split} | {100 * r['accuracy']:.1f}% | "
                          + " | ".join(f"{100 * r[v]['accuracy']:.1f}% ({-100 * r[v]['drop']:+.1f})"
