@@ -102,8 +102,8 @@ class SelectConfig:
     # Score in a worker process instead (``reranker.scorer.service.ScorerProcess``, started on the first
     # decision; needs a checkpoint on disk, i.e. ``Reranker.from_pretrained``): no interpreter lock shared
     # with the checker, so the two really overlap: at N = 64 the decision drops to about the checker's time
-    # plus the winner's timing (benchmarks/results/decision.md). A script using it needs the usual
-    # ``if __name__ == "__main__":`` guard of multiprocessing.
+    # plus the winner's timing (benchmarks/results/decision.md). The worker is a fresh interpreter that never
+    # imports the caller's ``__main__``: a script needs no ``if __name__ == "__main__":`` guard.
     scorer_process: bool = False
     # Faults of that worker: an answer later than ``scorer_timeout_s`` [s] after the request, or a worker that
     # died, gets the worker killed (by pid) and restarted, and the scoring retried up to ``scorer_retries``

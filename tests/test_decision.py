@@ -141,6 +141,42 @@ def test_scorer_process_gives_the_same_decision_and_reports_its_errors(checkpoin
         ScorerProcess(tmp_path)
 
 
+def test_a_script_without_a_main_guard_can_use_the_scorer_process(checkpoint, tmp_path):
+    """The worker is a fresh interpreter that imports only the package, never the caller's ``__main__``: a script
+    whose top level starts it runs once and exits 0 (a ``multiprocessing`` spawn would import the script again
+    in the child and fail there). Its probabilities are the in-process scorer's, and close() leaves no process."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "import os\n"
+        "import numpy as np\n"
+        "from reranker.scorer.model import PMAPScorer\n"
+        "from reranker.scorer.service import ScorerProcess\n"
+        f"CKPT = {str(checkpoint)!r}\n"
+        "print('top level ran', flush=True)\n"
+        "rng = np.random.default_rng(0)\n"
+        "size = PMAPScorer.from_checkpoint(CKPT).image_size\n"
+        "image = rng.integers(0, 255, (*size, 3), dtype=np.uint8)\n"
+        "cands = [np.c_[rng.normal(0.4, 0.1, (16, 3)), np.tile([0, 1, 0, 0, 0.0], (16, 1))] for _ in range(3)]\n"
+        f"w = ScorerProcess({str(checkpoint)!r})\n"
+        "w.submit(image, 'pick up the coke can', cands)\n"
+        "p = w.result()\n"
+        f"ref = PMAPScorer.from_checkpoint({str(checkpoint)!r}).score(image, 'pick up the coke can', cands)\n"
+        "np.testing.assert_allclose(p, ref, rtol=1e-5, atol=1e-6)\n"
+        "pid = w.pid\n"
+        "w.close()\n"
+        "try:\n"
+        "    os.kill(pid, 0)\n"
+        "    print('worker still running')\n"
+        "except ProcessLookupError:\n"
+        "    print('worker gone')\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("top level ran") == 1 and "worker gone" in out.stdout, out.stdout
+
+
 def test_consensus_term_prefers_the_mode_and_adds_up(checkpoint, decision):
     from reranker.consensus import consensus_log_density
 

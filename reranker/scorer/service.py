@@ -3,7 +3,7 @@
 A scorer on a second *thread* (``SelectConfig.concurrent``) shares the interpreter lock with the checker,
 whose thousands of small numpy calls and the network's hundreds of small torch calls then take turns:
 at N = 64 the two overlapped by only ~10% (``benchmarks/results/decision.md``). In a process of its own
-the scorer runs truly in parallel. ``ScorerProcess(path)`` starts a ``spawn`` worker that loads the
+the scorer runs truly in parallel. ``ScorerProcess(path)`` starts a worker process that loads the
 checkpoint at ``path`` once; ``submit(image, text, candidates)`` sends one request and ``result()`` waits
 for its probabilities (uncalibrated, as ``PMAPScorer.score`` returns them); it can also compute the
 consensus term's candidate distances (``reranker.consensus.consensus_distances``), which need no feasibility verdict.
@@ -16,15 +16,21 @@ the scoring (``SelectConfig.scorer_retries``). Requests are sent from a helper t
 cannot block the caller. ``close()`` returns within ``CLOSE_TIMEOUT_S`` and leaves no process behind.
 An error the scorer raises on purpose (a ``RerankerError``) is raised again in the caller as the same type.
 
-As with any ``multiprocessing`` code, a script that uses it must guard its entry point with
-``if __name__ == "__main__":`` (the worker imports the main module).
+The worker is a fresh interpreter (``python -c``, ``_WorkerProcess``) that imports this module and nothing of the
+caller's: unlike a ``multiprocessing`` spawn, it never imports the caller's ``__main__``, so a script that uses it
+needs no ``if __name__ == "__main__":`` guard. It ignores SIGINT (a Ctrl-C in the terminal stops the caller, whose
+``close`` or exit then ends the worker: a worker whose caller is gone reads the end of its socket and exits).
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import os
+import socket
+import subprocess
+import sys
 import threading
 import time
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +75,52 @@ def _worker(conn, path: str, device: str, threads: int) -> None:
             conn.send(("error", (type(e).__name__, str(e))))
 
 
+_CHILD = ("import signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+          "from multiprocessing.connection import Connection; from reranker.scorer.service import _worker; "
+          "_worker(Connection(int(sys.argv[1])), sys.argv[2], sys.argv[3], int(sys.argv[4]))")
+
+
+class _WorkerProcess:
+    """The worker: ``python -c _CHILD`` serving ``_worker`` on one end of a socket pair (``conn`` is the other).
+    The part of ``multiprocessing.Process`` that ``ScorerProcess`` uses (``pid``, ``is_alive``, ``kill``, ``join``,
+    ``exitcode``: negative for a signal), without importing the caller's ``__main__`` in the child. The child gets
+    the caller's ``sys.path`` (as a spawn would), so it imports this very package."""
+
+    def __init__(self, path: str, device: str, threads: int) -> None:
+        mine, theirs = socket.socketpair()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH")
+                                                                          else []))
+        try:
+            fd = theirs.fileno()
+            self._popen = subprocess.Popen([sys.executable, "-c", _CHILD, str(fd), path, device, str(threads)],
+                                           pass_fds=(fd,), stdin=subprocess.DEVNULL, env=env)
+        except BaseException:
+            mine.close()
+            raise
+        finally:
+            theirs.close()
+        self.conn = Connection(mine.detach())
+        self.pid = self._popen.pid
+
+    def is_alive(self) -> bool:
+        return self._popen.poll() is None
+
+    def kill(self) -> None:
+        if self._popen.poll() is None:
+            self._popen.kill()
+
+    def join(self, timeout: float) -> None:
+        try:
+            self._popen.wait(timeout)  # also reaps it: no zombie keeps its pid
+        except subprocess.TimeoutExpired:
+            pass
+
+    @property
+    def exitcode(self) -> int | None:
+        return self._popen.poll()
+
+
 def _raise_remote(kind: str, message: str, what: str):
     """Raise the worker's error in the caller: the same project error type, else a ScorerWorkerError."""
     cls = getattr(errors, kind, None)
@@ -89,12 +141,8 @@ class ScorerProcess:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < float("inf")):
                 raise errors.InvalidInputError(f"ScorerProcess {key} must be a finite number of seconds > 0; got {v!r}")
         self.path, self.timeout_s = path, float(timeout_s)
-        ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_worker, args=(child, str(path), device, int(threads)), daemon=True,
-                                 name="pmap-scorer")
-        self._proc.start()
-        child.close()
+        self._proc = _WorkerProcess(str(path), device, int(threads))
+        self._conn = self._proc.conn
         self.pid = self._proc.pid
         self._closed = False
         self._pending = False
