@@ -65,9 +65,13 @@ def test_the_previous_default_overlay_is_the_scorer_shipped_before() -> None:
     assert not load_config(CONFIGS / "shipped.yaml", read_overlay(CONFIGS / "ablations" / "no_intent.yaml")
                            ).model.attributes.intent
     assert load_config(CONFIGS / "no_ranking_loss.yaml").train.ranking_weight == 0.0
+    shipped = load_config(CONFIGS / "shipped.yaml")
+    eight = dataclasses.replace(shipped.train, epochs=8)  # the schedule the experiments were measured with
+    assert shipped.train.epochs == 16 and load_config(CONFIGS / "eight_epochs.yaml") == dataclasses.replace(
+        shipped, train=eight)
     more = load_config(CONFIGS / "more_templates.yaml")  # the shipped recipe on the data with more train templates
-    assert dataclasses.replace(more, data=load_config(CONFIGS / "shipped.yaml").data) == load_config(
-        CONFIGS / "shipped.yaml") and more.data.options["root"] == "data/pmap_sim_templates"
+    assert dataclasses.replace(more, data=shipped.data) == dataclasses.replace(shipped, train=eight) and (
+        more.data.options["root"] == "data/pmap_sim_templates")
     ws = load_config(CONFIGS / "workspace.yaml")  # build-model's config of the option: shipped + the channels
     assert ws.model.mtf.workspace.enabled and not load_config(CONFIGS / "shipped.yaml").model.mtf.workspace.enabled
     assert dataclasses.replace(ws.model, mtf=load_config(CONFIGS / "shipped.yaml").model.mtf) == load_config(
@@ -84,7 +88,10 @@ def test_the_shipped_recipe_adds_the_base_policys_proposals_and_the_two_before_d
         assert not cfg.model.attributes.intent and cfg.encoders == shipped.encoders, name
         assert cfg.model == dataclasses.replace(
             shipped.model, attributes=dataclasses.replace(shipped.model.attributes, intent=False)), name
-    assert load_config(CONFIGS / "no_base_proposals.yaml").train == shipped.train
+    assert load_config(CONFIGS / "no_base_proposals.yaml").train == dataclasses.replace(shipped.train, epochs=8)
+    for name in ("eight_epochs", "workspace", "more_templates", "templates_workspace", "later_decisions",
+                 "no_ranking_loss"):
+        assert load_config(CONFIGS / f"{name}.yaml").train.epochs == 8, name  # as measured
 
 
 def test_an_overlay_names_no_base(tmp_path) -> None:

@@ -12,3 +12,5 @@ data:
   options: {root: data/pmap_sim, extra_train: [data/base_proposals, data/base_proposals_later]}
 model:
   attributes: {intent: false}  # measured before the intent heads were shipped
+train:
+  epochs: 8  # measured before the 16-epoch schedule was shipped (eight_epochs.yaml)

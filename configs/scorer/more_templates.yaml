@@ -7,3 +7,5 @@
 base: shipped.yaml
 data:
   options: {root: data/pmap_sim_templates, extra_train: [data/base_proposals]}
+train:
+  epochs: 8  # measured before the 16-epoch schedule was shipped (eight_epochs.yaml)

@@ -7,3 +7,5 @@ data:
   options: {root: data/pmap_sim}  # the options replace the base's whole: no extra_train
 model:
   attributes: {intent: false}  # measured before the intent heads were shipped
+train:
+  epochs: 8  # measured before the 16-epoch schedule was shipped (eight_epochs.yaml)

@@ -7,6 +7,7 @@
 base: shipped.yaml
 train:
   ranking_weight: 0.0
+  epochs: 8  # measured before the 16-epoch schedule was shipped (eight_epochs.yaml)
 data:
   options: {root: data/pmap_sim}  # the options replace the base's whole: no extra_train
 model:

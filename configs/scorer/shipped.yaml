@@ -14,13 +14,14 @@
 # the LeRobot evaluation's), on a 2-core CPU:
 #   reranker generate-dataset --config configs/dataset/default.yaml --out data/pmap_sim
 #   reranker generate-proposals --config configs/dataset/base_proposals.yaml --out data/base_proposals
-#   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-shipped
-# Without the intent heads (the scorer shipped before this one): ablations/no_intent.yaml; without the proposals
-# either (the one before that): no_base_proposals.yaml.
+#   reranker build-model --config configs/scorer/shipped.yaml --runs runs/build-long
+# The scorer shipped before this one, the same recipe over 8 epochs: eight_epochs.yaml; without the intent heads
+# too (the one before that): ablations/no_intent.yaml; without the proposals either (the one before that):
+# no_base_proposals.yaml.
 # Departures from the paper's settings (configs/scorer/default.yaml), forced by a 2-core CPU: d' = 128 with
 # d_ff = d' and no decoder self-attention (about a tenth of the paper's arithmetic per candidate; slim.yaml is
 # d' = 256), the image encoder's input 64 x 64 through a 3-stage CNN (an 8 x 8 grid of image tokens), lr 3e-4
-# with a cosine decay over 8 epochs instead of a constant 1e-5 for 50 epochs. The pieces not in the paper each
+# with a cosine decay over 16 epochs instead of a constant 1e-5 for 50 epochs. The pieces not in the paper each
 # have an overlay that takes it out (configs/scorer/ablations/, rows of reranker model-ablations): the object
 # lexicon (no_lexicon.yaml), the intent heads (no_intent.yaml), the instruction's colour and category from their
 # words (learned_text_colour.yaml,
@@ -71,7 +72,7 @@ train:
   lr: 3.0e-4
   lr_schedule: cosine
   warmup_steps: 50
-  epochs: 8
+  epochs: 16  # 8 in the scorer shipped before (eight_epochs.yaml)
   batch_size: 64
   seed: 0
   # Not in the paper: a pairwise ranking loss between the aligned and misaligned samples of one decision (a scene

@@ -8,3 +8,5 @@ base: shipped.yaml
 model:
   mtf:
     workspace: {enabled: true}
+train:
+  epochs: 8  # measured before the 16-epoch schedule was shipped (eight_epochs.yaml)

@@ -26,11 +26,12 @@ from reranker.resources import config_path
 FULL = Path("configs/scorer/shipped.yaml")
 VARIANTS = Path("configs/scorer/ablations")
 TABLE = {  # variant file stem -> (paper table, row label)
-    "full": ("3-5", "S4 + transformer at d' = 128, trj-img then txt-it, glimpses (contact keyframe), colour-invariant "
-                    "attribute heads (per-pixel colour, footprint targets, colour and category words, main-path "
-                    "dropout), intent heads, object lexicon, ranking loss (shipped)"),
-    "no_intent": ("-", "without the intent heads (the scorer shipped before)"),
-    "previous_default": ("-", "the scorer shipped before: d' = 256, grasp keyframe, CNN colour, nearest targets, "
+    "full": ("3-5", "S4 + transformer at d' = 128 (16 epochs unless --epochs), trj-img then txt-it, glimpses "
+                    "(contact keyframe), colour-invariant attribute heads (per-pixel colour, footprint targets, "
+                    "colour and category words, main-path dropout), intent heads, object lexicon, ranking loss "
+                    "(shipped)"),
+    "no_intent": ("-", "without the intent heads (the recipe shipped two before)"),
+    "previous_default": ("-", "the scorer shipped three before: d' = 256, grasp keyframe, CNN colour, nearest targets, "
                               "learned category, no main-path dropout"),
     "wide": ("-", "d' = 256 and the glimpse CNN twice as wide (2.8x the arithmetic)"),
     "no_main_dropout": ("-", "without main-path dropout"),
