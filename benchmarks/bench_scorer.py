@@ -42,6 +42,16 @@ def _machine() -> str:
     return f"{cpu_name()}, {os.cpu_count()} cores"
 
 
+def _int8_units() -> str:
+    """What this CPU has for int8 dot products, from its /proc/cpuinfo flags (VNNI: one instruction a 4-way product)."""
+    try:
+        flags = next(line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
+    except (OSError, StopIteration):
+        return "CPU flags unknown"
+    vnni = [f for f in ("avx512_vnni", "avx_vnni", "amx_int8") if f in flags]
+    return f"this CPU has {', '.join(vnni)}" if vnni else "this CPU has no VNNI: AVX2 int8 GEMMs gain little"
+
+
 def vla_decisions(n_scenes: int, seed: int, N: int = 64) -> list[dict]:
     """``n_scenes`` decisions of N sampler candidates (T waypoints each), cached as npz + JSON (no pickle)."""
     import json
@@ -296,8 +306,7 @@ def notes(lat: dict, stats: dict, floor_ms: float) -> list[str]:
             st = stats[k]
             out.append(f"- `{k}` (dynamic int8 weights of the linear layers) is rejected: the winner changes in "
                        f"{st['n'] - st['same']} of {st['n']} decisions and calibrated p moves by up to "
-                       f"{st['dp_cal']:.2f}; on this AVX2 CPU (no VNNI) the int8 GEMMs of these narrow layers also "
-                       "gain little over float32 once the activations are quantised per call.")
+                       f"{st['dp_cal']:.2f}, which no speed would make up for ({_int8_units()}).")
     if "compile" in lat:
         out.append(f"- `compile` (`torch.compile`, inductor): {lat['compile'][64][0]:.1f} ms per call at N = 64.")
     else:
