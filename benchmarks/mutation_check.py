@@ -199,6 +199,18 @@ MUTANTS = (
            (("consensus_log_density(self.cands, np.ones(N, dtype=bool), cfg.consensus_bandwidth_m)",
              "consensus_log_density(self.cands, np.arange(N) < RANKED_BATCH, cfg.consensus_bandwidth_m)"),),
            (RANKED,)),
+    # --- the retreat to the start pose (Reranker.plan_retreat, Executor.plan_joint_path)
+    Mutant("M37", "retreat: the timed motion is returned without checking its samples", "reranker/decision.py",
+           (("            verdict = self.checker.check_joint_path(plan.q)\n            if verdict.feasible:",
+             "            verdict = self.checker.check_joint_path(plan.q)\n            if True:"),), (SAFETY,)),
+    Mutant("M38", "retreat: the joint path timed blended, off its checked segments", "reranker/executor.py",
+           (("seg = time_parameterize(Q, self.limits, dt=dt, max_deviation_rad=0.0)",
+             "seg = time_parameterize(Q, self.limits, dt=dt, max_deviation_rad=0.05)"),), (EXECUTOR,)),
+    Mutant("M39", "retreat: a timed joint path that breaks a limit is not refused", "reranker/executor.py",
+           (("        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if not verdict.ok:\n"
+             "            return None, verdict.message()",
+             "        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if False:\n"
+             "            return None, verdict.message()"),), (EXECUTOR,)),
 )
 
 

@@ -72,6 +72,8 @@ CALIBRATION_FILE = "calibration.json"
 CHECK_MODES = ("all", "ranked")  # SelectConfig.check
 # check="ranked": candidates checked per checker call (a call costs ~2.5 ms plus ~0.4 ms a candidate at T = 64)
 RANKED_BATCH = 8
+RETREAT_LIFT_M = 0.10  # [m] Reranker.plan_retreat: the hand rises this much before the arm returns to its start pose
+RETREAT_LIFT_STEP_M = 0.01  # [m] between the lift's waypoints
 
 
 class AbstainReason(str, Enum):
@@ -459,6 +461,57 @@ class Reranker:
     def _checked_plan(self, trajectory: np.ndarray, q0: np.ndarray,
                       report: FeasibilityReport | None) -> tuple[JointPlan | None, bool, str]:
         return checked_plan(self.executor, self.checker, trajectory, q0, report)
+
+    def plan_retreat(self, q_now: np.ndarray, *, lift_m: float = RETREAT_LIFT_M) -> tuple[JointPlan | None, str]:
+        """A checked motion from ``q_now`` [rad] back to the robot's start pose ``robot.q_start``, the gripper
+        open: (its timed plan, "") or (None, why). The start pose is where a pre-manipulation decision is taken
+        from: the pose of the scorer's training images and of a base policy's demonstrations, so deciding again
+        after a motion that did not succeed is best done from there.
+
+        The hand first rises ``lift_m`` [m] straight up (solved and checked like a candidate,
+        ``FeasibilityChecker.check``, from ``q_now``), then the arm moves in joint space to the start pose. The
+        path is timed from rest at every vertex, exactly on its straight joint segments
+        (``Executor.plan_joint_path``: every limit kept), and its timed samples are checked for collisions and
+        position limits (``FeasibilityChecker.check_joint_path``), as a winner's are. If the lift is refused the
+        arm goes straight back; if that is refused too, None and why. Already at the start pose: a one-sample
+        plan.
+
+        Raises:
+            InvalidInputError: ``q_now`` not a valid (nq,) configuration, ``lift_m`` not a finite number >= 0.
+        """
+        from reranker.robots import Q_LIMIT_TOL_RAD
+
+        q0 = self.robot.validate_q_start(q_now, name="q_now")
+        if isinstance(lift_m, bool) or not (isinstance(lift_m, (int, float, np.integer, np.floating))
+                                            and math.isfinite(lift_m) and lift_m >= 0):
+            raise InvalidInputError(f"lift_m must be a finite number >= 0 [m]; got {lift_m!r}")
+        home = np.asarray(self.robot.q_start, dtype=np.float64)
+        if np.abs(q0 - home).max() <= Q_LIMIT_TOL_RAD:
+            return self.executor.plan_joint_path(np.stack([q0, q0]), gripper=0.0)
+        why = []
+        paths = []
+        if lift_m > 0:
+            x = self.robot.fk_xyzquat(q0)  # (x, y, z, qx, qy, qz, qw) of the hand now
+            K = max(2, math.ceil(lift_m / RETREAT_LIFT_STEP_M) + 1)
+            lift = np.zeros((K, 8))
+            lift[:, :7] = x
+            lift[:, 2] = x[2] + np.linspace(0.0, lift_m, K)
+            report = self.checker.check(lift[None], q0)[0]
+            if report.feasible:
+                paths.append(("lift", np.vstack([q0, report.q_path, home])))
+            else:
+                why.append(f"lift: {', '.join(r.name for r in report.reasons)}")
+        paths.append(("straight", np.vstack([q0, home])))
+        for name, path in paths:
+            plan, message = self.executor.plan_joint_path(path, gripper=0.0)
+            if plan is None:
+                why.append(f"{name}: {message}")
+                continue
+            verdict = self.checker.check_joint_path(plan.q)
+            if verdict.feasible:
+                return plan, ""
+            why.append(f"{name}: {_path_failure(verdict)}")
+        return None, "; ".join(why)
 
     def _select_ranked(self, small: np.ndarray, text: str, cands, q0: np.ndarray, t0: float, *,
                        time_winner: bool) -> SelectionResult:

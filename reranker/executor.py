@@ -294,6 +294,45 @@ class Executor:
         report.plan, report.duration, report.limits_ok = plan, plan.duration, plan.limits_ok
         return plan, report
 
+    def plan_joint_path(self, q_path: np.ndarray, gripper: float) -> tuple[JointPlan | None, str]:
+        """A joint path ``(K >= 2, nq)`` [rad] timed from rest to rest at every vertex, exactly on the straight
+        joint-space segments between them (``time_parameterize(..., max_deviation_rad=0)``), with the gripper
+        held at ``gripper`` throughout: (the plan, "") or (None, why). The plan keeps every limit
+        (``check_plan_limits``) or is refused; it is not checked for collisions (``Reranker.plan_retreat`` does).
+
+        Raises:
+            InvalidInputError: ``q_path`` not a finite (K >= 2, nq) array, ``gripper`` not in [0, 1].
+        """
+        Q = np.asarray(q_path, dtype=np.float64)
+        if Q.ndim != 2 or len(Q) < 2 or Q.shape[1] != self.robot.nq or not np.isfinite(Q).all():
+            raise InvalidInputError(f"q_path must be a finite (K >= 2, {self.robot.nq}) array [rad]; got shape "
+                                    f"{Q.shape}")
+        if not 0.0 <= gripper <= 1.0:
+            raise InvalidInputError(f"gripper must be a command in [0, 1] (0 open, 1 closed); got {gripper!r}")
+        keep = np.r_[True, np.abs(np.diff(Q, axis=0)).max(axis=1) > 1e-9]  # repeated vertices add nothing
+        Q = Q[keep]
+        dt = self.config.control_dt
+        if len(Q) < 2:  # already there: one sample, at rest
+            zero = np.zeros((1, self.robot.nq))
+            plan = JointPlan(np.zeros(1), Q[:1].copy(), zero, zero.copy(), np.full(1, float(gripper)), 0.0, True)
+            return plan, ""
+        seg = time_parameterize(Q, self.limits, dt=dt, max_deviation_rad=0.0)
+        if seg.result != TimingResult.OK:
+            return None, f"Ruckig: {seg.result.name}"
+        plan = JointPlan(t=np.arange(len(seg.q)) * dt, q=seg.q, qd=seg.qd, qdd=seg.qdd,
+                         gripper=np.full(len(seg.q), float(gripper)), duration=(len(seg.q) - 1) * dt,
+                         limits_ok=False)
+        if plan.duration > self.config.max_duration:
+            return None, f"timed path lasts {plan.duration:.2f} s > max_duration {self.config.max_duration} s"
+        cfg = self.config  # the limits it was timed for, from the robot and the scales (as ``plan`` checks them)
+        scaled = JointLimits(self.robot.v_max * cfg.velocity_scale, self.robot.a_max * cfg.acceleration_scale,
+                             self.robot.j_max * cfg.jerk_scale)
+        verdict = check_plan_limits(plan, self.robot, scaled, dt)
+        if not verdict.ok:
+            return None, verdict.message()
+        plan.limits_ok = True
+        return plan, ""
+
     def execute(self, env, trajectory: np.ndarray, *, record_every: int = 0, q_path: np.ndarray | None = None,
                 plan: JointPlan | None = None) -> ExecutionReport:
         """Plan ``trajectory`` from the env's current joint positions and run it.

@@ -7,7 +7,7 @@ import pytest
 import envs  # noqa: F401  (registers the ids)
 from envs.tabletop.tasks import FAMILIES
 from policies.scripted_expert import ScriptedExpert, topdown_quat
-from reranker.errors import InvalidTrajectoryError
+from reranker.errors import InvalidInputError, InvalidTrajectoryError
 from reranker.executor import ExecStatus, Executor
 
 
@@ -262,3 +262,55 @@ def test_a_gripper_event_at_the_last_waypoint_is_held_for_its_stroke(executor):
     assert plan.gripper[0] == 0.0 and plan.gripper[-1] == 1.0 and (np.diff(plan.gripper) >= 0).all()
     assert np.abs(plan.qd[-n_hold:]).max() == 0.0 and np.ptp(plan.q[-n_hold - 1:], axis=0).max() == 0.0
     assert np.abs(plan.qd[-n_hold - 2]).max() > 0.0  # moving until the hold
+
+
+def test_a_joint_path_is_timed_from_rest_to_rest_exactly_on_its_segments(executor):
+    """``plan_joint_path``: starts and ends at the path's ends, rests at every vertex (it passes through each one
+    with zero velocity), never leaves the straight segments between them, keeps the limits and holds the gripper."""
+    robot = executor.robot
+    home = robot.q_start
+    vertices = np.stack([home, home + np.r_[0.3, 0, 0, 0, 0, 0, 0], home + np.r_[0.3, 0.2, 0, -0.2, 0, 0, 0.4]])
+    plan, why = executor.plan_joint_path(np.vstack([vertices[:2], vertices[1:]]), gripper=0.25)  # a repeated vertex
+    assert plan is not None and why == "" and plan.limits_ok
+    assert np.allclose(plan.q[0], vertices[0]) and np.allclose(plan.q[-1], vertices[-1], atol=1e-8)
+    assert np.all(plan.gripper == 0.25) and np.allclose(plan.t, np.arange(len(plan.q)) * executor.config.control_dt)
+    # the samples lie on the polyline: on segment 0 or segment 1, within Ruckig's numerics
+    a, b = vertices[:-1], vertices[1:]
+    s = np.clip(np.einsum("kpj,pj->kp", plan.q[:, None] - a, b - a) / ((b - a) ** 2).sum(1), 0, 1)
+    off = np.linalg.norm(plan.q[:, None] - (a + s[..., None] * (b - a)), axis=-1).min(axis=1)
+    assert off.max() < 1e-7
+    k = np.argmin(np.linalg.norm(plan.q - vertices[1], axis=1))  # the middle vertex is crossed at rest
+    assert np.linalg.norm(plan.q[k] - vertices[1]) < 1e-3 and np.abs(plan.qd[k]).max() < 0.05
+    still, _ = executor.plan_joint_path(np.stack([home, home]), gripper=0.0)
+    assert len(still.q) == 1 and still.duration == 0.0
+    # ten short steps along one line (a lift's waypoints), which a blended timing crosses at speed in 0.73 s: stopped
+    # at every vertex, 1.29 s
+    line = home + np.outer(np.arange(11) * 0.03, np.eye(7)[0])
+    plan, _ = executor.plan_joint_path(line, gripper=0.0)
+    k = np.argmin(np.linalg.norm(plan.q - line[5], axis=1))
+    assert np.linalg.norm(plan.q[k] - line[5]) < 1e-3 and np.abs(plan.qd[k]).max() < 0.05
+    assert plan.duration > 1.2
+
+
+@pytest.mark.parametrize("path, gripper, match", [
+    (np.zeros((1, 7)), 0.0, "K >= 2"),
+    (np.zeros((3, 6)), 0.0, "K >= 2, 7"),
+    (np.full((2, 7), np.nan), 0.0, "finite"),
+    (np.zeros((2, 7)), 1.5, "gripper"),
+])
+def test_a_bad_joint_path_is_refused_with_what_was_wrong(executor, path, gripper, match):
+    with pytest.raises(InvalidInputError, match=match):
+        executor.plan_joint_path(path, gripper=gripper)
+
+
+def test_a_joint_path_timed_past_the_configured_limits_is_refused():
+    """``plan_joint_path`` checks the samples against the limits of the robot and the config's scales, not
+    against the limits it timed with: an executor whose limits were raised after it was built is refused."""
+    from reranker.timing import JointLimits
+
+    executor = Executor()
+    lim = executor.limits
+    executor.limits = JointLimits(2 * lim.v_max, 4 * lim.a_max, 4 * lim.j_max)
+    home = executor.robot.q_start
+    plan, why = executor.plan_joint_path(np.stack([home, home + np.r_[0, 0, 0, 0, 0, 0.8, 0]]), gripper=0.0)
+    assert plan is None and "limit of joint 5" in why

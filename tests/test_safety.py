@@ -305,3 +305,74 @@ def test_verdicts_configs_and_limits_are_frozen(cls):
     module, name = cls.split(":")
     c = getattr(importlib.import_module(module), name)
     assert dataclasses.is_dataclass(c) and c.__dataclass_params__.frozen, f"{cls} is not frozen"
+
+
+def _low_configuration(panda, checker, dz=-0.40):
+    """A configuration with the hand ``dz`` below the start pose's (0.49 m above the table: 9 cm above it by
+    default), checked like a candidate from the start pose."""
+    x = panda.fk_xyzquat(panda.q_start)
+    path = np.zeros((12, 8))
+    path[:, :7] = x
+    path[:, 2] = x[2] + np.linspace(0.0, dz, 12)
+    rep = checker.check([path], panda.q_start)[0]
+    assert rep.feasible, rep.reasons
+    return rep.q_path[-1]
+
+
+def test_the_retreat_lifts_the_open_hand_then_returns_to_the_start_pose_within_every_check(panda, reference,
+                                                                                            checker):
+    """``Reranker.plan_retreat``: from a hand 9 cm above the table, the plan starts where the arm is, ends at the
+    start pose, keeps every limit and clears the table and the robot by the margin at every sample (the
+    independent reference, coal pair by pair); the hand first rises the lift straight up, the gripper open."""
+    rr = Reranker(AdversarialScorer(panda, panda.q_start), robot=panda)
+    q_low = _low_configuration(panda, checker)
+    plan, why = rr.plan_retreat(q_low, lift_m=0.10)
+    assert plan is not None, why
+    cfg = rr.executor.config
+    bad = plan_violations(plan, q_low, panda.q_start[None], reference, _scaled(panda, cfg), cfg.control_dt, np.inf)
+    assert not bad, bad
+    assert np.all(plan.gripper == 0.0)
+    tcp = np.stack([panda.fk_xyzquat(q)[:3] for q in plan.q])  # (K, 3) [m]
+    top = int(np.argmax(tcp[:, 2] >= tcp[0, 2] + 0.10 - 1e-4))  # the first sample at the top of the lift
+    assert top > 0 and np.abs(tcp[: top + 1, :2] - tcp[0, :2]).max() < 2e-3  # straight up
+    assert np.all(np.diff(tcp[: top + 1, 2]) >= -1e-6)
+    assert plan.duration > 0 and len(plan.q) == round(plan.duration / cfg.control_dt) + 1
+
+
+def test_the_retreat_never_returns_a_motion_that_failed_its_check(panda, checker, monkeypatch):
+    """With the timed samples' check failing (collision-free configurations, a verdict forced here), no plan:
+    None and why, for the lift and for the straight way back; from the start pose, one sample at rest."""
+    from reranker.feasibility.report import PathReport, Reason
+
+    rr = Reranker(AdversarialScorer(panda, panda.q_start), robot=panda)
+    q_low = _low_configuration(panda, checker)
+    monkeypatch.setattr(rr.checker, "check_joint_path",
+                        lambda q: PathReport(False, (Reason.SCENE_COLLISION,), {Reason.SCENE_COLLISION: 3}, 0.001))
+    plan, why = rr.plan_retreat(q_low)
+    assert plan is None and "lift: scene_collision at sample 3" in why and "straight: scene_collision" in why
+    monkeypatch.undo()
+    still, why = rr.plan_retreat(panda.q_start)
+    assert len(still.q) == 1 and why == ""
+
+
+def test_a_retreat_from_inside_the_table_is_refused(panda, checker):
+    """A hand already 2 cm into the table: neither the lift (its first waypoint collides) nor the straight way
+    back (its first sample does) passes, so there is no plan."""
+    rr = Reranker(AdversarialScorer(panda, panda.q_start), robot=panda)
+    x = panda.fk_xyzquat(panda.q_start)
+    from reranker.ik import solve_path_ik
+
+    target = np.zeros((2, 8))
+    target[:, :7] = x
+    target[1, 2] = x[2] - 0.51  # 2 cm below the table top
+    ik = solve_path_ik(panda, target, panda.q_start)
+    assert ik.converged
+    plan, why = rr.plan_retreat(ik.q[-1])
+    assert plan is None and "lift:" in why and "straight:" in why
+
+
+@pytest.mark.parametrize("lift", [-0.01, float("nan"), float("inf"), True, "0.1"])
+def test_the_retreat_refuses_a_bad_lift(panda, lift):
+    rr = Reranker(AdversarialScorer(panda, panda.q_start), robot=panda)
+    with pytest.raises(InvalidInputError, match="lift_m"):
+        rr.plan_retreat(panda.q_start + 0.1, lift_m=lift)
