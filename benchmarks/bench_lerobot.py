@@ -158,7 +158,8 @@ def run_condition(eval_args: list[str]) -> dict:
             "decisions": len(d), "abstentions": sum(x.abstained for x in d),
             "trace": [(x.step, x.winner) for x in d],  # (env step, executed candidate or None) per decision
             "reasons": sorted({x.reason for x in d if x.reason}), "seconds": sec, "wall": wall,
-            "seeds": [e["seed"] for e in per_episode], "records": records}
+            "seeds": [e["seed"] for e in per_episode], "records": records,
+            "retreats": [sum(r.planned for r in policy.retreats), sum(not r.planned for r in policy.retreats)]}
 
 
 def decision_record(x, episode: int, target: int) -> dict:
@@ -208,6 +209,9 @@ def main() -> int:
                     help="also run the reranked policy with the consensus term off (PMAP scores alone)")
     ap.add_argument("--consensus-weight", type=float, default=None,
                     help="the reranked condition's --policy.consensus_weight (default: the plugin's)")
+    ap.add_argument("--retreat", action="store_true",
+                    help="--policy.retreat=true in the reranked conditions: back to the start pose after each executed "
+                         "motion, before deciding again")
     ap.add_argument("--skip-base", action="store_true",
                     help="leave out the base-alone condition (it does not depend on --scorer: one candidate, no "
                          "choice), e.g. to compare scorers")
@@ -233,6 +237,8 @@ def main() -> int:
                   None]
     if args.denoising_steps is not None:  # the reranked conditions only (else as recorded for the base)
         extra = (*extra, f"--policy.denoising_steps={args.denoising_steps}")
+    if args.retreat:  # the reranked conditions only
+        extra = (*extra, "--policy.retreat=true")
     weight = () if args.consensus_weight is None else (f"--policy.consensus_weight={args.consensus_weight:g}",)
     conditions[1] = (None, lerobot_eval_args(n=args.n, extra=(*extra, *weight), **common))
     if args.pmap_only:
@@ -315,6 +321,10 @@ def write(args, runs) -> None:
             lines += ["", f"Winner for the instruction's object (N = {r['n']}, {terms}): at the episode's first "
                       f"decision {rate(first) if first else '-'}, at a later one (after the first motion did not "
                       f"succeed) {rate(later) if later else '-'}."]
+            planned, refused = r.get("retreats", (0, 0))
+            if planned or refused:
+                lines.append(f"Retreats to the start pose before a later decision: {planned} planned, {refused} "
+                             "refused by their checks (the decision then taken from where the arm was).")
     lines += ["", "The base alone was not run (`--skip-base`)." if extra is None else
               f"Extra time per decision (reranked - base): **{1e3 * extra:.1f} ms**; the reranked decision takes "
               f"**{rr['seconds']['total'] / base['seconds']['total']:.2f}x** the base policy's alone (medians).", ""]

@@ -15,7 +15,8 @@ ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "f
          "scorer_diagnosis", "intent_diagnosis",
          "scorer_options", "dataset_default", "dataset_repro", "dataset_repro_mujoco410", "dataset",
          "decision", "ranked_check", "decision_new_model", "robustness", "ablation_strategy", "ablation_n_candidates",
-         "model_ablations", "lerobot", "lerobot_steps", "lerobot_same_command", "lerobot_train_seeds"]
+         "model_ablations", "lerobot", "lerobot_consensus", "lerobot_retreat", "lerobot_steps", "lerobot_same_command",
+         "lerobot_train_seeds"]
 HEADER = """# Benchmarks
 
 Latest figures of every benchmark, each with the command that produced it and the machine.

@@ -28,12 +28,14 @@ def reranked_card(policy, ref: str) -> str:
     abstain = (f"on: below p(aligned) {cfg.threshold:g} the robot holds still for {cfg.abstain_hold_steps} steps"
                if cfg.abstain else "off: the best feasible candidate is always executed")
     action_shape = tuple(base.output_features["action"].shape)
+    consensus = (f"plus a consensus term (weight {cfg.consensus_weight:g})" if cfg.consensus_weight > 0 else
+                 "alone (no consensus term)")
     body = f"""# Reranked policy: {base.type} + PMAP reranker
 
 A LeRobot policy of type `reranked` (plugin `lerobot_policy_reranker`). At each decision the base policy proposes
 {cfg.num_candidates} candidate trajectories; the reranker drops those the `{cfg.robot}` cannot execute (Pinocchio + coal
 feasibility filter: {"on" if cfg.feasibility else "off"}), ranks the rest by the PMAP scorer's calibrated p(aligned)
-plus a consensus term (weight {cfg.consensus_weight:g}), times the winner with Ruckig and executes it.
+{consensus}, times the winner with Ruckig and executes it.
 
 | part | folder | what |
 |---|---|---|

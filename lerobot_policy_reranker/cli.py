@@ -25,7 +25,8 @@ def save_reranked(out: str | Path, **fields) -> Path:
 def _wrap(args) -> int:
     out = save_reranked(args.out, base_policy_path=args.base, scorer_path=args.scorer, num_candidates=args.n,
                         robot=args.robot, feasibility=not args.no_feasibility, abstain=args.abstain,
-                        threshold=args.threshold, consensus_weight=args.consensus_weight, device="cpu")
+                        threshold=args.threshold, device="cpu",
+                        **({} if args.consensus_weight is None else {"consensus_weight": args.consensus_weight}))
     print(f"saved the reranked policy to {out}/ (base/ and scorer/ inside: move or push it as it is); evaluate it with"
           f"\n  HF_HUB_OFFLINE=1 lerobot-eval --policy.path={out} --env.type=tabletop --env.episode_length=400 "
           "--seed=0 --eval.n_episodes=20 --eval.batch_size=1")
@@ -45,7 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="hold still when the best calibrated p(aligned) is below --threshold (default: always execute "
                         "the best feasible candidate)")
     p.add_argument("--threshold", type=float, default=0.5, help="p(aligned) threshold in [0, 1] of --abstain")
-    p.add_argument("--consensus-weight", type=float, default=1.0,
-                   help="weight of the consensus term (0: PMAP scores alone rank the candidates)")
+    p.add_argument("--consensus-weight", type=float, default=None,
+                   help="weight of the consensus term (default: the policy config's, 0: PMAP scores alone rank the "
+                        "feasible candidates)")
     p.add_argument("--no-feasibility", action="store_true", help="skip the feasibility filter (an ablation)")
     p.set_defaults(func=_wrap)

@@ -120,11 +120,22 @@ class RerankedConfig(PreTrainedConfig):
     feasibility: bool = True  # run the Pinocchio feasibility filter (false: rank every candidate, an ablation)
     abstain: bool = False  # hold still when the best calibrated p(aligned) < threshold (off: always execute the best)
     threshold: float = 0.5  # p(aligned) in [0, 1] below which an abstaining policy holds still (only with abstain=true)
-    consensus_weight: float = 1.0  # weight of the consensus term; 0: PMAP scores alone rank the candidates
+    # weight of the consensus term (reranker.SelectConfig.consensus_weight, 1 there); 0: PMAP scores alone rank the
+    # feasible candidates. 0 here: a target-first base proposes for every object of the scene, so the proposals'
+    # mode is the object it proposes for most, whatever the instruction names. Chosen on the tuning scenes (seeds
+    # 500-559, disjoint from the reported 0-59 and the demonstrations' >= 1000): the first decision's winner was for
+    # the instruction's object in 58 of 60 with weight 0, 57 with 0.25 and 0.5, 55 with 1 (the same proposals,
+    # benchmarks/results/lerobot_consensus.md)
+    consensus_weight: float = 0.0
     # which candidates the filter checks (reranker.SelectConfig.check): "all", or "ranked": lazily in rank order,
     # stopping at the best feasible one (those ranked below it are not checked)
     check: str = "all"
     abstain_hold_steps: int = 25  # env steps (50 Hz) held still after an abstention before deciding again
+    # after an executed motion, before deciding again: open the hand, lift it retreat_lift_m [m] and return to the
+    # robot's start pose (reranker.Reranker.plan_retreat: checked and Ruckig-timed like a winner), so that the next
+    # decision is taken from the pre-manipulation pose the scorer and the base policy were trained at
+    retreat: bool = False
+    retreat_lift_m: float = 0.10
 
     # --- LeRobot bookkeeping (the base policy normalises its own inputs; this wrapper sees raw units)
     normalization_mapping: dict[str, NormalizationMode] = field(  # unused: the base normalises its own inputs
@@ -151,6 +162,9 @@ class RerankedConfig(PreTrainedConfig):
             self._fail(f"seed must be an integer >= 0; got {self.seed!r}")
         if self.check not in ("all", "ranked"):
             self._fail(f"check must be 'all' or 'ranked'; got {self.check!r}")
+        if not (isinstance(self.retreat_lift_m, (int, float)) and not isinstance(self.retreat_lift_m, bool)
+                and 0.0 <= self.retreat_lift_m <= 0.5):
+            self._fail(f"retreat_lift_m must be in [0, 0.5] m; got {self.retreat_lift_m!r}")
         if not self.consensus_weight >= 0:
             self._fail(f"consensus_weight must be >= 0; got {self.consensus_weight!r}")
         if self.perturb_pos_sigma_m < 0 or self.perturb_rot_sigma_rad < 0:

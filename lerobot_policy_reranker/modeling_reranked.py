@@ -12,7 +12,12 @@ Per env step (``select_action``, one row per env of LeRobot's vector env):
 4. on **abstention** (nothing feasible, or the best p(aligned) below the threshold) the robot holds
    still, the safe behaviour: the last commanded target (or the measured joints before any command)
    is repeated for ``abstain_hold_steps`` steps, a warning is logged, and the next decision is made
-   from the observation after that.
+   from the observation after that;
+5. with ``retreat`` on (off by default), after an executed motion and before the next decision, the hand opens,
+   rises ``retreat_lift_m`` and the arm returns to the robot's start pose (``Reranker.plan_retreat``: checked and
+   Ruckig-timed like a winner; refused, the decision is taken from where the arm is), then holds there for the
+   base policy's observation window: the next decision is taken from the pre-manipulation pose the scorer's
+   images and the base's demonstrations were taken at. Each retreat is recorded in ``self.retreats``.
 
 Every decision is recorded in ``self.decisions`` (``Decision``: abstained, reason, winner, seconds
 per stage), which the benchmark reads, and logged: one INFO line per executed decision, one WARNING per
@@ -93,6 +98,17 @@ class Decision:
         return self.objects[self.winner] if self.objects and self.winner is not None else None
 
 
+@dataclass
+class Retreat:
+    """A motion back to the start pose before deciding again (``RerankedConfig.retreat``)."""
+
+    env_index: int
+    step: int  # env steps since reset when it was planned
+    planned: bool  # False: refused by its checks (``why``); the next decision was taken from where the arm was
+    duration: float  # [s] of the motion, the settling hold included (0 when refused)
+    why: str = ""
+
+
 COPY_IGNORE = shutil.ignore_patterns("train_state.safetensors", "*.tmp")  # optimiser state: not part of a model
 
 
@@ -142,6 +158,7 @@ class RerankedPolicy(PreTrainedPolicy):
                                                  device=device)
         self._episode = -1  # rollouts begun (``reset`` counts them): one key of each decision's generator
         self.decisions: list[Decision] = []
+        self.retreats: list[Retreat] = []
         self.reset()
         if config.pretrained_path is None:  # --policy.type=reranked: LeRobot warned it builds a policy "from scratch"
             log.info("reranked: base policy %s (%s) and scorer %s loaded from their saved weights; LeRobot's warnings "
@@ -209,6 +226,7 @@ class RerankedPolicy(PreTrainedPolicy):
         self._queues: list[deque] = []
         self._last_action: list[torch.Tensor | None] = []
         self._steps: list[int] = []
+        self._moved: list[bool] = []  # a motion was executed since the last retreat (RerankedConfig.retreat)
 
     def forward(self, batch):
         raise NotImplementedError(
@@ -254,6 +272,7 @@ class RerankedPolicy(PreTrainedPolicy):
             self._queues = [deque() for _ in range(B)]
             self._last_action = [None] * B
             self._steps = [0] * B
+            self._moved = [False] * B
 
     def _push(self, batch: dict, b: int) -> None:
         frame = {k: v[b: b + 1] for k, v in batch.items() if k.startswith("observation.") and torch.is_tensor(v)}
@@ -281,10 +300,38 @@ class RerankedPolicy(PreTrainedPolicy):
         img = batch[key][b].detach().float().cpu()  # (3, H, W) in [0, 1]
         return (img.permute(1, 2, 0) * 255.0).round().clamp(0, 255).to(torch.uint8).numpy()
 
+    def _retreat(self, batch: dict, b: int, state: np.ndarray) -> list[torch.Tensor] | None:
+        """The joint targets of a checked motion back to the start pose (``Reranker.plan_retreat``: the open hand
+        lifted, then the arm in joint space), then held until the base policy's observation window is still
+        there; None when the arm is there already or the motion is refused (logged), and the decision is taken
+        from where the arm is."""
+        nq = self.source.robot.nq
+        plan, why = self.reranker.plan_retreat(state[:nq], lift_m=self.config.retreat_lift_m)
+        if plan is None:
+            self.retreats.append(Retreat(b, self._steps[b], planned=False, duration=0.0, why=why))
+            log.warning("reranked: env %d step %d: no retreat to the start pose (%s): deciding from here",
+                        b, self._steps[b], why)
+            return None
+        if len(plan.q) < 2:
+            return None
+        settle = (self.source.n_obs_steps - 1) * self.config.planning_stride
+        q = np.concatenate([plan.q[1:], np.repeat(plan.q[-1:], settle, axis=0)])
+        targets = np.concatenate([q, np.zeros((len(q), 1))], axis=1)  # (K, nq + 1): the gripper open
+        dt = self.reranker.executor.config.control_dt
+        self.retreats.append(Retreat(b, self._steps[b], planned=True, duration=len(q) * dt))
+        log.info("reranked: env %d step %d: back to the start pose before deciding again: %.1f s", b,
+                 self._steps[b], len(q) * dt)
+        return list(torch.as_tensor(targets, dtype=torch.float32, device=batch[OBS_STATE].device))
+
     def _decide(self, batch: dict, b: int) -> list[torch.Tensor]:
         t0 = time.perf_counter()
         state = batch[OBS_STATE][b].detach().double().cpu().numpy()
         nq = self.source.robot.nq
+        if self.config.retreat and self._moved[b]:
+            self._moved[b] = False
+            motion = self._retreat(batch, b, state)
+            if motion is not None:
+                return motion
         cands = self.source.sample_history(self._window(b), self.config.num_candidates, self._generator(b))
         t1 = time.perf_counter()
         tasks = batch.get("task") or [""] * self._batch_size(batch)
@@ -307,6 +354,7 @@ class RerankedPolicy(PreTrainedPolicy):
                         b, self._steps[b], reason, n_feasible, len(cands), n)
             return [hold.to(batch[OBS_STATE].device)] * n
         plan = res.plan
+        self._moved[b] = True
         targets = np.concatenate([plan.q[1:], plan.gripper[1:, None]], axis=1)  # (K - 1, nq + 1); sample 0 = now
         self.decisions.append(Decision(env_index=b, step=self._steps[b], abstained=False, reason=None, winner=res.index,
                                        n_feasible=n_feasible, duration=plan.duration, seconds=seconds, objects=objects,

@@ -167,3 +167,23 @@ def test_a_decision_record_keeps_every_candidate_in_order():
                  "feasible": [False, True, True], "reasons": [["IK_FAILED"], [], []], "p_aligned": [0.9, 0.7, 0.2],
                  "total": [0.9, 0.7, 0.2], "seconds": {"sample": 0.03123, "total": 0.05}}
     assert json.loads(json.dumps(r)) == r
+
+
+def test_the_consensus_sweep_recomputes_each_weights_winner_from_the_recorded_terms():
+    """``lerobot_consensus_sweep``: at the recorded weight the recorded winner, at weight 0 the feasible candidate
+    of highest p, never an infeasible one; first and later decisions counted apart."""
+    import math
+
+    import lerobot_consensus_sweep as sweep
+
+    lp = [math.log(p) for p in (0.9, 0.5, 0.95)]
+    cons = [-3.0, -0.2, 0.0]  # candidate 0 lies far from the others, 2 is infeasible
+    first = {"step": 0, "winner": 1, "target": 0, "objects": [0, 1, 0], "feasible": [True, True, False],
+             "p_aligned": [0.9, 0.5, 0.95], "total": [lp[0] + cons[0], lp[1] + cons[1], -math.inf]}
+    later = {**first, "step": 120}
+    assert sweep.winner(first, 1.0, 1.0) == 1 and sweep.winner(first, 0.0, 1.0) == 0
+    assert sweep.winner(first, 0.1, 1.0) == 0 and sweep.winner(first, 0.5, 1.0) == 1
+    counts = sweep.sweep([first, later], 1.0, (1.0, 0.0))
+    assert counts[1.0] == {"first": [0, 1], "later": [0, 1]} and counts[0.0] == {"first": [1, 1], "later": [1, 1]}
+    held = {**first, "winner": None}  # a decision that held still is not counted
+    assert sweep.sweep([held], 1.0, (0.0,))[0.0] == {"first": [0, 0], "later": [0, 0]}

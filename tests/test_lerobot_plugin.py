@@ -61,6 +61,7 @@ def _parse(args):
     ({"scorer_path": "/nonexistent"}, r"--policy.scorer_path='/nonexistent': no PMAP scorer checkpoint at"),
     ({"consensus_weight": -1.0}, "consensus_weight must be >= 0"),
     ({"check": "lazy"}, "check must be 'all' or 'ranked'; got 'lazy'"),
+    ({"retreat_lift_m": -0.1}, r"retreat_lift_m must be in \[0, 0.5\] m; got -0.1"),
 ])
 def test_bad_config_fails_at_config_time_with_the_reason(paths, change, message):
     from lerobot_policy_reranker.configuration_reranked import RerankedConfig, RerankedConfigError
@@ -178,6 +179,43 @@ def test_select_action_queues_the_timed_winner_and_holds_still_on_abstention(pat
     assert torch.isfinite(a).all()
     policy.reset()
     assert policy._queues == [] and policy._history == []
+    env.close()
+
+
+@pytest.mark.slow
+def test_with_retreat_the_arm_returns_to_the_start_pose_before_deciding_again(paths):
+    """``retreat=True``: after the first executed motion the policy queues a checked motion back to the start pose
+    (the hand open, lifted first) and holds there for the base's observation window; the next decision is taken
+    from there. Off (the default), the next decision follows the motion at once."""
+    from envs.lerobot_env import TabletopEnvConfig
+    from lerobot_policy_reranker.configuration_reranked import RerankedConfig
+    from lerobot_policy_reranker.modeling_reranked import RerankedPolicy
+
+    _, scorer = paths
+    ecfg = TabletopEnvConfig(episode_length=600)
+    env = gym.make(ecfg.gym_id, disable_env_checker=True, **ecfg.gym_kwargs)
+    steps_to_second = {}
+    for retreat in (True, False):
+        policy = RerankedPolicy(RerankedConfig(base_policy_path=str(SHIPPED_BASE), scorer_path=str(scorer),
+                                               num_candidates=2, target_first=True, retreat=retreat, device="cpu"))
+        obs, _ = env.reset(seed=3)
+        home = policy.reranker.robot.q_start
+        for _ in range(600):
+            policy.select_action(_batch(env, obs))
+            if len(policy.decisions) == 2:
+                break
+            obs, *_ = env.step(policy._last_action[0].numpy())
+        assert len(policy.decisions) == 2 and not policy.decisions[0].abstained
+        steps_to_second[retreat] = policy.decisions[1].step
+        motion = round(policy.decisions[0].duration / 0.02)
+        if retreat:
+            (r,) = policy.retreats
+            assert r.planned and r.step == motion, r.why
+            # the second decision's observation: the arm back at the start pose and still
+            np.testing.assert_allclose(obs["agent_pos"][:7], home, atol=0.02)
+            assert steps_to_second[True] == r.step + round(r.duration / 0.02)
+        else:
+            assert policy.retreats == [] and steps_to_second[False] == motion
     env.close()
 
 
