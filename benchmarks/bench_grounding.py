@@ -150,6 +150,18 @@ def load_split(path: Path) -> dict:
     return meta
 
 
+def expression_kind(instruction: str, family: str) -> str:
+    """How the instruction singles its objects out, read off its words (``envs.tabletop.tasks._noun_phrase``'s
+    kinds): ``side`` ("the block on the left"), ``landmark`` ("the can next to the bowl"; a move-near template says
+    "next to the {ref}" itself, so there it takes a second one), else ``attribute`` (noun, name or size)."""
+    text = f" {instruction.lower()} "
+    if " on the left" in text or " on the right" in text:
+        return "side"
+    if text.count(" next to the ") > (1 if family == "move_near" else 0):
+        return "landmark"
+    return "attribute"
+
+
 def score_split(scorer, scenes: list[dict], seed: int) -> dict:
     """Top-1 and pairwise accuracy of the scorer alone, with the real, shuffled and blank images."""
     from reranker.scorer.data import resize_image
@@ -163,6 +175,7 @@ def score_split(scorer, scenes: list[dict], seed: int) -> dict:
         by_kind: dict[str, list[float]] = {"same": [], "other": []}
         by_target: dict[str, list[float]] = {}
         by_target_same: dict[str, list[float]] = {}
+        by_expression: dict[str, list[float]] = {}
         for i, s in enumerate(scenes):
             image = {"real": s["image"], "images_shuffled": scenes[perm[i]]["image"],
                      "image_blank": np.full_like(s["image"], BLANK_GREY)}[variant]
@@ -172,6 +185,7 @@ def score_split(scorer, scenes: list[dict], seed: int) -> dict:
             top1.append(hit)
             by_kind[s["kind"]].append(hit)
             by_target.setdefault(s["objects"][c], []).append(hit)
+            by_expression.setdefault(expression_kind(s["instruction"], s.get("family", "")), []).append(hit)
             chance.append(1.0 / len(p))
             for j, same in enumerate(s["same_category"]):
                 if j != c:
@@ -183,7 +197,8 @@ def score_split(scorer, scenes: list[dict], seed: int) -> dict:
                         "top1_same_scenes": _prop(by_kind["same"]), "top1_other_scenes": _prop(by_kind["other"]),
                         "pairwise_same": _prop(pairs["same"]), "pairwise_other": _prop(pairs["other"]),
                         "top1_by_target": {k: _prop(v) for k, v in sorted(by_target.items())},
-                        "pairwise_same_by_target": {k: _prop(v) for k, v in sorted(by_target_same.items())}}
+                        "pairwise_same_by_target": {k: _prop(v) for k, v in sorted(by_target_same.items())},
+                        "top1_by_expression": {k: _prop(v) for k, v in sorted(by_expression.items())}}
     return out
 
 
@@ -214,6 +229,9 @@ def markdown(results: dict, args) -> str:
                      f"{_fmt(real['top1_same_scenes'])} | {_fmt(real['pairwise_same'])} | "
                      f"{_fmt(real['pairwise_other'])} | {_fmt(r['scores']['images_shuffled']['top1'])} | "
                      f"{_fmt(r['scores']['image_blank']['top1'])} |")
+    lines += ["", "Top-1 by how the instruction singles the objects out (`expression_kind`: its words): " + "; ".join(
+        f"{split}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in r["scores"]["real"]["top1_by_expression"].items())
+        for split, r in results.items())]
     held = results.get("unseen_objects")
     if held is not None:
         real = held["scores"]["real"]

@@ -65,3 +65,15 @@ def test_figures_count_top1_and_pairs_by_category():
     assert {k: (v["n"], v["value"]) for k, v in r["pairwise_same_by_target"].items()} == {"7up can": (1, 0.0)}
     lo, hi = bg.wilson(5, 10)
     assert lo < 0.5 < hi and bg.wilson(0, 0)[0] != bg.wilson(0, 0)[0]  # NaN without trials
+
+
+@pytest.mark.parametrize("instruction, family, kind", [
+    ("raise the can on the left off the table", "pick_up", "side"),
+    ("pick the block on the right up", "pick_up", "side"),
+    ("grab the block next to the bottle and hold it up", "pick_up", "landmark"),
+    ("put the coke can next to the bowl", "move_near", "attribute"),  # the template's own "next to"
+    ("put the can next to the plate next to the bowl", "move_near", "landmark"),
+    ("pick up the large block", "pick_up", "attribute"),
+])
+def test_the_expression_kind_is_read_off_the_instruction(instruction, family, kind):
+    assert bg.expression_kind(instruction, family) == kind
