@@ -13,7 +13,7 @@ ORDER = ["expert", "env", "physics_timestep", "physics_sleep", "feasibility", "f
          "reference", "plan_safety", "mutation", "mutation_generated", "scorer", "scorer_fast",
          "scorer_fast_new_model", "flops_scorer", "grounding", "grounding_diagnosis", "grounding_options",
          "scorer_diagnosis", "intent_diagnosis",
-         "scorer_options", "dataset_default", "dataset_repro", "dataset_repro_mujoco410", "dataset",
+         "scorer_options", "workspace_long", "dataset_default", "dataset_repro", "dataset_repro_mujoco410", "dataset",
          "decision", "ranked_check", "decision_new_model", "robustness", "ablation_strategy", "ablation_n_candidates",
          "model_ablations", "lerobot", "lerobot_consensus", "lerobot_retreat", "lerobot_steps", "lerobot_same_command",
          "lerobot_train_seeds"]
