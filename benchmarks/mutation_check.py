@@ -207,10 +207,9 @@ MUTANTS = (
            (("seg = time_parameterize(Q, self.limits, dt=dt, max_deviation_rad=0.0)",
              "seg = time_parameterize(Q, self.limits, dt=dt, max_deviation_rad=0.05)"),), (EXECUTOR,)),
     Mutant("M39", "retreat: a timed joint path that breaks a limit is not refused", "reranker/executor.py",
-           (("        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if not verdict.ok:\n"
-             "            return None, verdict.message()",
-             "        verdict = check_plan_limits(plan, self.robot, scaled, dt)\n        if False:\n"
-             "            return None, verdict.message()"),), (EXECUTOR,)),
+           (("self.configured_limits(), dt)\n        if not verdict.ok:",
+             "self.configured_limits(), dt)\n        if False:"),),
+           (EXECUTOR,)),
 )
 
 

@@ -294,6 +294,13 @@ class Executor:
         report.plan, report.duration, report.limits_ok = plan, plan.duration, plan.limits_ok
         return plan, report
 
+    def configured_limits(self) -> JointLimits:
+        """The limits a plan is checked against: the robot's, times the config's scales (recomputed, so a changed
+        ``self.limits`` is caught, not trusted)."""
+        cfg = self.config
+        return JointLimits(self.robot.v_max * cfg.velocity_scale, self.robot.a_max * cfg.acceleration_scale,
+                           self.robot.j_max * cfg.jerk_scale)
+
     def plan_joint_path(self, q_path: np.ndarray, gripper: float) -> tuple[JointPlan | None, str]:
         """A joint path ``(K >= 2, nq)`` [rad] timed from rest to rest at every vertex, exactly on the straight
         joint-space segments between them (``time_parameterize(..., max_deviation_rad=0)``), with the gripper
@@ -324,10 +331,7 @@ class Executor:
                          limits_ok=False)
         if plan.duration > self.config.max_duration:
             return None, f"timed path lasts {plan.duration:.2f} s > max_duration {self.config.max_duration} s"
-        cfg = self.config  # the limits it was timed for, from the robot and the scales (as ``plan`` checks them)
-        scaled = JointLimits(self.robot.v_max * cfg.velocity_scale, self.robot.a_max * cfg.acceleration_scale,
-                             self.robot.j_max * cfg.jerk_scale)
-        verdict = check_plan_limits(plan, self.robot, scaled, dt)
+        verdict = check_plan_limits(plan, self.robot, self.configured_limits(), dt)
         if not verdict.ok:
             return None, verdict.message()
         plan.limits_ok = True
